@@ -1,0 +1,95 @@
+use serde::Serialize;
+
+use crate::{EnvError, Image, Space};
+
+/// What an env is: its spaces, cost channels and info layout. Fixed for the life of an instance.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EnvSpec {
+    pub id: String,
+    pub observation_space: Space,
+    pub action_space: Space,
+    /// One name per cost channel; `step` and `cost` write one `f32` per channel in this order.
+    pub cost_channels: Vec<String>,
+    /// One name per info scalar; `reset`, `step` and `cost` write one `f32` per key in this
+    /// order. Fixed-layout scalars (not a map) so that info batches like everything else.
+    pub info_keys: Vec<String>,
+    /// The smallest and largest reward a single step can give.
+    pub reward_range: (f32, f32),
+    /// Steps after which an episode is truncated; `None` when the env never truncates.
+    pub max_episode_steps: Option<u32>,
+}
+
+impl EnvSpec {
+    pub fn obs_dim(&self) -> usize {
+        self.observation_space.flat_dim()
+    }
+    pub fn action_dim(&self) -> usize {
+        self.action_space.flat_dim()
+    }
+    pub fn num_costs(&self) -> usize {
+        self.cost_channels.len()
+    }
+    pub fn num_info(&self) -> usize {
+        self.info_keys.len()
+    }
+}
+
+/// Caller-owned output slices of one instance; their lengths are the spec's `obs_dim`,
+/// `num_costs` and `num_info`.
+pub struct EnvOutput<'a> {
+    pub obs: &'a mut [f32],
+    pub costs: &'a mut [f32],
+    pub info: &'a mut [f32],
+}
+
+/// The scalar part of a step's result; the rest is written into [`EnvOutput`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepResult {
+    pub reward: f32,
+    /// The episode reached a terminal state of the MDP (collision, goal, …).
+    pub terminated: bool,
+    /// The episode was cut short (step limit); the state is not terminal.
+    pub truncated: bool,
+}
+
+impl StepResult {
+    pub fn done(&self) -> bool {
+        self.terminated || self.truncated
+    }
+}
+
+/// One environment instance.
+///
+/// Contract shared by every implementation:
+/// * Each instance owns a seeded RNG. `reset(Some(seed))` reseeds it; `reset(None)` continues
+///   it, so the same seed always gives the same sequence of episodes.
+/// * `step` and `cost` refuse input they cannot use (wrong length, NaN, bad index) with an error
+///   and leave the instance exactly as it was.
+/// * `cost` answers "what would this action cost from here?" without changing anything that
+///   `snapshot` captures, RNG included.
+/// * `restore(&snapshot())` followed by the same actions reproduces the same trajectory.
+/// * Nothing allocates in `step` or `cost` once the instance has been reset.
+pub trait Env: Send {
+    fn spec(&self) -> &EnvSpec;
+
+    /// Starts an episode and writes its first observation and info; costs are zeroed.
+    fn reset(&mut self, seed: Option<u64>, out: EnvOutput<'_>) -> Result<(), EnvError>;
+
+    /// Applies one action. Fails with [`EnvError::NeedsReset`] before the first reset and after
+    /// the episode ended.
+    fn step(&mut self, action: &[f32], out: EnvOutput<'_>) -> Result<StepResult, EnvError>;
+
+    /// The costs (and the info) that `step(action)` would produce from the current state, with
+    /// the state and RNG left untouched. Takes `&mut self` only for scratch buffers.
+    fn cost(&mut self, action: &[f32], costs: &mut [f32], info: &mut [f32])
+        -> Result<(), EnvError>;
+
+    /// The complete state (RNG included) as opaque bytes.
+    fn snapshot(&self) -> Vec<u8>;
+
+    /// Returns to a state taken by `snapshot` of an instance with the same id and config.
+    fn restore(&mut self, bytes: &[u8]) -> Result<(), EnvError>;
+
+    /// A top-down RGBA picture of the current state.
+    fn render(&self, width: u32, height: u32) -> Result<Image, EnvError>;
+}

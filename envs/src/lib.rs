@@ -1,0 +1,32 @@
+//! The environment core of hardline and its simulators.
+//!
+//! Everything above this crate (the server, the clients, the learners) talks to environments
+//! through three things defined here:
+//!
+//! * [`Env`] — one instance: `reset`, `step`, the side-effect-free [`Env::cost`] query,
+//!   `snapshot`/`restore` and `render`. Outputs go into caller-owned slices, so a step allocates
+//!   nothing.
+//! * [`VecEnv`] — N instances stepped together into a struct-of-arrays [`Batch`] with
+//!   Gymnasium's same-step autoreset; [`LocalVecEnv`] is the in-process implementation.
+//! * [`Registry`] — env id → description, default config (JSON) and constructor.
+//!
+//! The crate knows nothing of networking or learning.
+
+pub mod act;
+mod config;
+mod env;
+mod error;
+pub mod render;
+mod registry;
+mod snapshot;
+mod space;
+mod vec_env;
+
+pub use config::parse_config;
+pub use env::{Env, EnvOutput, EnvSpec, StepResult};
+pub use error::EnvError;
+pub use registry::{EnvEntry, Registry};
+pub use render::Image;
+pub use snapshot::{SnapshotReader, SnapshotWriter};
+pub use space::{BoxSpace, Space};
+pub use vec_env::{instance_seed, Batch, LocalVecEnv, VecEnv};
