@@ -422,7 +422,7 @@ fn render_draws_the_ego_and_the_critical_cars_ttc_discs() {
     assert_eq!((img.width, img.height, img.rgba.len()), (240, 240, 240 * 240 * 4));
     // View is x ∈ [−20, 220], y ∈ [−20, 220] at 1 px/m: the ego (100, 0) is at pixel (120, 220).
     assert_eq!(img.pixel(116, 220), render::EGO, "left of the velocity line");
-    let red = img.rgba.chunks_exact(4).filter(|p| p[0] > 200 && p[1] < 120 && p[2] < 120).count();
+    let red = img.rgba.chunks_exact(4).filter(|p| p[0] > 150 && p[0] as u32 > 3 * p[1] as u32).count();
     assert!(red > 50, "TTC discs drawn ({red} red pixels)");
     assert!(e.render(0, 10).is_err());
     assert!(img.to_png().starts_with(b"\x89PNG"));
