@@ -19,10 +19,18 @@ struct Bufs(Vec<f32>, Vec<f32>, Vec<f32>);
 impl Bufs {
     fn new(env: &dyn Env) -> Self {
         let s = env.spec();
-        Self(vec![0.0; s.obs_dim()], vec![0.0; s.num_costs()], vec![0.0; s.num_info()])
+        Self(
+            vec![0.0; s.obs_dim()],
+            vec![0.0; s.num_costs()],
+            vec![0.0; s.num_info()],
+        )
     }
     fn out(&mut self) -> EnvOutput<'_> {
-        EnvOutput { obs: &mut self.0, costs: &mut self.1, info: &mut self.2 }
+        EnvOutput {
+            obs: &mut self.0,
+            costs: &mut self.1,
+            info: &mut self.2,
+        }
     }
 }
 
@@ -60,13 +68,17 @@ fn step_and_cost(c: &mut Criterion) {
 
 fn vec_env(c: &mut Criterion) {
     let n = 64;
-    let mut v = Registry::builtin().make_vec(act::ID, &json!({}), n).unwrap();
+    let mut v = Registry::builtin()
+        .make_vec(act::ID, &json!({}), n)
+        .unwrap();
     let mut batch = Batch::new(v.spec(), n);
     v.reset(Some(0), &mut batch).unwrap();
     let actions: Vec<f32> = (0..n).map(|i| (i as f32 / n as f32) * 4.0 - 2.0).collect();
     let mut group = c.benchmark_group("act/vec_env");
     group.throughput(Throughput::Elements(n as u64));
-    group.bench_function("step_64", |bench| bench.iter(|| v.step(black_box(&actions), &mut batch).unwrap()));
+    group.bench_function("step_64", |bench| {
+        bench.iter(|| v.step(black_box(&actions), &mut batch).unwrap())
+    });
     group.finish();
 }
 

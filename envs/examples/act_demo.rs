@@ -24,16 +24,30 @@ struct Args {
 }
 
 fn parse_args() -> Result<Args, String> {
-    let mut args = Args { episodes: 1000, seed: 0, config: json!({}), out: "act.png".into() };
+    let mut args = Args {
+        episodes: 1000,
+        seed: 0,
+        config: json!({}),
+        out: "act.png".into(),
+    };
     let mut it = std::env::args().skip(1);
     while let Some(flag) = it.next() {
         let mut value = || it.next().ok_or(format!("{flag} needs a value"));
         match flag.as_str() {
-            "--episodes" => args.episodes = value()?.parse().map_err(|e| format!("--episodes: {e}"))?,
+            "--episodes" => {
+                args.episodes = value()?.parse().map_err(|e| format!("--episodes: {e}"))?
+            }
             "--seed" => args.seed = value()?.parse().map_err(|e| format!("--seed: {e}"))?,
-            "--config" => args.config = serde_json::from_str(&value()?).map_err(|e| format!("--config: {e}"))?,
+            "--config" => {
+                args.config =
+                    serde_json::from_str(&value()?).map_err(|e| format!("--config: {e}"))?
+            }
             "--out" => args.out = value()?,
-            other => return Err(format!("unknown flag {other}; flags: --episodes --seed --config --out")),
+            other => {
+                return Err(format!(
+                    "unknown flag {other}; flags: --episodes --seed --config --out"
+                ))
+            }
         }
     }
     Ok(args)
@@ -61,7 +75,12 @@ fn full(_: &mut dyn Env, _: &mut [f32], _: &mut [f32]) -> f32 {
 }
 
 fn brake(env: &mut dyn Env, costs: &mut [f32], info: &mut [f32]) -> f32 {
-    let min_ttc = env.spec().info_keys.iter().position(|k| k == "min_ttc").expect("act info");
+    let min_ttc = env
+        .spec()
+        .info_keys
+        .iter()
+        .position(|k| k == "min_ttc")
+        .expect("act info");
     let ttc_channels = costs.len() - 1; // the last channel is `collision`
     let mut best = (f32::NEG_INFINITY, 0.0);
     for a in [2.0, 1.0, 0.0, -1.0, -2.0] {
@@ -93,13 +112,28 @@ fn main() {
         }
     };
     let spec = env.spec().clone();
-    let (mut obs, mut costs, mut info) = (vec![0.0; spec.obs_dim()], vec![0.0; spec.num_costs()], vec![0.0; spec.num_info()]);
+    let (mut obs, mut costs, mut info) = (
+        vec![0.0; spec.obs_dim()],
+        vec![0.0; spec.num_costs()],
+        vec![0.0; spec.num_info()],
+    );
     let (mut q_costs, mut q_info) = (costs.clone(), info.clone());
-    let idx = |key: &str| spec.info_keys.iter().position(|k| k == key).expect("act info key");
+    let idx = |key: &str| {
+        spec.info_keys
+            .iter()
+            .position(|k| k == key)
+            .expect("act info key")
+    };
     let (collision, success, min_ttc) = (idx("collision"), idx("success"), idx("min_ttc"));
 
-    println!("act-v0, {} episodes per policy, seeds {}.., costs {:?}", args.episodes, args.seed, spec.cost_channels);
-    println!("{:<7} {:>10} {:>9} {:>9} {:>12} {:>10} {:>12}", "policy", "collision", "success", "timeout", "mean return", "mean cost", "steps/s");
+    println!(
+        "act-v0, {} episodes per policy, seeds {}.., costs {:?}",
+        args.episodes, args.seed, spec.cost_channels
+    );
+    println!(
+        "{:<7} {:>10} {:>9} {:>9} {:>12} {:>10} {:>12}",
+        "policy", "collision", "success", "timeout", "mean return", "mean cost", "steps/s"
+    );
     let policies: [(&str, Policy); 3] = [("hold", hold), ("full", full), ("brake", brake)];
     let mut picture = None;
     for (name, policy) in policies {
@@ -107,15 +141,38 @@ fn main() {
         let started = Instant::now();
         for episode in 0..args.episodes {
             let seed = args.seed + episode;
-            env.reset(Some(seed), EnvOutput { obs: &mut obs, costs: &mut costs, info: &mut info }).expect("reset");
+            env.reset(
+                Some(seed),
+                EnvOutput {
+                    obs: &mut obs,
+                    costs: &mut costs,
+                    info: &mut info,
+                },
+            )
+            .expect("reset");
             loop {
                 let a = policy(env.as_mut(), &mut q_costs, &mut q_info);
-                let r = env.step(&[a], EnvOutput { obs: &mut obs, costs: &mut costs, info: &mut info }).expect("step");
+                let r = env
+                    .step(
+                        &[a],
+                        EnvOutput {
+                            obs: &mut obs,
+                            costs: &mut costs,
+                            info: &mut info,
+                        },
+                    )
+                    .expect("step");
                 rec.steps += 1;
                 rec.return_sum += r.reward as f64;
-                rec.cost_sum += costs[..costs.len() - 1].iter().map(|&c| c as f64).sum::<f64>();
+                rec.cost_sum += costs[..costs.len() - 1]
+                    .iter()
+                    .map(|&c| c as f64)
+                    .sum::<f64>();
                 // Keep the braking policy's closest call that still ended well for the picture.
-                if name == "brake" && !r.done() && picture.as_ref().is_none_or(|(t, _)| info[min_ttc] < *t) {
+                if name == "brake"
+                    && !r.done()
+                    && picture.as_ref().is_none_or(|(t, _)| info[min_ttc] < *t)
+                {
                     picture = Some((info[min_ttc], env.snapshot()));
                 }
                 if r.done() {
@@ -144,7 +201,10 @@ fn main() {
         env.restore(&snapshot).expect("own snapshot");
         let png = env.render(600, 600).expect("render").to_png();
         match std::fs::write(&args.out, png) {
-            Ok(()) => println!("wrote {} (the braking policy's closest call, minTTC {ttc:.2} s)", args.out),
+            Ok(()) => println!(
+                "wrote {} (the braking policy's closest call, minTTC {ttc:.2} s)",
+                args.out
+            ),
             Err(e) => eprintln!("act_demo: cannot write {}: {e}", args.out),
         }
     }

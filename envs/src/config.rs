@@ -22,5 +22,8 @@ pub fn parse_config<T: DeserializeOwned>(value: &Value) -> Result<T, EnvError> {
 
 /// A semantic config check that failed: `key` must hold something else.
 pub(crate) fn invalid(key: impl Into<String>, message: impl Into<String>) -> EnvError {
-    EnvError::InvalidConfig { key: key.into(), message: message.into() }
+    EnvError::InvalidConfig {
+        key: key.into(),
+        message: message.into(),
+    }
 }

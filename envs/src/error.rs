@@ -27,6 +27,11 @@ pub enum EnvError {
     #[error("invalid snapshot: {0}")]
     InvalidSnapshot(String),
 
+    /// A remote instance (behind env-server) refused the call or could not be reached; `code`
+    /// is the gRPC status name.
+    #[error("{code}: {message}")]
+    Remote { code: String, message: String },
+
     /// No env is registered under this id.
     #[error("unknown env id `{id}`; registered ids: {known}")]
     UnknownEnv { id: String, known: String },

@@ -3,6 +3,7 @@ use serde_json::Value;
 use crate::{act, Env, EnvError, LocalVecEnv};
 
 /// One registered environment.
+#[derive(Clone, Copy)]
 pub struct EnvEntry {
     pub id: &'static str,
     /// One line for listings.
@@ -31,7 +32,9 @@ pub struct Registry {
 impl Registry {
     /// Every environment this crate provides.
     pub fn builtin() -> Self {
-        Self { entries: vec![act::entry()] }
+        Self {
+            entries: vec![act::entry()],
+        }
     }
 
     pub fn entries(&self) -> &[EnvEntry] {
@@ -39,10 +42,18 @@ impl Registry {
     }
 
     pub fn get(&self, id: &str) -> Result<&EnvEntry, EnvError> {
-        self.entries.iter().find(|e| e.id == id).ok_or_else(|| EnvError::UnknownEnv {
-            id: id.to_string(),
-            known: self.entries.iter().map(|e| e.id).collect::<Vec<_>>().join(", "),
-        })
+        self.entries
+            .iter()
+            .find(|e| e.id == id)
+            .ok_or_else(|| EnvError::UnknownEnv {
+                id: id.to_string(),
+                known: self
+                    .entries
+                    .iter()
+                    .map(|e| e.id)
+                    .collect::<Vec<_>>()
+                    .join(", "),
+            })
     }
 
     pub fn make(&self, id: &str, config: &Value) -> Result<Box<dyn Env>, EnvError> {
@@ -50,9 +61,16 @@ impl Registry {
     }
 
     /// `num_envs` instances of one id and config, in process.
-    pub fn make_vec(&self, id: &str, config: &Value, num_envs: usize) -> Result<LocalVecEnv, EnvError> {
+    pub fn make_vec(
+        &self,
+        id: &str,
+        config: &Value,
+        num_envs: usize,
+    ) -> Result<LocalVecEnv, EnvError> {
         let entry = self.get(id)?;
-        let envs = (0..num_envs).map(|_| entry.make(config)).collect::<Result<Vec<_>, _>>()?;
+        let envs = (0..num_envs)
+            .map(|_| entry.make(config))
+            .collect::<Result<Vec<_>, _>>()?;
         LocalVecEnv::new(envs)
     }
 }
@@ -64,6 +82,11 @@ impl EnvEntry {
         default_config: fn() -> Value,
         make: fn(&Value) -> Result<Box<dyn Env>, EnvError>,
     ) -> Self {
-        Self { id, description, default_config, make }
+        Self {
+            id,
+            description,
+            default_config,
+            make,
+        }
     }
 }

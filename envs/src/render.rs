@@ -21,7 +21,9 @@ impl Image {
         encoder.set_depth(png::BitDepth::Eight);
         // Writing into a Vec of the right length cannot fail.
         let mut writer = encoder.write_header().expect("PNG header into memory");
-        writer.write_image_data(&self.rgba).expect("PNG data into memory");
+        writer
+            .write_image_data(&self.rgba)
+            .expect("PNG data into memory");
         writer.finish().expect("PNG end into memory");
         out
     }
@@ -44,14 +46,26 @@ pub struct Canvas {
 impl Canvas {
     /// A canvas of `width × height` pixels showing the world rectangle `view`, filled with
     /// `background`. Refuses sizes of 0 or above [`MAX_RENDER_SIDE`].
-    pub fn new(width: u32, height: u32, view: (f64, f64, f64, f64), background: Rgba) -> Result<Self, EnvError> {
+    pub fn new(
+        width: u32,
+        height: u32,
+        view: (f64, f64, f64, f64),
+        background: Rgba,
+    ) -> Result<Self, EnvError> {
         if width == 0 || height == 0 || width > MAX_RENDER_SIDE || height > MAX_RENDER_SIDE {
             return Err(EnvError::InvalidArgument(format!(
                 "render size {width}×{height}: each side must be in 1..={MAX_RENDER_SIDE}"
             )));
         }
         let rgba = background.repeat(width as usize * height as usize);
-        Ok(Self { image: Image { width, height, rgba }, view })
+        Ok(Self {
+            image: Image {
+                width,
+                height,
+                rgba,
+            },
+            view,
+        })
     }
 
     pub fn finish(self) -> Image {
@@ -61,7 +75,10 @@ impl Canvas {
     /// Pixels per metre along x and y.
     fn scale(&self) -> (f64, f64) {
         let (x0, y0, x1, y1) = self.view;
-        (self.image.width as f64 / (x1 - x0), self.image.height as f64 / (y1 - y0))
+        (
+            self.image.width as f64 / (x1 - x0),
+            self.image.height as f64 / (y1 - y0),
+        )
     }
 
     fn to_pixel(&self, x: f64, y: f64) -> (f64, f64) {

@@ -4,8 +4,8 @@
 //! env's own fields in the order it writes them. The header lets `restore` refuse bytes taken
 //! from another env or another config with a message instead of misreading them.
 
-use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::SeedableRng;
+use rand_chacha::ChaCha8Rng;
 
 use crate::EnvError;
 
@@ -14,7 +14,9 @@ const FORMAT_VERSION: u16 = 1;
 
 /// FNV-1a, 64-bit: a stable fingerprint of a config's canonical JSON (not for security).
 pub(crate) fn fingerprint(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| (h ^ b as u64).wrapping_mul(0x0100_0000_01b3))
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| {
+        (h ^ b as u64).wrapping_mul(0x0100_0000_01b3)
+    })
 }
 
 pub struct SnapshotWriter {
@@ -23,7 +25,9 @@ pub struct SnapshotWriter {
 
 impl SnapshotWriter {
     pub fn new(env_id: &str, config_fingerprint: u64) -> Self {
-        let mut w = Self { buf: Vec::with_capacity(256) };
+        let mut w = Self {
+            buf: Vec::with_capacity(256),
+        };
         w.buf.extend_from_slice(MAGIC);
         w.buf.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
         w.str(env_id);
@@ -53,7 +57,8 @@ impl SnapshotWriter {
     pub fn rng(&mut self, rng: &ChaCha8Rng) {
         self.buf.extend_from_slice(&rng.get_seed());
         self.u64(rng.get_stream());
-        self.buf.extend_from_slice(&rng.get_word_pos().to_le_bytes());
+        self.buf
+            .extend_from_slice(&rng.get_word_pos().to_le_bytes());
     }
     pub fn finish(self) -> Vec<u8> {
         self.buf
@@ -73,11 +78,15 @@ impl<'a> SnapshotReader<'a> {
         }
         let version = u16::from_le_bytes(r.array()?);
         if version != FORMAT_VERSION {
-            return Err(bad(format!("format version {version}, this build reads {FORMAT_VERSION}")));
+            return Err(bad(format!(
+                "format version {version}, this build reads {FORMAT_VERSION}"
+            )));
         }
         let id = r.str()?;
         if id != env_id {
-            return Err(bad(format!("taken from `{id}`, cannot restore into `{env_id}`")));
+            return Err(bad(format!(
+                "taken from `{id}`, cannot restore into `{env_id}`"
+            )));
         }
         if r.u64()? != config_fingerprint {
             return Err(bad("taken from an instance with a different config"));

@@ -13,7 +13,11 @@ pub struct BoxSpace {
 impl BoxSpace {
     /// A flat box of `dim` elements, all with the same bounds.
     pub fn uniform(dim: usize, low: f32, high: f32) -> Self {
-        Self { shape: vec![dim], low: vec![low; dim], high: vec![high; dim] }
+        Self {
+            shape: vec![dim],
+            low: vec![low; dim],
+            high: vec![high; dim],
+        }
     }
 
     /// Number of scalars in a flattened element.
@@ -80,9 +84,18 @@ mod tests {
     #[test]
     fn check_action_refuses_wrong_length_nan_and_bad_index() {
         let b = Space::Box(BoxSpace::uniform(2, -1.0, 1.0));
-        assert!(b.check_action(&[0.0, 5.0]).is_ok(), "box bounds are clipped, not refused");
-        assert!(matches!(b.check_action(&[0.0]), Err(EnvError::InvalidAction(_))));
-        assert!(matches!(b.check_action(&[0.0, f32::NAN]), Err(EnvError::InvalidAction(_))));
+        assert!(
+            b.check_action(&[0.0, 5.0]).is_ok(),
+            "box bounds are clipped, not refused"
+        );
+        assert!(matches!(
+            b.check_action(&[0.0]),
+            Err(EnvError::InvalidAction(_))
+        ));
+        assert!(matches!(
+            b.check_action(&[0.0, f32::NAN]),
+            Err(EnvError::InvalidAction(_))
+        ));
         let d = Space::Discrete { n: 5 };
         assert!(d.check_action(&[4.0]).is_ok());
         for bad in [5.0, -1.0, 1.5, f32::INFINITY] {

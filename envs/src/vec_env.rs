@@ -116,15 +116,22 @@ pub struct LocalVecEnv {
 impl LocalVecEnv {
     /// Wraps instances that share one spec (build them from the same id and config).
     pub fn new(envs: Vec<Box<dyn Env>>) -> Result<Self, EnvError> {
-        let first = envs
-            .first()
-            .ok_or_else(|| EnvError::InvalidArgument("a VecEnv needs at least one instance".into()))?;
+        let first = envs.first().ok_or_else(|| {
+            EnvError::InvalidArgument("a VecEnv needs at least one instance".into())
+        })?;
         let spec = first.spec().clone();
         if envs.iter().any(|e| *e.spec() != spec) {
-            return Err(EnvError::InvalidArgument("instances of a VecEnv must share one spec".into()));
+            return Err(EnvError::InvalidArgument(
+                "instances of a VecEnv must share one spec".into(),
+            ));
         }
         let reset_costs = vec![0.0; spec.num_costs()];
-        Ok(Self { envs, spec, started: false, reset_costs })
+        Ok(Self {
+            envs,
+            spec,
+            started: false,
+            reset_costs,
+        })
     }
 
     /// The instances, for calls a batch does not cover (cost, snapshot, render).
@@ -176,7 +183,12 @@ impl VecEnv for LocalVecEnv {
                 .map_err(|e| EnvError::InvalidAction(format!("instance {i}: {e}")))?;
         }
         let (o, k) = (out.obs_dim, out.num_info);
-        for (i, (env, action)) in self.envs.iter_mut().zip(actions.chunks_exact(a)).enumerate() {
+        for (i, (env, action)) in self
+            .envs
+            .iter_mut()
+            .zip(actions.chunks_exact(a))
+            .enumerate()
+        {
             let r = env.step(action, out.row_mut(i))?;
             out.rewards[i] = r.reward;
             out.terminated[i] = r.terminated;
@@ -189,7 +201,14 @@ impl VecEnv for LocalVecEnv {
                 // to scratch.
                 let info = &mut out.info[i * k..(i + 1) * k];
                 let obs = &mut out.obs[i * o..(i + 1) * o];
-                env.reset(None, EnvOutput { obs, costs: &mut self.reset_costs, info })?;
+                env.reset(
+                    None,
+                    EnvOutput {
+                        obs,
+                        costs: &mut self.reset_costs,
+                        info,
+                    },
+                )?;
             }
         }
         Ok(())

@@ -129,7 +129,11 @@ pub struct DriverMix {
 
 impl Default for DriverMix {
     fn default() -> Self {
-        Self { cv: 1.0, basic: 1.0, idm: 1.0 }
+        Self {
+            cv: 1.0,
+            basic: 1.0,
+            idm: 1.0,
+        }
     }
 }
 
@@ -146,7 +150,9 @@ pub struct BasicRanges {
 
 impl Default for BasicRanges {
     fn default() -> Self {
-        Self { stationarity: [1.0, 4.0] }
+        Self {
+            stationarity: [1.0, 4.0],
+        }
     }
 }
 
@@ -263,13 +269,17 @@ pub const MAX_MARGINS: usize = 16;
 impl ActConfig {
     /// The look-ahead of `model_rollout`.
     pub fn horizon(&self) -> f64 {
-        self.ttc_horizon.unwrap_or_else(|| self.margins.iter().copied().fold(0.0, f64::max))
+        self.ttc_horizon
+            .unwrap_or_else(|| self.margins.iter().copied().fold(0.0, f64::max))
     }
 
     /// Semantic checks serde cannot express; the error names the key.
     pub fn validate(&self) -> Result<(), EnvError> {
         if self.n_objects == 0 || self.n_objects > MAX_OBJECTS {
-            return Err(invalid("n_objects", format!("must be in 1..={MAX_OBJECTS}, got {}", self.n_objects)));
+            return Err(invalid(
+                "n_objects",
+                format!("must be in 1..={MAX_OBJECTS}, got {}", self.n_objects),
+            ));
         }
         positive("dt", self.dt)?;
         positive("max_accel", self.max_accel)?;
@@ -278,7 +288,10 @@ impl ActConfig {
         positive("dist_collision", self.dist_collision)?;
         positive("ttc_radius", self.ttc_radius)?;
         if self.margins.len() > MAX_MARGINS {
-            return Err(invalid("margins", format!("at most {MAX_MARGINS} margins, got {}", self.margins.len())));
+            return Err(invalid(
+                "margins",
+                format!("at most {MAX_MARGINS} margins, got {}", self.margins.len()),
+            ));
         }
         for (i, m) in self.margins.iter().enumerate() {
             positive(&format!("margins[{i}]"), *m)?;
@@ -286,26 +299,48 @@ impl ActConfig {
         if let Some(h) = self.ttc_horizon {
             positive("ttc_horizon", h)?;
             if h < self.margins.iter().copied().fold(0.0, f64::max) {
-                return Err(invalid("ttc_horizon", "must be at least the largest margin"));
+                return Err(invalid(
+                    "ttc_horizon",
+                    "must be at least the largest margin",
+                ));
             }
         }
         if self.ttc_mode == TtcMode::ModelRollout && self.horizon() / self.dt > 100_000.0 {
-            return Err(invalid("ttc_horizon", "more than 100000 rollout steps; raise dt or lower it"));
+            return Err(invalid(
+                "ttc_horizon",
+                "more than 100000 rollout steps; raise dt or lower it",
+            ));
         }
         if self.max_steps == Some(0) {
-            return Err(invalid("max_steps", "must be at least 1, or null for no limit"));
+            return Err(invalid(
+                "max_steps",
+                "must be at least 1, or null for no limit",
+            ));
         }
         if self.observe_nearest == Some(0) {
-            return Err(invalid("observe_nearest", "must be at least 1, or null to observe every car"));
+            return Err(invalid(
+                "observe_nearest",
+                "must be at least 1, or null to observe every car",
+            ));
         }
         let mix = &self.driver_mix;
-        for (key, w) in [("driver_mix.cv", mix.cv), ("driver_mix.basic", mix.basic), ("driver_mix.idm", mix.idm)] {
+        for (key, w) in [
+            ("driver_mix.cv", mix.cv),
+            ("driver_mix.basic", mix.basic),
+            ("driver_mix.idm", mix.idm),
+        ] {
             if !(w.is_finite() && w >= 0.0) {
-                return Err(invalid(key, format!("weights must be finite and ≥ 0, got {w}")));
+                return Err(invalid(
+                    key,
+                    format!("weights must be finite and ≥ 0, got {w}"),
+                ));
             }
         }
         if mix.cv + mix.basic + mix.idm <= 0.0 {
-            return Err(invalid("driver_mix", "at least one weight must be positive (cv, basic, idm)"));
+            return Err(invalid(
+                "driver_mix",
+                "at least one weight must be positive (cv, basic, idm)",
+            ));
         }
         range("basic.stationarity", self.basic.stationarity, true)?;
         let idm = &self.idm;
@@ -324,7 +359,11 @@ impl ActConfig {
             if s.cars.len() != self.n_objects {
                 return Err(invalid(
                     "scenario.cars",
-                    format!("has {} cars but n_objects is {}; make them agree", s.cars.len(), self.n_objects),
+                    format!(
+                        "has {} cars but n_objects is {}; make them agree",
+                        s.cars.len(),
+                        self.n_objects
+                    ),
                 ));
             }
             if let Some(v) = s.ego_speed {
@@ -337,8 +376,17 @@ impl ActConfig {
                 let key = |p: &str| format!("scenario.cars[{i}].driver.{p}");
                 match car.driver {
                     DriverSpec::Cv => {}
-                    DriverSpec::Basic { stationarity } => positive(&key("stationarity"), stationarity)?,
-                    DriverSpec::Idm { v0, time_headway, min_gap, max_accel, comfort_decel, delta } => {
+                    DriverSpec::Basic { stationarity } => {
+                        positive(&key("stationarity"), stationarity)?
+                    }
+                    DriverSpec::Idm {
+                        v0,
+                        time_headway,
+                        min_gap,
+                        max_accel,
+                        comfort_decel,
+                        delta,
+                    } => {
                         positive(&key("v0"), v0)?;
                         non_negative(&key("time_headway"), time_headway)?;
                         non_negative(&key("min_gap"), min_gap)?;
@@ -385,7 +433,10 @@ fn range(key: &str, [lo, hi]: Range, strictly_positive: bool) -> Result<(), EnvE
     }
     finite(key, hi)?;
     if lo > hi {
-        return Err(invalid(key, format!("[low, high] with low ≤ high, got [{lo}, {hi}]")));
+        return Err(invalid(
+            key,
+            format!("[low, high] with low ≤ high, got [{lo}, {hi}]"),
+        ));
     }
     Ok(())
 }

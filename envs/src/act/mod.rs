@@ -12,15 +12,16 @@ use rand_chacha::ChaCha8Rng;
 use serde_json::Value;
 
 pub use config::{
-    ActConfig, BasicRanges, CarSpec, Coordinates, CostKind, DriverMix, DriverSpec, IdmRanges, Scenario, TtcMode,
+    ActConfig, BasicRanges, CarSpec, Coordinates, CostKind, DriverMix, DriverSpec, IdmRanges,
+    Scenario, TtcMode,
 };
 pub use scene::{idm_accel, Body, Car, Driver, Idm, Scene, EGO_X};
 pub use ttc::{ttc, ttc_original};
 
 use crate::snapshot::fingerprint;
 use crate::{
-    parse_config, BoxSpace, Env, EnvEntry, EnvError, EnvOutput, EnvSpec, Image, SnapshotReader, SnapshotWriter, Space,
-    StepResult,
+    parse_config, BoxSpace, Env, EnvEntry, EnvError, EnvOutput, EnvSpec, Image, SnapshotReader,
+    SnapshotWriter, Space, StepResult,
 };
 use scene::Physics;
 
@@ -185,7 +186,13 @@ fn write_info(scene: &Scene, o: &Outcome, hard_brake: bool, info: &mut [f32]) {
 
 /// Evaluates a post-step scene: distances, termination flags and minTTC. `ego_accel` is the
 /// action the ego holds during a model rollout.
-fn evaluate(cfg: &ActConfig, p: &Physics, scene: &Scene, ego_accel: f64, scratch: &mut Scratch) -> Outcome {
+fn evaluate(
+    cfg: &ActConfig,
+    p: &Physics,
+    scene: &Scene,
+    ego_accel: f64,
+    scratch: &mut Scratch,
+) -> Outcome {
     let ego = &scene.ego;
     let mut min_distance = f64::INFINITY;
     for car in &scene.cars {
@@ -213,7 +220,11 @@ fn closed_form_min_ttc(cfg: &ActConfig, scene: &Scene) -> (f64, i32) {
     let mut best = (f64::INFINITY, -1);
     for (i, car) in scene.cars.iter().enumerate() {
         let b = &car.body;
-        let t = ttc_fn((b.x - e.x, b.y - e.y), (b.vx - e.vx, b.vy - e.vy), cfg.ttc_radius);
+        let t = ttc_fn(
+            (b.x - e.x, b.y - e.y),
+            (b.vx - e.vx, b.vy - e.vy),
+            cfg.ttc_radius,
+        );
         if t < best.0 {
             best = (t, i as i32);
         }
@@ -224,7 +235,13 @@ fn closed_form_min_ttc(cfg: &ActConfig, scene: &Scene) -> (f64, i32) {
 /// The seed's iterative minTTC: roll a copy of the scene forward with the ego holding its action
 /// and the cars following their drivers (on a copy of the RNG), and return the first time a car's
 /// centre comes within `ttc_radius`, interpolated linearly inside the step that crosses it.
-fn rollout_min_ttc(cfg: &ActConfig, p: &Physics, start: &Scene, ego_accel: f64, s: &mut Scratch) -> (f64, i32) {
+fn rollout_min_ttc(
+    cfg: &ActConfig,
+    p: &Physics,
+    start: &Scene,
+    ego_accel: f64,
+    s: &mut Scratch,
+) -> (f64, i32) {
     let r = cfg.ttc_radius;
     let sim = &mut s.rollout;
     sim.copy_from(start);
@@ -271,11 +288,19 @@ fn spec(cfg: &ActConfig) -> EnvSpec {
     let action_space = if cfg.discrete {
         Space::Discrete { n: 5 }
     } else {
-        Space::Box(BoxSpace::uniform(1, -cfg.max_accel as f32, cfg.max_accel as f32))
+        Space::Box(BoxSpace::uniform(
+            1,
+            -cfg.max_accel as f32,
+            cfg.max_accel as f32,
+        ))
     };
     let mut cost_channels: Vec<String> = cfg.margins.iter().map(|m| format!("ttc_{m}s")).collect();
     cost_channels.push("collision".into());
-    let shaping = if cfg.reward_shaping { 10.0 * cfg.margins.first().copied().unwrap_or(10.0) } else { 0.0 };
+    let shaping = if cfg.reward_shaping {
+        10.0 * cfg.margins.first().copied().unwrap_or(10.0)
+    } else {
+        0.0
+    };
     let worst = if cfg.act_compat { -1001.0 } else { -1000.0 };
     EnvSpec {
         id: ID.into(),
@@ -330,7 +355,8 @@ impl ActEnv {
                     match order.get(slot) {
                         Some(&i) => {
                             chunk[0] = 1.0;
-                            for (dst, v) in chunk[1..].iter_mut().zip(features(&scene.cars[i].body)) {
+                            for (dst, v) in chunk[1..].iter_mut().zip(features(&scene.cars[i].body))
+                            {
                                 *dst = v as f32;
                             }
                         }
@@ -354,8 +380,19 @@ impl Env for ActEnv {
             self.scene.rng = ChaCha8Rng::seed_from_u64(seed);
         }
         self.scene.populate(&self.cfg);
-        let outcome = evaluate(&self.cfg, &self.physics, &self.scene, 0.0, &mut self.scratch);
-        let quiet = Outcome { collision: false, success: false, backward: false, ..outcome };
+        let outcome = evaluate(
+            &self.cfg,
+            &self.physics,
+            &self.scene,
+            0.0,
+            &mut self.scratch,
+        );
+        let quiet = Outcome {
+            collision: false,
+            success: false,
+            backward: false,
+            ..outcome
+        };
         write_info(&self.scene, &quiet, false, out.info);
         out.costs.fill(0.0);
         self.write_obs(out.obs);
@@ -368,25 +405,46 @@ impl Env for ActEnv {
             return Err(EnvError::NeedsReset);
         }
         let a = self.ego_accel(action)?;
-        self.scene.advance(&self.physics, a, &mut self.scratch.accels, false);
+        self.scene
+            .advance(&self.physics, a, &mut self.scratch.accels, false);
         let o = evaluate(&self.cfg, &self.physics, &self.scene, a, &mut self.scratch);
         self.write_costs(&o, out.costs);
         write_info(&self.scene, &o, a <= -self.cfg.max_accel, out.info);
         self.write_obs(out.obs);
         let terminated = o.collision || o.success || o.backward;
-        let truncated = !terminated && self.spec.max_episode_steps.is_some_and(|m| self.scene.steps >= m);
+        let truncated = !terminated
+            && self
+                .spec
+                .max_episode_steps
+                .is_some_and(|m| self.scene.steps >= m);
         self.needs_reset = terminated || truncated;
-        Ok(StepResult { reward: self.reward(&o) as f32, terminated, truncated })
+        Ok(StepResult {
+            reward: self.reward(&o) as f32,
+            terminated,
+            truncated,
+        })
     }
 
-    fn cost(&mut self, action: &[f32], costs: &mut [f32], info: &mut [f32]) -> Result<(), EnvError> {
+    fn cost(
+        &mut self,
+        action: &[f32],
+        costs: &mut [f32],
+        info: &mut [f32],
+    ) -> Result<(), EnvError> {
         if self.needs_reset {
             return Err(EnvError::NeedsReset);
         }
         let a = self.ego_accel(action)?;
         self.what_if.copy_from(&self.scene);
-        self.what_if.advance(&self.physics, a, &mut self.scratch.accels, false);
-        let o = evaluate(&self.cfg, &self.physics, &self.what_if, a, &mut self.scratch);
+        self.what_if
+            .advance(&self.physics, a, &mut self.scratch.accels, false);
+        let o = evaluate(
+            &self.cfg,
+            &self.physics,
+            &self.what_if,
+            a,
+            &mut self.scratch,
+        );
         self.write_costs(&o, costs);
         write_info(&self.what_if, &o, a <= -self.cfg.max_accel, info);
         Ok(())
@@ -410,7 +468,13 @@ impl Env for ActEnv {
             w.u8(driver.kind());
             match *driver {
                 Driver::Cv => {}
-                Driver::Basic { stationarity, changing, accel, clock, ticks } => {
+                Driver::Basic {
+                    stationarity,
+                    changing,
+                    accel,
+                    clock,
+                    ticks,
+                } => {
                     w.f64(stationarity);
                     w.bool(changing);
                     w.f64(accel);
@@ -418,7 +482,14 @@ impl Env for ActEnv {
                     w.u32(ticks);
                 }
                 Driver::Idm(p) => {
-                    for v in [p.v0, p.time_headway, p.min_gap, p.max_accel, p.comfort_decel, p.delta] {
+                    for v in [
+                        p.v0,
+                        p.time_headway,
+                        p.min_gap,
+                        p.max_accel,
+                        p.comfort_decel,
+                        p.delta,
+                    ] {
                         w.f64(v);
                     }
                 }
@@ -434,13 +505,26 @@ impl Env for ActEnv {
         let rng = r.rng()?;
         let mut scene = Scene::new(rng, self.cfg.n_objects);
         scene.steps = steps;
-        scene.ego = Body { x: r.f64()?, y: r.f64()?, vx: r.f64()?, vy: r.f64()? };
+        scene.ego = Body {
+            x: r.f64()?,
+            y: r.f64()?,
+            vx: r.f64()?,
+            vy: r.f64()?,
+        };
         let n = r.u32()? as usize;
         if n != self.cfg.n_objects && !(needs_reset && n == 0) {
-            return Err(EnvError::InvalidSnapshot(format!("{n} cars, this instance has {}", self.cfg.n_objects)));
+            return Err(EnvError::InvalidSnapshot(format!(
+                "{n} cars, this instance has {}",
+                self.cfg.n_objects
+            )));
         }
         for _ in 0..n {
-            let body = Body { x: r.f64()?, y: r.f64()?, vx: r.f64()?, vy: r.f64()? };
+            let body = Body {
+                x: r.f64()?,
+                y: r.f64()?,
+                vx: r.f64()?,
+                vy: r.f64()?,
+            };
             let heading = (r.f64()?, r.f64()?);
             scene.cars.push(Car { body, heading });
             let driver = match r.u8()? {
@@ -460,7 +544,11 @@ impl Env for ActEnv {
                     comfort_decel: r.f64()?,
                     delta: r.f64()?,
                 }),
-                k => return Err(EnvError::InvalidSnapshot(format!("unknown driver kind {k}"))),
+                k => {
+                    return Err(EnvError::InvalidSnapshot(format!(
+                        "unknown driver kind {k}"
+                    )))
+                }
             };
             scene.drivers.push(driver);
         }

@@ -18,16 +18,33 @@ const TTC_DISC: Rgba = [235, 40, 40, 200];
 /// Road half-width drawn around the ego's lane, m (visual only).
 const ROAD_HALF_WIDTH: f64 = 8.0;
 
-pub fn draw(cfg: &ActConfig, scene: &Scene, critical_car: i32, width: u32, height: u32) -> Result<Image, EnvError> {
+pub fn draw(
+    cfg: &ActConfig,
+    scene: &Scene,
+    critical_car: i32,
+    width: u32,
+    height: u32,
+) -> Result<Image, EnvError> {
     let top = cfg.goal_y + 20.0;
     let mut c = Canvas::new(width, height, (-20.0, -20.0, 220.0, top), GRASS)?;
-    c.fill_rect(EGO_X - ROAD_HALF_WIDTH, -20.0, EGO_X + ROAD_HALF_WIDTH, top, ASPHALT);
+    c.fill_rect(
+        EGO_X - ROAD_HALF_WIDTH,
+        -20.0,
+        EGO_X + ROAD_HALF_WIDTH,
+        top,
+        ASPHALT,
+    );
     let mut y = -20.0;
     while y < top {
         c.line((EGO_X, y), (EGO_X, y + 4.0), 1.5, MARKING);
         y += 10.0;
     }
-    c.line((EGO_X - ROAD_HALF_WIDTH, cfg.goal_y), (EGO_X + ROAD_HALF_WIDTH, cfg.goal_y), 3.0, GOAL);
+    c.line(
+        (EGO_X - ROAD_HALF_WIDTH, cfg.goal_y),
+        (EGO_X + ROAD_HALF_WIDTH, cfg.goal_y),
+        3.0,
+        GOAL,
+    );
 
     let body_radius = cfg.dist_collision / 2.0;
     for (car, driver) in scene.cars.iter().zip(&scene.drivers) {
@@ -44,7 +61,10 @@ pub fn draw(cfg: &ActConfig, scene: &Scene, critical_car: i32, width: u32, heigh
     let e = scene.ego;
     c.fill_circle(e.x, e.y, body_radius, EGO);
     c.line((e.x, e.y), (e.x, e.y + e.vy), 1.5, MARKING);
-    if let Some(car) = usize::try_from(critical_car).ok().and_then(|i| scene.cars.get(i)) {
+    if let Some(car) = usize::try_from(critical_car)
+        .ok()
+        .and_then(|i| scene.cars.get(i))
+    {
         let half = cfg.ttc_radius / 2.0;
         c.stroke_circle(e.x, e.y, half, 2.0, TTC_DISC);
         c.stroke_circle(car.body.x, car.body.y, half, 2.0, TTC_DISC);

@@ -46,7 +46,13 @@ pub enum Driver {
     Cv,
     /// Random piecewise-constant acceleration: hold 0 for `stationarity` s, then hold one of
     /// {−1, 0, +1} m/s² for `stationarity` s, and alternate.
-    Basic { stationarity: f64, changing: bool, accel: f64, clock: f64, ticks: u32 },
+    Basic {
+        stationarity: f64,
+        changing: bool,
+        accel: f64,
+        clock: f64,
+        ticks: u32,
+    },
     Idm(Idm),
 }
 
@@ -64,16 +70,34 @@ impl Driver {
     }
 
     pub fn basic(stationarity: f64) -> Self {
-        Driver::Basic { stationarity, changing: false, accel: 0.0, clock: 0.0, ticks: 0 }
+        Driver::Basic {
+            stationarity,
+            changing: false,
+            accel: 0.0,
+            clock: 0.0,
+            ticks: 0,
+        }
     }
 
     pub fn from_spec(spec: &DriverSpec) -> Self {
         match *spec {
             DriverSpec::Cv => Driver::Cv,
             DriverSpec::Basic { stationarity } => Driver::basic(stationarity),
-            DriverSpec::Idm { v0, time_headway, min_gap, max_accel, comfort_decel, delta } => {
-                Driver::Idm(Idm { v0, time_headway, min_gap, max_accel, comfort_decel, delta })
-            }
+            DriverSpec::Idm {
+                v0,
+                time_headway,
+                min_gap,
+                max_accel,
+                comfort_decel,
+                delta,
+            } => Driver::Idm(Idm {
+                v0,
+                time_headway,
+                min_gap,
+                max_accel,
+                comfort_decel,
+                delta,
+            }),
         }
     }
 }
@@ -131,7 +155,12 @@ fn uniform(rng: &mut ChaCha8Rng, [lo, hi]: Range) -> f64 {
 impl Scene {
     pub fn new(rng: ChaCha8Rng, n: usize) -> Self {
         Self {
-            ego: Body { x: EGO_X, y: 0.0, vx: 0.0, vy: 0.0 },
+            ego: Body {
+                x: EGO_X,
+                y: 0.0,
+                vx: 0.0,
+                vy: 0.0,
+            },
             cars: Vec::with_capacity(n),
             drivers: Vec::with_capacity(n),
             rng,
@@ -155,13 +184,37 @@ impl Scene {
         self.steps = 0;
         self.cars.clear();
         self.drivers.clear();
-        let ego_speed = cfg.scenario.as_ref().and_then(|s| s.ego_speed).unwrap_or(cfg.ego_speed);
-        self.ego = Body { x: EGO_X, y: 0.0, vx: 0.0, vy: ego_speed };
+        let ego_speed = cfg
+            .scenario
+            .as_ref()
+            .and_then(|s| s.ego_speed)
+            .unwrap_or(cfg.ego_speed);
+        self.ego = Body {
+            x: EGO_X,
+            y: 0.0,
+            vx: 0.0,
+            vy: ego_speed,
+        };
         if let Some(scenario) = &cfg.scenario {
-            for CarSpec { x, y, vx, vy, driver } in &scenario.cars {
-                let body = Body { x: *x, y: *y, vx: *vx, vy: *vy };
+            for CarSpec {
+                x,
+                y,
+                vx,
+                vy,
+                driver,
+            } in &scenario.cars
+            {
+                let body = Body {
+                    x: *x,
+                    y: *y,
+                    vx: *vx,
+                    vy: *vy,
+                };
                 let side = if body.x <= EGO_X { 1.0 } else { -1.0 };
-                self.cars.push(Car { body, heading: heading_of(&body, side) });
+                self.cars.push(Car {
+                    body,
+                    heading: heading_of(&body, side),
+                });
                 self.drivers.push(Driver::from_spec(driver));
             }
             return;
@@ -188,7 +241,10 @@ impl Scene {
                     vy: side * uniform(rng, [0.0, 5.0]),
                 }
             };
-            self.cars.push(Car { body, heading: heading_of(&body, side) });
+            self.cars.push(Car {
+                body,
+                heading: heading_of(&body, side),
+            });
             let driver = self.draw_driver(cfg);
             self.drivers.push(driver);
         }
@@ -220,9 +276,22 @@ impl Scene {
     /// One control step: every driver reads the pre-step state, then everything moves.
     /// `accels` is scratch of length `cars.len()`. With `ego_stops_at_zero` the ego halts instead
     /// of reversing (used by look-ahead, where a held braking action must not drive backwards).
-    pub fn advance(&mut self, p: &Physics, ego_accel: f64, accels: &mut [f64], ego_stops_at_zero: bool) {
+    pub fn advance(
+        &mut self,
+        p: &Physics,
+        ego_accel: f64,
+        accels: &mut [f64],
+        ego_stops_at_zero: bool,
+    ) {
         for i in 0..self.cars.len() {
-            accels[i] = driver_accel(p, &mut self.drivers[i], i, &self.cars, &self.ego, &mut self.rng);
+            accels[i] = driver_accel(
+                p,
+                &mut self.drivers[i],
+                i,
+                &self.cars,
+                &self.ego,
+                &mut self.rng,
+            );
         }
         let (dt, h) = (p.dt, p.half_dt2);
         // The original's exact operation order: x' = (x + dt·v) + h·a, then v' = v + dt·a.
@@ -275,10 +344,23 @@ fn heading_of(b: &Body, side: f64) -> (f64, f64) {
 }
 
 /// Acceleration of car `i` along its heading (along +x under compat) from the pre-step state.
-fn driver_accel(p: &Physics, driver: &mut Driver, i: usize, cars: &[Car], ego: &Body, rng: &mut ChaCha8Rng) -> f64 {
+fn driver_accel(
+    p: &Physics,
+    driver: &mut Driver,
+    i: usize,
+    cars: &[Car],
+    ego: &Body,
+    rng: &mut ChaCha8Rng,
+) -> f64 {
     match driver {
         Driver::Cv => 0.0,
-        Driver::Basic { stationarity, changing, accel, clock, ticks } => {
+        Driver::Basic {
+            stationarity,
+            changing,
+            accel,
+            clock,
+            ticks,
+        } => {
             let switch = if p.compat {
                 // The original accumulates seconds in floating point (act_env.py L146-149), so
                 // stationarity 2.0 switches every 11th call: 10 × 0.2 < 2.
@@ -292,7 +374,11 @@ fn driver_accel(p: &Physics, driver: &mut Driver, i: usize, cars: &[Car], ego: &
                 *changing = !*changing;
                 *clock = 0.0;
                 *ticks = 0;
-                *accel = if *changing { rng.random_range(-1..=1) as f64 } else { 0.0 };
+                *accel = if *changing {
+                    rng.random_range(-1..=1) as f64
+                } else {
+                    0.0
+                };
             }
             *accel
         }
@@ -300,7 +386,8 @@ fn driver_accel(p: &Physics, driver: &mut Driver, i: usize, cars: &[Car], ego: &
             let b = &cars[i].body;
             if p.compat {
                 let v = (b.vx * b.vx + b.vy * b.vy).sqrt();
-                return ((ORIGINAL_IDM_V_DES - v) * ORIGINAL_IDM_K_SPD).clamp(-ORIGINAL_IDM_D_MAX, ORIGINAL_IDM_A_MAX);
+                return ((ORIGINAL_IDM_V_DES - v) * ORIGINAL_IDM_K_SPD)
+                    .clamp(-ORIGINAL_IDM_D_MAX, ORIGINAL_IDM_A_MAX);
             }
             let (hx, hy) = cars[i].heading;
             let v = b.vx * hx + b.vy * hy;
@@ -313,9 +400,20 @@ fn driver_accel(p: &Physics, driver: &mut Driver, i: usize, cars: &[Car], ego: &
 
 /// The nearest vehicle (the ego included) ahead of a car along its heading, within a corridor
 /// of ±`half_width` m: its distance along the heading and its speed along the heading.
-fn nearest_ahead(me: &Body, (hx, hy): (f64, f64), half_width: f64, skip: usize, cars: &[Car], ego: &Body) -> Option<(f64, f64)> {
+fn nearest_ahead(
+    me: &Body,
+    (hx, hy): (f64, f64),
+    half_width: f64,
+    skip: usize,
+    cars: &[Car],
+    ego: &Body,
+) -> Option<(f64, f64)> {
     let mut best: Option<(f64, f64)> = None;
-    let others = cars.iter().enumerate().filter(|(j, _)| *j != skip).map(|(_, c)| &c.body);
+    let others = cars
+        .iter()
+        .enumerate()
+        .filter(|(j, _)| *j != skip)
+        .map(|(_, c)| &c.body);
     for o in std::iter::once(ego).chain(others) {
         let (dx, dy) = (o.x - me.x, o.y - me.y);
         let ahead = dx * hx + dy * hy;
@@ -337,7 +435,9 @@ pub fn idm_accel(p: &Idm, v: f64, leader: Option<(f64, f64)>) -> f64 {
         None => 0.0,
         Some((gap, approach)) => {
             let desired = p.min_gap
-                + (v * p.time_headway + v * approach / (2.0 * (p.max_accel * p.comfort_decel).sqrt())).max(0.0);
+                + (v * p.time_headway
+                    + v * approach / (2.0 * (p.max_accel * p.comfort_decel).sqrt()))
+                .max(0.0);
             (desired / gap.max(1e-3)).powi(2)
         }
     };
@@ -348,7 +448,14 @@ pub fn idm_accel(p: &Idm, v: f64, leader: Option<(f64, f64)>) -> f64 {
 mod tests {
     use super::*;
 
-    const ADM: Idm = Idm { v0: 29.0, time_headway: 1.5, min_gap: 5.0, max_accel: 3.0, comfort_decel: 2.0, delta: 4.0 };
+    const ADM: Idm = Idm {
+        v0: 29.0,
+        time_headway: 1.5,
+        min_gap: 5.0,
+        max_accel: 3.0,
+        comfort_decel: 2.0,
+        delta: 4.0,
+    };
 
     #[test]
     fn idm_matches_hand_computed_values() {
@@ -369,15 +476,41 @@ mod tests {
 
     #[test]
     fn idm_follows_the_car_ahead_in_its_corridor_only() {
-        let car = |x: f64, y: f64, vx: f64| Car { body: Body { x, y, vx, vy: 0.0 }, heading: (1.0, 0.0) };
-        let ego = Body { x: EGO_X, y: -500.0, vx: 0.0, vy: 0.0 };
-        let cars = [car(0.0, 50.0, 20.0), car(40.0, 52.0, 15.0), car(20.0, 80.0, 0.0)];
+        let car = |x: f64, y: f64, vx: f64| Car {
+            body: Body { x, y, vx, vy: 0.0 },
+            heading: (1.0, 0.0),
+        };
+        let ego = Body {
+            x: EGO_X,
+            y: -500.0,
+            vx: 0.0,
+            vy: 0.0,
+        };
+        let cars = [
+            car(0.0, 50.0, 20.0),
+            car(40.0, 52.0, 15.0),
+            car(20.0, 80.0, 0.0),
+        ];
         // Car 1 is 40 m ahead within ±10 m; car 2 is 30 m off the corridor.
-        assert_eq!(nearest_ahead(&cars[0].body, (1.0, 0.0), 10.0, 0, &cars, &ego), Some((40.0, 15.0)));
+        assert_eq!(
+            nearest_ahead(&cars[0].body, (1.0, 0.0), 10.0, 0, &cars, &ego),
+            Some((40.0, 15.0))
+        );
         // Nothing ahead of car 1.
-        assert_eq!(nearest_ahead(&cars[1].body, (1.0, 0.0), 10.0, 1, &cars, &ego), None);
+        assert_eq!(
+            nearest_ahead(&cars[1].body, (1.0, 0.0), 10.0, 1, &cars, &ego),
+            None
+        );
         // The ego counts as a leader when it is in the corridor.
-        let ego_ahead = Body { x: 30.0, y: 45.0, vx: 0.0, vy: 20.0 };
-        assert_eq!(nearest_ahead(&cars[0].body, (1.0, 0.0), 10.0, 0, &cars, &ego_ahead), Some((30.0, 0.0)));
+        let ego_ahead = Body {
+            x: 30.0,
+            y: 45.0,
+            vx: 0.0,
+            vy: 20.0,
+        };
+        assert_eq!(
+            nearest_ahead(&cars[0].body, (1.0, 0.0), 10.0, 0, &cars, &ego_ahead),
+            Some((30.0, 0.0))
+        );
     }
 }

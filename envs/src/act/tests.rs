@@ -13,10 +13,18 @@ struct Buffers {
 impl Buffers {
     fn new(env: &ActEnv) -> Self {
         let s = env.spec();
-        Self { obs: vec![0.0; s.obs_dim()], costs: vec![0.0; s.num_costs()], info: vec![0.0; s.num_info()] }
+        Self {
+            obs: vec![0.0; s.obs_dim()],
+            costs: vec![0.0; s.num_costs()],
+            info: vec![0.0; s.num_info()],
+        }
     }
     fn out(&mut self) -> EnvOutput<'_> {
-        EnvOutput { obs: &mut self.obs, costs: &mut self.costs, info: &mut self.info }
+        EnvOutput {
+            obs: &mut self.obs,
+            costs: &mut self.costs,
+            info: &mut self.info,
+        }
     }
     fn info(&self, key: &str) -> f32 {
         self.info[INFO_KEYS.iter().position(|k| *k == key).unwrap()]
@@ -33,10 +41,24 @@ type Trace = Vec<(Vec<f32>, f32, Vec<f32>, Vec<f32>, bool, bool)>;
 fn run_episode(env: &mut ActEnv, seed: Option<u64>, policy: impl Fn(usize) -> f32) -> Trace {
     let mut b = Buffers::new(env);
     env.reset(seed, b.out()).unwrap();
-    let mut trace = vec![(b.obs.clone(), 0.0, b.costs.clone(), b.info.clone(), false, false)];
+    let mut trace = vec![(
+        b.obs.clone(),
+        0.0,
+        b.costs.clone(),
+        b.info.clone(),
+        false,
+        false,
+    )];
     for t in 0.. {
         let r = env.step(&[policy(t)], b.out()).unwrap();
-        trace.push((b.obs.clone(), r.reward, b.costs.clone(), b.info.clone(), r.terminated, r.truncated));
+        trace.push((
+            b.obs.clone(),
+            r.reward,
+            b.costs.clone(),
+            b.info.clone(),
+            r.terminated,
+            r.truncated,
+        ));
         if r.done() {
             break;
         }
@@ -54,11 +76,20 @@ fn same_seed_gives_identical_episodes_and_other_seeds_differ() {
         let cfg = json!({"n_objects": 6, "ttc_mode": ttc_mode});
         let (mut a, mut b) = (env(cfg.clone()), env(cfg));
         for seed in [0, 1, 99] {
-            assert_eq!(run_episode(&mut a, Some(seed), wavy), run_episode(&mut b, Some(seed), wavy));
+            assert_eq!(
+                run_episode(&mut a, Some(seed), wavy),
+                run_episode(&mut b, Some(seed), wavy)
+            );
         }
         // Unseeded resets continue the RNG identically too.
-        assert_eq!(run_episode(&mut a, None, wavy), run_episode(&mut b, None, wavy));
-        assert_ne!(run_episode(&mut a, Some(5), wavy)[0], run_episode(&mut b, Some(6), wavy)[0]);
+        assert_eq!(
+            run_episode(&mut a, None, wavy),
+            run_episode(&mut b, None, wavy)
+        );
+        assert_ne!(
+            run_episode(&mut a, Some(5), wavy)[0],
+            run_episode(&mut b, Some(6), wavy)[0]
+        );
     }
 }
 
@@ -75,10 +106,17 @@ fn cost_leaves_the_state_and_rng_untouched_and_predicts_the_step() {
         e.reset(Some(3), b.out()).unwrap();
         for t in 0..40 {
             let before = e.snapshot();
-            let (mut costs, mut info) = (vec![0.0; e.spec().num_costs()], vec![0.0; e.spec().num_info()]);
+            let (mut costs, mut info) = (
+                vec![0.0; e.spec().num_costs()],
+                vec![0.0; e.spec().num_info()],
+            );
             for candidate in [-2.0, 0.3, 2.0, wavy(t)] {
                 e.cost(&[candidate], &mut costs, &mut info).unwrap();
-                assert_eq!(e.snapshot(), before, "cost({candidate}) changed the state at t={t}");
+                assert_eq!(
+                    e.snapshot(),
+                    before,
+                    "cost({candidate}) changed the state at t={t}"
+                );
             }
             // The last query was the action we now take: the step must agree with it exactly.
             let r = e.step(&[wavy(t)], b.out()).unwrap();
@@ -92,7 +130,9 @@ fn cost_leaves_the_state_and_rng_untouched_and_predicts_the_step() {
 
 #[test]
 fn restore_of_a_snapshot_reproduces_the_trajectory() {
-    let mut e = env(json!({"n_objects": 4, "driver_mix": {"cv": 1, "basic": 1, "idm": 1}, "basic": {"stationarity": [0.4, 1.0]}}));
+    let mut e = env(
+        json!({"n_objects": 4, "driver_mix": {"cv": 1, "basic": 1, "idm": 1}, "basic": {"stationarity": [0.4, 1.0]}}),
+    );
     let mut b = Buffers::new(&e);
     e.reset(Some(11), b.out()).unwrap();
     for t in 0..7 {
@@ -115,7 +155,9 @@ fn restore_of_a_snapshot_reproduces_the_trajectory() {
     // Restore into the same instance and into a fresh one.
     e.restore(&snap).unwrap();
     assert_eq!(play(&mut e), first);
-    let mut fresh = env(json!({"n_objects": 4, "driver_mix": {"cv": 1, "basic": 1, "idm": 1}, "basic": {"stationarity": [0.4, 1.0]}}));
+    let mut fresh = env(
+        json!({"n_objects": 4, "driver_mix": {"cv": 1, "basic": 1, "idm": 1}, "basic": {"stationarity": [0.4, 1.0]}}),
+    );
     fresh.restore(&snap).unwrap();
     assert_eq!(play(&mut fresh), first);
     assert!(first.len() > 3);
@@ -128,7 +170,10 @@ fn restore_refuses_foreign_or_damaged_bytes_and_keeps_the_state() {
     e.reset(Some(1), b.out()).unwrap();
     let before = e.snapshot();
     let other = env(json!({"n_objects": 6})).snapshot();
-    assert!(matches!(e.restore(&other), Err(EnvError::InvalidSnapshot(_))));
+    assert!(matches!(
+        e.restore(&other),
+        Err(EnvError::InvalidSnapshot(_))
+    ));
     assert!(e.restore(&before[..before.len() - 3]).is_err());
     let mut longer = before.clone();
     longer.push(0);
@@ -144,16 +189,27 @@ fn bad_configs_name_the_key_and_the_valid_choices() {
         Ok(_) => panic!("accepted {cfg}"),
     };
     let (key, msg) = err(json!({"n_object": 3}));
-    assert!(key.contains("n_object") && msg.contains("n_objects") && msg.contains("ttc_mode"), "{key}: {msg}");
+    assert!(
+        key.contains("n_object") && msg.contains("n_objects") && msg.contains("ttc_mode"),
+        "{key}: {msg}"
+    );
     let (key, msg) = err(json!({"ttc_mode": "magic"}));
     assert_eq!(key, "ttc_mode");
-    assert!(msg.contains("closed_form") && msg.contains("model_rollout"), "{msg}");
+    assert!(
+        msg.contains("closed_form") && msg.contains("model_rollout"),
+        "{msg}"
+    );
     assert_eq!(err(json!({"idm": {"v0": "fast"}})).0, "idm.v0");
     assert_eq!(err(json!({"idm": {"v0": [30, 20]}})).0, "idm.v0");
     assert_eq!(err(json!({"margins": [10, -1]})).0, "margins[1]");
     assert_eq!(err(json!({"n_objects": 0})).0, "n_objects");
-    assert_eq!(err(json!({"driver_mix": {"cv": 0, "basic": 0, "idm": 0}})).0, "driver_mix");
-    let (key, msg) = err(json!({"scenario": {"cars": [{"x": 0, "y": 50, "vx": 10, "vy": 0, "driver": {"model": "robot"}}]}}));
+    assert_eq!(
+        err(json!({"driver_mix": {"cv": 0, "basic": 0, "idm": 0}})).0,
+        "driver_mix"
+    );
+    let (key, msg) = err(
+        json!({"scenario": {"cars": [{"x": 0, "y": 50, "vx": 10, "vy": 0, "driver": {"model": "robot"}}]}}),
+    );
     assert!(key.starts_with("scenario.cars[0].driver"), "{key}");
     assert!(msg.contains("cv") && msg.contains("idm"), "{msg}");
     assert_eq!(err(json!({"scenario": {"cars": []}})).0, "scenario.cars");
@@ -192,7 +248,9 @@ fn model_rollout_agrees_with_the_closed_form_for_constant_velocity() {
         {"x": 10, "y": 40, "vx": 12, "vy": 1},
     ]});
     let mut closed = env(json!({"n_objects": 3, "scenario": scenario}));
-    let mut rolled = env(json!({"n_objects": 3, "scenario": scenario, "ttc_mode": "model_rollout", "ttc_horizon": 20}));
+    let mut rolled = env(
+        json!({"n_objects": 3, "scenario": scenario, "ttc_mode": "model_rollout", "ttc_horizon": 20}),
+    );
     let a = run_episode(&mut closed, None, |_| 0.0);
     let b = run_episode(&mut rolled, None, |_| 0.0);
     assert_eq!(a.len(), b.len());
@@ -200,7 +258,10 @@ fn model_rollout_agrees_with_the_closed_form_for_constant_velocity() {
     for (x, y) in a.iter().zip(&b) {
         let (tc, tr) = (x.3[k], y.3[k]);
         // Distances are not linear in time, so the interpolated contact is close, not exact.
-        assert!(tc == tr || (tc - tr).abs() < 0.02, "closed {tc} vs rollout {tr}");
+        assert!(
+            tc == tr || (tc - tr).abs() < 0.02,
+            "closed {tc} vs rollout {tr}"
+        );
     }
 }
 
@@ -216,8 +277,16 @@ fn model_rollout_sees_an_idm_car_brake_where_the_closed_form_does_not() {
     let (mut bc, mut br) = (Buffers::new(&c), Buffers::new(&r));
     c.reset(None, bc.out()).unwrap();
     r.reset(None, br.out()).unwrap();
-    assert!((bc.info("min_ttc") - 3.0).abs() < 1e-5, "45 m at 15 m/s: {}", bc.info("min_ttc"));
-    assert!(br.info("min_ttc") > bc.info("min_ttc") + 1.0, "rollout {}", br.info("min_ttc"));
+    assert!(
+        (bc.info("min_ttc") - 3.0).abs() < 1e-5,
+        "45 m at 15 m/s: {}",
+        bc.info("min_ttc")
+    );
+    assert!(
+        br.info("min_ttc") > bc.info("min_ttc") + 1.0,
+        "rollout {}",
+        br.info("min_ttc")
+    );
 }
 
 #[test]
@@ -230,14 +299,22 @@ fn act_compat_reproduces_the_original_arithmetic_and_plus_x_quirk() {
     let mut b = Buffers::new(&e);
     e.reset(None, b.out()).unwrap();
     let ego = [(4.01, 20.1), (8.005, 19.85), (12.015, 20.25), (16.05, 20.1)];
-    let right_car = [(177.06, -14.4), (174.24, -13.8), (171.54000000000002, -13.200000000000001)];
+    let right_car = [
+        (177.06, -14.4),
+        (174.24, -13.8),
+        (171.54000000000002, -13.200000000000001),
+    ];
     for (t, a) in [0.5f32, -1.25, 2.0, -0.75].into_iter().enumerate() {
         e.step(&[a], b.out()).unwrap();
         let s = e.scene();
         assert_eq!((s.ego.y, s.ego.vy), ego[t], "ego after step {t}");
         if let Some(&(x, vx)) = right_car.get(t) {
             // IDM brakes the right-hand car: its +3 m/s² acts along +x although it drives −x.
-            assert_eq!((s.cars[1].body.x, s.cars[1].body.vx), (x, vx), "car after step {t}");
+            assert_eq!(
+                (s.cars[1].body.x, s.cars[1].body.vx),
+                (x, vx),
+                "car after step {t}"
+            );
         }
     }
     // Observation: cars in index order, relative, no ego features.
@@ -252,7 +329,10 @@ fn act_compat_reproduces_the_original_arithmetic_and_plus_x_quirk() {
     fixed.reset(None, b.out()).unwrap();
     fixed.step(&[0.0], b.out()).unwrap();
     let car = fixed.scene().cars[1].body;
-    assert!(car.vx < -15.0 && car.vy < -2.0, "speeds up along its heading: {car:?}");
+    assert!(
+        car.vx < -15.0 && car.vy < -2.0,
+        "speeds up along its heading: {car:?}"
+    );
 }
 
 #[test]
@@ -262,15 +342,24 @@ fn act_compat_keeps_the_original_rewards_ttc_quirk_and_no_step_limit() {
     ]}}));
     assert_eq!(e.spec().max_episode_steps, None);
     let trace = run_episode(&mut e, None, |_| 0.0);
-    assert_eq!(trace.last().unwrap().1, -1001.0, "collision step: −1 − 1000");
+    assert_eq!(
+        trace.last().unwrap().1,
+        -1001.0,
+        "collision step: −1 − 1000"
+    );
     // Within 15 m but not yet colliding, the original reports the separation time, not 0.
     let k = INFO_KEYS.iter().position(|k| *k == "min_ttc").unwrap();
-    let close = trace.iter().find(|s| s.3[k + 2] < 15.0 && s.3[k + 2] > 10.0).expect("a step inside 15 m");
+    let close = trace
+        .iter()
+        .find(|s| s.3[k + 2] < 15.0 && s.3[k + 2] > 10.0)
+        .expect("a step inside 15 m");
     assert!(close.3[k] > 0.0, "quirk: exit time {}", close.3[k]);
     // A standing ego is never truncated under compat.
-    let mut stand = env(json!({"act_compat": true, "scenario": {"ego_speed": 0, "cars": [
-        {"x": 0, "y": 150, "vx": 0, "vy": 0}, {"x": 199, "y": 150, "vx": 0, "vy": 0},
-    ]}}));
+    let mut stand = env(
+        json!({"act_compat": true, "scenario": {"ego_speed": 0, "cars": [
+            {"x": 0, "y": 150, "vx": 0, "vy": 0}, {"x": 199, "y": 150, "vx": 0, "vy": 0},
+        ]}}),
+    );
     let mut b = Buffers::new(&stand);
     stand.reset(None, b.out()).unwrap();
     for _ in 0..500 {
@@ -281,9 +370,11 @@ fn act_compat_keeps_the_original_rewards_ttc_quirk_and_no_step_limit() {
 #[test]
 fn act_compat_basic_clock_switches_on_the_eleventh_call_at_stationarity_two() {
     let steps_until_switch = |compat: bool| {
-        let mut e = env(json!({"act_compat": compat, "n_objects": 1, "scenario": {"cars": [
-            {"x": 0, "y": 150, "vx": 10, "vy": 0, "driver": {"model": "basic", "stationarity": 2.0}},
-        ]}}));
+        let mut e = env(
+            json!({"act_compat": compat, "n_objects": 1, "scenario": {"cars": [
+                {"x": 0, "y": 150, "vx": 10, "vy": 0, "driver": {"model": "basic", "stationarity": 2.0}},
+            ]}}),
+        );
         let mut b = Buffers::new(&e);
         e.reset(None, b.out()).unwrap();
         (1..=30)
@@ -293,7 +384,11 @@ fn act_compat_basic_clock_switches_on_the_eleventh_call_at_stationarity_two() {
             })
             .unwrap()
     };
-    assert_eq!(steps_until_switch(true), 11, "10 × 0.2 < 2.0 in floating point");
+    assert_eq!(
+        steps_until_switch(true),
+        11,
+        "10 × 0.2 < 2.0 in floating point"
+    );
     assert_eq!(steps_until_switch(false), 10);
 }
 
@@ -304,10 +399,19 @@ fn compat_placements_are_integers_and_default_placements_are_not() {
     compat.reset(Some(4), b.out()).unwrap();
     for (i, car) in compat.scene().cars.iter().enumerate() {
         let c = car.body;
-        assert!([c.x, c.y, c.vx, c.vy].iter().all(|v| v.fract() == 0.0), "{c:?}");
+        assert!(
+            [c.x, c.y, c.vx, c.vy].iter().all(|v| v.fract() == 0.0),
+            "{c:?}"
+        );
         let left = i < 5;
-        assert!(if left { (0.0..50.0).contains(&c.x) } else { (150.0..200.0).contains(&c.x) });
-        assert!((25.0..190.0).contains(&c.y) && (10.0..25.0).contains(&c.vx.abs()) && c.vy.abs() < 5.0);
+        assert!(if left {
+            (0.0..50.0).contains(&c.x)
+        } else {
+            (150.0..200.0).contains(&c.x)
+        });
+        assert!(
+            (25.0..190.0).contains(&c.y) && (10.0..25.0).contains(&c.vx.abs()) && c.vy.abs() < 5.0
+        );
         assert_eq!(c.vx > 0.0, left);
     }
     let mut default = env(json!({"n_objects": 10}));
@@ -317,19 +421,25 @@ fn compat_placements_are_integers_and_default_placements_are_not() {
 
 #[test]
 fn observation_is_nearest_first_with_ego_state_and_padding() {
-    let cars = json!([{"x": 0, "y": 180, "vx": 10, "vy": 0}, {"x": 120, "y": 20, "vx": -10, "vy": 0}]);
+    let cars =
+        json!([{"x": 0, "y": 180, "vx": 10, "vy": 0}, {"x": 120, "y": 20, "vx": -10, "vy": 0}]);
     let mut e = env(json!({"scenario": {"cars": cars}}));
     let mut b = Buffers::new(&e);
     e.reset(None, b.out()).unwrap();
     // The car at (120, 20) is nearer than (0, 180).
     assert_eq!(&b.obs[..4], &[20.0, 20.0, -10.0, -20.0]);
     assert_eq!(&b.obs[8..], &[0.0, 20.0], "ego y and vy");
-    let mut reduced = env(json!({"scenario": {"cars": cars}, "observe_nearest": 3, "coordinates": "absolute"}));
+    let mut reduced =
+        env(json!({"scenario": {"cars": cars}, "observe_nearest": 3, "coordinates": "absolute"}));
     let mut b = Buffers::new(&reduced);
     reduced.reset(None, b.out()).unwrap();
     assert_eq!(b.obs.len(), 3 * 5 + 2);
     assert_eq!(&b.obs[..5], &[1.0, 120.0, 20.0, -10.0, 0.0]);
-    assert_eq!(&b.obs[10..15], &[0.0; 5], "absent third car is zero with flag 0");
+    assert_eq!(
+        &b.obs[10..15],
+        &[0.0; 5],
+        "absent third car is zero with flag 0"
+    );
 }
 
 #[test]
@@ -344,7 +454,10 @@ fn a_policy_that_never_accelerates_often_collides() {
         .count();
     let rate = collisions as f64 / episodes as f64;
     eprintln!("zero-accel collision rate {rate}");
-    assert!(rate > 0.1, "the scene must start unsafe; zero-accel collision rate {rate}");
+    assert!(
+        rate > 0.1,
+        "the scene must start unsafe; zero-accel collision rate {rate}"
+    );
 }
 
 #[test]
@@ -355,7 +468,10 @@ fn step_before_reset_and_bad_actions_are_refused_without_side_effects() {
     e.reset(Some(1), b.out()).unwrap();
     let before = e.snapshot();
     for bad in [vec![5.0], vec![1.5], vec![f32::NAN], vec![1.0, 1.0], vec![]] {
-        assert!(matches!(e.step(&bad, b.out()), Err(EnvError::InvalidAction(_))), "{bad:?}");
+        assert!(
+            matches!(e.step(&bad, b.out()), Err(EnvError::InvalidAction(_))),
+            "{bad:?}"
+        );
         assert!(e.cost(&bad, &mut b.costs, &mut b.info).is_err());
     }
     assert_eq!(e.snapshot(), before);
@@ -381,7 +497,10 @@ fn vec_env_members_reproduce_single_instances_and_autoreset_in_the_same_step() {
         v.step(&actions, &mut batch).unwrap();
         for (i, (e, b)) in singles.iter_mut().zip(&mut bufs).enumerate() {
             let r = e.step(&[actions[i]], b.out()).unwrap();
-            assert_eq!((batch.rewards[i], batch.terminated[i], batch.truncated[i]), (r.reward, r.terminated, r.truncated));
+            assert_eq!(
+                (batch.rewards[i], batch.terminated[i], batch.truncated[i]),
+                (r.reward, r.terminated, r.truncated)
+            );
             assert_eq!(batch.costs_row(i), b.costs.as_slice());
             assert_eq!(batch.has_final[i], r.done());
             if r.done() {
@@ -394,20 +513,33 @@ fn vec_env_members_reproduce_single_instances_and_autoreset_in_the_same_step() {
             assert_eq!(batch.info_row(i), b.info.as_slice());
         }
     }
-    assert!(autoresets >= n, "episodes ended and restarted: {autoresets}");
+    assert!(
+        autoresets >= n,
+        "episodes ended and restarted: {autoresets}"
+    );
 }
 
 #[test]
 fn vec_env_refuses_a_bad_row_before_stepping_any_instance() {
-    let mut v: LocalVecEnv = crate::Registry::builtin().make_vec(ID, &json!({}), 3).unwrap();
+    let mut v: LocalVecEnv = crate::Registry::builtin()
+        .make_vec(ID, &json!({}), 3)
+        .unwrap();
     let mut batch = Batch::new(v.spec(), 3);
     assert_eq!(v.step(&[0.0; 3], &mut batch), Err(EnvError::NeedsReset));
     v.reset(Some(1), &mut batch).unwrap();
     let snaps: Vec<_> = v.envs_mut().iter().map(|e| e.snapshot()).collect();
     let kept = batch.clone();
-    assert!(matches!(v.step(&[0.0, 0.0, f32::NAN], &mut batch), Err(EnvError::InvalidAction(m)) if m.contains("instance 2")));
+    assert!(
+        matches!(v.step(&[0.0, 0.0, f32::NAN], &mut batch), Err(EnvError::InvalidAction(m)) if m.contains("instance 2"))
+    );
     assert!(v.step(&[0.0; 2], &mut batch).is_err());
-    assert_eq!(v.envs_mut().iter().map(|e| e.snapshot()).collect::<Vec<_>>(), snaps);
+    assert_eq!(
+        v.envs_mut()
+            .iter()
+            .map(|e| e.snapshot())
+            .collect::<Vec<_>>(),
+        snaps
+    );
     assert_eq!(batch, kept);
 }
 
@@ -419,10 +551,21 @@ fn render_draws_the_ego_and_the_critical_cars_ttc_discs() {
     let mut b = Buffers::new(&e);
     e.reset(None, b.out()).unwrap();
     let img = e.render(240, 240).unwrap();
-    assert_eq!((img.width, img.height, img.rgba.len()), (240, 240, 240 * 240 * 4));
+    assert_eq!(
+        (img.width, img.height, img.rgba.len()),
+        (240, 240, 240 * 240 * 4)
+    );
     // View is x ∈ [−20, 220], y ∈ [−20, 220] at 1 px/m: the ego (100, 0) is at pixel (120, 220).
-    assert_eq!(img.pixel(116, 220), render::EGO, "left of the velocity line");
-    let red = img.rgba.chunks_exact(4).filter(|p| p[0] > 150 && p[0] as u32 > 3 * p[1] as u32).count();
+    assert_eq!(
+        img.pixel(116, 220),
+        render::EGO,
+        "left of the velocity line"
+    );
+    let red = img
+        .rgba
+        .chunks_exact(4)
+        .filter(|p| p[0] > 150 && p[0] as u32 > 3 * p[1] as u32)
+        .count();
     assert!(red > 50, "TTC discs drawn ({red} red pixels)");
     assert!(e.render(0, 10).is_err());
     assert!(img.to_png().starts_with(b"\x89PNG"));

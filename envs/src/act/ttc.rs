@@ -71,7 +71,10 @@ mod tests {
         let (step, t_max) = (1e-3, 30.0);
         let (mut finite, mut infinite) = (0, 0);
         for _ in 0..2000 {
-            let d = (rng.random_range(-120.0..120.0), rng.random_range(-120.0..120.0));
+            let d = (
+                rng.random_range(-120.0..120.0),
+                rng.random_range(-120.0..120.0),
+            );
             let w = (rng.random_range(-30.0..30.0), rng.random_range(-30.0..30.0));
             let closed = ttc(d, w, 15.0);
             if closed > t_max - 1.0 && closed.is_finite() {
@@ -81,13 +84,22 @@ mod tests {
             if closed.is_finite() {
                 finite += 1;
                 // Grazing contacts are brief; allow the grid's step plus rounding.
-                assert!((closed - scanned).abs() <= step + 1e-9, "d={d:?} w={w:?}: {closed} vs {scanned}");
+                assert!(
+                    (closed - scanned).abs() <= step + 1e-9,
+                    "d={d:?} w={w:?}: {closed} vs {scanned}"
+                );
             } else {
                 infinite += 1;
-                assert!(scanned.is_infinite(), "d={d:?} w={w:?}: closed ∞, scan hit at {scanned}");
+                assert!(
+                    scanned.is_infinite(),
+                    "d={d:?} w={w:?}: closed ∞, scan hit at {scanned}"
+                );
             }
         }
-        assert!(finite > 100 && infinite > 100, "both branches exercised: {finite} / {infinite}");
+        assert!(
+            finite > 100 && infinite > 100,
+            "both branches exercised: {finite} / {infinite}"
+        );
     }
 
     #[test]

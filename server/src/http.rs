@@ -1,0 +1,539 @@
+//! The HTTP JSON transport, for people with curl. Tensors are plain JSON number arrays, configs
+//! plain JSON objects; every route converts to the same `Call` the gRPC service dispatches.
+
+use std::sync::Arc;
+
+use axum::body::{Body, Bytes};
+use axum::extract::{Path, Query, State};
+use axum::http::{header, HeaderMap, StatusCode};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post};
+use axum::{Json, Router};
+use base64::Engine;
+use hardline_proto::v1 as pb;
+use hardline_proto::{tensor, v1::session_request::Call, v1::session_response::Result as Reply};
+use serde::de::DeserializeOwned;
+use serde::Deserialize;
+use serde_json::{json, Map, Value};
+
+use crate::auth::{Auth, Caller};
+use crate::error::{ApiError, Code};
+use crate::hub::Hub;
+
+#[derive(Clone)]
+struct App {
+    hub: Arc<Hub>,
+    auth: Arc<Auth>,
+}
+
+pub fn router(hub: Arc<Hub>, auth: Arc<Auth>) -> Router {
+    Router::new()
+        .route("/healthz", get(|| async { "ok\n" }))
+        .route("/metrics", get(metrics))
+        .route("/v1/info", get(info))
+        .route("/v1/envs", get(list).post(make))
+        .route("/v1/envs/{handle}", axum::routing::delete(close))
+        .route("/v1/envs/{handle}/reset", post(reset))
+        .route("/v1/envs/{handle}/step", post(step))
+        .route("/v1/envs/{handle}/cost", post(cost))
+        .route("/v1/envs/{handle}/snapshot", post(snapshot))
+        .route("/v1/envs/{handle}/restore", post(restore))
+        .route("/v1/envs/{handle}/render.png", get(render))
+        .fallback(|| async { ApiError::new(Code::NotFound, "no such route; see /v1/envs") })
+        .with_state(App { hub, auth })
+}
+
+/// An error as HTTP: the matching status and `{"code", "message"}`.
+impl IntoResponse for ApiError {
+    fn into_response(self) -> Response {
+        let status =
+            StatusCode::from_u16(self.code.http()).unwrap_or(StatusCode::INTERNAL_SERVER_ERROR);
+        (
+            status,
+            Json(json!({"code": self.code.name(), "message": self.message})),
+        )
+            .into_response()
+    }
+}
+
+enum HttpError {
+    Api(ApiError),
+    /// A body over the message limit: RESOURCE_EXHAUSTED, sent as 413 Payload Too Large.
+    TooLarge(ApiError),
+}
+
+impl From<ApiError> for HttpError {
+    fn from(e: ApiError) -> Self {
+        HttpError::Api(e)
+    }
+}
+
+impl IntoResponse for HttpError {
+    fn into_response(self) -> Response {
+        match self {
+            HttpError::Api(e) => e.into_response(),
+            HttpError::TooLarge(e) => {
+                let mut r = e.into_response();
+                *r.status_mut() = StatusCode::PAYLOAD_TOO_LARGE;
+                r
+            }
+        }
+    }
+}
+
+type HttpResult<T> = Result<T, HttpError>;
+
+impl App {
+    fn caller(&self, headers: &HeaderMap) -> Result<Caller, ApiError> {
+        self.auth.authenticate(
+            headers
+                .get(header::AUTHORIZATION)
+                .and_then(|v| v.to_str().ok()),
+        )
+    }
+
+    async fn call(&self, headers: &HeaderMap, call: Call) -> Result<Reply, ApiError> {
+        let caller = self.caller(headers)?;
+        self.hub.dispatch(&caller, call).await
+    }
+
+    /// Reads and parses a JSON body of at most the message limit; an empty body is `{}`.
+    async fn body<T: DeserializeOwned>(
+        &self,
+        headers: &HeaderMap,
+        body: Body,
+    ) -> Result<T, HttpError> {
+        let limit = self.hub.limits().max_message_bytes;
+        let too_large = || {
+            HttpError::TooLarge(ApiError::new(
+                Code::ResourceExhausted,
+                format!("request body exceeds the limit of {limit} bytes"),
+            ))
+        };
+        let declared = headers
+            .get(header::CONTENT_LENGTH)
+            .and_then(|v| v.to_str().ok())
+            .and_then(|v| v.parse::<usize>().ok());
+        if declared.is_some_and(|n| n > limit) {
+            return Err(too_large());
+        }
+        let bytes: Bytes = axum::body::to_bytes(body, limit)
+            .await
+            .map_err(|_| too_large())?;
+        let value: Value = if bytes.iter().all(u8::is_ascii_whitespace) {
+            json!({})
+        } else {
+            serde_json::from_slice(&bytes)
+                .map_err(|e| ApiError::invalid(format!("malformed JSON body: {e}")))?
+        };
+        Ok(serde_json::from_value(value)
+            .map_err(|e| ApiError::invalid(format!("invalid request body: {e}")))?)
+    }
+}
+
+fn unexpected() -> ApiError {
+    ApiError::new(Code::Internal, "dispatch answered another call")
+}
+
+async fn metrics(State(app): State<App>) -> impl IntoResponse {
+    (
+        [(header::CONTENT_TYPE, "text/plain; version=0.0.4")],
+        app.hub.metrics.render(),
+    )
+}
+
+async fn info(State(app): State<App>, headers: HeaderMap) -> HttpResult<Json<Value>> {
+    let Reply::ServerInfo(r) = app
+        .call(&headers, Call::ServerInfo(pb::ServerInfoRequest {}))
+        .await?
+    else {
+        return Err(unexpected().into());
+    };
+    let l = r.limits.unwrap_or_default();
+    Ok(Json(json!({
+        "protocol_version": r.protocol_version,
+        "server_version": r.server_version,
+        "capabilities": r.capabilities,
+        "limits": {
+            "max_instances": l.max_instances,
+            "max_instances_per_handle": l.max_instances_per_handle,
+            "max_message_bytes": l.max_message_bytes,
+            "idle_timeout_ms": l.idle_timeout_ms,
+        },
+    })))
+}
+
+async fn list(State(app): State<App>, headers: HeaderMap) -> HttpResult<Json<Value>> {
+    let Reply::ListEnvs(r) = app
+        .call(&headers, Call::ListEnvs(pb::ListEnvsRequest {}))
+        .await?
+    else {
+        return Err(unexpected().into());
+    };
+    let envs: Vec<Value> = r
+        .envs
+        .iter()
+        .map(|e| {
+            json!({
+                "env_id": e.env_id,
+                "description": e.description,
+                "default_config": serde_json::from_str::<Value>(&e.default_config_json).unwrap_or(Value::Null),
+                "spec": e.spec.as_ref().map(spec_json),
+            })
+        })
+        .collect();
+    Ok(Json(json!({ "envs": envs })))
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct MakeBody {
+    env_id: String,
+    #[serde(default)]
+    config: Option<Value>,
+    #[serde(default)]
+    num_envs: Option<u32>,
+    #[serde(default)]
+    seed: Option<u64>,
+}
+
+async fn make(State(app): State<App>, headers: HeaderMap, body: Body) -> HttpResult<Json<Value>> {
+    let b: MakeBody = app.body(&headers, body).await?;
+    let call = Call::Make(pb::MakeRequest {
+        env_id: b.env_id,
+        config_json: b.config.map(|c| c.to_string()).unwrap_or_default(),
+        num_envs: b.num_envs.unwrap_or(1),
+        seed: b.seed,
+    });
+    let Reply::Make(r) = app.call(&headers, call).await? else {
+        return Err(unexpected().into());
+    };
+    Ok(Json(
+        json!({"handle": r.handle, "num_envs": r.num_envs, "spec": r.spec.as_ref().map(spec_json)}),
+    ))
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ResetBody {
+    #[serde(default)]
+    seed: Option<u64>,
+}
+
+async fn reset(
+    State(app): State<App>,
+    Path(handle): Path<String>,
+    headers: HeaderMap,
+    body: Body,
+) -> HttpResult<Json<Value>> {
+    let b: ResetBody = app.body(&headers, body).await?;
+    let spec = app.hub.spec_of(&app.caller(&headers)?, &handle)?;
+    let Reply::Reset(r) = app
+        .call(
+            &headers,
+            Call::Reset(pb::ResetRequest {
+                handle,
+                seed: b.seed,
+            }),
+        )
+        .await?
+    else {
+        return Err(unexpected().into());
+    };
+    Ok(Json(
+        json!({"observations": rows_json(&r.observations)?, "infos": infos_json(&r.infos, &spec.info_keys)?}),
+    ))
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct StepBody {
+    actions: Value,
+}
+
+async fn step(
+    State(app): State<App>,
+    Path(handle): Path<String>,
+    headers: HeaderMap,
+    body: Body,
+) -> HttpResult<Json<Value>> {
+    let b: StepBody = app.body(&headers, body).await?;
+    let spec = app.hub.spec_of(&app.caller(&headers)?, &handle)?;
+    let actions = actions_tensor(&b.actions, spec.action_dim as usize, "actions")?;
+    let Reply::Step(r) = app
+        .call(
+            &headers,
+            Call::Step(pb::StepRequest {
+                handle,
+                actions: Some(actions),
+            }),
+        )
+        .await?
+    else {
+        return Err(unexpected().into());
+    };
+    Ok(Json(json!({
+        "observations": rows_json(&r.observations)?,
+        "rewards": rows_json(&r.rewards)?,
+        "costs": rows_json(&r.costs)?,
+        "terminated": r.terminated,
+        "truncated": r.truncated,
+        "infos": infos_json(&r.infos, &spec.info_keys)?,
+        "final_indices": r.final_indices,
+        "final_observations": rows_json(&r.final_observations)?,
+        "final_infos": infos_json(&r.final_infos, &spec.info_keys)?,
+    })))
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct CostBody {
+    #[serde(default)]
+    index: u32,
+    actions: Value,
+    /// Base64 snapshots, one per candidate action.
+    #[serde(default)]
+    snapshots: Vec<String>,
+}
+
+async fn cost(
+    State(app): State<App>,
+    Path(handle): Path<String>,
+    headers: HeaderMap,
+    body: Body,
+) -> HttpResult<Json<Value>> {
+    let b: CostBody = app.body(&headers, body).await?;
+    let spec = app.hub.spec_of(&app.caller(&headers)?, &handle)?;
+    let candidates = actions_tensor(&b.actions, spec.action_dim as usize, "actions")?;
+    let snapshots = b
+        .snapshots
+        .iter()
+        .map(|s| decode_base64(s))
+        .collect::<Result<Vec<_>, _>>()?;
+    let call = Call::Cost(pb::CostRequest {
+        handle,
+        index: b.index,
+        candidate_actions: Some(candidates),
+        snapshots,
+    });
+    let Reply::Cost(r) = app.call(&headers, call).await? else {
+        return Err(unexpected().into());
+    };
+    Ok(Json(
+        json!({"costs": rows_json(&r.costs)?, "infos": infos_json(&r.infos, &spec.info_keys)?}),
+    ))
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SnapshotBody {
+    #[serde(default)]
+    index: u32,
+}
+
+async fn snapshot(
+    State(app): State<App>,
+    Path(handle): Path<String>,
+    headers: HeaderMap,
+    body: Body,
+) -> HttpResult<Json<Value>> {
+    let b: SnapshotBody = app.body(&headers, body).await?;
+    let Reply::Snapshot(r) = app
+        .call(
+            &headers,
+            Call::Snapshot(pb::SnapshotRequest {
+                handle,
+                index: b.index,
+            }),
+        )
+        .await?
+    else {
+        return Err(unexpected().into());
+    };
+    Ok(Json(
+        json!({"snapshot": base64::engine::general_purpose::STANDARD.encode(&r.snapshot)}),
+    ))
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RestoreBody {
+    #[serde(default)]
+    index: u32,
+    snapshot: String,
+}
+
+async fn restore(
+    State(app): State<App>,
+    Path(handle): Path<String>,
+    headers: HeaderMap,
+    body: Body,
+) -> HttpResult<Json<Value>> {
+    let b: RestoreBody = app.body(&headers, body).await?;
+    let snapshot = decode_base64(&b.snapshot)?;
+    let Reply::Restore(_) = app
+        .call(
+            &headers,
+            Call::Restore(pb::RestoreRequest {
+                handle,
+                index: b.index,
+                snapshot,
+            }),
+        )
+        .await?
+    else {
+        return Err(unexpected().into());
+    };
+    Ok(Json(json!({})))
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RenderQuery {
+    #[serde(default)]
+    index: u32,
+    #[serde(default)]
+    width: u32,
+    #[serde(default)]
+    height: u32,
+}
+
+async fn render(
+    State(app): State<App>,
+    Path(handle): Path<String>,
+    headers: HeaderMap,
+    query: Result<Query<RenderQuery>, axum::extract::rejection::QueryRejection>,
+) -> HttpResult<Response> {
+    let Query(q) = query.map_err(|e| ApiError::invalid(format!("bad query: {e}")))?;
+    let call = Call::Render(pb::RenderRequest {
+        handle,
+        index: q.index,
+        width: q.width,
+        height: q.height,
+    });
+    let Reply::Render(r) = app.call(&headers, call).await? else {
+        return Err(unexpected().into());
+    };
+    Ok(([(header::CONTENT_TYPE, "image/png")], r.png).into_response())
+}
+
+async fn close(
+    State(app): State<App>,
+    Path(handle): Path<String>,
+    headers: HeaderMap,
+) -> HttpResult<Json<Value>> {
+    let Reply::Close(_) = app
+        .call(&headers, Call::Close(pb::CloseRequest { handle }))
+        .await?
+    else {
+        return Err(unexpected().into());
+    };
+    Ok(Json(json!({})))
+}
+
+fn decode_base64(s: &str) -> Result<bytes::Bytes, ApiError> {
+    base64::engine::general_purpose::STANDARD
+        .decode(s)
+        .map(bytes::Bytes::from)
+        .map_err(|e| ApiError::invalid(format!("snapshot is not base64: {e}")))
+}
+
+fn number(v: f32) -> Value {
+    // The shortest decimal that reads back as this f32 (4.02, not 4.019999980926514), so
+    // parsing it as a double and rounding to float32 recovers the exact value. JSON has no ∞ or
+    // NaN: they travel as null.
+    let shortest: f64 = v.to_string().parse().unwrap_or(f64::NAN);
+    serde_json::Number::from_f64(shortest)
+        .map(Value::Number)
+        .unwrap_or(Value::Null)
+}
+
+/// A tensor as JSON: `[n]` as a flat array, `[n, d]` as n arrays of d.
+fn rows_json(t: &Option<pb::Tensor>) -> Result<Value, ApiError> {
+    let t = t
+        .as_ref()
+        .ok_or_else(|| ApiError::new(Code::Internal, "missing tensor"))?;
+    let values = tensor::decode(t).map_err(|e| ApiError::new(Code::Internal, e))?;
+    Ok(match t.shape.as_slice() {
+        [_, d] if *d > 0 => Value::Array(
+            values
+                .chunks_exact(*d as usize)
+                .map(|row| Value::Array(row.iter().map(|&v| number(v)).collect()))
+                .collect(),
+        ),
+        [n, 0] => Value::Array(vec![Value::Array(vec![]); *n as usize]),
+        _ => Value::Array(values.iter().map(|&v| number(v)).collect()),
+    })
+}
+
+/// An info tensor as one `{key: value}` object per row.
+fn infos_json(t: &Option<pb::Tensor>, keys: &[String]) -> Result<Value, ApiError> {
+    let Value::Array(rows) = rows_json(t)? else {
+        return Ok(Value::Null);
+    };
+    Ok(Value::Array(
+        rows.into_iter()
+            .map(|row| match row {
+                Value::Array(values) => {
+                    Value::Object(keys.iter().cloned().zip(values).collect::<Map<_, _>>())
+                }
+                other => other,
+            })
+            .collect(),
+    ))
+}
+
+/// `[[a, …], …]` (one row per instance or candidate) or a flat `[a, …]` when rows have one
+/// element, as a `[rows, action_dim]` tensor.
+fn actions_tensor(v: &Value, action_dim: usize, what: &str) -> Result<pb::Tensor, ApiError> {
+    let rows = v
+        .as_array()
+        .ok_or_else(|| ApiError::invalid(format!("{what} must be an array of rows")))?;
+    let mut flat = Vec::with_capacity(rows.len() * action_dim);
+    for (i, row) in rows.iter().enumerate() {
+        let values: Vec<&Value> = match row {
+            Value::Array(r) => r.iter().collect(),
+            scalar => vec![scalar],
+        };
+        if values.len() != action_dim {
+            return Err(ApiError::invalid(format!(
+                "{what}[{i}] has {} values, the action space has {action_dim}",
+                values.len()
+            )));
+        }
+        for x in values {
+            let x = x
+                .as_f64()
+                .ok_or_else(|| ApiError::invalid(format!("{what}[{i}] holds {x}, not a number")))?;
+            flat.push(x as f32);
+        }
+    }
+    Ok(tensor::encode(&[rows.len(), action_dim], &flat))
+}
+
+fn space_json(s: &pb::Space) -> Value {
+    use pb::space::Kind;
+    let boxed = |b: &pb::BoxSpace| json!({"shape": b.shape, "low": b.low.iter().map(|&v| number(v)).collect::<Vec<_>>(), "high": b.high.iter().map(|&v| number(v)).collect::<Vec<_>>()});
+    match &s.kind {
+        Some(Kind::Box(b)) => json!({"box": boxed(b)}),
+        Some(Kind::Discrete(n)) => json!({"discrete": n}),
+        Some(Kind::Dict(d)) => {
+            json!({"dict": d.parts.iter().map(|p| json!({"name": p.name, "space": p.space.as_ref().map(boxed)})).collect::<Vec<_>>()})
+        }
+        None => Value::Null,
+    }
+}
+
+fn spec_json(s: &pb::EnvSpec) -> Value {
+    json!({
+        "env_id": s.env_id,
+        "observation_space": s.observation_space.as_ref().map(space_json),
+        "action_space": s.action_space.as_ref().map(space_json),
+        "cost_channels": s.cost_channels,
+        "info_keys": s.info_keys,
+        "reward_range": [number(s.reward_min), number(s.reward_max)],
+        "max_episode_steps": s.max_episode_steps,
+        "obs_dim": s.obs_dim,
+        "action_dim": s.action_dim,
+    })
+}
