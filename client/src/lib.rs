@@ -1,1 +1,383 @@
-pub fn placeholder() {}
+//! The Rust client of env-server.
+//!
+//! * [`Client`] — async, one method per call of the hardline.v1 protocol, plus [`Session`] for
+//!   pipelined requests on one stream.
+//! * [`BlockingClient`] — the same calls for synchronous code (owns a small runtime).
+//! * [`RemoteVecEnv`] — a handle on the server behind the same [`VecEnv`] trait in-process
+//!   envs implement, so training code cannot tell them apart.
+//! * [`http`] — a minimal HTTP/1.1 JSON client for probes, tests and benchmarks.
+
+mod blocking;
+mod convert;
+pub mod http;
+mod remote;
+
+use bytes::Bytes;
+use hardline_envs::{EnvError, EnvSpec};
+use hardline_proto::tensor;
+use hardline_proto::v1 as pb;
+use pb::env_service_client::EnvServiceClient;
+use pb::session_request::Call;
+use pb::session_response::Result as Reply;
+use serde_json::Value;
+use tonic::metadata::{Ascii, MetadataValue};
+use tonic::service::interceptor::InterceptedService;
+use tonic::transport::Channel;
+
+pub use blocking::BlockingClient;
+pub use convert::spec_from_pb;
+pub use remote::RemoteVecEnv;
+
+/// A refused or failed call: the server's status code and message, or a transport failure.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{code:?}: {message}")]
+pub struct ClientError {
+    pub code: tonic::Code,
+    pub message: String,
+}
+
+impl ClientError {
+    fn new(code: tonic::Code, message: impl Into<String>) -> Self {
+        Self {
+            code,
+            message: message.into(),
+        }
+    }
+}
+
+impl From<tonic::Status> for ClientError {
+    fn from(s: tonic::Status) -> Self {
+        Self::new(s.code(), s.message())
+    }
+}
+
+impl From<tonic::transport::Error> for ClientError {
+    fn from(e: tonic::transport::Error) -> Self {
+        let detail = std::error::Error::source(&e)
+            .map(|s| format!(": {s}"))
+            .unwrap_or_default();
+        Self::new(
+            tonic::Code::Unavailable,
+            format!("cannot reach the server: {e}{detail}"),
+        )
+    }
+}
+
+impl From<ClientError> for EnvError {
+    fn from(e: ClientError) -> Self {
+        EnvError::Remote {
+            code: format!("{:?}", e.code),
+            message: e.message,
+        }
+    }
+}
+
+/// Adds `authorization: Bearer <token>` to every call when a token is set.
+#[derive(Clone)]
+pub struct BearerToken(Option<MetadataValue<Ascii>>);
+
+impl tonic::service::Interceptor for BearerToken {
+    fn call(
+        &mut self,
+        mut request: tonic::Request<()>,
+    ) -> Result<tonic::Request<()>, tonic::Status> {
+        if let Some(v) = &self.0 {
+            request.metadata_mut().insert("authorization", v.clone());
+        }
+        Ok(request)
+    }
+}
+
+type Inner = EnvServiceClient<InterceptedService<Channel, BearerToken>>;
+
+/// Largest message the client accepts from the server; the server enforces its own limit.
+const MAX_MESSAGE_BYTES: usize = 256 << 20;
+
+/// A handle made on the server.
+#[derive(Debug, Clone)]
+pub struct RemoteHandle {
+    pub id: String,
+    pub spec: EnvSpec,
+    pub num_envs: usize,
+}
+
+/// Async client of one env-server.
+#[derive(Clone)]
+pub struct Client {
+    inner: Inner,
+}
+
+impl Client {
+    /// Connects to `endpoint` (`http://127.0.0.1:50051`; a bare `host:port` is accepted).
+    pub async fn connect(endpoint: &str) -> Result<Self, ClientError> {
+        Self::connect_with_token(endpoint, None).await
+    }
+
+    /// Connects and sends `token` as a bearer token with every call.
+    pub async fn connect_with_token(
+        endpoint: &str,
+        token: Option<&str>,
+    ) -> Result<Self, ClientError> {
+        let url = if endpoint.contains("://") {
+            endpoint.to_string()
+        } else {
+            format!("http://{endpoint}")
+        };
+        let channel = Channel::from_shared(url)
+            .map_err(|e| {
+                ClientError::new(
+                    tonic::Code::InvalidArgument,
+                    format!("bad endpoint `{endpoint}`: {e}"),
+                )
+            })?
+            .tcp_nodelay(true)
+            .connect()
+            .await?;
+        let token = match token {
+            Some(t) => Some(format!("Bearer {t}").parse().map_err(|_| {
+                ClientError::new(
+                    tonic::Code::InvalidArgument,
+                    "token must be printable ASCII",
+                )
+            })?),
+            None => None,
+        };
+        let inner = EnvServiceClient::with_interceptor(channel, BearerToken(token))
+            .max_decoding_message_size(MAX_MESSAGE_BYTES)
+            .max_encoding_message_size(MAX_MESSAGE_BYTES);
+        Ok(Self { inner })
+    }
+
+    pub async fn server_info(&mut self) -> Result<pb::ServerInfoResponse, ClientError> {
+        Ok(self
+            .inner
+            .server_info(pb::ServerInfoRequest {})
+            .await?
+            .into_inner())
+    }
+
+    pub async fn list_envs(&mut self) -> Result<Vec<pb::EnvInfo>, ClientError> {
+        Ok(self
+            .inner
+            .list_envs(pb::ListEnvsRequest {})
+            .await?
+            .into_inner()
+            .envs)
+    }
+
+    /// Makes `num_envs` instances of `env_id` with `config` (a JSON object; `{}` for defaults).
+    pub async fn make(
+        &mut self,
+        env_id: &str,
+        config: &Value,
+        num_envs: usize,
+        seed: Option<u64>,
+    ) -> Result<RemoteHandle, ClientError> {
+        let r = self
+            .inner
+            .make(make_request(env_id, config, num_envs, seed))
+            .await?
+            .into_inner();
+        handle_from(r)
+    }
+
+    pub async fn reset(
+        &mut self,
+        handle: &str,
+        seed: Option<u64>,
+    ) -> Result<pb::ResetResponse, ClientError> {
+        Ok(self
+            .inner
+            .reset(pb::ResetRequest {
+                handle: handle.into(),
+                seed,
+            })
+            .await?
+            .into_inner())
+    }
+
+    /// Steps every instance; `actions` holds `rows` rows of the action dimension.
+    pub async fn step(
+        &mut self,
+        handle: &str,
+        actions: &[f32],
+        rows: usize,
+    ) -> Result<pb::StepResponse, ClientError> {
+        Ok(self
+            .inner
+            .step(step_request(handle, actions, rows))
+            .await?
+            .into_inner())
+    }
+
+    /// Scores `rows` candidate actions at the live state of instance `index`, or, with
+    /// snapshots (one per candidate), at those states.
+    pub async fn cost(
+        &mut self,
+        handle: &str,
+        index: usize,
+        candidates: &[f32],
+        rows: usize,
+        snapshots: Vec<Bytes>,
+    ) -> Result<pb::CostResponse, ClientError> {
+        let request = pb::CostRequest {
+            handle: handle.into(),
+            index: index as u32,
+            candidate_actions: Some(rows_tensor(candidates, rows)),
+            snapshots,
+        };
+        Ok(self.inner.cost(request).await?.into_inner())
+    }
+
+    pub async fn snapshot(&mut self, handle: &str, index: usize) -> Result<Bytes, ClientError> {
+        Ok(self
+            .inner
+            .snapshot(pb::SnapshotRequest {
+                handle: handle.into(),
+                index: index as u32,
+            })
+            .await?
+            .into_inner()
+            .snapshot)
+    }
+
+    pub async fn restore(
+        &mut self,
+        handle: &str,
+        index: usize,
+        snapshot: Bytes,
+    ) -> Result<(), ClientError> {
+        self.inner
+            .restore(pb::RestoreRequest {
+                handle: handle.into(),
+                index: index as u32,
+                snapshot,
+            })
+            .await?;
+        Ok(())
+    }
+
+    /// A PNG of instance `index`.
+    pub async fn render(
+        &mut self,
+        handle: &str,
+        index: usize,
+        width: u32,
+        height: u32,
+    ) -> Result<Bytes, ClientError> {
+        let r = pb::RenderRequest {
+            handle: handle.into(),
+            index: index as u32,
+            width,
+            height,
+        };
+        Ok(self.inner.render(r).await?.into_inner().png)
+    }
+
+    pub async fn close(&mut self, handle: &str) -> Result<(), ClientError> {
+        self.inner
+            .close(pb::CloseRequest {
+                handle: handle.into(),
+            })
+            .await?;
+        Ok(())
+    }
+
+    /// Opens a `Session` stream for pipelined requests.
+    pub async fn session(&mut self) -> Result<Session, ClientError> {
+        let (tx, rx) = tokio::sync::mpsc::channel(1024);
+        let responses = self
+            .inner
+            .session(tokio_stream::wrappers::ReceiverStream::new(rx))
+            .await?
+            .into_inner();
+        Ok(Session {
+            tx,
+            responses,
+            next_id: 0,
+        })
+    }
+}
+
+pub(crate) fn make_request(
+    env_id: &str,
+    config: &Value,
+    num_envs: usize,
+    seed: Option<u64>,
+) -> pb::MakeRequest {
+    pb::MakeRequest {
+        env_id: env_id.into(),
+        config_json: config.to_string(),
+        num_envs: num_envs as u32,
+        seed,
+    }
+}
+
+pub(crate) fn handle_from(r: pb::MakeResponse) -> Result<RemoteHandle, ClientError> {
+    let spec = r
+        .spec
+        .as_ref()
+        .ok_or_else(|| ClientError::new(tonic::Code::Internal, "Make answered without a spec"))?;
+    Ok(RemoteHandle {
+        id: r.handle,
+        spec: spec_from_pb(spec)?,
+        num_envs: r.num_envs as usize,
+    })
+}
+
+/// `values` as a `[rows, values.len() / rows]` tensor.
+pub fn rows_tensor(values: &[f32], rows: usize) -> pb::Tensor {
+    let cols = values.len().checked_div(rows).unwrap_or(0);
+    tensor::encode(&[rows, cols], values)
+}
+
+pub(crate) fn step_request(handle: &str, actions: &[f32], rows: usize) -> pb::StepRequest {
+    pb::StepRequest {
+        handle: handle.into(),
+        actions: Some(rows_tensor(actions, rows)),
+    }
+}
+
+/// Pipelined calls on one `Session` stream: send many requests, then read their responses (they
+/// carry the id `send` returned).
+pub struct Session {
+    tx: tokio::sync::mpsc::Sender<pb::SessionRequest>,
+    responses: tonic::Streaming<pb::SessionResponse>,
+    next_id: u64,
+}
+
+impl Session {
+    /// Queues a call without waiting for its answer; returns its request id.
+    pub async fn send(&mut self, call: Call) -> Result<u64, ClientError> {
+        let request_id = self.next_id;
+        self.next_id += 1;
+        self.tx
+            .send(pb::SessionRequest {
+                request_id,
+                call: Some(call),
+            })
+            .await
+            .map_err(|_| {
+                ClientError::new(tonic::Code::Unavailable, "the session stream has closed")
+            })?;
+        Ok(request_id)
+    }
+
+    /// The next response: its request id and the call's reply or error.
+    pub async fn recv(&mut self) -> Result<(u64, Result<Reply, ClientError>), ClientError> {
+        let r = self.responses.message().await?.ok_or_else(|| {
+            ClientError::new(tonic::Code::Unavailable, "the server ended the session")
+        })?;
+        let reply = match r.result {
+            Some(Reply::Error(e)) => {
+                Err(ClientError::new(tonic::Code::from_i32(e.code), e.message))
+            }
+            Some(reply) => Ok(reply),
+            None => Err(ClientError::new(
+                tonic::Code::Internal,
+                "empty session response",
+            )),
+        };
+        Ok((r.request_id, reply))
+    }
+}

@@ -1,0 +1,137 @@
+//! A server-side handle behind the `VecEnv` trait.
+
+use hardline_envs::{Batch, EnvError, EnvSpec, VecEnv};
+use hardline_proto::tensor;
+use hardline_proto::v1 as pb;
+use serde_json::Value;
+
+use crate::{BlockingClient, ClientError, RemoteHandle};
+
+/// `num_envs` instances on an env-server, stepped with one `Step` call per batch. Dropping it
+/// closes the handle.
+pub struct RemoteVecEnv {
+    client: BlockingClient,
+    handle: RemoteHandle,
+}
+
+impl RemoteVecEnv {
+    /// Connects to `endpoint` and makes a handle.
+    pub fn make(
+        endpoint: &str,
+        env_id: &str,
+        config: &Value,
+        num_envs: usize,
+    ) -> Result<Self, ClientError> {
+        let mut client = BlockingClient::connect(endpoint)?;
+        let handle = client.make(env_id, config, num_envs, None)?;
+        Ok(Self { client, handle })
+    }
+
+    /// Wraps a handle made with `client`.
+    pub fn new(client: BlockingClient, handle: RemoteHandle) -> Self {
+        Self { client, handle }
+    }
+
+    pub fn handle(&self) -> &RemoteHandle {
+        &self.handle
+    }
+
+    /// The client, for calls a batch does not cover (cost, snapshot, render).
+    pub fn client(&mut self) -> &mut BlockingClient {
+        &mut self.client
+    }
+}
+
+impl Drop for RemoteVecEnv {
+    fn drop(&mut self) {
+        // Best effort: an unreachable server reclaims the handle after its idle timeout.
+        let _ = self.client.close(&self.handle.id);
+    }
+}
+
+fn malformed(what: &str) -> EnvError {
+    EnvError::Remote {
+        code: "Internal".into(),
+        message: format!("malformed response: {what}"),
+    }
+}
+
+fn fill(
+    t: &Option<pb::Tensor>,
+    expected: usize,
+    out: &mut Vec<f32>,
+    what: &str,
+) -> Result<(), EnvError> {
+    let t = t.as_ref().ok_or_else(|| malformed(what))?;
+    tensor::decode_into(t, out).map_err(|e| malformed(&format!("{what}: {e}")))?;
+    if out.len() != expected {
+        return Err(malformed(&format!(
+            "{what} has {} values, expected {expected}",
+            out.len()
+        )));
+    }
+    Ok(())
+}
+
+impl VecEnv for RemoteVecEnv {
+    fn spec(&self) -> &EnvSpec {
+        &self.handle.spec
+    }
+
+    fn num_envs(&self) -> usize {
+        self.handle.num_envs
+    }
+
+    fn reset(&mut self, seed: Option<u64>, out: &mut Batch) -> Result<(), EnvError> {
+        let n = self.handle.num_envs;
+        let r = self.client.reset(&self.handle.id, seed)?;
+        fill(
+            &r.observations,
+            n * out.obs_dim,
+            &mut out.obs,
+            "observations",
+        )?;
+        fill(&r.infos, n * out.num_info, &mut out.info, "infos")?;
+        out.rewards.fill(0.0);
+        out.costs.fill(0.0);
+        out.terminated.fill(false);
+        out.truncated.fill(false);
+        out.has_final.fill(false);
+        Ok(())
+    }
+
+    fn step(&mut self, actions: &[f32], out: &mut Batch) -> Result<(), EnvError> {
+        let n = self.handle.num_envs;
+        let r = self.client.step(&self.handle.id, actions, n)?;
+        fill(
+            &r.observations,
+            n * out.obs_dim,
+            &mut out.obs,
+            "observations",
+        )?;
+        fill(&r.rewards, n, &mut out.rewards, "rewards")?;
+        fill(&r.costs, n * out.num_costs, &mut out.costs, "costs")?;
+        fill(&r.infos, n * out.num_info, &mut out.info, "infos")?;
+        if r.terminated.len() != n || r.truncated.len() != n {
+            return Err(malformed("done flags"));
+        }
+        out.terminated.copy_from_slice(&r.terminated);
+        out.truncated.copy_from_slice(&r.truncated);
+        out.has_final.fill(false);
+        let (o, k) = (out.obs_dim, out.num_info);
+        let (mut fo, mut fi) = (Vec::new(), Vec::new());
+        let m = r.final_indices.len();
+        fill(&r.final_observations, m * o, &mut fo, "final_observations")?;
+        fill(&r.final_infos, m * k, &mut fi, "final_infos")?;
+        for (j, &i) in r.final_indices.iter().enumerate() {
+            let i = i as usize;
+            if i >= n {
+                return Err(malformed("final index out of range"));
+            }
+            out.has_final[i] = true;
+            out.final_obs[i * o..(i + 1) * o].copy_from_slice(&fo[j * o..(j + 1) * o]);
+            out.final_info[i * k..(i + 1) * k].copy_from_slice(&fi[j * k..(j + 1) * k]);
+        }
+        Ok(())
+    }
+}
