@@ -21,6 +21,9 @@ use tokio::net::TcpListener;
 pub use auth::Auth;
 pub use hub::{Hub, Limits};
 
+/// How long in-flight requests may run on after a shutdown signal.
+const SHUTDOWN_GRACE: Duration = Duration::from_secs(5);
+
 /// Everything `serve` needs.
 pub struct ServerConfig {
     pub grpc_addr: SocketAddr,
@@ -58,6 +61,7 @@ pub async fn serve(
         shutdown.await;
         let _ = stop_tx.send(true);
     });
+    let stop_rx_grace = stop_rx.clone();
     let stopped = |mut rx: tokio::sync::watch::Receiver<bool>| async move {
         let _ = rx.wait_for(|&s| s).await;
     };
@@ -89,7 +93,6 @@ pub async fn serve(
         .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
         .build_v1()?;
     let grpc = tonic::transport::Server::builder()
-        .tcp_nodelay(true)
         .layer(tower::util::MapResponseLayer::new(
             grpc::message_limit_status,
         ))
@@ -97,17 +100,35 @@ pub async fn serve(
         .add_service(reflection)
         .add_service(service)
         .serve_with_incoming_shutdown(
-            tokio_stream::wrappers::TcpListenerStream::new(grpc_listener),
+            // Our own listener (so port 0 can be reported), with Nagle off as tonic does for
+            // listeners it binds: without it a reply written in two parts waits ~40 ms for the
+            // peer's delayed ACK.
+            tonic::transport::server::TcpIncoming::from(grpc_listener).with_nodelay(Some(true)),
             stopped(stop_rx.clone()),
         );
 
     let app = http::router(hub.clone(), auth);
     let http = axum::serve(http_listener, app).with_graceful_shutdown(stopped(stop_rx));
 
-    let (grpc_result, http_result) = tokio::join!(grpc, async { http.await });
+    // After the signal, in-flight requests get a grace period; open streams and idle client
+    // connections would otherwise hold the process forever.
+    let grace = {
+        let rx = stop_rx_grace;
+        async move {
+            stopped(rx).await;
+            tokio::time::sleep(SHUTDOWN_GRACE).await;
+        }
+    };
+    let result = tokio::select! {
+        (grpc_result, http_result) = async { tokio::join!(grpc, async { http.await }) } => {
+            grpc_result.map_err(anyhow::Error::from).and(http_result.map_err(anyhow::Error::from))
+        }
+        _ = grace => {
+            tracing::warn!(grace_ms = SHUTDOWN_GRACE.as_millis() as u64, "grace period over, dropping open connections");
+            Ok(())
+        }
+    };
     reaper.abort();
-    grpc_result?;
-    http_result?;
     tracing::info!("shut down");
-    Ok(())
+    result
 }

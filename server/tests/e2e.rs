@@ -437,3 +437,14 @@ fn idle_handles_are_reclaimed() {
     assert_eq!(c.reset(&idle.id, None).unwrap_err().code, Code::NotFound);
     c.step(&kept.id, &[0.0, 0.0], 2).unwrap();
 }
+
+#[test]
+fn sigterm_shuts_the_server_down_cleanly() {
+    let server = Server::start(&[]);
+    let mut c = server.client();
+    let h = c.make(ACT, &json!({}), 1, Some(0)).unwrap();
+    c.reset(&h.id, None).unwrap();
+    drop(c);
+    let status = server.terminate();
+    assert!(status.success(), "exit status {status:?}");
+}

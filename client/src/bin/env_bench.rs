@@ -1,1 +1,408 @@
-fn main() {}
+//! `env-bench`: steps/s of one env in process and over every transport, side by side.
+//!
+//! ```text
+//! cargo build --release -p hardline-server -p hardline-client
+//! target/release/env-bench [--env act-v0] [--config '{}'] [--seconds 2] [--runs 3]
+//!                          [--batch 64] [--window 8] [--grpc ADDR --http ADDR]
+//! ```
+//!
+//! Without `--grpc`/`--http` it starts the `env-server` binary that sits next to its own
+//! executable on free loopback ports. Each figure is the median of `--runs` runs.
+
+use std::io::{BufRead, BufReader};
+use std::net::SocketAddr;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use hardline_client::http::HttpClient;
+use hardline_client::{BlockingClient, Client};
+use hardline_envs::{Batch, EnvOutput, Registry, VecEnv};
+use hardline_proto::v1 as pb;
+use serde_json::{json, Value};
+
+struct Args {
+    env: String,
+    config: Value,
+    seconds: f64,
+    runs: usize,
+    batch: usize,
+    window: usize,
+    grpc: Option<String>,
+    http: Option<SocketAddr>,
+}
+
+fn parse_args() -> Result<Args, String> {
+    let mut a = Args {
+        env: "act-v0".into(),
+        config: json!({}),
+        seconds: 2.0,
+        runs: 3,
+        batch: 64,
+        window: 8,
+        grpc: None,
+        http: None,
+    };
+    let mut it = std::env::args().skip(1);
+    while let Some(flag) = it.next() {
+        let mut v = || it.next().ok_or(format!("{flag} needs a value"));
+        let num = |s: String| s.parse::<f64>().map_err(|e| format!("{flag}: {e}"));
+        match flag.as_str() {
+            "--env" => a.env = v()?,
+            "--config" => {
+                a.config = serde_json::from_str(&v()?).map_err(|e| format!("--config: {e}"))?
+            }
+            "--seconds" => a.seconds = num(v()?)?,
+            "--runs" => a.runs = num(v()?)? as usize,
+            "--batch" => a.batch = num(v()?)? as usize,
+            "--window" => a.window = num(v()?)? as usize,
+            "--grpc" => a.grpc = Some(v()?),
+            "--http" => a.http = Some(v()?.parse().map_err(|e| format!("--http: {e}"))?),
+            other => return Err(format!("unknown flag {other}")),
+        }
+    }
+    Ok(a)
+}
+
+/// One run: env-steps per second and, where each call is timed, its latencies.
+struct Run {
+    steps_per_sec: f64,
+    latencies: Vec<Duration>,
+}
+
+#[derive(Clone)]
+struct Row {
+    mode: &'static str,
+    instances: usize,
+    window: usize,
+    steps_per_sec: f64,
+    p50_us: Option<f64>,
+    p99_us: Option<f64>,
+}
+
+fn action(t: usize, i: usize) -> f32 {
+    (((t * 7 + i * 13) % 17) as f32 / 4.0) - 2.0
+}
+
+fn percentile(sorted: &[Duration], p: f64) -> f64 {
+    sorted[((sorted.len() - 1) as f64 * p).round() as usize].as_secs_f64() * 1e6
+}
+
+/// The median run of `runs` (by steps/s), with latency percentiles over all timed calls.
+fn measure(
+    mode: &'static str,
+    instances: usize,
+    window: usize,
+    runs: usize,
+    mut run: impl FnMut() -> Run,
+) -> Row {
+    let mut results: Vec<Run> = (0..runs).map(|_| run()).collect();
+    results.sort_by(|a, b| a.steps_per_sec.total_cmp(&b.steps_per_sec));
+    let median = results[results.len() / 2].steps_per_sec;
+    let mut all: Vec<Duration> = results
+        .iter()
+        .flat_map(|r| r.latencies.iter().copied())
+        .collect();
+    all.sort();
+    let (p50, p99) = if all.is_empty() {
+        (None, None)
+    } else {
+        (Some(percentile(&all, 0.5)), Some(percentile(&all, 0.99)))
+    };
+    let row = Row {
+        mode,
+        instances,
+        window,
+        steps_per_sec: median,
+        p50_us: p50,
+        p99_us: p99,
+    };
+    eprintln!("  {mode:<26} {:>12.0} env-steps/s", row.steps_per_sec);
+    row
+}
+
+/// Calls `step(t)` until `seconds` pass; each call advances `instances` env-steps.
+fn timed(seconds: f64, instances: usize, time_each: bool, mut step: impl FnMut(usize)) -> Run {
+    let (start, budget) = (Instant::now(), Duration::from_secs_f64(seconds));
+    let (mut t, mut latencies) = (0, Vec::new());
+    while start.elapsed() < budget {
+        let before = Instant::now();
+        for _ in 0..if time_each { 1 } else { 64 } {
+            step(t);
+            t += 1;
+        }
+        if time_each {
+            latencies.push(before.elapsed());
+        }
+    }
+    Run {
+        steps_per_sec: (t * instances) as f64 / start.elapsed().as_secs_f64(),
+        latencies,
+    }
+}
+
+struct SpawnedServer(Child);
+
+impl Drop for SpawnedServer {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn spawn_server() -> Result<(SpawnedServer, String, SocketAddr), String> {
+    let exe = std::env::current_exe().map_err(|e| e.to_string())?;
+    let server = exe.with_file_name(format!("env-server{}", std::env::consts::EXE_SUFFIX));
+    let mut child = Command::new(&server)
+        .args(["--grpc-addr", "127.0.0.1:0", "--http-addr", "127.0.0.1:0"])
+        .env("RUST_LOG", "warn")
+        .stdout(Stdio::piped())
+        .spawn()
+        .map_err(|e| {
+            format!(
+                "cannot start {}: {e} (build it: cargo build --release -p hardline-server)",
+                server.display()
+            )
+        })?;
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().ok_or("no stdout")?)
+        .read_line(&mut line)
+        .map_err(|e| e.to_string())?;
+    let find = |key: &str| {
+        line.split_whitespace()
+            .find_map(|w| w.strip_prefix(key))
+            .map(str::to_string)
+    };
+    let grpc = find("grpc=").ok_or(format!("unexpected server output {line:?}"))?;
+    let http = find("http=")
+        .ok_or("no http address")?
+        .parse()
+        .map_err(|e| format!("{e}"))?;
+    Ok((SpawnedServer(child), format!("http://{grpc}"), http))
+}
+
+fn main() {
+    if let Err(e) = run() {
+        eprintln!("env-bench: {e}");
+        std::process::exit(1);
+    }
+}
+
+fn run() -> Result<(), String> {
+    let a = parse_args()?;
+    let e = |e: &dyn std::fmt::Display| e.to_string();
+    let (_server, grpc, http) = match (&a.grpc, a.http) {
+        (Some(g), Some(h)) => (
+            None,
+            if g.contains("://") {
+                g.clone()
+            } else {
+                format!("http://{g}")
+            },
+            h,
+        ),
+        (None, None) => {
+            let (s, g, h) = spawn_server()?;
+            (Some(s), g, h)
+        }
+        _ => return Err("give both --grpc and --http, or neither".into()),
+    };
+    let registry = Registry::builtin();
+    let (s, runs, n, w) = (a.seconds, a.runs, a.batch, a.window);
+    eprintln!(
+        "env-bench: {} {} — {runs} runs × {s} s each",
+        a.env, a.config
+    );
+    let mut rows = Vec::new();
+
+    // In process: one instance through the Env trait, and a VecEnv of `batch`.
+    let mut env = registry.make(&a.env, &a.config).map_err(|x| e(&x))?;
+    let spec = env.spec().clone();
+    let (mut obs, mut costs, mut info) = (
+        vec![0.0; spec.obs_dim()],
+        vec![0.0; spec.num_costs()],
+        vec![0.0; spec.num_info()],
+    );
+    env.reset(
+        Some(0),
+        EnvOutput {
+            obs: &mut obs,
+            costs: &mut costs,
+            info: &mut info,
+        },
+    )
+    .map_err(|x| e(&x))?;
+    rows.push(measure("in-process Env", 1, 1, runs, || {
+        timed(s, 1, false, |t| {
+            let r = env
+                .step(
+                    &[action(t, 0)],
+                    EnvOutput {
+                        obs: &mut obs,
+                        costs: &mut costs,
+                        info: &mut info,
+                    },
+                )
+                .unwrap();
+            if r.done() {
+                env.reset(
+                    None,
+                    EnvOutput {
+                        obs: &mut obs,
+                        costs: &mut costs,
+                        info: &mut info,
+                    },
+                )
+                .unwrap();
+            }
+        })
+    }));
+    let mut vec_env = registry.make_vec(&a.env, &a.config, n).map_err(|x| e(&x))?;
+    let mut batch = Batch::new(vec_env.spec(), n);
+    vec_env.reset(Some(0), &mut batch).map_err(|x| e(&x))?;
+    let actions: Vec<Vec<f32>> = (0..17)
+        .map(|t| (0..n).map(|i| action(t, i)).collect())
+        .collect();
+    rows.push(measure("in-process VecEnv", n, 1, runs, || {
+        timed(s, n, false, |t| {
+            vec_env.step(&actions[t % 17], &mut batch).unwrap()
+        })
+    }));
+
+    // gRPC unary: one instance a call (timed), then `batch` instances a call.
+    let mut client = BlockingClient::connect(&grpc).map_err(|x| e(&x))?;
+    let one = client
+        .make(&a.env, &a.config, 1, Some(0))
+        .map_err(|x| e(&x))?;
+    client.reset(&one.id, None).map_err(|x| e(&x))?;
+    rows.push(measure("gRPC unary Step", 1, 1, runs, || {
+        timed(s, 1, true, |t| {
+            drop(client.step(&one.id, &[action(t, 0)], 1).unwrap())
+        })
+    }));
+    let many = client
+        .make(&a.env, &a.config, n, Some(0))
+        .map_err(|x| e(&x))?;
+    client.reset(&many.id, None).map_err(|x| e(&x))?;
+    rows.push(measure("gRPC unary Step, batched", n, 1, runs, || {
+        timed(s, n, true, |t| {
+            drop(client.step(&many.id, &actions[t % 17], n).unwrap())
+        })
+    }));
+
+    // The Session stream with a window of requests in flight.
+    let (async_client, runtime) = client.parts();
+    for (instances, handle) in [(1, one.id.clone()), (n, many.id.clone())] {
+        let mode = if instances == 1 {
+            "gRPC Session stream"
+        } else {
+            "gRPC Session stream, batched"
+        };
+        let row = measure(mode, instances, w, runs, || {
+            runtime.block_on(session_run(async_client.clone(), &handle, instances, w, s))
+        });
+        rows.push(row);
+    }
+
+    // HTTP JSON, one instance a call.
+    let mut h = HttpClient::connect(http).map_err(|x| e(&x))?;
+    let made = h
+        .json(
+            "POST",
+            "/v1/envs",
+            Some(&json!({"env_id": a.env, "config": a.config, "num_envs": 1})),
+        )
+        .map_err(|x| e(&x))?
+        .json();
+    let hid = made["handle"]
+        .as_str()
+        .ok_or(format!("HTTP make failed: {made}"))?
+        .to_string();
+    h.json(
+        "POST",
+        &format!("/v1/envs/{hid}/reset"),
+        Some(&json!({"seed": 0})),
+    )
+    .map_err(|x| e(&x))?;
+    let path = format!("/v1/envs/{hid}/step");
+    let bodies: Vec<Vec<u8>> = (0..17)
+        .map(|t| {
+            json!({"actions": [[action(t, 0)]]})
+                .to_string()
+                .into_bytes()
+        })
+        .collect();
+    rows.push(measure("HTTP JSON step", 1, 1, runs, || {
+        timed(s, 1, true, |t| {
+            let r = h.request("POST", &path, &bodies[t % 17]).unwrap();
+            assert_eq!(r.status, 200);
+        })
+    }));
+
+    print_table(&rows);
+    Ok(())
+}
+
+/// Keeps `window` Step requests in flight on one Session stream for `seconds`.
+async fn session_run(
+    mut client: Client,
+    handle: &str,
+    instances: usize,
+    window: usize,
+    seconds: f64,
+) -> Run {
+    use pb::session_request::Call;
+    let mut session = client.session().await.unwrap();
+    let requests: Vec<pb::StepRequest> = (0..17)
+        .map(|t| {
+            let actions: Vec<f32> = (0..instances).map(|i| action(t, i)).collect();
+            pb::StepRequest {
+                handle: handle.into(),
+                actions: Some(hardline_client::rows_tensor(&actions, instances)),
+            }
+        })
+        .collect();
+    let (start, budget) = (Instant::now(), Duration::from_secs_f64(seconds));
+    let (mut sent, mut done) = (0usize, 0usize);
+    while start.elapsed() < budget || done < sent {
+        while sent - done < window && start.elapsed() < budget {
+            session
+                .send(Call::Step(requests[sent % 17].clone()))
+                .await
+                .unwrap();
+            sent += 1;
+        }
+        let (_, reply) = session.recv().await.unwrap();
+        reply.unwrap();
+        done += 1;
+    }
+    Run {
+        steps_per_sec: (done * instances) as f64 / start.elapsed().as_secs_f64(),
+        latencies: vec![],
+    }
+}
+
+fn print_table(rows: &[Row]) {
+    let baseline = |instances: usize| {
+        rows.iter()
+            .find(|r| r.mode.starts_with("in-process") && r.instances == instances)
+            .map(|r| r.steps_per_sec)
+    };
+    println!("| mode | instances / message | window | env-steps/s | p50 µs | p99 µs | ratio to in-process |");
+    println!("|---|---:|---:|---:|---:|---:|---:|");
+    let us = |v: Option<f64>| v.map(|v| format!("{v:.0}")).unwrap_or_else(|| "—".into());
+    for r in rows {
+        let ratio = baseline(r.instances)
+            .map(|b| format!("{:.4}", r.steps_per_sec / b))
+            .unwrap_or_else(|| "—".into());
+        println!(
+            "| {} | {} | {} | {:.0} | {} | {} | {} |",
+            r.mode,
+            r.instances,
+            r.window,
+            r.steps_per_sec,
+            us(r.p50_us),
+            us(r.p99_us),
+            ratio
+        );
+    }
+}

@@ -59,6 +59,26 @@ impl Server {
         BlockingClient::connect(&self.grpc_url()).expect("connect")
     }
 
+    /// Sends SIGTERM and waits (up to 10 s) for the process to exit.
+    pub fn terminate(mut self) -> std::process::ExitStatus {
+        let pid = self.child.id().to_string();
+        Command::new("kill")
+            .args(["-TERM", &pid])
+            .status()
+            .expect("kill -TERM");
+        let deadline = std::time::Instant::now() + Duration::from_secs(10);
+        loop {
+            if let Some(status) = self.child.try_wait().expect("wait") {
+                return status;
+            }
+            assert!(
+                std::time::Instant::now() < deadline,
+                "env-server ignored SIGTERM"
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
     pub fn http(&self) -> HttpClient {
         HttpClient::connect(self.http).expect("connect http")
     }
