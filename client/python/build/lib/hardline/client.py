@@ -1,0 +1,209 @@
+"""The hardline.v1 calls over gRPC, with tensors decoded by ``np.frombuffer`` (no copies)."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from typing import Any, Optional, Sequence
+
+import grpc
+import numpy as np
+
+from hardline.v1 import env_pb2 as pb
+from hardline.v1 import env_pb2_grpc as rpc
+
+_F32 = np.dtype("<f4")
+
+
+class HardlineError(Exception):
+    """A call the server refused (or could not be reached for).
+
+    ``code`` is the ``grpc.StatusCode`` (``INVALID_ARGUMENT``, ``NOT_FOUND``,
+    ``FAILED_PRECONDITION``, ``RESOURCE_EXHAUSTED``, ``UNAUTHENTICATED``, ``PERMISSION_DENIED``,
+    ``UNAVAILABLE`` when the connection is lost); ``message`` is the server's explanation.
+    """
+
+    def __init__(self, code: grpc.StatusCode, message: str):
+        super().__init__(f"{code.name}: {message}")
+        self.code = code
+        self.message = message
+
+
+def tensor(t: pb.Tensor) -> np.ndarray:
+    """A wire tensor as a read-only float32 array viewing the message's bytes."""
+    return np.frombuffer(t.data, dtype=_F32).reshape(tuple(t.shape))
+
+
+def to_tensor(values: Any, rows: int) -> pb.Tensor:
+    a = np.ascontiguousarray(values, dtype=_F32).reshape(rows, -1)
+    return pb.Tensor(shape=list(a.shape), data=a.tobytes())
+
+
+@dataclass(frozen=True)
+class Space:
+    """A space as the server describes it: ``kind`` is "box", "discrete" or "dict"."""
+
+    kind: str
+    shape: tuple = ()
+    low: Optional[np.ndarray] = None
+    high: Optional[np.ndarray] = None
+    n: int = 0
+    parts: tuple = ()  # ((name, Space), ...) for "dict"
+
+    @staticmethod
+    def from_pb(s: pb.Space) -> "Space":
+        which = s.WhichOneof("kind")
+        if which == "box":
+            return Space._box(s.box)
+        if which == "discrete":
+            return Space("discrete", n=s.discrete)
+        if which == "dict":
+            return Space("dict", parts=tuple((p.name, Space._box(p.space)) for p in s.dict.parts))
+        raise ValueError(f"unknown space kind {which!r}")
+
+    @staticmethod
+    def _box(b: pb.BoxSpace) -> "Space":
+        shape = tuple(b.shape)
+        low = np.asarray(b.low, dtype=np.float32).reshape(shape)
+        high = np.asarray(b.high, dtype=np.float32).reshape(shape)
+        return Space("box", shape=shape, low=low, high=high)
+
+
+@dataclass(frozen=True)
+class Spec:
+    env_id: str
+    observation_space: Space
+    action_space: Space
+    cost_channels: tuple
+    info_keys: tuple
+    reward_range: tuple
+    max_episode_steps: Optional[int]
+    obs_dim: int
+    action_dim: int
+
+    @staticmethod
+    def from_pb(s: pb.EnvSpec) -> "Spec":
+        return Spec(
+            env_id=s.env_id,
+            observation_space=Space.from_pb(s.observation_space),
+            action_space=Space.from_pb(s.action_space),
+            cost_channels=tuple(s.cost_channels),
+            info_keys=tuple(s.info_keys),
+            reward_range=(s.reward_min, s.reward_max),
+            max_episode_steps=s.max_episode_steps if s.HasField("max_episode_steps") else None,
+            obs_dim=s.obs_dim,
+            action_dim=s.action_dim,
+        )
+
+
+@dataclass(frozen=True)
+class Handle:
+    """A batch of ``num_envs`` instances on the server."""
+
+    id: str
+    spec: Spec
+    num_envs: int
+
+
+def _call(method, request):
+    try:
+        return method(request)
+    except grpc.RpcError as e:  # grpc.Call carries code() and details()
+        code = e.code() if callable(getattr(e, "code", None)) else grpc.StatusCode.UNKNOWN
+        details = e.details() if callable(getattr(e, "details", None)) else str(e)
+        if code == grpc.StatusCode.UNAVAILABLE:
+            details = f"lost connection to the server ({details}); its handles are reclaimed after the idle timeout"
+        raise HardlineError(code, details) from None
+
+
+class Client:
+    """A connection to one env-server, e.g. ``Client("127.0.0.1:50051")``."""
+
+    def __init__(self, target: str = "127.0.0.1:50051", token: Optional[str] = None):
+        self.target = target
+        options = [("grpc.max_receive_message_length", 256 << 20), ("grpc.max_send_message_length", 256 << 20)]
+        self._channel = grpc.insecure_channel(target, options=options)
+        if token is not None:
+            self._channel = grpc.intercept_channel(self._channel, _BearerToken(token))
+        self._stub = rpc.EnvServiceStub(self._channel)
+
+    def close(self) -> None:
+        self._channel.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def server_info(self) -> pb.ServerInfoResponse:
+        return _call(self._stub.ServerInfo, pb.ServerInfoRequest())
+
+    def list_envs(self) -> list:
+        """Every registered env as ``(env_id, description, default_config, Spec)``."""
+        r = _call(self._stub.ListEnvs, pb.ListEnvsRequest())
+        return [(e.env_id, e.description, json.loads(e.default_config_json), Spec.from_pb(e.spec)) for e in r.envs]
+
+    def make(self, env_id: str, config: Optional[dict] = None, num_envs: int = 1, seed: Optional[int] = None) -> Handle:
+        request = pb.MakeRequest(env_id=env_id, config_json=json.dumps(config or {}), num_envs=num_envs)
+        if seed is not None:
+            request.seed = seed
+        r = _call(self._stub.Make, request)
+        return Handle(r.handle, Spec.from_pb(r.spec), r.num_envs)
+
+    def reset(self, handle: Handle, seed: Optional[int] = None) -> pb.ResetResponse:
+        request = pb.ResetRequest(handle=handle.id)
+        if seed is not None:
+            request.seed = seed
+        return _call(self._stub.Reset, request)
+
+    def step(self, handle: Handle, actions: Any) -> pb.StepResponse:
+        """Steps every instance; ``actions`` has one row per instance."""
+        return _call(self._stub.Step, pb.StepRequest(handle=handle.id, actions=to_tensor(actions, handle.num_envs)))
+
+    def cost(self, handle: Handle, actions: Any, index: int = 0, snapshots: Sequence[bytes] = ()) -> tuple:
+        """``(costs [m, channels], infos [m, keys])`` of m candidate actions, state untouched:
+        at instance ``index``'s live state, or each at its own snapshot."""
+        a = np.ascontiguousarray(actions, dtype=_F32)
+        rows = a.shape[0] if a.ndim > 0 else 1
+        request = pb.CostRequest(handle=handle.id, index=index, candidate_actions=to_tensor(a, rows), snapshots=list(snapshots))
+        r = _call(self._stub.Cost, request)
+        return tensor(r.costs), tensor(r.infos)
+
+    def snapshot(self, handle: Handle, index: int = 0) -> bytes:
+        return _call(self._stub.Snapshot, pb.SnapshotRequest(handle=handle.id, index=index)).snapshot
+
+    def restore(self, handle: Handle, snapshot: bytes, index: int = 0) -> None:
+        _call(self._stub.Restore, pb.RestoreRequest(handle=handle.id, index=index, snapshot=snapshot))
+
+    def render(self, handle: Handle, index: int = 0, width: int = 600, height: int = 600) -> bytes:
+        """A PNG picture of instance ``index``."""
+        return _call(self._stub.Render, pb.RenderRequest(handle=handle.id, index=index, width=width, height=height)).png
+
+    def close_handle(self, handle: Handle) -> None:
+        _call(self._stub.Close, pb.CloseRequest(handle=handle.id))
+
+
+class _BearerToken(grpc.UnaryUnaryClientInterceptor, grpc.StreamStreamClientInterceptor):
+    def __init__(self, token: str):
+        self._metadata = (("authorization", f"Bearer {token}"),)
+
+    def _with_token(self, details):
+        metadata = tuple(details.metadata or ()) + self._metadata
+        return _Details(details.method, details.timeout, metadata, details.credentials, details.wait_for_ready, details.compression)
+
+    def intercept_unary_unary(self, continuation, client_call_details, request):
+        return continuation(self._with_token(client_call_details), request)
+
+    def intercept_stream_stream(self, continuation, client_call_details, request_iterator):
+        return continuation(self._with_token(client_call_details), request_iterator)
+
+
+@dataclass
+class _Details(grpc.ClientCallDetails):
+    method: str
+    timeout: Optional[float]
+    metadata: Any
+    credentials: Any
+    wait_for_ready: Any
+    compression: Any

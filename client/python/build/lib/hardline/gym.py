@@ -1,0 +1,253 @@
+"""Gymnasium-style environments backed by a hardline env-server.
+
+``make`` gives a ``gymnasium.Env``, ``make_vec`` a ``gymnasium.vector.VectorEnv`` with
+Gymnasium's same-step autoreset, ``SafeEnv`` the Safety-Gymnasium six-tuple ``step``. Costs are
+in ``info``: ``info["cost"]`` is the sum over the env's cost channels and ``info["cost_<name>"]``
+each channel.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Optional
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode
+from gymnasium.vector.utils import batch_space
+
+from hardline.client import Client, Handle, Space, tensor
+from hardline.png import decode_rgba
+
+
+def to_gym_space(s: Space) -> gymnasium.Space:
+    if s.kind == "box":
+        return spaces.Box(low=s.low, high=s.high, shape=s.shape, dtype=np.float32)
+    if s.kind == "discrete":
+        return spaces.Discrete(s.n)
+    return spaces.Dict({name: to_gym_space(part) for name, part in s.parts})
+
+
+def _unflatten(space: Space, row: np.ndarray):
+    """A flat observation row as the space's element (a dict of arrays for Dict spaces)."""
+    if space.kind != "dict":
+        return row.reshape(space.shape)
+    out, start = {}, 0
+    for name, part in space.parts:
+        size = int(np.prod(part.shape))
+        out[name] = row[start : start + size].reshape(part.shape)
+        start += size
+    return out
+
+
+def _flat_actions(space: Space, actions: Any, rows: int) -> np.ndarray:
+    a = np.asarray(actions, dtype=np.float32)
+    return a.reshape(rows, -1) if space.kind != "discrete" else a.reshape(rows, 1)
+
+
+class HardlineEnv(gymnasium.Env):
+    """One instance on an env-server. Closing the env frees its server handle."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 5}
+
+    def __init__(self, env_id: str, server: str = "127.0.0.1:50051", config: Optional[dict] = None,
+                 seed: Optional[int] = None, render_mode: Optional[str] = None, token: Optional[str] = None,
+                 client: Optional[Client] = None):
+        self._own_client = client is None
+        self.client = client or Client(server, token=token)
+        self.handle: Handle = self.client.make(env_id, config, num_envs=1, seed=seed)
+        spec = self.handle.spec
+        self.spec_ = spec
+        self.observation_space = to_gym_space(spec.observation_space)
+        self.action_space = to_gym_space(spec.action_space)
+        self.render_mode = render_mode
+        self._pending = None  # the next episode's first (obs, info), already reset by the server
+        self._closed = False
+
+    # -- Gymnasium API -------------------------------------------------------------------------
+
+    def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
+        super().reset(seed=seed)
+        if seed is None and self._pending is not None:
+            # The server reset this instance in the step that ended the episode (same-step
+            # autoreset); that episode is the next one, exactly as in a vector env.
+            obs, info = self._pending
+            self._pending = None
+            return obs, info
+        r = self.client.reset(self.handle, seed)
+        self._pending = None
+        return self._obs(tensor(r.observations)[0]), self._info(tensor(r.infos)[0], None)
+
+    def step(self, action):
+        r = self.client.step(self.handle, _flat_actions(self.spec_.action_space, action, 1))
+        costs = tensor(r.costs)[0]
+        terminated, truncated = bool(r.terminated[0]), bool(r.truncated[0])
+        if terminated or truncated:
+            obs = self._obs(tensor(r.final_observations)[0])
+            info = self._info(tensor(r.final_infos)[0], costs)
+            self._pending = (self._obs(tensor(r.observations)[0]), self._info(tensor(r.infos)[0], None))
+        else:
+            obs, info = self._obs(tensor(r.observations)[0]), self._info(tensor(r.infos)[0], costs)
+        return obs, float(tensor(r.rewards)[0]), terminated, truncated, info
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        return decode_rgba(self.client.render(self.handle, 0))[:, :, :3]
+
+    def close(self):
+        if not self._closed:
+            self._closed = True
+            try:
+                self.client.close_handle(self.handle)
+            finally:
+                if self._own_client:
+                    self.client.close()
+
+    # -- for safety layers --------------------------------------------------------------------
+
+    def cost(self, actions) -> tuple:
+        """``(costs, infos)`` that each candidate action would incur now; nothing changes."""
+        a = np.asarray(actions, dtype=np.float32).reshape(-1, self.spec_.action_dim)
+        costs, infos = self.client.cost(self.handle, a)
+        return costs, [self._info(row, None) for row in infos]
+
+    def snapshot(self) -> bytes:
+        return self.client.snapshot(self.handle)
+
+    def restore(self, snapshot: bytes) -> None:
+        self._pending = None
+        self.client.restore(self.handle, snapshot)
+
+    # -- helpers ------------------------------------------------------------------------------
+
+    def _obs(self, row):
+        return _unflatten(self.spec_.observation_space, row)
+
+    def _info(self, row, costs) -> dict:
+        info = {key: float(v) for key, v in zip(self.spec_.info_keys, row)}
+        if costs is not None:
+            info["cost"] = float(np.sum(costs))
+            for name, c in zip(self.spec_.cost_channels, costs):
+                info[f"cost_{name}"] = float(c)
+        return info
+
+
+def make(env_id: str, server: str = "127.0.0.1:50051", config: Optional[dict] = None, seed: Optional[int] = None,
+         render_mode: Optional[str] = None, token: Optional[str] = None) -> HardlineEnv:
+    """A ``gymnasium.Env`` whose simulation runs in env-server."""
+    return HardlineEnv(env_id, server=server, config=config, seed=seed, render_mode=render_mode, token=token)
+
+
+class SafeEnv(gymnasium.Wrapper):
+    """Safety-Gymnasium's API: ``step`` returns ``(obs, reward, cost, terminated, truncated, info)``.
+
+    ``cost`` is ``info["cost"]`` (the sum of the channels), or one channel if ``channel`` names it.
+    """
+
+    def __init__(self, env: HardlineEnv, channel: Optional[str] = None):
+        super().__init__(env)
+        self._key = "cost" if channel is None else f"cost_{channel}"
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        return obs, reward, info[self._key], terminated, truncated, info
+
+
+class HardlineVectorEnv(gymnasium.vector.VectorEnv):
+    """``num_envs`` instances in one server handle, stepped with one batched call.
+
+    Same-step autoreset, as Gymnasium documents it: when instance i ends, ``obs[i]`` is already
+    the next episode's first observation and ``info["final_obs"][i]`` / ``info["final_info"]``
+    hold the last one (masks ``info["_final_obs"]``, ``info["final_info"]["_<key>"]``).
+    Observations are read-only float32 arrays viewing the received message (no copy).
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": ["rgb_array"]}
+
+    def __init__(self, env_id: str, num_envs: int, server: str = "127.0.0.1:50051", config: Optional[dict] = None,
+                 seed: Optional[int] = None, token: Optional[str] = None, render_mode: Optional[str] = None):
+        self.client = Client(server, token=token)
+        self.handle = self.client.make(env_id, config, num_envs=num_envs, seed=seed)
+        spec = self.spec_ = self.handle.spec
+        self.num_envs = num_envs
+        self.single_observation_space = to_gym_space(spec.observation_space)
+        self.single_action_space = to_gym_space(spec.action_space)
+        self.observation_space = batch_space(self.single_observation_space, num_envs)
+        self.action_space = batch_space(self.single_action_space, num_envs)
+        self.render_mode = render_mode
+        self._closed = False
+
+    def reset(self, *, seed=None, options=None):
+        if isinstance(seed, (list, tuple)):
+            if list(seed) != [seed[0] + i for i in range(self.num_envs)]:
+                raise ValueError("hardline seeds instance i with seed + i: pass an int, or [s, s+1, ...]")
+            seed = seed[0]
+        if seed is not None:
+            self._np_random, self._np_random_seed = gymnasium.utils.seeding.np_random(seed)
+        r = self.client.reset(self.handle, seed)
+        return self._obs(tensor(r.observations)), self._infos(tensor(r.infos), None)
+
+    def step(self, actions):
+        r = self.client.step(self.handle, _flat_actions(self.spec_.action_space, actions, self.num_envs))
+        infos = self._infos(tensor(r.infos), tensor(r.costs))
+        final = list(r.final_indices)
+        if final:
+            n = self.num_envs
+            final_obs = np.full(n, None, dtype=object)
+            rows = tensor(r.final_observations)
+            for j, i in enumerate(final):
+                final_obs[i] = _unflatten(self.spec_.observation_space, rows[j])
+            mask = np.zeros(n, dtype=bool)
+            mask[final] = True
+            final_rows = tensor(r.final_infos)
+            final_info = {}
+            for k, key in enumerate(self.spec_.info_keys):
+                values = np.zeros(n, dtype=np.float32)
+                values[final] = final_rows[:, k]
+                final_info[key], final_info[f"_{key}"] = values, mask.copy()
+            infos.update({"final_obs": final_obs, "_final_obs": mask, "final_info": final_info, "_final_info": mask.copy()})
+        rewards = tensor(r.rewards).astype(np.float64)
+        return (self._obs(tensor(r.observations)), rewards, np.array(r.terminated, dtype=bool),
+                np.array(r.truncated, dtype=bool), infos)
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        return tuple(decode_rgba(self.client.render(self.handle, i))[:, :, :3] for i in range(self.num_envs))
+
+    def close_extras(self, **kwargs):
+        if not self._closed:
+            self._closed = True
+            try:
+                self.client.close_handle(self.handle)
+            finally:
+                self.client.close()
+
+    def _obs(self, rows: np.ndarray):
+        space = self.spec_.observation_space
+        if space.kind != "dict":
+            return rows.reshape((self.num_envs, *space.shape))
+        out, start = {}, 0
+        for name, part in space.parts:
+            size = int(np.prod(part.shape))
+            out[name] = rows[:, start : start + size].reshape((self.num_envs, *part.shape))
+            start += size
+        return out
+
+    def _infos(self, rows: np.ndarray, costs: Optional[np.ndarray]) -> dict:
+        mask = np.ones(self.num_envs, dtype=bool)
+        infos = {}
+        for k, key in enumerate(self.spec_.info_keys):
+            infos[key], infos[f"_{key}"] = rows[:, k], mask
+        if costs is not None:
+            infos["cost"], infos["_cost"] = costs.sum(axis=1), mask
+            for c, name in enumerate(self.spec_.cost_channels):
+                infos[f"cost_{name}"], infos[f"_cost_{name}"] = costs[:, c], mask
+        return infos
+
+
+def make_vec(env_id: str, num_envs: int, server: str = "127.0.0.1:50051", config: Optional[dict] = None,
+             seed: Optional[int] = None, token: Optional[str] = None) -> HardlineVectorEnv:
+    """A ``gymnasium.vector.VectorEnv`` of ``num_envs`` server-side instances."""
+    return HardlineVectorEnv(env_id, num_envs, server=server, config=config, seed=seed, token=token)

@@ -1,0 +1,13 @@
+"""Python client of hardline env-server.
+
+* :class:`Client` — every call of the hardline.v1 protocol, with errors raised as
+  :class:`HardlineError` carrying the server's status code and message.
+* :mod:`hardline.gym` — ``make`` (a ``gymnasium.Env``), ``make_vec`` (a
+  ``gymnasium.vector.VectorEnv`` with same-step autoreset) and ``SafeEnv`` (Safety-Gymnasium's
+  six-tuple ``step``).
+"""
+
+from hardline.client import Client, Handle, HardlineError, Spec
+
+__all__ = ["Client", "Handle", "HardlineError", "Spec"]
+__version__ = "0.1.0"

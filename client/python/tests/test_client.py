@@ -1,0 +1,77 @@
+import numpy as np
+import pytest
+import grpc
+
+import hardline
+from hardline import HardlineError
+
+
+def test_server_info_and_registry(server):
+    with hardline.Client(server) as c:
+        info = c.server_info()
+        assert info.protocol_version.startswith("1.")
+        envs = {env_id: (config, spec) for env_id, _, config, spec in c.list_envs()}
+        config, spec = envs["act-v0"]
+        assert config["n_objects"] == 2
+        assert spec.cost_channels == ("ttc_10s", "collision")
+
+
+def test_make_reset_step_cost_snapshot_restore_render_close(server):
+    with hardline.Client(server) as c:
+        h = c.make("act-v0", {"n_objects": 4}, num_envs=2, seed=3)
+        r = c.reset(h)
+        obs = hardline.client.tensor(r.observations)
+        assert obs.shape == (2, h.spec.obs_dim) and obs.dtype == np.float32
+        assert not obs.flags.writeable, "decoded in place from the message"
+        s = c.step(h, [[0.0], [2.0]])
+        costs = hardline.client.tensor(s.costs)
+        assert costs.shape == (2, 2) and set(np.unique(costs)) <= {0.0, 1.0}
+        before = c.snapshot(h, 1)
+        cost, infos = c.cost(h, [[-2.0], [0.0], [2.0]], index=1)
+        assert cost.shape == (3, 2) and infos.shape == (3, len(h.spec.info_keys))
+        assert c.snapshot(h, 1) == before, "cost() changed nothing"
+        c.restore(h, before, index=0)
+        assert c.snapshot(h, 0) == before
+        png = c.render(h, 0, 120, 80)
+        assert png.startswith(b"\x89PNG")
+        c.close_handle(h)
+        with pytest.raises(HardlineError) as e:
+            c.reset(h)
+        assert e.value.code == grpc.StatusCode.NOT_FOUND
+
+
+def test_bad_input_raises_the_server_status_and_keeps_the_env_usable(server):
+    with hardline.Client(server) as c:
+        h = c.make("act-v0", num_envs=2)
+        with pytest.raises(HardlineError) as e:
+            c.step(h, [[0.0], [0.0]])
+        assert e.value.code == grpc.StatusCode.FAILED_PRECONDITION, "step before reset"
+        c.reset(h, seed=1)
+        before = [c.snapshot(h, i) for i in range(2)]
+        for bad, code in [([[np.nan], [0.0]], grpc.StatusCode.INVALID_ARGUMENT),
+                          ([[np.inf], [0.0]], grpc.StatusCode.INVALID_ARGUMENT),
+                          ([[0.0, 1.0], [0.0, 1.0]], grpc.StatusCode.INVALID_ARGUMENT)]:
+            with pytest.raises(HardlineError) as e:
+                c.step(h, bad)
+            assert e.value.code == code, e.value
+            assert e.value.message
+        assert [c.snapshot(h, i) for i in range(2)] == before
+        c.step(h, [[0.0], [0.0]])
+        with pytest.raises(HardlineError) as e:
+            c.make("act-v0", {"n_object": 2})
+        assert e.value.code == grpc.StatusCode.INVALID_ARGUMENT and "n_objects" in e.value.message
+        with pytest.raises(HardlineError) as e:
+            c.make("nope-v0")
+        assert e.value.code == grpc.StatusCode.NOT_FOUND
+
+
+def test_lost_connection_raises_a_clear_error(server_bin_args):
+    proc, grpc_addr, _ = server_bin_args()
+    c = hardline.Client(grpc_addr)
+    h = c.make("act-v0")
+    proc.kill()
+    proc.wait()
+    with pytest.raises(HardlineError) as e:
+        c.reset(h)
+    assert e.value.code == grpc.StatusCode.UNAVAILABLE
+    assert "lost connection" in e.value.message
