@@ -268,17 +268,11 @@ fn act_compat_replays_the_original_gym_bit_for_bit() {
         cov.infinite_ttc_steps
     );
     assert!(cov.shaped_steps >= 5, "shaped: {}", cov.shaped_steps);
-}
 
-/// The same replay over a large trace file made with `gen_act_original_traces.py --sampled N`
-/// (too large to commit): `ACT_ORIGINAL_TRACES=/tmp/big.json cargo test -p hardline-envs
-/// --test act_original -- --ignored`.
-#[test]
-#[ignore = "needs ACT_ORIGINAL_TRACES, a trace file generated from the original gym"]
-fn act_compat_replays_a_large_generated_trace_file() {
-    let path = std::env::var("ACT_ORIGINAL_TRACES")
-        .expect("set ACT_ORIGINAL_TRACES to a file from gen_act_original_traces.py --sampled N");
-    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{path}: {e}"));
-    let cov = replay_all(&serde_json::from_str(&text).unwrap());
-    assert!(cov.steps > 0);
+    // A larger file made with `gen_act_original_traces.py --sampled N` (too large to commit)
+    // is replayed too when `ACT_ORIGINAL_TRACES` names it.
+    if let Ok(path) = std::env::var("ACT_ORIGINAL_TRACES") {
+        let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{path}: {e}"));
+        assert!(replay_all(&serde_json::from_str(&text).unwrap()).steps > 0);
+    }
 }
