@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import queue
+import threading
 from dataclasses import dataclass
 from typing import Any, Optional, Sequence
 
@@ -105,15 +107,58 @@ class Handle:
     num_envs: int
 
 
+def _error(e: grpc.RpcError) -> HardlineError:
+    code = e.code() if callable(getattr(e, "code", None)) else grpc.StatusCode.UNKNOWN
+    details = e.details() if callable(getattr(e, "details", None)) else str(e)
+    if code == grpc.StatusCode.UNAVAILABLE:
+        details = f"lost connection to the server ({details}); its handles are reclaimed after the idle timeout"
+    return HardlineError(code, details)
+
+
 def _call(method, request):
     try:
         return method(request)
     except grpc.RpcError as e:  # grpc.Call carries code() and details()
-        code = e.code() if callable(getattr(e, "code", None)) else grpc.StatusCode.UNKNOWN
-        details = e.details() if callable(getattr(e, "details", None)) else str(e)
-        if code == grpc.StatusCode.UNAVAILABLE:
-            details = f"lost connection to the server ({details}); its handles are reclaimed after the idle timeout"
-        raise HardlineError(code, details) from None
+        raise _error(e) from None
+
+
+_CODES = {code.value[0]: code for code in grpc.StatusCode}
+_END = object()
+
+
+class _Session:
+    """One long-lived ``Session`` stream: a call is a request on it and the next response.
+
+    grpcio answers a message on an open stream faster than it sets up a unary call, so the hot
+    path (``step``) goes here. One call at a time (the lock), as the server answers in order.
+    """
+
+    def __init__(self, stub):
+        self._requests = queue.SimpleQueue()
+        self._responses = stub.Session(iter(self._requests.get, _END))
+        self._next_id = 0
+        self._lock = threading.Lock()
+
+    def call(self, **call):
+        with self._lock:
+            request_id = self._next_id
+            self._next_id += 1
+            self._requests.put(pb.SessionRequest(request_id=request_id, **call))
+            try:
+                r = next(self._responses)
+            except grpc.RpcError as e:
+                raise _error(e) from None
+            except StopIteration:
+                raise HardlineError(grpc.StatusCode.UNAVAILABLE, "the server ended the session") from None
+        which = r.WhichOneof("result")
+        if r.request_id != request_id or which is None:
+            raise HardlineError(grpc.StatusCode.INTERNAL, "session answered another request")
+        if which == "error":
+            raise HardlineError(_CODES.get(r.error.code, grpc.StatusCode.UNKNOWN), r.error.message)
+        return getattr(r, which)
+
+    def close(self):
+        self._requests.put(_END)
 
 
 class Client:
@@ -126,9 +171,17 @@ class Client:
         if token is not None:
             self._channel = grpc.intercept_channel(self._channel, _BearerToken(token))
         self._stub = rpc.EnvServiceStub(self._channel)
+        self._session: Optional[_Session] = None
 
     def close(self) -> None:
+        if self._session is not None:
+            self._session.close()
         self._channel.close()
+
+    def _stream(self) -> _Session:
+        if self._session is None:
+            self._session = _Session(self._stub)
+        return self._session
 
     def __enter__(self):
         return self
@@ -158,8 +211,14 @@ class Client:
         return _call(self._stub.Reset, request)
 
     def step(self, handle: Handle, actions: Any) -> pb.StepResponse:
-        """Steps every instance; ``actions`` has one row per instance."""
-        return _call(self._stub.Step, pb.StepRequest(handle=handle.id, actions=to_tensor(actions, handle.num_envs)))
+        """Steps every instance; ``actions`` has one row per instance. Travels on the Session stream."""
+        request = pb.StepRequest(handle=handle.id, actions=to_tensor(actions, handle.num_envs))
+        try:
+            return self._stream().call(step=request)
+        except HardlineError as e:
+            if e.code == grpc.StatusCode.UNAVAILABLE:
+                self._session = None  # a broken stream is reopened by the next call
+            raise
 
     def cost(self, handle: Handle, actions: Any, index: int = 0, snapshots: Sequence[bytes] = ()) -> tuple:
         """``(costs [m, channels], infos [m, keys])`` of m candidate actions, state untouched:
