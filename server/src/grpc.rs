@@ -1,5 +1,6 @@
 //! The gRPC transport: `hardline.v1.EnvService` over tonic, a thin shell around [`Hub::dispatch`].
 
+use std::collections::HashMap;
 use std::pin::Pin;
 use std::sync::Arc;
 
@@ -12,7 +13,7 @@ use tonic::{Request, Response, Status, Streaming};
 
 use crate::auth::{Auth, Caller};
 use crate::error::ApiError;
-use crate::hub::Hub;
+use crate::hub::{call_handle, Hub};
 
 pub struct GrpcService {
     pub hub: Arc<Hub>,
@@ -185,8 +186,9 @@ impl EnvService for GrpcService {
     type SessionStream =
         Pin<Box<dyn Stream<Item = Result<pb::SessionResponse, Status>> + Send + 'static>>;
 
-    /// Requests are executed in arrival order, one at a time; the client keeps a window of them
-    /// in flight, so the server always has the next one ready.
+    /// Calls on one handle run in arrival order, one at a time (a lane per handle); calls on
+    /// different handles run in parallel, so their answers may overtake each other. Calls
+    /// without a handle (ServerInfo, ListEnvs, Make) run before the next request is read.
     async fn session(
         &self,
         request: Request<Streaming<pb::SessionRequest>>,
@@ -196,37 +198,81 @@ impl EnvService for GrpcService {
         let hub = self.hub.clone();
         let (tx, rx) = tokio::sync::mpsc::channel(SESSION_BUFFER);
         tokio::spawn(async move {
+            let mut lanes: HashMap<String, Lane> = HashMap::new();
             while let Some(message) = incoming.next().await {
-                let reply = match message {
-                    Ok(r) => {
-                        let result = match r.call {
-                            Some(call) => hub.dispatch(&caller, call).await,
-                            None => Err(ApiError::invalid("a SessionRequest needs a call")),
-                        };
-                        let result = result.unwrap_or_else(|e| {
-                            Reply::Error(pb::Error {
-                                code: e.code.grpc() as i32,
-                                message: e.message,
-                            })
-                        });
-                        Ok(pb::SessionResponse {
-                            request_id: r.request_id,
-                            result: Some(result),
-                        })
+                let r = match message {
+                    Ok(r) => r,
+                    // A broken request stream (e.g. an oversized message) ends the session
+                    // with its status.
+                    Err(status) => {
+                        let _ = tx.send(Err(status)).await;
+                        break;
                     }
-                    // A broken request stream (e.g. an oversized message) ends the session with
-                    // its status.
-                    Err(status) => Err(status),
                 };
-                let end = reply.is_err();
-                if tx.send(reply).await.is_err() || end {
+                let Some(call) = r.call else {
+                    let e = ApiError::invalid("a SessionRequest needs a call");
+                    if tx.send(Ok(answer(r.request_id, Err(e)))).await.is_err() {
+                        break;
+                    }
+                    continue;
+                };
+                let lane = match call_handle(&call) {
+                    Some(handle) if lanes.contains_key(handle) || lanes.len() < MAX_LANES => Some(
+                        lanes
+                            .entry(handle.to_string())
+                            .or_insert_with(|| lane(hub.clone(), caller.clone(), tx.clone())),
+                    ),
+                    _ => None,
+                };
+                let sent = match lane {
+                    Some(lane) => lane.send((r.request_id, call)).await.is_ok(),
+                    None => tx
+                        .send(Ok(answer(r.request_id, hub.dispatch(&caller, call).await)))
+                        .await
+                        .is_ok(),
+                };
+                if !sent {
                     break;
                 }
             }
+            // Dropping the lanes lets each finish the calls it holds, then stop.
         });
         Ok(Response::new(Box::pin(
             tokio_stream::wrappers::ReceiverStream::new(rx),
         )))
+    }
+}
+
+type Lane = tokio::sync::mpsc::Sender<(u64, Call)>;
+type Replies = tokio::sync::mpsc::Sender<Result<pb::SessionResponse, Status>>;
+
+/// Distinct handles one Session runs in parallel; calls on further handles run inline.
+const MAX_LANES: usize = 256;
+
+/// Calls queued on one lane run one after another, in order.
+fn lane(hub: Arc<Hub>, caller: Caller, replies: Replies) -> Lane {
+    let (tx, mut rx) = tokio::sync::mpsc::channel::<(u64, Call)>(SESSION_BUFFER);
+    tokio::spawn(async move {
+        while let Some((request_id, call)) = rx.recv().await {
+            let result = hub.dispatch(&caller, call).await;
+            if replies.send(Ok(answer(request_id, result))).await.is_err() {
+                break;
+            }
+        }
+    });
+    tx
+}
+
+fn answer(request_id: u64, result: Result<Reply, ApiError>) -> pb::SessionResponse {
+    let result = result.unwrap_or_else(|e| {
+        Reply::Error(pb::Error {
+            code: e.code.grpc() as i32,
+            message: e.message,
+        })
+    });
+    pb::SessionResponse {
+        request_id,
+        result: Some(result),
     }
 }
 

@@ -564,7 +564,8 @@ fn call_name(call: &Call) -> &'static str {
     }
 }
 
-fn call_handle(call: &Call) -> Option<&str> {
+/// The handle a call addresses, if any.
+pub(crate) fn call_handle(call: &Call) -> Option<&str> {
     match call {
         Call::Reset(r) => Some(&r.handle),
         Call::Step(r) => Some(&r.handle),

@@ -318,35 +318,61 @@ fn session_stream_pipelines_requests_and_matches_unary_results() {
     let mut c = server.client();
     let (client, runtime) = c.parts();
     runtime.block_on(async {
-        let b = client.make(ACT, &json!({}), n, None).await.unwrap();
+        // Two handles interleaved on one stream: each handle's answers keep their order, and
+        // every answer names its request.
+        let handles = [
+            client.make(ACT, &json!({}), n, None).await.unwrap(),
+            client.make(ACT, &json!({}), n, None).await.unwrap(),
+        ];
         let mut session = client.session().await.unwrap();
-        let reset_id = session
-            .send(Call::Reset(pb::ResetRequest {
-                handle: b.id.clone(),
-                seed: Some(9),
-            }))
-            .await
-            .unwrap();
+        let mut owner = std::collections::HashMap::new();
+        for (k, h) in handles.iter().enumerate() {
+            let id = session
+                .send(Call::Reset(pb::ResetRequest {
+                    handle: h.id.clone(),
+                    seed: Some(9),
+                }))
+                .await
+                .unwrap();
+            owner.insert(id, (k, None));
+        }
         let (window, total) = (16, 64);
-        let (mut sent, mut received, mut ids) = (0, 0, std::collections::VecDeque::new());
-        let (id, reply) = session.recv().await.unwrap();
-        assert_eq!(id, reset_id);
-        assert!(matches!(reply, Ok(Reply::Reset(_))));
-        while received < total {
-            while sent < total && sent - received < window {
-                let actions: Vec<f32> = (0..n).map(|i| action(sent, i)).collect();
-                let call = Call::Step(hardline_client_step(&b.id, &actions, n));
-                ids.push_back(session.send(call).await.unwrap());
-                sent += 1;
+        let (mut sent, mut received) = ([0usize; 2], 0);
+        let mut next_expected = [0usize; 2];
+        let mut resets = 0;
+        while received < 2 * total {
+            while sent.iter().sum::<usize>() < 2 * total
+                && sent.iter().sum::<usize>() - received < window
+            {
+                let k = if sent[0] <= sent[1] { 0 } else { 1 };
+                let actions: Vec<f32> = (0..n).map(|i| action(sent[k], i)).collect();
+                let id = session
+                    .send(Call::Step(hardline_client_step(
+                        &handles[k].id,
+                        &actions,
+                        n,
+                    )))
+                    .await
+                    .unwrap();
+                owner.insert(id, (k, Some(sent[k])));
+                sent[k] += 1;
             }
             let (id, reply) = session.recv().await.unwrap();
-            assert_eq!(Some(id), ids.pop_front(), "responses name their request");
-            match reply {
-                Ok(Reply::Step(s)) => assert_eq!(s, expected[received], "step {received}"),
-                other => panic!("unexpected {other:?}"),
+            let (k, t) = owner
+                .remove(&id)
+                .expect("responses name a request that was sent");
+            match (t, reply) {
+                (None, Ok(Reply::Reset(_))) => resets += 1,
+                (Some(t), Ok(Reply::Step(s))) => {
+                    assert_eq!(t, next_expected[k], "handle {k} answered out of order");
+                    next_expected[k] += 1;
+                    assert_eq!(s, expected[t], "handle {k} step {t}");
+                    received += 1;
+                }
+                (t, other) => panic!("request {t:?} on handle {k}: unexpected {other:?}"),
             }
-            received += 1;
         }
+        assert_eq!(resets, 2);
         // An error inside the session answers that request and keeps the stream open.
         let bad = session
             .send(Call::Step(hardline_client_step(

@@ -291,16 +291,25 @@ fn run() -> Result<(), String> {
 
     // The Session stream with a window of requests in flight.
     let (async_client, runtime) = client.parts();
-    for (instances, handle) in [(1, one.id.clone()), (n, many.id.clone())] {
-        let mode = if instances == 1 {
-            "gRPC Session stream"
-        } else {
-            "gRPC Session stream, batched"
-        };
-        let row = measure(mode, instances, w, runs, || {
-            runtime.block_on(session_run(async_client.clone(), &handle, instances, w, s))
-        });
-        rows.push(row);
+    let second = runtime
+        .block_on(async_client.make(&a.env, &a.config, n, Some(1)))
+        .map_err(|x| e(&x))?;
+    runtime
+        .block_on(async_client.reset(&second.id, None))
+        .map_err(|x| e(&x))?;
+    let modes: [(&'static str, usize, Vec<String>); 3] = [
+        ("gRPC Session stream", 1, vec![one.id.clone()]),
+        ("gRPC Session stream, batched", n, vec![many.id.clone()]),
+        (
+            "gRPC Session, 2 handles batched",
+            n,
+            vec![many.id.clone(), second.id.clone()],
+        ),
+    ];
+    for (mode, instances, handles) in modes {
+        rows.push(measure(mode, instances, w, runs, || {
+            runtime.block_on(session_run(async_client.clone(), &handles, instances, w, s))
+        }));
     }
 
     // HTTP JSON, one instance a call.
@@ -342,21 +351,23 @@ fn run() -> Result<(), String> {
     Ok(())
 }
 
-/// Keeps `window` Step requests in flight on one Session stream for `seconds`.
+/// Keeps `window` Step requests in flight on one Session stream for `seconds`, spread round-robin
+/// over `handles` (each of `instances` instances); the server runs different handles in parallel.
 async fn session_run(
     mut client: Client,
-    handle: &str,
+    handles: &[String],
     instances: usize,
     window: usize,
     seconds: f64,
 ) -> Run {
     use pb::session_request::Call;
     let mut session = client.session().await.unwrap();
-    let requests: Vec<pb::StepRequest> = (0..17)
+    let requests: Vec<pb::StepRequest> = (0..17 * handles.len())
         .map(|t| {
             let actions: Vec<f32> = (0..instances).map(|i| action(t, i)).collect();
+            let handle = handles[t % handles.len()].clone();
             pb::StepRequest {
-                handle: handle.into(),
+                handle,
                 actions: Some(hardline_client::rows_tensor(&actions, instances)),
             }
         })
@@ -366,7 +377,7 @@ async fn session_run(
     while start.elapsed() < budget || done < sent {
         while sent - done < window && start.elapsed() < budget {
             session
-                .send(Call::Step(requests[sent % 17].clone()))
+                .send(Call::Step(requests[sent % requests.len()].clone()))
                 .await
                 .unwrap();
             sent += 1;
