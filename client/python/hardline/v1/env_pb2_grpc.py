@@ -167,8 +167,10 @@ class EnvServiceServicer(object):
     def Session(self, request_iterator, context):
         """The same calls on one long-lived stream, tagged with ids, many in flight at once. A client
         keeps a window of requests outstanding instead of waiting for each answer; every response
-        carries the id of the request it answers. Responses currently arrive in request order, but
-        clients must match them by id.
+        carries the id of the request it answers. Calls on one handle run and are answered in
+        request order; calls on different handles run in parallel and may be answered out of order,
+        so clients match responses by id. ServerInfo, ListEnvs and Make finish before the next
+        request is read.
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
