@@ -13,6 +13,7 @@
 //! The crate knows nothing of networking or learning.
 
 pub mod act;
+pub mod dvml;
 mod config;
 mod env;
 mod error;
