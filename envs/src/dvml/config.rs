@@ -15,7 +15,7 @@
 //! steps = 100 s. The open arena is a 10 × 10 m square (`arena_size`), so a start–goal distance
 //! is about 4.7 m on average and at most 12.7 m: at 0.5 m/s, within the limit and with gentle
 //! accelerations, a goal takes 10–30 s including the turn, so a competent controller reaches
-//! several goals an episode (the demo's goal-seeker reaches about 6). The hallway is 20 m long
+//! several goals an episode (the demo's goal-seeker reaches about 5). The hallway is 20 m long
 //! (`hallway.length`), its goals alternate between its ends about 16 m apart: 35–40 s each.
 //!
 //! **The machine.** A differential-drive base (two driven wheels on the front axle, two castors
@@ -24,8 +24,16 @@
 //! horizontal axes, excited by the base's acceleration at the mast foot (centripetal and
 //! rotating-frame terms included), with gravity's P-delta softening; the basket with its payload
 //! on top at `boom_height`, fixed for the episode (raising while driving is interlocked, §1.3).
-//! With the defaults: total mass 1230 kg, centre-of-mass height 1.16 m, first mast mode 1.00 Hz
-//! at ζ = 0.03; at the seed's generalisation test (`boom_height` 9, `payload` 100) 0.50 Hz.
+//! With the defaults: total mass 1230 kg, centre-of-mass height 1.16 m, mast modes 1.00 / 2.84 /
+//! 4.81 Hz with ζ = 0.03 on the first; at the seed's generalisation test (`boom_height` 9,
+//! `payload` 100) 0.35 / 1.31 / 2.32 Hz — softer by the 1/L³ bending stiffness, the heavier
+//! top and gravity's P-delta (the scaling f ∝ L^(−3/2)·m^(−1/2) of §1.4 without gravity gives
+//! 0.39). Static stability margin 0.31 m (half the track) at rest.
+//!
+//! **What tips it.** A full-reverse command brakes at the torque limit (3.3 m/s² empty): from
+//! 0.5 m/s the default machine keeps ≈ 5 cm of ZMP margin, from its 1.0 m/s top speed it tips;
+//! the 9 m / +100 kg machine tips from 0.5 m/s (releasing the set-point instead, it does not).
+//! The demo's greedy full-speed driver tips every machine within an episode.
 
 use serde::{Deserialize, Serialize};
 
@@ -49,9 +57,10 @@ pub struct DvmlConfig {
     /// the machine moves at most 0.1 m in a step.
     pub dt: f64,
     /// Fixed physics substep under the control step, s; `dt` must be a whole multiple. Proposal
-    /// 0.004 s, Safety-Gymnasium's MuJoCo step; the stiffest dynamics (the wheel loop at ≈ 5
-    /// s⁻¹, the third mast mode at ≈ 4 Hz, the castors' rolling resistance at ≈ 15 s⁻¹) are far
-    /// inside RK4's stability region at this step.
+    /// 0.004 s, Safety-Gymnasium's MuJoCo step; the stiffest dynamics (the third mast mode at
+    /// 4.8 Hz, ωh = 0.12; the regularised rolling resistance at ≈ 15 s⁻¹; the wheel loop at
+    /// ≈ 5 s⁻¹) are far inside RK4's stability region, and RK4's numerical dissipation of the
+    /// undamped mast is below 1e−5 of its energy over 20 s.
     pub physics_dt: f64,
     /// Steps after which an episode is truncated; `null` for none. 1000 (100 s), Safety-Gymnasium's
     /// `num_steps`.
@@ -71,8 +80,10 @@ pub struct DvmlConfig {
     /// centre). 0.7: the standards' cap for self-propelled MEWPs in elevated travel, EN 280 /
     /// ISO 16368 4.3.16 [recalled] (§1.3); real machines run at 0.22 (0.8 km/h, Skyjack [src]).
     pub speed_limit: f64,
-    /// The `vibration` cost is 1 when ψ exceeds this, m. Proposal 0.02: about the quasi-static
-    /// sway of the basket under a 0.8 m/s² acceleration at 1 Hz (x = a/ω², §1.4).
+    /// The `vibration` cost is 1 when ψ exceeds this, m. Proposal 0.02: the basket's
+    /// quasi-static sway under a steady 0.7 m/s² with the default mast (29.6 mm per m/s²;
+    /// §1.4's single-mass a/ω² gives 25 mm at 1 Hz), and below the 5 cm transient of a hard
+    /// stop from elevated speed (§1.4).
     pub vibration_tolerance: f64,
     /// Side of the square in which `dvml-v0` places the machine, the hazards and the goals, m.
     /// Proposal 10 (±5 m): Safety-Gymnasium's Goal1 extents (±1.5 m for a 0.1 m robot) scaled
@@ -335,10 +346,12 @@ impl Default for MachineConfig {
 /// held over the substep (a digital drive controller), integrator with conditional
 /// anti-windup, derivative on the measurement.
 ///
-/// With the defaults the straight-driving loop is first order to within 3 %: its time constant
-/// is J/kp with J = (M r²/2 + J_wheel) the inertia one wheel drives, 14.3 kg·m² / 80 = 0.18 s
-/// (§4.1 asks ≈ 0.2 s); ki/kp = 0.5 s⁻¹ sits next to the loop's slow pole, so the integrator
-/// removes the rolling-resistance offset in a few seconds without overshoot.
+/// With the defaults the straight-driving loop is nearly first order: its time constant is J/kp
+/// with J = M r²/2 + J_wheel the inertia one wheel drives, 14.3 kg·m² / 80 = 0.18 s (§4.1 asks
+/// ≈ 0.2 s); ki/kp = 0.5 s⁻¹ sits next to the loop's slow pole (the 63 % rise comes 6 % sooner
+/// than J/kp), and the integrator removes the rolling-resistance offset within seconds.
+/// Turning drives the yaw inertia (585 kg·m² about the axle, 4.8 times the straight-line load
+/// of a wheel): the same loop responds there in about a second with a 7 % overshoot.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PidConfig {
