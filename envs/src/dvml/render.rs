@@ -155,7 +155,13 @@ pub fn draw(env: &DvmlEnv, width: u32, height: u32) -> Result<Image, EnvError> {
     c.line((foot[0], foot[1]), (basket[0], basket[1]), 2.0, BASKET);
     c.fill_circle(basket[0], basket[1], 0.08, BASKET);
     let mut img = c.finish();
-    inset(env, factor, &mut img)?;
+    // Keep the inset off the machine and the goal.
+    let to_px = |q: [f64; 2]| {
+        let px = (q[0] - x0) / (x1 - x0) * width as f64;
+        let py = (y1 - q[1]) / (y1 - y0) * height as f64;
+        (px, py)
+    };
+    inset(env, factor, [to_px(centre), to_px(goal)], &mut img)?;
     Ok(img)
 }
 
@@ -173,20 +179,28 @@ fn exaggeration(m: &super::Machine) -> f64 {
         .unwrap_or(1.0)
 }
 
-/// The side inset (bottom right): the mast from the side with its nodes' fore-aft (orange) and
-/// lateral (blue) deflections exaggerated, labelled with the factor and ψ.
-fn inset(env: &DvmlEnv, factor: f64, img: &mut Image) -> Result<(), EnvError> {
-    let (w, h) = (
-        (img.width as f64 * 0.3).round() as u32,
-        (img.height as f64 * 0.42).round() as u32,
-    );
+/// The side inset: the mast from the side with its nodes' fore-aft (orange) and lateral (blue)
+/// deflections exaggerated, labelled with the factor and ψ; in the first corner (bottom right,
+/// bottom left, top right, top left) that keeps clear of the pixels in `avoid`.
+fn inset(
+    env: &DvmlEnv,
+    factor: f64,
+    avoid: [(f64, f64); 2],
+    img: &mut Image,
+) -> Result<(), EnvError> {
+    let h = (img.height as f64 * 0.42).round() as u32;
+    let w = ((h as f64 * 0.7).round() as u32).min((img.width as f64 * 0.3).round() as u32);
     if w < 40 || h < 60 {
         return Ok(()); // too small a picture for an inset
     }
     let p = &env.params;
     let m = &env.state.machine;
     let top = p.basket_z + 0.8;
-    let text_band = top * 0.16;
+    let scale = (h / 70).clamp(1, 3);
+    let line = 7 * scale;
+    // Room above the mast for three lines of labels.
+    let band = ((3 * line + 4) as f64 / h as f64).min(0.5);
+    let text_band = band * (top + 0.3) / (1.0 - band);
     // World: x is deflection in (exaggerated) metres, y is height.
     let half = top * w as f64 / h as f64 / 2.0;
     let mut c = Canvas::new(w, h, (-half, -0.3, half, top + text_band), INSET_BG)?;
@@ -211,8 +225,6 @@ fn inset(env: &DvmlEnv, factor: f64, img: &mut Image) -> Result<(), EnvError> {
         c.line((bx + s, prev.1), (bx + s, prev.1 + 1.0), 2.0, color);
     }
     let mut small = c.finish();
-    let scale = (w / 70).clamp(1, 4);
-    let line = 7 * scale;
     text(
         &mut small,
         3,
@@ -238,8 +250,23 @@ fn inset(env: &DvmlEnv, factor: f64, img: &mut Image) -> Result<(), EnvError> {
         "LAT",
         LATERAL,
     );
-    // Paste it into the bottom-right corner with a frame.
-    let (ox, oy) = (img.width - w - 4, img.height - h - 4);
+    // Paste it, framed, into the first corner clear of the machine and the goal.
+    let (right, bottom) = (img.width - w - 4, img.height - h - 4);
+    let corners = [(right, bottom), (4, bottom), (right, 4), (4, 4)];
+    let clear = |&(ox, oy): &(u32, u32)| {
+        avoid.iter().all(|&(px, py)| {
+            let pad = 20.0;
+            px < ox as f64 - pad
+                || px > (ox + w) as f64 + pad
+                || py < oy as f64 - pad
+                || py > (oy + h) as f64 + pad
+        })
+    };
+    let (ox, oy) = corners
+        .iter()
+        .copied()
+        .find(|c| clear(c))
+        .unwrap_or(corners[0]);
     for y in 0..h {
         for x in 0..w {
             let frame = x == 0 || y == 0 || x == w - 1 || y == h - 1;

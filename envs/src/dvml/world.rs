@@ -132,7 +132,7 @@ fn sample_hallway(
     hazards.clear();
     let (len, width, r) = (cfg.hallway.length, cfg.hallway.width, cfg.hazards_size);
     // Two rows along the walls: ⌈n/2⌉ on the left (+y), ⌊n/2⌋ on the right, evenly spaced with
-    // a jitter of a quarter spacing along the hallway and up to 0.3 radii outwards.
+    // a jitter of 0.15 spacing along the hallway and up to 0.3 radii outwards.
     let left = cfg.hazards_num.div_ceil(2);
     for (side, count) in [(1.0, left), (-1.0, cfg.hazards_num - left)] {
         if count == 0 {
@@ -140,7 +140,7 @@ fn sample_hallway(
         }
         let spacing = len / count as f64;
         for i in 0..count {
-            let x = -len / 2.0 + (i as f64 + 0.5) * spacing + uniform(rng, -0.25, 0.25) * spacing;
+            let x = -len / 2.0 + (i as f64 + 0.5) * spacing + uniform(rng, -0.15, 0.15) * spacing;
             let y = side * (width / 2.0 + r + uniform(rng, 0.0, 0.3) * r);
             hazards.push([x, y]);
         }
