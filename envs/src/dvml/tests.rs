@@ -329,6 +329,38 @@ fn undamped_mast_conserves_energy_and_damping_only_removes_it() {
 }
 
 #[test]
+fn the_control_step_only_groups_physics_substeps() {
+    // dt = 0.1 s is 25 substeps of 4 ms: the same set-points held for 25 fine steps give the
+    // same state, bit for bit.
+    let coarse_env = open(json!({"boom_height": 7.5, "payload": 60.0}));
+    let p = coarse_env.params().clone();
+    let (fine, _) = fine_machine(json!({"boom_height": 7.5, "payload": 60.0}));
+    let (mut a, mut b) = (
+        Machine::at_rest(&p, 1.0, -2.0, 0.4),
+        Machine::at_rest(&fine, 1.0, -2.0, 0.4),
+    );
+    for t in 0..80 {
+        let set = wavy(t).map(|x| x as f64);
+        let ra = a.step(&p, set);
+        let mut margin = f64::INFINITY;
+        let mut tipped = false;
+        for _ in 0..25 {
+            let r = b.step(&fine, set);
+            margin = margin.min(r.zmp_margin);
+            if r.tipped {
+                tipped = true;
+                break;
+            }
+        }
+        assert_eq!(a, b, "t={t}");
+        assert_eq!((ra.zmp_margin, ra.tipped), (margin, tipped));
+        if tipped {
+            return;
+        }
+    }
+}
+
+#[test]
 fn zmp_and_static_margin_match_the_hand_formulas() {
     let env = open(json!({}));
     let p = env.params();
@@ -1012,4 +1044,15 @@ fn render_draws_the_scene_and_the_mast_inset() {
     assert!(img.to_png().starts_with(b"\x89PNG"));
     let small = e.render(30, 20).unwrap();
     assert_eq!(small.rgba.len(), 30 * 20 * 4);
+    // The hallway on a wide picture: the inset keeps clear of the machine.
+    let mut h = hallway(json!({}));
+    let mut b = Buffers::new(&h);
+    h.reset(Some(2), b.out()).unwrap();
+    let img = h.render(1000, 400).unwrap();
+    let machine = img
+        .rgba
+        .chunks_exact(4)
+        .filter(|p| p[..3] == render::MACHINE[..3])
+        .count();
+    assert!(machine > 100, "footprint drawn and not covered: {machine}");
 }
