@@ -27,11 +27,12 @@
 //! With the defaults: total mass 1230 kg, centre-of-mass height 1.16 m, mast modes 1.00 / 2.84 /
 //! 4.81 Hz with ζ = 0.03 on the first; at the seed's generalisation test (`boom_height` 9,
 //! `payload` 100) 0.35 / 1.31 / 2.32 Hz — softer by the 1/L³ bending stiffness, the heavier
-//! top and gravity's P-delta (the scaling f ∝ L^(−3/2)·m^(−1/2) of §1.4 without gravity gives
-//! 0.39). Static stability margin 0.31 m (half the track) at rest.
+//! top and gravity's P-delta (§1.4's scaling f ∝ L^(−3/2)·m^(−1/2) with the top mass going
+//! from 110 to 210 kg estimates 0.39 without gravity). Static stability margin at rest: 0.31 m
+//! (half the track).
 //!
 //! **What tips it.** A full-reverse command brakes at the torque limit (3.3 m/s² empty): from
-//! 0.5 m/s the default machine keeps ≈ 5 cm of ZMP margin, from its 1.0 m/s top speed it tips;
+//! 0.5 m/s the default machine keeps 2 cm of ZMP margin, from its 1.0 m/s top speed it tips;
 //! the 9 m / +100 kg machine tips from 0.5 m/s (releasing the set-point instead, it does not).
 //! The demo's greedy full-speed driver tips every machine within an episode.
 
@@ -60,7 +61,7 @@ pub struct DvmlConfig {
     /// 0.004 s, Safety-Gymnasium's MuJoCo step; the stiffest dynamics (the third mast mode at
     /// 4.8 Hz, ωh = 0.12; the regularised rolling resistance at ≈ 15 s⁻¹; the wheel loop at
     /// ≈ 5 s⁻¹) are far inside RK4's stability region, and RK4's numerical dissipation of the
-    /// undamped mast is below 1e−5 of its energy over 20 s.
+    /// undamped mast is about 1e−5 of its energy over 20 s.
     pub physics_dt: f64,
     /// Steps after which an episode is truncated; `null` for none. 1000 (100 s), Safety-Gymnasium's
     /// `num_steps`.
