@@ -48,12 +48,13 @@ const U: usize = 5;
 const UD: usize = 11;
 pub const N: usize = 17;
 
-/// A ground contact: body position, static normal load, whether it is a driven wheel.
+/// A ground contact: body position and rolling resistance.
 #[derive(Debug, Clone, Copy)]
 struct Contact {
     x: f64,
     y: f64,
-    normal: f64,
+    /// Rolling-resistance force at full rolling speed, N (c_rr × static normal load).
+    resistance: f64,
 }
 
 /// Everything derived from the config once: masses, geometry, gains, the mast matrices.
@@ -78,7 +79,6 @@ pub struct Params {
     contacts: [Contact; 4],
     /// Which contacts are driven wheels (no lateral rolling resistance: a constraint force).
     driven: [bool; 4],
-    c_rr: f64,
     kp: f64,
     ki: f64,
     kd: f64,
@@ -102,6 +102,9 @@ pub struct Params {
     pub zeta: f64,
     /// Support polygon, counter-clockwise, body frame.
     pub polygon: [[f64; 2]; 4],
+    /// Its edges as inward unit normals and offsets: distance = n·p + offset.
+    edges: [[f64; 3]; 4],
+    inv_node_mass: [f64; 3],
 }
 
 /// The machine's state. `Copy`: a look-ahead copy costs nothing.
@@ -159,27 +162,17 @@ impl Params {
         let (hb, hc) = (b / 2.0, mc.castor_track / 2.0);
         let front = weight * front_share / 2.0;
         let rear = weight * (1.0 - front_share) / 2.0;
+        let crr = mc.rolling_resistance;
+        let contact = |x: f64, y: f64, normal: f64| Contact {
+            x,
+            y,
+            resistance: crr * normal,
+        };
         let contacts = [
-            Contact {
-                x: 0.0,
-                y: -hb,
-                normal: front,
-            },
-            Contact {
-                x: 0.0,
-                y: hb,
-                normal: front,
-            },
-            Contact {
-                x: x_castor,
-                y: hc,
-                normal: rear,
-            },
-            Contact {
-                x: x_castor,
-                y: -hc,
-                normal: rear,
-            },
+            contact(0.0, -hb, front),
+            contact(0.0, hb, front),
+            contact(x_castor, hc, rear),
+            contact(x_castor, -hc, rear),
         ];
         let polygon = [[0.0, -hb], [0.0, hb], [x_castor, hc], [x_castor, -hc]];
 
@@ -209,7 +202,6 @@ impl Params {
             base_z: mc.base_cg_height,
             contacts,
             driven: [true, true, false, false],
-            c_rr: mc.rolling_resistance,
             kp: mc.pid.kp,
             ki: mc.pid.ki,
             kd: mc.pid.kd,
@@ -227,7 +219,17 @@ impl Params {
             modes_hz: mast.modes_hz,
             zeta: mc.mast.damping_ratio,
             polygon,
+            edges: polygon_edges(&polygon),
+            inv_node_mass: node_mass.map(|m| 1.0 / m),
         })
+    }
+
+    /// Signed distance of a point to the support polygon (see [`polygon_margin`]).
+    pub fn margin(&self, pt: [f64; 2]) -> f64 {
+        self.edges
+            .iter()
+            .map(|e| e[0] * pt[0] + e[1] * pt[1] + e[2])
+            .fold(f64::INFINITY, f64::min)
     }
 
     /// The straight-driving wheel loop's time constant J/kp, s (J: inertia one wheel drives).
@@ -501,7 +503,7 @@ impl Machine {
         for _ in 0..p.substeps {
             let tau = self.pid(p, set);
             let (k1, acc) = deriv(p, &self.s, tau);
-            let margin = polygon_margin(&p.polygon, zmp(p, &self.s, &acc));
+            let margin = p.margin(zmp(p, &self.s, &acc));
             zmp_margin = zmp_margin.min(margin);
             if margin < 0.0 {
                 return StepPhysics {
@@ -525,7 +527,7 @@ impl Machine {
 
     /// Signed distance of the centre of mass's ground projection to the support polygon, m.
     pub fn static_margin(&self, p: &Params) -> f64 {
-        polygon_margin(&p.polygon, com(p, &self.s))
+        p.margin(com(p, &self.s))
     }
 }
 
@@ -545,7 +547,7 @@ fn node_accels(p: &Params, s: &[f64; N]) -> [[f64; 2]; 3] {
             for j in 0..3 {
                 f -= p.k[i][j] * s[U + 3 * axis + j] + p.c[i][j] * s[UD + 3 * axis + j];
             }
-            out[i][axis] = f / p.node_mass[i];
+            out[i][axis] = f * p.inv_node_mass[i];
         }
     }
     out
@@ -561,8 +563,12 @@ pub fn deriv(p: &Params, s: &[f64; N], tau: [f64; 2]) -> ([f64; N], Accel) {
     for (c, &driven) in p.contacts.iter().zip(&p.driven) {
         let vx = v - w * c.y;
         let vy = if driven { 0.0 } else { w * c.x };
-        let speed = (vx * vx + vy * vy).sqrt();
-        let scale = -p.c_rr * c.normal / speed.max(RR_EPS);
+        let speed = if driven {
+            vx.abs()
+        } else {
+            (vx * vx + vy * vy).sqrt()
+        };
+        let scale = -c.resistance / speed.max(RR_EPS);
         let (fx, fy) = (scale * vx, scale * vy);
         f += fx;
         tz += -c.y * fx + c.x * fy;
@@ -646,9 +652,23 @@ pub fn com(p: &Params, s: &[f64; N]) -> [f64; 2] {
     [nx / m, ny / m]
 }
 
-/// Signed distance from a point to the nearest edge line of a convex counter-clockwise polygon:
+fn polygon_edges(poly: &[[f64; 2]; 4]) -> [[f64; 3]; 4] {
+    let mut edges = [[0.0; 3]; 4];
+    for (i, e) in edges.iter_mut().enumerate() {
+        let (a, b) = (poly[i], poly[(i + 1) % 4]);
+        let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+        let len = dx.hypot(dy);
+        let (nx, ny) = (-dy / len, dx / len);
+        *e = [nx, ny, -(nx * a[0] + ny * a[1])];
+    }
+    edges
+}
+
+/// The reference implementation of [`Params::margin`], for tests:
+/// signed distance from a point to the nearest edge line of a convex counter-clockwise polygon:
 /// positive inside; negative outside (the sign is exact, the magnitude is the distance to the
 /// nearest tipping line).
+#[cfg(test)]
 pub fn polygon_margin(poly: &[[f64; 2]; 4], pt: [f64; 2]) -> f64 {
     let mut best = f64::INFINITY;
     for i in 0..4 {

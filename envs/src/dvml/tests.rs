@@ -388,6 +388,10 @@ fn zmp_and_static_margin_match_the_hand_formulas() {
     );
     assert!(z[1].abs() < 1e-12);
     let margin = polygon_margin(&p.polygon, z);
+    assert!(
+        (p.margin(z) - margin).abs() < 1e-12,
+        "the precomputed edges agree"
+    );
     assert!((margin - (0.55 - a * mz / (mass * G)).min(0.31)).abs() < 1e-12);
     // A lateral deflection shifts the centre of mass by Σm·u/M.
     let mut m = Machine::at_rest(p, 0.0, 0.0, 0.0);
