@@ -1,6 +1,6 @@
 use serde_json::Value;
 
-use crate::{act, Env, EnvError, LocalVecEnv};
+use crate::{act, dvml, Env, EnvError, LocalVecEnv};
 
 /// One registered environment.
 #[derive(Clone, Copy)]
@@ -33,7 +33,7 @@ impl Registry {
     /// Every environment this crate provides.
     pub fn builtin() -> Self {
         Self {
-            entries: vec![act::entry()],
+            entries: vec![act::entry(), dvml::entry(), dvml::hallway_entry()],
         }
     }
 
