@@ -14,6 +14,7 @@
 
 pub mod act;
 mod config;
+pub mod driving;
 mod env;
 mod error;
 pub mod render;

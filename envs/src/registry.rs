@@ -1,6 +1,6 @@
 use serde_json::Value;
 
-use crate::{act, Env, EnvError, LocalVecEnv};
+use crate::{act, driving, Env, EnvError, LocalVecEnv};
 
 /// One registered environment.
 pub struct EnvEntry {
@@ -31,7 +31,7 @@ pub struct Registry {
 impl Registry {
     /// Every environment this crate provides.
     pub fn builtin() -> Self {
-        Self { entries: vec![act::entry()] }
+        Self { entries: vec![act::entry(), driving::highway::entry(), driving::highway::fast_entry()] }
     }
 
     pub fn entries(&self) -> &[EnvEntry] {

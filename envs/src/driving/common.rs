@@ -1,0 +1,392 @@
+//! Pieces every driving scenario shares: explicit scenes, the TTC cost, snapshots of a world.
+
+use super::config::{finite, LaneSpec, SceneSpec, VehicleSpec};
+use super::road::{LaneIndex, Route, RouteStep, MAX_ROUTE};
+use super::vehicle::{speed_to_index, Kind, Object, Vehicle};
+use super::world::{Thing, World};
+use crate::config::invalid;
+use crate::{EnvError, SnapshotReader, SnapshotWriter};
+
+fn lane_of(world: &World, key: &str, l: &LaneSpec) -> Result<LaneIndex, EnvError> {
+    let (from, to) = (world.network.node_id(&l.0), world.network.node_id(&l.1));
+    match (from, to) {
+        (Some(f), Some(t))
+            if world
+                .network
+                .lane_number(LaneIndex::new(f, t, l.2))
+                .is_some() =>
+        {
+            Ok(LaneIndex::new(f, t, l.2))
+        }
+        _ => Err(invalid(
+            key,
+            format!("no lane ({}, {}, {}) on this road", l.0, l.1, l.2),
+        )),
+    }
+}
+
+/// Builds vehicle `i` of an explicit scene. `ego_kind` is the class the action type gives the
+/// ego; other vehicles default to IDM.
+pub fn vehicle_from_spec(
+    world: &World,
+    i: usize,
+    s: &VehicleSpec,
+    ego_kind: Kind,
+) -> Result<Vehicle, EnvError> {
+    let key = |f: &str| format!("scene.vehicles[{i}].{f}");
+    finite(&key("position[0]"), s.position[0])?;
+    finite(&key("position[1]"), s.position[1])?;
+    finite(&key("heading"), s.heading)?;
+    finite(&key("speed"), s.speed)?;
+    let kind = match s.kind.as_deref() {
+        None => {
+            if i == 0 {
+                ego_kind
+            } else {
+                Kind::Idm
+            }
+        }
+        Some("mdp") => Kind::Mdp,
+        Some("vehicle") => Kind::Plain,
+        Some("controlled") => Kind::Controlled,
+        Some("idm") => Kind::Idm,
+        Some(other) => {
+            return Err(invalid(
+                key("kind"),
+                format!("unknown kind `{other}`; valid: mdp, vehicle, controlled, idm"),
+            ))
+        }
+    };
+    if i == 0 && kind != ego_kind {
+        return Err(invalid(
+            key("kind"),
+            format!("the ego must be {ego_kind:?} under this action type, got {kind:?}"),
+        ));
+    }
+    if i > 0 && kind == Kind::Mdp {
+        return Err(invalid(
+            key("kind"),
+            "only the ego (vehicle 0) can be an mdp vehicle",
+        ));
+    }
+    let g = world.network.closest_lane(s.position, s.heading);
+    let li = world.network.index_of(g);
+    let mut v = Vehicle::new(kind, s.position, s.heading, s.speed, li, g);
+    if let Some(t) = &s.target_lane_index {
+        v.target_lane_index = lane_of(world, &key("target_lane_index"), t)?;
+    }
+    if let Some(ts) = s.target_speed {
+        finite(&key("target_speed"), ts)?;
+        v.target_speed = ts;
+    }
+    if kind == Kind::Mdp {
+        v.speed_index = speed_to_index(v.target_speed, &world.target_speeds);
+        v.target_speed = world.target_speeds[v.speed_index];
+    }
+    if let Some(d) = s.delta {
+        finite(&key("delta"), d)?;
+        v.delta = d;
+    }
+    v.timer = match s.timer {
+        Some(t) => {
+            finite(&key("timer"), t)?;
+            t
+        }
+        None => super::road::py_mod(
+            (s.position[0] + s.position[1]) * std::f64::consts::PI,
+            world.idm.lane_change_delay,
+        ),
+    };
+    if s.route.len() > MAX_ROUTE {
+        return Err(invalid(key("route"), format!("at most {MAX_ROUTE} steps")));
+    }
+    let mut steps = Vec::with_capacity(s.route.len());
+    for (k, (f, t, id)) in s.route.iter().enumerate() {
+        let (Some(fi), Some(ti)) = (world.network.node_id(f), world.network.node_id(t)) else {
+            return Err(invalid(
+                format!("scene.vehicles[{i}].route[{k}]"),
+                format!("unknown road ({f}, {t})"),
+            ));
+        };
+        steps.push(RouteStep {
+            from: fi,
+            to: ti,
+            id: *id,
+        });
+    }
+    v.route = Route::from_steps(&steps).expect("length checked");
+    if let Some(c) = s.check_collisions {
+        v.check_collisions = c;
+    }
+    if let Some(e) = s.enable_lane_change {
+        v.enable_lane_change = e;
+    }
+    v.crashed = s.crashed;
+    Ok(v)
+}
+
+/// Places an explicit scene's vehicles and objects on `world` (which holds the road).
+pub fn place_scene(world: &mut World, scene: &SceneSpec, ego_kind: Kind) -> Result<(), EnvError> {
+    if scene.vehicles.is_empty() {
+        return Err(invalid(
+            "scene.vehicles",
+            "needs at least the ego (vehicle 0)",
+        ));
+    }
+    if scene.vehicles.len() > super::config::MAX_VEHICLES {
+        return Err(invalid(
+            "scene.vehicles",
+            format!("at most {} vehicles", super::config::MAX_VEHICLES),
+        ));
+    }
+    world.vehicles.clear();
+    world.objects.clear();
+    for (i, s) in scene.vehicles.iter().enumerate() {
+        let v = vehicle_from_spec(world, i, s, ego_kind)?;
+        world.vehicles.push(v);
+    }
+    for (i, o) in scene.objects.iter().enumerate() {
+        let key = |f: &str| format!("scene.objects[{i}].{f}");
+        finite(&key("position[0]"), o.position[0])?;
+        finite(&key("position[1]"), o.position[1])?;
+        finite(&key("heading"), o.heading)?;
+        super::config::positive(&key("length"), o.length)?;
+        super::config::positive(&key("width"), o.width)?;
+        let g = world.network.closest_lane(o.position, o.heading);
+        world.objects.push(Object {
+            position: o.position,
+            heading: o.heading,
+            length: o.length,
+            width: o.width,
+            solid: o.solid,
+            crashed: false,
+            hit: false,
+            lane_index: world.network.index_of(g),
+            lane: g,
+        });
+    }
+    Ok(())
+}
+
+/// The ego's smallest time to collision, s (∞ when nothing closes in): for the nearest
+/// vehicle or obstacle ahead and behind on the ego's lane and on its target lane, the bumper
+/// gap along the lane over the closing speed along the lane (0 when the bodies already
+/// overlap along the lane).
+pub fn min_ttc(world: &World, ego: usize) -> f64 {
+    let v = &world.vehicles[ego];
+    let mut best = f64::INFINITY;
+    let lanes = [v.lane_index, v.target_lane_index];
+    let n = if v.kind.is_controlled() && v.target_lane_index != v.lane_index {
+        2
+    } else {
+        1
+    };
+    for &li in &lanes[..n] {
+        let lane = world.network.lane(li);
+        let (s_e, _) = lane.local_coordinates(v.position);
+        let along = |speed: f64, heading: f64, s: f64| speed * (heading - lane.heading_at(s)).cos();
+        let ve = along(v.speed, v.heading, s_e);
+        let (front, rear) = world.neighbours(Some(ego), v.position, li);
+        for (t, ahead) in [(front, true), (rear, false)] {
+            let Some(t) = t else { continue };
+            let (p, speed, heading, length) = match t {
+                Thing::Vehicle(j) => {
+                    let o = &world.vehicles[j];
+                    (o.position, o.speed, o.heading, o.length)
+                }
+                Thing::Object(j) => {
+                    let o = &world.objects[j];
+                    (o.position, 0.0, o.heading, o.length)
+                }
+            };
+            let (s_o, _) = lane.local_coordinates(p);
+            let vo = along(speed, heading, s_o);
+            let half = (v.length + length) / 2.0;
+            let (gap, closing) = if ahead {
+                (s_o - s_e - half, ve - vo)
+            } else {
+                (s_e - s_o - half, vo - ve)
+            };
+            let ttc = if gap <= 0.0 {
+                0.0
+            } else if closing > 0.0 {
+                gap / closing
+            } else {
+                f64::INFINITY
+            };
+            best = best.min(ttc);
+        }
+    }
+    best
+}
+
+fn write_lane(w: &mut SnapshotWriter, l: LaneIndex) {
+    w.u32(l.from as u32);
+    w.u32(l.to as u32);
+    w.u32(l.id as u32);
+}
+
+fn read_lane(r: &mut SnapshotReader<'_>, world: &World) -> Result<LaneIndex, EnvError> {
+    let l = LaneIndex::new(r.u32()? as u16, r.u32()? as u16, r.u32()? as u16);
+    if world.network.lane_number(l).is_none() {
+        return Err(EnvError::InvalidSnapshot(
+            "a lane index not on this road".into(),
+        ));
+    }
+    Ok(l)
+}
+
+/// Writes every vehicle and object of `world` (the road itself is config).
+pub fn write_world(w: &mut SnapshotWriter, world: &World) {
+    w.u64(world.frames);
+    w.u32(world.vehicles.len() as u32);
+    for v in &world.vehicles {
+        w.u8(v.kind.code());
+        for x in [
+            v.position[0],
+            v.position[1],
+            v.heading,
+            v.speed,
+            v.steering,
+            v.acceleration,
+        ] {
+            w.f64(x);
+        }
+        write_lane(w, v.lane_index);
+        w.bool(v.crashed);
+        w.bool(v.impact.is_some());
+        let imp = v.impact.unwrap_or([0.0; 2]);
+        w.f64(imp[0]);
+        w.f64(imp[1]);
+        w.bool(v.check_collisions);
+        for x in [
+            v.length,
+            v.width,
+            v.min_speed,
+            v.max_speed,
+            v.target_speed,
+            v.delta,
+            v.timer,
+        ] {
+            w.f64(x);
+        }
+        write_lane(w, v.target_lane_index);
+        w.u32(v.speed_index as u32);
+        w.bool(v.enable_lane_change);
+        let route = v.route.as_slice();
+        w.u32(route.len() as u32);
+        for s in route {
+            w.u32(s.from as u32);
+            w.u32(s.to as u32);
+            w.u32(s.id.map_or(u32::MAX, |i| i as u32));
+        }
+    }
+    w.u32(world.objects.len() as u32);
+    for o in &world.objects {
+        for x in [o.position[0], o.position[1], o.heading, o.length, o.width] {
+            w.f64(x);
+        }
+        w.bool(o.solid);
+        w.bool(o.crashed);
+        w.bool(o.hit);
+        write_lane(w, o.lane_index);
+    }
+}
+
+/// Reads what [`write_world`] wrote into `world` (only on success is `world` changed).
+pub fn read_world(
+    r: &mut SnapshotReader<'_>,
+    world: &mut World,
+    max_vehicles: usize,
+) -> Result<(), EnvError> {
+    let bad = |m: &str| EnvError::InvalidSnapshot(m.to_string());
+    let frames = r.u64()?;
+    let n = r.u32()? as usize;
+    if n > max_vehicles {
+        return Err(bad("more vehicles than this instance allows"));
+    }
+    let mut vehicles = Vec::with_capacity(n);
+    for _ in 0..n {
+        let kind = Kind::from_code(r.u8()?).ok_or_else(|| bad("unknown vehicle kind"))?;
+        let mut f = [0.0; 6];
+        for x in &mut f {
+            *x = r.f64()?;
+        }
+        let lane_index = read_lane(r, world)?;
+        let lane = world.network.lane_number(lane_index).expect("checked");
+        let mut v = Vehicle::new(kind, [f[0], f[1]], f[2], f[3], lane_index, lane);
+        v.steering = f[4];
+        v.acceleration = f[5];
+        v.crashed = r.bool()?;
+        let has_impact = r.bool()?;
+        let imp = [r.f64()?, r.f64()?];
+        v.impact = has_impact.then_some(imp);
+        v.check_collisions = r.bool()?;
+        let mut g = [0.0; 7];
+        for x in &mut g {
+            *x = r.f64()?;
+        }
+        [
+            v.length,
+            v.width,
+            v.min_speed,
+            v.max_speed,
+            v.target_speed,
+            v.delta,
+            v.timer,
+        ] = g;
+        v.target_lane_index = read_lane(r, world)?;
+        v.speed_index = r.u32()? as usize;
+        if kind == Kind::Mdp && v.speed_index >= world.target_speeds.len() {
+            return Err(bad("speed index out of range"));
+        }
+        v.enable_lane_change = r.bool()?;
+        let len = r.u32()? as usize;
+        if len > MAX_ROUTE {
+            return Err(bad("route too long"));
+        }
+        let mut steps = [RouteStep::default(); MAX_ROUTE];
+        for s in steps.iter_mut().take(len) {
+            let (from, to, id) = (r.u32()?, r.u32()?, r.u32()?);
+            if world.network.lanes_on(from as u16, to as u16) == 0 {
+                return Err(bad("a route step not on this road"));
+            }
+            *s = RouteStep {
+                from: from as u16,
+                to: to as u16,
+                id: (id != u32::MAX).then_some(id as u16),
+            };
+        }
+        v.route = Route::from_steps(&steps[..len]).expect("length checked");
+        vehicles.push(v);
+    }
+    let m = r.u32()? as usize;
+    if m > max_vehicles {
+        return Err(bad("too many objects"));
+    }
+    let mut objects = Vec::with_capacity(m);
+    for _ in 0..m {
+        let mut f = [0.0; 5];
+        for x in &mut f {
+            *x = r.f64()?;
+        }
+        let (solid, crashed, hit) = (r.bool()?, r.bool()?, r.bool()?);
+        let lane_index = read_lane(r, world)?;
+        let lane = world.network.lane_number(lane_index).expect("checked");
+        objects.push(Object {
+            position: [f[0], f[1]],
+            heading: f[2],
+            length: f[3],
+            width: f[4],
+            solid,
+            crashed,
+            hit,
+            lane_index,
+            lane,
+        });
+    }
+    world.frames = frames;
+    world.vehicles = vehicles;
+    world.objects = objects;
+    Ok(())
+}

@@ -1,0 +1,507 @@
+//! The road with its vehicles and objects (highway-env `Road`): neighbour search, the
+//! behaviours (ControlledVehicle controllers, MDPVehicle, IDM + MOBIL) and one simulation frame
+//! (act all → step all → collide all).
+
+use super::collision::{polygon, polygons_intersect};
+use super::road::{not_zero, wrap_to_pi, LaneIndex, RoadNetwork};
+use super::vehicle::*;
+
+/// A reference to something on the road: a vehicle or an object (obstacle or landmark).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Thing {
+    Vehicle(usize),
+    Object(usize),
+}
+
+/// The kinematic facts of a vehicle or object that IDM needs.
+#[derive(Debug, Clone, Copy)]
+pub struct Kin {
+    pub position: [f64; 2],
+    pub heading: f64,
+    pub speed: f64,
+    pub lane: usize,
+    /// `getattr(v, "target_speed", 0)`.
+    pub target_speed: f64,
+    /// `isinstance(v, Vehicle)`: obstacles are not.
+    pub is_vehicle: bool,
+}
+
+impl Kin {
+    pub fn of(v: &Vehicle) -> Self {
+        Self {
+            position: v.position,
+            heading: v.heading,
+            speed: v.speed,
+            lane: v.lane,
+            target_speed: v.idm_target_speed(),
+            is_vehicle: true,
+        }
+    }
+    pub fn of_object(o: &Object) -> Self {
+        Self {
+            position: o.position,
+            heading: o.heading,
+            speed: 0.0,
+            lane: o.lane,
+            target_speed: 0.0,
+            is_vehicle: false,
+        }
+    }
+    fn velocity(&self) -> [f64; 2] {
+        [
+            self.speed * self.heading.cos(),
+            self.speed * self.heading.sin(),
+        ]
+    }
+}
+
+/// A high-level action of a controlled vehicle (`DiscreteMetaAction` names).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Meta {
+    LaneLeft,
+    Idle,
+    LaneRight,
+    Faster,
+    Slower,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct World {
+    pub network: RoadNetwork,
+    pub vehicles: Vec<Vehicle>,
+    pub objects: Vec<Object>,
+    pub idm: IdmParams,
+    /// The MDP ego's target speed grid.
+    pub target_speeds: Vec<f64>,
+    /// Frames simulated on this road (`Road.steps` of a RegulatedRoad).
+    pub frames: u64,
+}
+
+impl World {
+    pub fn new(network: RoadNetwork) -> Self {
+        Self {
+            network,
+            vehicles: Vec::new(),
+            objects: Vec::new(),
+            idm: IdmParams::default(),
+            target_speeds: DEFAULT_TARGET_SPEEDS.to_vec(),
+            frames: 0,
+        }
+    }
+
+    /// Copies `other` into `self`, reusing allocations (the network is shared config and only
+    /// copied when it differs).
+    pub fn copy_from(&mut self, other: &World) {
+        if self.network != other.network {
+            self.network = other.network.clone();
+        }
+        self.vehicles.clear();
+        self.vehicles.extend_from_slice(&other.vehicles);
+        self.objects.clear();
+        self.objects.extend_from_slice(&other.objects);
+        self.idm = other.idm;
+        if self.target_speeds != other.target_speeds {
+            self.target_speeds.clone_from(&other.target_speeds);
+        }
+        self.frames = other.frames;
+    }
+
+    pub fn kin(&self, t: Thing) -> Kin {
+        match t {
+            Thing::Vehicle(i) => Kin::of(&self.vehicles[i]),
+            Thing::Object(i) => Kin::of_object(&self.objects[i]),
+        }
+    }
+
+    /// A vehicle's lane and closest-lane index from its pose (`on_state_update`).
+    pub fn update_lane(&self, v: &mut Vehicle) {
+        let g = self.network.closest_lane(v.position, v.heading);
+        v.lane = g;
+        v.lane_index = self.network.index_of(g);
+    }
+
+    /// `lane_distance_to(other)` measured on lane `lane` (global number).
+    pub fn lane_distance(&self, lane: usize, from: [f64; 2], to: [f64; 2]) -> f64 {
+        let l = &self.network.lanes()[lane];
+        l.local_coordinates(to).0 - l.local_coordinates(from).0
+    }
+
+    /// `Road.neighbour_vehicles(vehicle, lane_index)`: the nearest vehicle or obstacle ahead
+    /// (`s ≤ s_v`, later ones win ties) and behind on that lane, among those with
+    /// |r| ≤ width/2 + 1. `me` is skipped; landmarks are never neighbours.
+    pub fn neighbours(
+        &self,
+        me: Option<usize>,
+        position: [f64; 2],
+        lane_index: LaneIndex,
+    ) -> (Option<Thing>, Option<Thing>) {
+        let lane = self.network.lane(lane_index);
+        let s = lane.local_coordinates(position).0;
+        let (mut s_front, mut s_rear) = (f64::NAN, f64::NAN);
+        let (mut front, mut rear) = (None, None);
+        let mut consider = |t: Thing, p: [f64; 2]| {
+            let (sv, rv) = lane.local_coordinates(p);
+            if !lane.on_lane_at(sv, rv, 1.0) {
+                return;
+            }
+            if s <= sv && (front.is_none() || sv <= s_front) {
+                s_front = sv;
+                front = Some(t);
+            }
+            if sv < s && (rear.is_none() || sv > s_rear) {
+                s_rear = sv;
+                rear = Some(t);
+            }
+        };
+        for (i, v) in self.vehicles.iter().enumerate() {
+            if Some(i) != me {
+                consider(Thing::Vehicle(i), v.position);
+            }
+        }
+        for (i, o) in self.objects.iter().enumerate() {
+            if o.solid {
+                consider(Thing::Object(i), o.position);
+            }
+        }
+        (front, rear)
+    }
+
+    /// `IDMVehicle.acceleration(ego_vehicle, front_vehicle)` as computed by a vehicle with
+    /// exponent `delta` (the caller's δ is used even for other vehicles, as in highway-env).
+    pub fn idm_acceleration(&self, delta: f64, ego: Option<Kin>, front: Option<Kin>) -> f64 {
+        let Some(ego) = ego else { return 0.0 };
+        if !ego.is_vehicle {
+            return 0.0;
+        }
+        let p = &self.idm;
+        let lane = &self.network.lanes()[ego.lane];
+        let mut target = ego.target_speed;
+        if let Some(limit) = lane.speed_limit {
+            target = target.clamp(0.0, limit);
+        }
+        let mut a =
+            p.comfort_acc_max * (1.0 - (ego.speed.max(0.0) / not_zero(target).abs()).powf(delta));
+        if let Some(f) = front {
+            let d = self.lane_distance(ego.lane, ego.position, f.position);
+            a -= p.comfort_acc_max * (self.desired_gap(&ego, &f) / not_zero(d)).powi(2);
+        }
+        a
+    }
+
+    /// `desired_gap(ego, front, projected=True)`, not clamped at 0.
+    pub fn desired_gap(&self, ego: &Kin, front: &Kin) -> f64 {
+        let p = &self.idm;
+        let ab = -p.comfort_acc_max * p.comfort_acc_min;
+        let (ve, vf) = (ego.velocity(), front.velocity());
+        let dir = [ego.heading.cos(), ego.heading.sin()];
+        let dv = (ve[0] - vf[0]) * dir[0] + (ve[1] - vf[1]) * dir[1];
+        p.distance_wanted + ego.speed * p.time_wanted + ego.speed * dv / (2.0 * ab.sqrt())
+    }
+
+    /// `ControlledVehicle.steering_control(target_lane_index)`.
+    pub fn steering_control(&self, v: &Vehicle, target: LaneIndex) -> f64 {
+        let lane = self.network.lane(target);
+        let (s, r) = lane.local_coordinates(v.position);
+        let s_next = s + v.speed * TAU_PURSUIT;
+        let future_heading = lane.heading_at(s_next);
+        let lateral_speed_command = -KP_LATERAL * r;
+        let heading_command = (lateral_speed_command / not_zero(v.speed))
+            .clamp(-1.0, 1.0)
+            .asin();
+        let quarter = std::f64::consts::FRAC_PI_4;
+        let heading_ref = future_heading + heading_command.clamp(-quarter, quarter);
+        let heading_rate_command = KP_HEADING * wrap_to_pi(heading_ref - v.heading);
+        let slip = (v.length / 2.0 / not_zero(v.speed) * heading_rate_command)
+            .clamp(-1.0, 1.0)
+            .asin();
+        let steering = (2.0 * slip.tan()).atan();
+        steering.clamp(-MAX_STEERING_ANGLE, MAX_STEERING_ANGLE)
+    }
+
+    /// `follow_road`: switch the target lane to the next one near its end.
+    fn follow_road(&self, v: &mut Vehicle) {
+        if self.network.lane(v.target_lane_index).after_end(v.position) {
+            v.target_lane_index =
+                self.network
+                    .next_lane(v.target_lane_index, &mut v.route, v.position);
+        }
+    }
+
+    /// `ControlledVehicle.act(action)` (and `MDPVehicle.act`) for the vehicle `v`.
+    pub fn controlled_act(&self, v: &mut Vehicle, action: Option<Meta>) {
+        if v.kind == Kind::Mdp {
+            if let Some(m @ (Meta::Faster | Meta::Slower)) = action {
+                let base = speed_to_index(v.speed, &self.target_speeds) as i64;
+                let idx = if m == Meta::Faster {
+                    base + 1
+                } else {
+                    base - 1
+                };
+                v.speed_index = idx.clamp(0, self.target_speeds.len() as i64 - 1) as usize;
+                v.target_speed = self.target_speeds[v.speed_index];
+                return self.controlled_act(v, None);
+            }
+        }
+        self.follow_road(v);
+        match action {
+            Some(Meta::Faster) => v.target_speed += DELTA_SPEED,
+            Some(Meta::Slower) => v.target_speed -= DELTA_SPEED,
+            Some(m @ (Meta::LaneLeft | Meta::LaneRight)) => {
+                let t = v.target_lane_index;
+                let n = self.network.lanes_on(t.from, t.to) as i64;
+                let id = t.id as i64 + if m == Meta::LaneRight { 1 } else { -1 };
+                let cand = LaneIndex {
+                    id: id.clamp(0, n - 1) as u16,
+                    ..t
+                };
+                if self.network.lane(cand).is_reachable_from(v.position) {
+                    v.target_lane_index = cand;
+                }
+            }
+            _ => {}
+        }
+        v.steering = self
+            .steering_control(v, v.target_lane_index)
+            .clamp(-MAX_STEERING_ANGLE, MAX_STEERING_ANGLE);
+        v.acceleration = KP_A * (v.target_speed - v.speed);
+    }
+
+    /// `IDMVehicle.act()` for vehicle `i` (whose live copy is `v`).
+    pub fn idm_act(&self, i: usize, v: &mut Vehicle) {
+        if v.crashed {
+            return;
+        }
+        self.follow_road(v);
+        if v.enable_lane_change {
+            self.change_lane_policy(i, v);
+        }
+        v.steering = self
+            .steering_control(v, v.target_lane_index)
+            .clamp(-MAX_STEERING_ANGLE, MAX_STEERING_ANGLE);
+        let me = Kin::of(v);
+        let (front, _) = self.neighbours(Some(i), v.position, v.lane_index);
+        let mut a = self.idm_acceleration(v.delta, Some(me), front.map(|t| self.kin(t)));
+        if v.lane_index != v.target_lane_index {
+            let (front, _) = self.neighbours(Some(i), v.position, v.target_lane_index);
+            let b = self.idm_acceleration(v.delta, Some(me), front.map(|t| self.kin(t)));
+            a = a.min(b);
+        }
+        v.acceleration = a.clamp(-self.idm.acc_max, self.idm.acc_max);
+    }
+
+    /// MOBIL `change_lane_policy` with its timer.
+    fn change_lane_policy(&self, i: usize, v: &mut Vehicle) {
+        if v.lane_index != v.target_lane_index {
+            if v.lane_index.same_road(&v.target_lane_index) {
+                for (j, o) in self.vehicles.iter().enumerate() {
+                    if j != i
+                        && o.lane_index != v.target_lane_index
+                        && o.kind.is_controlled()
+                        && o.target_lane_index == v.target_lane_index
+                    {
+                        let d = self.lane_distance(v.lane, v.position, o.position);
+                        let d_star = self.desired_gap(&Kin::of(v), &Kin::of(o));
+                        if 0.0 < d && d < d_star {
+                            v.target_lane_index = v.lane_index;
+                            break;
+                        }
+                    }
+                }
+            }
+            return;
+        }
+        if !(self.idm.lane_change_delay < v.timer) {
+            return;
+        }
+        v.timer = 0.0;
+        let (sides, n) = self.network.side_lanes(v.lane_index);
+        for &cand in &sides[..n] {
+            if !self.network.lane(cand).is_reachable_from(v.position) {
+                continue;
+            }
+            if v.speed.abs() < 1.0 {
+                continue;
+            }
+            if self.mobil(i, v, cand) {
+                v.target_lane_index = cand;
+            }
+        }
+    }
+
+    /// `IDMVehicle.mobil(lane_index)`: would changing to `cand` be safe and worth it?
+    pub fn mobil(&self, i: usize, v: &Vehicle, cand: LaneIndex) -> bool {
+        let p = &self.idm;
+        let me = Kin::of(v);
+        let k = |t: Option<Thing>| t.map(|t| self.kin(t));
+        let (new_pre, new_fol) = self.neighbours(Some(i), v.position, cand);
+        let (new_pre, new_fol) = (k(new_pre), k(new_fol));
+        let new_following_a = self.idm_acceleration(v.delta, new_fol, new_pre);
+        let new_following_pred_a = self.idm_acceleration(v.delta, new_fol, Some(me));
+        if new_following_pred_a < -p.lane_change_max_braking_imposed {
+            return false;
+        }
+        let (old_pre, old_fol) = self.neighbours(Some(i), v.position, v.lane_index);
+        let (old_pre, old_fol) = (k(old_pre), k(old_fol));
+        let self_pred_a = self.idm_acceleration(v.delta, Some(me), new_pre);
+        match v.route.first() {
+            Some(step) if step.id.is_some() => {
+                let want = step.id.unwrap_or(0) as i64;
+                let t = v.target_lane_index.id as i64;
+                if (cand.id as i64 - t).signum() != (want - t).signum() {
+                    return false;
+                }
+                if self_pred_a < -p.lane_change_max_braking_imposed {
+                    return false;
+                }
+            }
+            _ => {
+                let self_a = self.idm_acceleration(v.delta, Some(me), old_pre);
+                let old_following_a = self.idm_acceleration(v.delta, old_fol, Some(me));
+                let old_following_pred_a = self.idm_acceleration(v.delta, old_fol, old_pre);
+                let jerk = self_pred_a - self_a
+                    + p.politeness
+                        * (new_following_pred_a - new_following_a + old_following_pred_a
+                            - old_following_a);
+                if jerk < p.lane_change_min_acc_gain {
+                    return false;
+                }
+            }
+        }
+        true
+    }
+
+    /// `Road.act()`: every vehicle decides, in order; plain vehicles keep their commands.
+    pub fn act(&mut self) {
+        for i in 0..self.vehicles.len() {
+            let mut v = self.vehicles[i];
+            match v.kind {
+                Kind::Plain => continue,
+                Kind::Mdp | Kind::Controlled => self.controlled_act(&mut v, None),
+                Kind::Idm => self.idm_act(i, &mut v),
+            }
+            self.vehicles[i] = v;
+        }
+    }
+
+    /// `Road.step(dt)`: integrate every vehicle, update its lane, then handle collisions for
+    /// pairs i < j and vehicle–object pairs.
+    pub fn step(&mut self, dt: f64) {
+        for i in 0..self.vehicles.len() {
+            let mut v = self.vehicles[i];
+            v.integrate(dt);
+            self.update_lane(&mut v);
+            self.vehicles[i] = v;
+        }
+        let n = self.vehicles.len();
+        for i in 0..n {
+            for j in i + 1..n {
+                self.collide_vehicles(i, j, dt);
+            }
+            for j in 0..self.objects.len() {
+                self.collide_object(i, j, dt);
+            }
+        }
+        self.frames += 1;
+    }
+
+    fn collide_vehicles(&mut self, i: usize, j: usize, dt: f64) {
+        let (a, b) = (&self.vehicles[i], &self.vehicles[j]);
+        if !(a.check_collisions || b.check_collisions) {
+            return;
+        }
+        let (dx, dy) = (b.position[0] - a.position[0], b.position[1] - a.position[1]);
+        if (dx * dx + dy * dy).sqrt() > (a.diagonal() + b.diagonal()) / 2.0 + a.speed * dt {
+            return;
+        }
+        let pa = polygon(a.position, a.heading, a.length, a.width);
+        let pb = polygon(b.position, b.heading, b.length, b.width);
+        let (va, vb) = (a.velocity(), b.velocity());
+        let c = polygons_intersect(&pa, &pb, [va[0] * dt, va[1] * dt], [vb[0] * dt, vb[1] * dt]);
+        if c.will_intersect {
+            let t = c.translation;
+            self.vehicles[i].impact = Some([t[0] / 2.0, t[1] / 2.0]);
+            self.vehicles[j].impact = Some([-t[0] / 2.0, -t[1] / 2.0]);
+        }
+        if c.intersecting {
+            self.vehicles[i].crashed = true;
+            self.vehicles[j].crashed = true;
+        }
+    }
+
+    fn collide_object(&mut self, i: usize, j: usize, dt: f64) {
+        let (a, o) = (&self.vehicles[i], &self.objects[j]);
+        // Objects keep highway-env's default `check_collisions = True`, so a pair is never
+        // skipped on that account.
+        let (dx, dy) = (o.position[0] - a.position[0], o.position[1] - a.position[1]);
+        if (dx * dx + dy * dy).sqrt() > (a.diagonal() + o.diagonal()) / 2.0 + a.speed * dt {
+            return;
+        }
+        let pa = polygon(a.position, a.heading, a.length, a.width);
+        let po = polygon(o.position, o.heading, o.length, o.width);
+        let va = a.velocity();
+        let c = polygons_intersect(&pa, &po, [va[0] * dt, va[1] * dt], [0.0, 0.0]);
+        let solid = o.solid;
+        if c.will_intersect && solid {
+            self.vehicles[i].impact = Some(c.translation);
+        }
+        if c.intersecting {
+            if solid {
+                self.vehicles[i].crashed = true;
+                self.objects[j].crashed = true;
+            } else {
+                self.objects[j].hit = true;
+            }
+        }
+    }
+
+    /// `Road.close_objects_to(vehicle, distance, count, see_behind, sort=True, vehicles_only)`
+    /// into `out` (cleared first): things within `distance` of vehicle `me`, sorted by
+    /// |lane distance| (stable), at most `count`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn close_objects(
+        &self,
+        me: usize,
+        distance: f64,
+        count: usize,
+        see_behind: bool,
+        sort: bool,
+        vehicles_only: bool,
+        out: &mut Vec<(f64, Thing)>,
+    ) {
+        out.clear();
+        let ego = &self.vehicles[me];
+        let near = |p: [f64; 2]| {
+            let (dx, dy) = (p[0] - ego.position[0], p[1] - ego.position[1]);
+            (dx * dx + dy * dy).sqrt() < distance
+        };
+        for (i, v) in self.vehicles.iter().enumerate() {
+            if i == me || !near(v.position) {
+                continue;
+            }
+            let d = self.lane_distance(ego.lane, ego.position, v.position);
+            if see_behind || -2.0 * ego.length < d {
+                out.push((d, Thing::Vehicle(i)));
+            }
+        }
+        if !vehicles_only {
+            for (i, o) in self.objects.iter().enumerate() {
+                if !near(o.position) {
+                    continue;
+                }
+                let d = self.lane_distance(ego.lane, ego.position, o.position);
+                if -2.0 * ego.length < d {
+                    out.push((d, Thing::Object(i)));
+                }
+            }
+        }
+        if sort {
+            // Python's stable sort by |d|: ties keep their order (vehicles before objects, by
+            // index), which is `Thing`'s order; unstable sorting with that tie-break never
+            // allocates.
+            out.sort_unstable_by(|a, b| a.0.abs().total_cmp(&b.0.abs()).then(a.1.cmp(&b.1)));
+        }
+        if count > 0 {
+            out.truncate(count);
+        }
+    }
+}
