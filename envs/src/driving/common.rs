@@ -1,6 +1,8 @@
 //! Pieces every driving scenario shares: explicit scenes, the TTC cost, snapshots of a world.
 
-use super::config::{finite, LaneSpec, SceneSpec, VehicleSpec};
+use super::action::ActionType;
+use super::collision::{polygon, polygons_intersect};
+use super::config::{finite, LaneSpec, ObjectSpec, SceneSpec, VehicleSpec};
 use super::road::{LaneIndex, Route, RouteStep, MAX_ROUTE};
 use super::vehicle::{speed_to_index, Kind, Object, Vehicle};
 use super::world::{Thing, World};
@@ -125,6 +127,33 @@ pub fn vehicle_from_spec(
     Ok(v)
 }
 
+/// An object of an explicit scene (`solid` overrides the spec's flag, for landmarks).
+pub fn object_from_spec(
+    world: &World,
+    key: &str,
+    o: &ObjectSpec,
+    solid: bool,
+) -> Result<Object, EnvError> {
+    let key = |f: &str| format!("{key}.{f}");
+    finite(&key("position[0]"), o.position[0])?;
+    finite(&key("position[1]"), o.position[1])?;
+    finite(&key("heading"), o.heading)?;
+    super::config::positive(&key("length"), o.length)?;
+    super::config::positive(&key("width"), o.width)?;
+    let g = world.network.closest_lane(o.position, o.heading);
+    Ok(Object {
+        position: o.position,
+        heading: o.heading,
+        length: o.length,
+        width: o.width,
+        solid,
+        crashed: false,
+        hit: false,
+        lane_index: world.network.index_of(g),
+        lane: g,
+    })
+}
+
 /// Places an explicit scene's vehicles and objects on `world` (which holds the road).
 pub fn place_scene(world: &mut World, scene: &SceneSpec, ego_kind: Kind) -> Result<(), EnvError> {
     if scene.vehicles.is_empty() {
@@ -146,24 +175,8 @@ pub fn place_scene(world: &mut World, scene: &SceneSpec, ego_kind: Kind) -> Resu
         world.vehicles.push(v);
     }
     for (i, o) in scene.objects.iter().enumerate() {
-        let key = |f: &str| format!("scene.objects[{i}].{f}");
-        finite(&key("position[0]"), o.position[0])?;
-        finite(&key("position[1]"), o.position[1])?;
-        finite(&key("heading"), o.heading)?;
-        super::config::positive(&key("length"), o.length)?;
-        super::config::positive(&key("width"), o.width)?;
-        let g = world.network.closest_lane(o.position, o.heading);
-        world.objects.push(Object {
-            position: o.position,
-            heading: o.heading,
-            length: o.length,
-            width: o.width,
-            solid: o.solid,
-            crashed: false,
-            hit: false,
-            lane_index: world.network.index_of(g),
-            lane: g,
-        });
+        let obj = object_from_spec(world, &format!("scene.objects[{i}]"), o, o.solid)?;
+        world.objects.push(obj);
     }
     Ok(())
 }
@@ -389,4 +402,73 @@ pub fn read_world(
     world.vehicles = vehicles;
     world.objects = objects;
     Ok(())
+}
+
+/// `AbstractEnv._simulate`: `simulation_frequency // policy_frequency` frames, the action applied
+/// to the ego (vehicle 0) on the frame where `frames % per_step == 0` (the first), then
+/// act all → step all (integrate, lanes, collisions). The `time` advance is the caller's.
+pub fn simulate(
+    action_type: &ActionType,
+    sim_hz: u32,
+    policy_hz: u32,
+    world: &mut World,
+    frames: &mut u64,
+    action: &[f32],
+) {
+    let per_step = (sim_hz / policy_hz) as u64;
+    let dt = 1.0 / sim_hz as f64;
+    for _ in 0..per_step {
+        if *frames % per_step == 0 {
+            action_type.act(world, 0, action);
+        }
+        world.act();
+        world.step(dt);
+        *frames += 1;
+    }
+}
+
+/// The ego's time to first contact when every vehicle keeps its velocity: the ego's rectangle
+/// against every other vehicle's and every solid object's, sampled every `dt` up to `horizon`
+/// (0 when already in contact, ∞ when none within the horizon). Used where lanes do not
+/// describe the free space (parking).
+pub fn min_ttc_swept(world: &World, ego: usize, horizon: f64, dt: f64) -> f64 {
+    let e = &world.vehicles[ego];
+    let ve = e.velocity();
+    let steps = (horizon / dt).ceil().min(10_000.0) as usize;
+    let mut best = f64::INFINITY;
+    let reach = |pos: [f64; 2], diag: f64, speed: f64| {
+        let (dx, dy) = (pos[0] - e.position[0], pos[1] - e.position[1]);
+        (dx * dx + dy * dy).sqrt()
+            <= (e.diagonal() + diag) / 2.0 + (e.speed.abs() + speed.abs()) * horizon
+    };
+    let mut check = |p: [f64; 2], h: f64, l: f64, w: f64, v: [f64; 2]| {
+        for k in 0..=steps {
+            let t = k as f64 * dt;
+            if t >= best {
+                break;
+            }
+            let pe = polygon(
+                [e.position[0] + ve[0] * t, e.position[1] + ve[1] * t],
+                e.heading,
+                e.length,
+                e.width,
+            );
+            let po = polygon([p[0] + v[0] * t, p[1] + v[1] * t], h, l, w);
+            if polygons_intersect(&pe, &po, [0.0; 2], [0.0; 2]).intersecting {
+                best = t;
+                break;
+            }
+        }
+    };
+    for (j, o) in world.vehicles.iter().enumerate() {
+        if j != ego && reach(o.position, o.diagonal(), o.speed) {
+            check(o.position, o.heading, o.length, o.width, o.velocity());
+        }
+    }
+    for o in world.objects.iter().filter(|o| o.solid) {
+        if reach(o.position, o.diagonal(), 0.0) {
+            check(o.position, o.heading, o.length, o.width, [0.0; 2]);
+        }
+    }
+    best
 }

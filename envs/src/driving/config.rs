@@ -16,6 +16,7 @@ use crate::EnvError;
 #[serde(tag = "type")]
 pub enum ObservationConfig {
     Kinematics(KinematicsConfig),
+    KinematicsGoal(KinematicsGoalConfig),
 }
 
 impl Default for ObservationConfig {
@@ -76,6 +77,88 @@ impl Default for KinematicsConfig {
             include_obstacles: true,
             flatten: None,
         }
+    }
+}
+
+/// `KinematicsGoalObservation`: `observation = achieved_goal = ego features / scales`,
+/// `desired_goal = goal features / scales`. It accepts every Kinematics key; only `features`
+/// and `scales` have an effect (as in highway-env).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct KinematicsGoalConfig {
+    /// parking-v0: `["x", "y", "vx", "vy", "cos_h", "sin_h"]`.
+    pub features: Vec<String>,
+    /// One per feature; parking-v0: `[100, 100, 5, 5, 1, 1]`.
+    pub scales: Vec<f64>,
+    /// parking-v0 passes false; no effect.
+    pub normalize: bool,
+    // Kinematics keys, accepted without effect.
+    pub vehicles_count: Option<usize>,
+    pub features_range: Option<BTreeMap<String, [f64; 2]>>,
+    pub absolute: Option<bool>,
+    pub order: Option<String>,
+    pub clip: Option<bool>,
+    pub see_behind: Option<bool>,
+    pub observe_intentions: Option<bool>,
+    pub include_obstacles: Option<bool>,
+    pub flatten: Option<bool>,
+}
+
+impl Default for KinematicsGoalConfig {
+    fn default() -> Self {
+        Self {
+            features: ["x", "y", "vx", "vy", "cos_h", "sin_h"]
+                .map(String::from)
+                .to_vec(),
+            scales: vec![100.0, 100.0, 5.0, 5.0, 1.0, 1.0],
+            normalize: false,
+            vehicles_count: None,
+            features_range: None,
+            absolute: None,
+            order: None,
+            clip: None,
+            see_behind: None,
+            observe_intentions: None,
+            include_obstacles: None,
+            flatten: None,
+        }
+    }
+}
+
+impl KinematicsGoalConfig {
+    pub fn validate(&self, key: &str) -> Result<(), EnvError> {
+        if self.features.is_empty() {
+            return Err(invalid(
+                format!("{key}.features"),
+                "needs at least one feature",
+            ));
+        }
+        for (i, f) in self.features.iter().enumerate() {
+            if !KINEMATICS_FEATURES.contains(&f.as_str()) {
+                return Err(invalid(
+                    format!("{key}.features[{i}]"),
+                    format!(
+                        "unknown feature `{f}`; valid: {}",
+                        KINEMATICS_FEATURES.join(", ")
+                    ),
+                ));
+            }
+        }
+        if self.scales.len() != self.features.len() {
+            return Err(invalid(
+                format!("{key}.scales"),
+                "needs one scale per feature",
+            ));
+        }
+        for (i, s) in self.scales.iter().enumerate() {
+            if !(s.is_finite() && *s != 0.0) {
+                return Err(invalid(
+                    format!("{key}.scales[{i}]"),
+                    "must be finite and non-zero",
+                ));
+            }
+        }
+        Ok(())
     }
 }
 
@@ -197,6 +280,10 @@ pub struct SceneSpec {
     pub vehicles: Vec<VehicleSpec>,
     #[serde(default)]
     pub objects: Vec<ObjectSpec>,
+    /// parking-v0: the goal landmark (its length and width default to 2 m, and it is never
+    /// solid).
+    #[serde(default)]
+    pub goal: Option<ObjectSpec>,
 }
 
 /// One vehicle of an explicit scene. Absent fields take highway-env's constructor defaults.

@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
 use super::action::ActionType;
-use super::common::{min_ttc, place_scene, read_world, write_world};
+use super::common::{min_ttc, place_scene, read_world, simulate, write_world};
 use super::config::{
     merge_top_level, positive, range, ActionConfig, ObservationConfig, SceneSpec, MAX_VEHICLES,
 };
@@ -150,6 +150,12 @@ impl HighwayConfig {
     pub fn validate(&self) -> Result<(), EnvError> {
         match &self.observation {
             ObservationConfig::Kinematics(k) => k.validate("observation")?,
+            _ => {
+                return Err(invalid(
+                    "observation.type",
+                    "highway-v0 implements Kinematics observations",
+                ))
+            }
         }
         self.action.validate()?;
         if self.simulation_frequency == 0 || self.simulation_frequency > 1000 {
@@ -306,7 +312,9 @@ impl HighwayEnv {
 
     pub fn new(cfg: HighwayConfig, fast: bool) -> Result<Self, EnvError> {
         cfg.validate()?;
-        let ObservationConfig::Kinematics(kc) = &cfg.observation;
+        let ObservationConfig::Kinematics(kc) = &cfg.observation else {
+            unreachable!("validate admits Kinematics only")
+        };
         let obs = Kinematics::new(kc);
         let action = ActionType::new(&cfg.action);
         let mut world = World::new(RoadNetwork::straight_road(cfg.lanes_count, 10000.0, 30.0));
@@ -439,26 +447,6 @@ impl HighwayEnv {
             }
         }
         Ok(())
-    }
-
-    /// One policy step on `world`: `time` advance is the caller's.
-    fn simulate(
-        action_type: &ActionType,
-        cfg: &HighwayConfig,
-        world: &mut World,
-        frames: &mut u64,
-        action: &[f32],
-    ) {
-        let per_step = (cfg.simulation_frequency / cfg.policy_frequency) as u64;
-        let dt = 1.0 / cfg.simulation_frequency as f64;
-        for _ in 0..per_step {
-            if *frames % per_step == 0 {
-                action_type.act(world, 0, action);
-            }
-            world.act();
-            world.step(dt);
-            *frames += 1;
-        }
     }
 
     fn outcome(cfg: &HighwayConfig, world: &World) -> Outcome {
@@ -622,9 +610,10 @@ impl Env for HighwayEnv {
         }
         self.spec.action_space.check_action(action)?;
         self.time += 1.0 / self.cfg.policy_frequency as f64;
-        Self::simulate(
+        simulate(
             &self.action,
-            &self.cfg,
+            self.cfg.simulation_frequency,
+            self.cfg.policy_frequency,
             &mut self.world,
             &mut self.frames,
             action,
@@ -662,9 +651,10 @@ impl Env for HighwayEnv {
         self.spec.action_space.check_action(action)?;
         self.what_if.copy_from(&self.world);
         let mut frames = self.frames;
-        Self::simulate(
+        simulate(
             &self.action,
-            &self.cfg,
+            self.cfg.simulation_frequency,
+            self.cfg.policy_frequency,
             &mut self.what_if,
             &mut frames,
             action,
@@ -712,8 +702,10 @@ impl Env for HighwayEnv {
     }
 
     fn render(&self, width: u32, height: u32) -> Result<Image, EnvError> {
+        let anchor = self.world.vehicles.first().map_or([0.0; 2], |v| v.position);
         super::render::draw(
             &self.world,
+            anchor,
             self.cfg.centering_position,
             self.cfg.scaling,
             width,

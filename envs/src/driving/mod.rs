@@ -8,6 +8,7 @@
 //! * [`observation`], [`action`] — highway-env's observation and action types.
 //! * [`config`] — the `observation`/`action` dicts and explicit scenes.
 //! * [`highway`] — `highway-v0` and `highway-fast-v0`.
+//! * [`parking`] — `parking-v0` (goal-conditioned, Dict observation, `compute_reward` for HER).
 //!
 //! Randomness: highway-env draws from numpy's PCG64; each instance here owns a `ChaCha8Rng`,
 //! so random scenes match in distribution, and pinned scenes (`scene` config) match step by step.
@@ -18,6 +19,7 @@ pub mod common;
 pub mod config;
 pub mod highway;
 pub mod observation;
+pub mod parking;
 mod render;
 pub mod road;
 pub mod vehicle;

@@ -16,10 +16,12 @@ const CRASHED: Rgba = [255, 100, 100, 255];
 const OBSTACLE: Rgba = [200, 200, 0, 255];
 const LANDMARK: Rgba = [60, 160, 60, 255];
 
-/// Draws `world` around the ego: `centering` is where the ego sits in the picture (fractions),
-/// `scaling` px/m at a picture `screen_width` px wide (scaled to `width`).
+/// Draws `world` around `anchor` (a world point, usually the ego): `centering` is where the
+/// anchor sits in the picture (fractions), `scaling` px/m at a picture `screen_width` px wide
+/// (scaled to `width`). Vehicle 0 is the ego.
 pub fn draw(
     world: &World,
+    anchor: [f64; 2],
     centering: [f64; 2],
     scaling: f64,
     width: u32,
@@ -28,10 +30,7 @@ pub fn draw(
 ) -> Result<Image, EnvError> {
     let scale = scaling * width as f64 / screen_width.max(1) as f64;
     let (wm, hm) = (width as f64 / scale, height as f64 / scale);
-    let (ex, ey) = world
-        .vehicles
-        .first()
-        .map_or((0.0, 0.0), |v| (v.position[0], -v.position[1]));
+    let (ex, ey) = (anchor[0], -anchor[1]);
     let x0 = ex - centering[0] * wm;
     let y_top = ey + centering[1] * hm;
     let view = (x0, y_top - hm, x0 + wm, y_top);

@@ -45,6 +45,7 @@ fn trace(name: &str) -> Value {
         "highway_fast_meta" => include_str!("../../tests/data/driving/highway_fast_meta.json"),
         "highway_fast_long" => include_str!("../../tests/data/driving/highway_fast_long.json"),
         "highway_continuous" => include_str!("../../tests/data/driving/highway_continuous.json"),
+        "parking" => include_str!("../../tests/data/driving/parking.json"),
         _ => unreachable!(),
     };
     serde_json::from_str(text).unwrap()
@@ -89,9 +90,8 @@ fn replay(name: &str) {
         let hv = s["vehicles"].as_array().unwrap();
         let snap = env.snapshot();
         // Every vehicle's pose and speed.
-        let mut probe = HighwayEnv::from_json(&cfg, id == FAST_ID).unwrap();
-        probe.restore(&snap).unwrap();
-        let w = probe.world();
+        let w = world_of(id, &cfg, &snap);
+        let w = &w;
         assert_eq!(w.vehicles.len(), hv.len(), "{name} step {i}: vehicle count");
         for (j, (v, h)) in w.vehicles.iter().zip(hv).enumerate() {
             let h: Vec<f64> = h.as_array().unwrap()[..4]
@@ -144,6 +144,24 @@ fn replay(name: &str) {
             );
         }
     }
+}
+
+/// The world inside a snapshot (restored into a fresh instance of the concrete type).
+fn world_of(id: &str, cfg: &Value, snap: &[u8]) -> World {
+    if id == super::parking::ID {
+        let mut p = super::parking::ParkingEnv::from_json(cfg).unwrap();
+        p.restore(snap).unwrap();
+        p.world().clone()
+    } else {
+        let mut p = HighwayEnv::from_json(cfg, id == FAST_ID).unwrap();
+        p.restore(snap).unwrap();
+        p.world().clone()
+    }
+}
+
+#[test]
+fn replays_highway_env_parking_trace_into_a_parked_car() {
+    replay("parking");
 }
 
 #[test]
@@ -769,4 +787,111 @@ fn render_draws_the_ego_highlighted() {
     // The ego sits at centering_position [0.3, 0.5].
     assert_eq!(img.pixel(180, 75), [50, 200, 0, 255]);
     assert!(e.render(0, 10).is_err());
+}
+
+// ---------------------------------------------------------------------------------------------
+// parking-v0.
+
+use super::parking::{compute_reward, ParkingEnv};
+
+#[test]
+fn parking_reward_is_the_weighted_half_norm_and_success_is_above_minus_0_12() {
+    let w = [1.0, 0.3, 0.0, 0.0, 0.02, 0.02];
+    let g = [0.26, 0.14, 0.0, 0.0, 0.0, 1.0];
+    assert_eq!(compute_reward(&w, &g, &g), 0.0);
+    // 1 m off in x (0.01 scaled) and facing the wrong way (|Δsin| = 2): −(0.01 + 0.04)^0.5.
+    let a = [0.27, 0.14, 0.3, 0.0, 0.0, -1.0];
+    assert!((compute_reward(&w, &a, &g) + 0.05f64.sqrt()).abs() < 1e-15);
+    let e = ParkingEnv::from_json(&Value::Null).unwrap();
+    // Threshold: −0.12 ⇔ weighted distance 0.0144.
+    let just_in = [0.26 + 0.0143, 0.14, 0.0, 0.0, 0.0, 1.0];
+    let just_out = [0.26 + 0.0145, 0.14, 0.0, 0.0, 0.0, 1.0];
+    assert!(e.is_success(&just_in, &g) && !e.is_success(&just_out, &g));
+    // The HER batch entry point.
+    let (mut out, achieved, desired) = ([0.0f32; 2], [a, g].concat(), [g, g].concat());
+    let (a32, d32): (Vec<f32>, Vec<f32>) = (
+        achieved.iter().map(|&x| x as f32).collect(),
+        desired.iter().map(|&x| x as f32).collect(),
+    );
+    e.compute_reward(&a32, &d32, &mut out).unwrap();
+    assert!((out[0] as f64 + 0.05f64.sqrt()).abs() < 1e-6 && out[1] == 0.0);
+    assert!(e.compute_reward(&a32[..5], &d32[..5], &mut out).is_err());
+}
+
+#[test]
+fn parking_scene_layout_and_observation() {
+    let mut e = ParkingEnv::from_json(&json!({"vehicles_count": 3})).unwrap();
+    let mut b = Buffers::new(&e);
+    assert_eq!(e.spec().obs_dim(), 18);
+    for seed in 0..30 {
+        e.reset(Some(seed), b.out()).unwrap();
+        let w = e.world();
+        let ego = w.vehicles[0];
+        assert_eq!(
+            (ego.position, ego.speed, ego.kind),
+            ([0.0, 0.0], 0.0, Kind::Plain)
+        );
+        assert!((0.0..2.0 * std::f64::consts::PI).contains(&ego.heading));
+        let goal = w.objects[0];
+        assert!(!goal.solid && (goal.position[1].abs() - 14.0).abs() < 1e-12);
+        assert_ne!(
+            goal.lane_index, ego.lane_index,
+            "the ego's closest spot is never the goal"
+        );
+        assert_eq!(w.objects.len(), 5, "goal + 4 walls");
+        assert_eq!(w.vehicles.len(), 4);
+        for v in &w.vehicles[1..] {
+            assert!(
+                (v.position[1].abs() - 14.0).abs() < 1e-12,
+                "parked at s = 4 of a spot"
+            );
+            assert!(
+                (v.position[0] - goal.position[0]).abs() > 1.0 || v.position[1] != goal.position[1]
+            );
+        }
+        // achieved_goal = observation = ego / scales; desired = goal / scales.
+        assert_eq!(&b.obs[..6], &b.obs[12..18]);
+        assert_eq!(b.obs[6], (goal.position[0] / 100.0) as f32);
+        assert_eq!(b.obs[7], (goal.position[1] / 100.0) as f32);
+        assert_eq!(b.costs, vec![0.0; 3]);
+    }
+}
+
+#[test]
+fn parking_success_terminates_with_is_success() {
+    // The ego already in its spot, at rest, facing the spot: success on the first step.
+    let scene = json!({"vehicles": [{"position": [2.0, 14.0], "heading": std::f64::consts::FRAC_PI_2, "speed": 0.0}],
+                       "goal": {"position": [2.0, 14.0], "heading": std::f64::consts::FRAC_PI_2}});
+    let mut e = ParkingEnv::from_json(&json!({"scene": scene})).unwrap();
+    let mut b = Buffers::new(&e);
+    e.reset(Some(0), b.out()).unwrap();
+    let r = e.step(&[0.0, 0.0], b.out()).unwrap();
+    assert!(r.terminated && !r.truncated);
+    assert_eq!(b.info("is_success"), 1.0);
+    assert!(r.reward > -0.12 && r.reward <= 0.0);
+    // Driving into the wall: collision −5, terminated, collision cost.
+    let scene = json!({"vehicles": [{"position": [30.0, 0.0], "heading": 0.0, "speed": 5.0}],
+                       "goal": {"position": [2.0, 14.0], "heading": std::f64::consts::FRAC_PI_2}});
+    let mut e = ParkingEnv::from_json(&json!({"scene": scene})).unwrap();
+    e.reset(Some(0), b.out()).unwrap();
+    let mut hit = false;
+    for _ in 0..20 {
+        let (mut c, mut i) = (b.costs.clone(), b.info.clone());
+        e.cost(&[1.0, 0.0], &mut c, &mut i).unwrap();
+        let r = e.step(&[1.0, 0.0], b.out()).unwrap();
+        assert_eq!(c, b.costs);
+        if r.terminated {
+            assert_eq!(b.info("crashed"), 1.0);
+            assert_eq!(b.costs[0], 1.0);
+            assert!(r.reward < -5.0);
+            hit = true;
+            break;
+        }
+    }
+    assert!(hit, "the wall at x = 35 stops the ego");
+    assert!(
+        ParkingEnv::from_json(&json!({"scene": {"vehicles": [{"position": [0.0, 0.0]}]}})).is_err(),
+        "goal required"
+    );
+    assert_eq!(e.spec().max_episode_steps, Some(500));
 }

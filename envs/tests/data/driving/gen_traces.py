@@ -62,21 +62,35 @@ CASES = [
                       "features": ["presence", "x", "y", "vx", "vy", "heading", "cos_h", "sin_h",
                                    "cos_d", "sin_d", "long_off", "lat_off", "ang_off"]}},
      5, [[0.3, 0.02], [0.8, -0.05], [-0.2, 0.0], [1.0, 0.1], [0.5, -0.1], [0.0, 0.0], [-1.0, 0.3], [0.2, -0.3]]),
+    ("parking", "parking-v0", {"vehicles_count": 4}, 2,
+     [[1.0, 0.3], [1.0, 0.3], [0.5, 0.8], [0.2, -0.5], [-0.3, 0.1], [1.0, 1.0], [0.9, -1.0], [0.4, 0.0],
+      [1.0, 0.2], [1.0, -0.2], [0.7, 0.5], [-1.0, 0.0], [0.0, 0.0], [1.0, 0.6], [1.0, 0.6], [1.0, -0.6],
+      [0.8, 0.0], [0.8, 0.0], [1.0, 0.0], [1.0, 0.0], [1.0, 0.0], [1.0, 0.0], [1.0, 0.0], [1.0, 0.0]]),
 ]
+
+
+def flat_obs(obs):
+    if isinstance(obs, dict):
+        return np.concatenate([np.asarray(obs[k], dtype=np.float64).ravel() for k in sorted(obs)]).tolist()
+    return np.asarray(obs, dtype=np.float64).ravel().tolist()
 
 def run(env_id, cfg, seed, actions):
     env = gym.make(env_id, config=cfg)
     obs, info = env.reset(seed=seed)
     u = env.unwrapped
     scene = {"vehicles": [dump_vehicle(v) for v in u.road.vehicles]}
+    goal = getattr(u.vehicle, "goal", None)
+    if goal is not None:
+        scene["goal"] = {"position": [float(goal.position[0]), float(goal.position[1])],
+                         "heading": float(goal.heading), "length": float(goal.LENGTH), "width": float(goal.WIDTH)}
     steps = []
     for a in actions:
         act = np.array(a, dtype=np.float32) if isinstance(a, list) else a
         obs2, r, term, trunc, inf = env.step(act)
-        steps.append({"obs": np.asarray(obs2, dtype=np.float64).ravel().tolist(), "reward": float(r),
+        steps.append({"obs": flat_obs(obs2), "reward": float(r), "is_success": bool(inf.get("is_success", False)),
                       "terminated": bool(term), "truncated": bool(trunc), "speed": float(inf["speed"]),
                       "crashed": bool(inf["crashed"]),
-                      "rewards": {k: float(v) for k, v in inf["rewards"].items()},
+                      "rewards": {k: float(v) for k, v in inf.get("rewards", {}).items()},
                       "vehicles": state(env)})
         if term or trunc:
             break
@@ -90,7 +104,7 @@ for name, env_id, cfg, seeds, actions in CASES:
         if not isinstance(seeds, list) or (len(steps) == len(actions) and not steps[-1]["crashed"]):
             break
     data = {"env": env_id, "config": cfg, "seed": seed, "scene": scene,
-            "reset_obs": np.asarray(obs, dtype=np.float64).ravel().tolist(),
+            "reset_obs": flat_obs(obs),
             "actions": actions[:len(steps)], "steps": steps}
     with open(f"{out_dir}/{name}.json", "w") as f:
         json.dump(data, f, separators=(",", ":"))
