@@ -579,6 +579,7 @@ impl Env for HighwayEnv {
             self.rng = ChaCha8Rng::seed_from_u64(seed);
         }
         self.populate()?;
+        self.world.prepare();
         self.time = 0.0;
         self.frames = 0;
         self.auto_lanes = Kinematics::auto_lanes(&self.world, 0);
@@ -698,6 +699,7 @@ impl Env for HighwayEnv {
         self.auto_lanes = auto_lanes;
         self.rng = rng;
         self.world = world;
+        self.world.prepare();
         Ok(())
     }
 

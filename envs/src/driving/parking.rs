@@ -600,6 +600,7 @@ impl Env for ParkingEnv {
             self.rng = ChaCha8Rng::seed_from_u64(seed);
         }
         self.populate()?;
+        self.world.prepare();
         self.time = 0.0;
         self.frames = 0;
         self.write_obs(out.obs);
@@ -699,6 +700,7 @@ impl Env for ParkingEnv {
         self.frames = frames;
         self.rng = rng;
         self.world = world;
+        self.world.prepare();
         Ok(())
     }
 

@@ -15,7 +15,13 @@ pub const VEHICLE_LENGTH: f64 = 5.0;
 
 /// highway-env's `utils.wrap_to_pi`: `((x + π) mod 2π) − π` with Python's floored modulo.
 pub fn wrap_to_pi(x: f64) -> f64 {
-    py_mod(x + PI, TAU) - PI
+    let a = x + PI;
+    // fmod(a, 2π) is exactly `a` for 0 ≤ a < 2π: skip it on that common path.
+    if (0.0..TAU).contains(&a) {
+        a - PI
+    } else {
+        py_mod(a, TAU) - PI
+    }
 }
 
 /// Python's float `%` (result takes the sign of the divisor).

@@ -895,3 +895,97 @@ fn parking_success_terminates_with_is_success() {
     );
     assert_eq!(e.spec().max_episode_steps, Some(500));
 }
+
+#[test]
+fn cached_neighbour_search_equals_the_plain_scan_ties_included() {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    for round in 0..200 {
+        let mut w = straight_world(3);
+        let n = rng.random_range(1..30);
+        for _ in 0..n {
+            // Coarse positions make exact ties in s common.
+            let x = rng.random_range(0..40) as f64 * 2.5;
+            let y = rng.random_range(0..13) as f64;
+            let g = w.network.closest_lane([x, y], 0.0);
+            w.vehicles.push(Vehicle::new(
+                Kind::Idm,
+                [x, y],
+                0.0,
+                20.0,
+                w.network.index_of(g),
+                g,
+            ));
+        }
+        if round % 3 == 0 {
+            let g = w.network.closest_lane([50.0, 4.0], 0.0);
+            let solid = round % 2 == 0;
+            w.objects.push(super::vehicle::Object {
+                position: [50.0, 4.0],
+                heading: 0.0,
+                length: 2.0,
+                width: 2.0,
+                solid,
+                crashed: false,
+                hit: false,
+                lane_index: w.network.index_of(g),
+                lane: g,
+            });
+        }
+        let mut plain = Vec::new();
+        for i in 0..w.vehicles.len() {
+            for id in 0..3 {
+                plain.push(w.neighbours(Some(i), w.vehicles[i].position, LaneIndex::new(0, 1, id)));
+            }
+        }
+        w.begin_cache();
+        let mut cached = Vec::new();
+        for i in 0..w.vehicles.len() {
+            for id in 0..3 {
+                cached.push(w.neighbours(
+                    Some(i),
+                    w.vehicles[i].position,
+                    LaneIndex::new(0, 1, id),
+                ));
+            }
+        }
+        w.end_cache();
+        assert_eq!(plain, cached, "round {round}");
+    }
+}
+
+#[test]
+fn swept_collision_pairs_equal_the_double_loop() {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(8);
+    let mut crashes = 0;
+    for _ in 0..100 {
+        let mut w = straight_world(3);
+        for _ in 0..rng.random_range(12..40) {
+            let p = [rng.random_range(0.0..60.0), rng.random_range(-1.0..9.0)];
+            let g = w.network.closest_lane(p, 0.0);
+            let mut v = Vehicle::new(
+                Kind::Plain,
+                p,
+                rng.random_range(-0.3..0.3),
+                rng.random_range(0.0..30.0),
+                w.network.index_of(g),
+                g,
+            );
+            v.check_collisions = rng.random_bool(0.8);
+            w.vehicles.push(v);
+        }
+        w.prepare();
+        let mut plain = w.clone();
+        for _ in 0..5 {
+            w.step(0.1);
+            plain.step_unswept(0.1);
+            assert_eq!(w.vehicles, plain.vehicles);
+        }
+        crashes += w.vehicles.iter().filter(|v| v.crashed).count();
+    }
+    assert!(
+        crashes > 100,
+        "the scenes are dense enough to collide ({crashes})"
+    );
+}

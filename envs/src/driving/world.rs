@@ -65,6 +65,38 @@ pub enum Meta {
     Slower,
 }
 
+/// Lane coordinates of every vehicle and object on the lanes queried during one `act()`
+/// phase, when no position changes: each lane's row is computed once per frame instead of once
+/// per neighbour query. The values are the same `local_coordinates` results, so behaviour is
+/// unchanged.
+#[derive(Debug, Default)]
+struct LaneCache {
+    active: bool,
+    /// Per global lane number: (s, thing) of every vehicle and solid object on that lane
+    /// (|r| ≤ width/2 + 1), sorted by s then by road order (vehicles, then objects).
+    rows: Vec<Vec<(f64, u32)>>,
+    valid: Vec<bool>,
+    /// Collision sweep scratch: vehicles by x, candidate pairs.
+    order: Vec<u32>,
+    pairs: Vec<(u32, u32)>,
+}
+
+/// The cache belongs to no state: cloning gives an empty one, and it never affects equality.
+#[derive(Debug, Default)]
+struct CacheCell(std::cell::RefCell<LaneCache>);
+
+impl Clone for CacheCell {
+    fn clone(&self) -> Self {
+        Self::default()
+    }
+}
+
+impl PartialEq for CacheCell {
+    fn eq(&self, _: &Self) -> bool {
+        true
+    }
+}
+
 #[derive(Debug, Clone, PartialEq)]
 pub struct World {
     pub network: RoadNetwork,
@@ -75,6 +107,7 @@ pub struct World {
     pub target_speeds: Vec<f64>,
     /// Frames simulated on this road (`Road.steps` of a RegulatedRoad).
     pub frames: u64,
+    cache: CacheCell,
 }
 
 impl World {
@@ -86,7 +119,48 @@ impl World {
             idm: IdmParams::default(),
             target_speeds: DEFAULT_TARGET_SPEEDS.to_vec(),
             frames: 0,
+            cache: CacheCell::default(),
         }
+    }
+
+    /// Sizes the neighbour cache for the current vehicles and objects, so that stepping does
+    /// not allocate (called after a scene is placed).
+    pub fn prepare(&self) {
+        let mut c = self.cache.0.borrow_mut();
+        let (lanes, things) = (
+            self.network.lanes().len(),
+            self.vehicles.len() + self.objects.len(),
+        );
+        if c.rows.len() < lanes {
+            c.rows.resize_with(lanes, Vec::new);
+            c.valid.resize(lanes, false);
+        }
+        for row in &mut c.rows {
+            if row.capacity() < things {
+                row.reserve(things - row.len());
+            }
+        }
+        let n = self.vehicles.len();
+        let c = &mut *c;
+        if c.order.capacity() < n {
+            let len = c.order.len();
+            c.order.reserve(n - len);
+        }
+        if c.pairs.capacity() < 8 * n {
+            let len = c.pairs.len();
+            c.pairs.reserve(8 * n - len);
+        }
+    }
+
+    pub(crate) fn begin_cache(&self) {
+        self.prepare();
+        let mut c = self.cache.0.borrow_mut();
+        c.active = true;
+        c.valid.fill(false);
+    }
+
+    pub(crate) fn end_cache(&self) {
+        self.cache.0.borrow_mut().active = false;
     }
 
     /// Copies `other` into `self`, reusing allocations (the network is shared config and only
@@ -104,6 +178,7 @@ impl World {
             self.target_speeds.clone_from(&other.target_speeds);
         }
         self.frames = other.frames;
+        self.prepare();
     }
 
     pub fn kin(&self, t: Thing) -> Kin {
@@ -135,10 +210,79 @@ impl World {
         position: [f64; 2],
         lane_index: LaneIndex,
     ) -> (Option<Thing>, Option<Thing>) {
-        let lane = self.network.lane(lane_index);
+        let g = self
+            .network
+            .lane_number(lane_index)
+            .expect("lane index from this network");
+        let lane = &self.network.lanes()[g];
         let s = lane.local_coordinates(position).0;
         let (mut s_front, mut s_rear) = (f64::NAN, f64::NAN);
         let (mut front, mut rear) = (None, None);
+        let mut cache = self.cache.0.borrow_mut();
+        if cache.active {
+            let nv = self.vehicles.len();
+            if !cache.valid[g] {
+                let row = &mut cache.rows[g];
+                row.clear();
+                for (k, v) in self.vehicles.iter().enumerate() {
+                    let (sv, rv) = lane.local_coordinates(v.position);
+                    if lane.on_lane_at(sv, rv, 1.0) {
+                        row.push((sv, k as u32));
+                    }
+                }
+                for (k, o) in self.objects.iter().enumerate() {
+                    if o.solid {
+                        let (sv, rv) = lane.local_coordinates(o.position);
+                        if lane.on_lane_at(sv, rv, 1.0) {
+                            row.push((sv, (nv + k) as u32));
+                        }
+                    }
+                }
+                row.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+                cache.valid[g] = true;
+            }
+            let row = &cache.rows[g];
+            let thing = |k: u32| {
+                let k = k as usize;
+                if k < nv {
+                    Thing::Vehicle(k)
+                } else {
+                    Thing::Object(k - nv)
+                }
+            };
+            let me = me.map(|m| m as u32);
+            // Python scans in order with `s <= s_v and s_v <= s_front` (the last of equal
+            // fronts wins) and `s_v < s and s_v > s_rear` (the first of equal rears wins).
+            let p = row.partition_point(|e| e.0 < s);
+            let mut k = p;
+            while k < row.len() && Some(row[k].1) == me {
+                k += 1;
+            }
+            if k < row.len() {
+                let s_min = row[k].0;
+                let mut best = row[k].1;
+                k += 1;
+                while k < row.len() && row[k].0 == s_min {
+                    if Some(row[k].1) != me {
+                        best = row[k].1;
+                    }
+                    k += 1;
+                }
+                front = Some(thing(best));
+            }
+            if p > 0 {
+                let s_max = row[p - 1].0;
+                let mut k = p - 1;
+                while k > 0 && row[k - 1].0 == s_max {
+                    k -= 1;
+                }
+                // `me` sits at exactly `s`, never among the rears.
+                rear = Some(thing(row[k].1));
+            }
+            let _ = (&mut s_front, &mut s_rear);
+            return (front, rear);
+        }
+        drop(cache);
         let mut consider = |t: Thing, p: [f64; 2]| {
             let (sv, rv) = lane.local_coordinates(p);
             if !lane.on_lane_at(sv, rv, 1.0) {
@@ -372,6 +516,7 @@ impl World {
 
     /// `Road.act()`: every vehicle decides, in order; plain vehicles keep their commands.
     pub fn act(&mut self) {
+        self.begin_cache();
         for i in 0..self.vehicles.len() {
             let mut v = self.vehicles[i];
             match v.kind {
@@ -381,16 +526,57 @@ impl World {
             }
             self.vehicles[i] = v;
         }
+        self.end_cache();
     }
 
     /// `Road.step(dt)`: integrate every vehicle, update its lane, then handle collisions for
     /// pairs i < j and vehicle–object pairs.
     pub fn step(&mut self, dt: f64) {
-        for i in 0..self.vehicles.len() {
-            let mut v = self.vehicles[i];
+        let net = &self.network;
+        for v in self.vehicles.iter_mut() {
             v.integrate(dt);
-            self.update_lane(&mut v);
-            self.vehicles[i] = v;
+            let g = net.closest_lane(v.position, v.heading);
+            v.lane = g;
+            v.lane_index = net.index_of(g);
+        }
+        let n = self.vehicles.len();
+        let mut cache = std::mem::take(self.cache.0.get_mut());
+        if !self.candidate_pairs(dt, &mut cache) {
+            for i in 0..n {
+                for j in i + 1..n {
+                    self.collide_vehicles(i, j, dt);
+                }
+                for j in 0..self.objects.len() {
+                    self.collide_object(i, j, dt);
+                }
+            }
+        } else {
+            // highway-env's order: for each i, the pairs (i, j > i), then i against every
+            // object. Only pairs the sweep found can pass the circle pre-check.
+            let mut k = 0;
+            for i in 0..n {
+                while k < cache.pairs.len() && cache.pairs[k].0 as usize == i {
+                    self.collide_vehicles(i, cache.pairs[k].1 as usize, dt);
+                    k += 1;
+                }
+                for j in 0..self.objects.len() {
+                    self.collide_object(i, j, dt);
+                }
+            }
+        }
+        *self.cache.0.get_mut() = cache;
+        self.frames += 1;
+    }
+
+    /// `step` without the sweep (the plain double loop), to test their equality.
+    #[cfg(test)]
+    pub(crate) fn step_unswept(&mut self, dt: f64) {
+        let net = &self.network;
+        for v in self.vehicles.iter_mut() {
+            v.integrate(dt);
+            let g = net.closest_lane(v.position, v.heading);
+            v.lane = g;
+            v.lane_index = net.index_of(g);
         }
         let n = self.vehicles.len();
         for i in 0..n {
@@ -404,12 +590,66 @@ impl World {
         self.frames += 1;
     }
 
+    /// Sweep and prune along x: every vehicle pair whose x distance is within a bound that no
+    /// pair passing highway-env's circle pre-check can exceed, sorted as (i, j), i < j.
+    /// Returns false (use the plain double loop) for small scenes or when the preallocated
+    /// pair buffer would overflow.
+    fn candidate_pairs(&self, dt: f64, c: &mut LaneCache) -> bool {
+        let n = self.vehicles.len();
+        if n < 12 || c.order.capacity() < n || c.pairs.capacity() < 4 * n {
+            return false;
+        }
+        let mut max_lw = 0.0f64;
+        let mut max_reach = 0.0f64;
+        c.order.clear();
+        for (i, v) in self.vehicles.iter().enumerate() {
+            max_lw = max_lw.max(v.length + v.width);
+            max_reach = max_reach.max((v.speed * dt).abs());
+            c.order.push(i as u32);
+        }
+        let bound = (max_lw + max_reach) * (1.0 + 1e-9) + 1e-9;
+        let vs = &self.vehicles;
+        c.order.sort_unstable_by(|&a, &b| {
+            vs[a as usize].position[0]
+                .total_cmp(&vs[b as usize].position[0])
+                .then(a.cmp(&b))
+        });
+        c.pairs.clear();
+        for a in 0..n {
+            let ia = c.order[a] as usize;
+            let xa = vs[ia].position[0];
+            for b in a + 1..n {
+                let ib = c.order[b] as usize;
+                if vs[ib].position[0] - xa > bound {
+                    break;
+                }
+                if c.pairs.len() == c.pairs.capacity() {
+                    return false;
+                }
+                c.pairs.push((ia.min(ib) as u32, ia.max(ib) as u32));
+            }
+        }
+        if !vs.iter().all(|v| v.position[0].is_finite()) {
+            return false;
+        }
+        c.pairs.sort_unstable();
+        true
+    }
+
     fn collide_vehicles(&mut self, i: usize, j: usize, dt: f64) {
         let (a, b) = (&self.vehicles[i], &self.vehicles[j]);
         if !(a.check_collisions || b.check_collisions) {
             return;
         }
         let (dx, dy) = (b.position[0] - a.position[0], b.position[1] - a.position[1]);
+        if far_apart(
+            dx,
+            dy,
+            a.length + a.width + b.length + b.width,
+            a.speed * dt,
+        ) {
+            return;
+        }
         if (dx * dx + dy * dy).sqrt() > (a.diagonal() + b.diagonal()) / 2.0 + a.speed * dt {
             return;
         }
@@ -433,6 +673,14 @@ impl World {
         // Objects keep highway-env's default `check_collisions = True`, so a pair is never
         // skipped on that account.
         let (dx, dy) = (o.position[0] - a.position[0], o.position[1] - a.position[1]);
+        if far_apart(
+            dx,
+            dy,
+            a.length + a.width + o.length + o.width,
+            a.speed * dt,
+        ) {
+            return;
+        }
         if (dx * dx + dy * dy).sqrt() > (a.diagonal() + o.diagonal()) / 2.0 + a.speed * dt {
             return;
         }
@@ -504,4 +752,12 @@ impl World {
             out.truncate(count);
         }
     }
+}
+
+/// A cheap, conservative form of highway-env's circle pre-check: each diagonal is at most
+/// length + width, so beyond `(Σ (l + w)) / 2 + reach` (with a relative margin far above
+/// rounding) the exact test would skip the pair too. Pairs inside go to the exact test.
+fn far_apart(dx: f64, dy: f64, sum_lw: f64, reach: f64) -> bool {
+    let bound = (sum_lw / 2.0 + reach.abs()) * (1.0 + 1e-9) + 1e-9;
+    dx * dx + dy * dy > bound * bound
 }
