@@ -46,6 +46,7 @@ fn cases() -> Vec<(&'static str, &'static str, Value)> {
     vec![
         ("highway-v0", "default", json!({})),
         ("highway-fast-v0", "default", json!({})),
+        ("racetrack-v0", "default", json!({})),
         ("parking-v0", "default", json!({})),
     ]
 }

@@ -17,6 +17,91 @@ use crate::EnvError;
 pub enum ObservationConfig {
     Kinematics(KinematicsConfig),
     KinematicsGoal(KinematicsGoalConfig),
+    OccupancyGrid(OccupancyGridConfig),
+}
+
+/// `OccupancyGridObservation` (defaults from its class attributes and `__init__`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OccupancyGridConfig {
+    /// Layers. Default `["presence", "vx", "vy", "on_road"]`; any Kinematics feature or `on_road`.
+    pub features: Vec<String>,
+    /// `[[x_min, x_max], [y_min, y_max]]`, m. Default ±27.5 on both axes.
+    pub grid_size: [[f64; 2]; 2],
+    /// Cell size, m. Default `[5, 5]`.
+    pub grid_step: [f64; 2],
+    /// `null` (default): vx, vy mapped from ±2·MAX_SPEED.
+    pub features_range: Option<BTreeMap<String, [f64; 2]>>,
+    /// highway-env raises NotImplementedError for true; refused here.
+    pub absolute: bool,
+    /// Cells in the observer's frame instead of the world frame. Default false.
+    pub align_to_vehicle_axes: bool,
+    /// Default true.
+    pub clip: bool,
+    /// Values mapped to 0..255 (carried as f32). Default false.
+    pub as_image: bool,
+}
+
+impl Default for OccupancyGridConfig {
+    fn default() -> Self {
+        Self {
+            features: ["presence", "vx", "vy", "on_road"]
+                .map(String::from)
+                .to_vec(),
+            grid_size: [[-27.5, 27.5], [-27.5, 27.5]],
+            grid_step: [5.0, 5.0],
+            features_range: None,
+            absolute: false,
+            align_to_vehicle_axes: false,
+            clip: true,
+            as_image: false,
+        }
+    }
+}
+
+impl OccupancyGridConfig {
+    pub fn validate(&self, key: &str) -> Result<(), EnvError> {
+        if self.features.is_empty() {
+            return Err(invalid(
+                format!("{key}.features"),
+                "needs at least one layer",
+            ));
+        }
+        for (i, f) in self.features.iter().enumerate() {
+            if f != "on_road" && !KINEMATICS_FEATURES.contains(&f.as_str()) {
+                return Err(invalid(
+                    format!("{key}.features[{i}]"),
+                    format!(
+                        "unknown feature `{f}`; valid: on_road, {}",
+                        KINEMATICS_FEATURES.join(", ")
+                    ),
+                ));
+            }
+        }
+        for a in 0..2 {
+            range(&format!("{key}.grid_size[{a}]"), self.grid_size[a])?;
+            positive(&format!("{key}.grid_step[{a}]"), self.grid_step[a])?;
+            let cells = ((self.grid_size[a][1] - self.grid_size[a][0]) / self.grid_step[a]).floor();
+            if !(1.0..=1000.0).contains(&cells) {
+                return Err(invalid(
+                    format!("{key}.grid_step[{a}]"),
+                    "the grid needs 1..=1000 cells per axis",
+                ));
+            }
+        }
+        if let Some(r) = &self.features_range {
+            for (f, lohi) in r {
+                range(&format!("{key}.features_range.{f}"), *lohi)?;
+            }
+        }
+        if self.absolute {
+            return Err(invalid(
+                format!("{key}.absolute"),
+                "absolute grids are not implemented (highway-env raises too)",
+            ));
+        }
+        Ok(())
+    }
 }
 
 impl Default for ObservationConfig {

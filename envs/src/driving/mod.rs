@@ -8,6 +8,7 @@
 //! * [`observation`], [`action`] — highway-env's observation and action types.
 //! * [`config`] — the `observation`/`action` dicts and explicit scenes.
 //! * [`highway`] — `highway-v0` and `highway-fast-v0`.
+//! * [`racetrack`] — `racetrack-v0` (OccupancyGrid, steering only).
 //! * [`parking`] — `parking-v0` (goal-conditioned, Dict observation, `compute_reward` for HER).
 //!
 //! Randomness: highway-env draws from numpy's PCG64; each instance here owns a `ChaCha8Rng`,
@@ -20,6 +21,7 @@ pub mod config;
 pub mod highway;
 pub mod observation;
 pub mod parking;
+pub mod racetrack;
 mod render;
 pub mod road;
 pub mod vehicle;

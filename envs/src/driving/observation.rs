@@ -253,3 +253,142 @@ impl Kinematics {
         }
     }
 }
+
+/// `OccupancyGridObservation`: `layers × nx × ny`, cell `[layer, ix, iy]`; vehicle layers are
+/// written in reverse road order (the first vehicle wins a shared cell), `on_road` marks lane
+/// centreline waypoints every `min(grid_step)` within ±100 m of the observer's projection.
+#[derive(Debug, Clone, PartialEq)]
+pub struct OccupancyGrid {
+    /// `None` is the `on_road` layer.
+    layers: Vec<Option<Feature>>,
+    pub shape: [usize; 3],
+    grid_min: [f64; 2],
+    step: [f64; 2],
+    /// Per Kinematics feature (by index), its range; `x`/`y` ranges also un-normalise cells.
+    ranges: [Option<[f64; 2]>; 13],
+    align: bool,
+    clip: bool,
+    as_image: bool,
+}
+
+impl OccupancyGrid {
+    pub fn new(c: &super::config::OccupancyGridConfig) -> Self {
+        let layers = c.features.iter().map(|f| Feature::parse(f)).collect();
+        let n =
+            |a: usize| ((c.grid_size[a][1] - c.grid_size[a][0]) / c.grid_step[a]).floor() as usize;
+        let mut ranges = [None; 13];
+        match &c.features_range {
+            None => {
+                ranges[Feature::Vx as usize] = Some([-2.0 * MAX_SPEED, 2.0 * MAX_SPEED]);
+                ranges[Feature::Vy as usize] = Some([-2.0 * MAX_SPEED, 2.0 * MAX_SPEED]);
+            }
+            Some(m) => {
+                for (name, r) in m {
+                    if let Some(f) = Feature::parse(name) {
+                        ranges[f as usize] = Some(*r);
+                    }
+                }
+            }
+        }
+        Self {
+            layers,
+            shape: [c.features.len(), n(0), n(1)],
+            grid_min: [c.grid_size[0][0], c.grid_size[1][0]],
+            step: c.grid_step,
+            ranges,
+            align: c.align_to_vehicle_axes,
+            clip: c.clip,
+            as_image: c.as_image,
+        }
+    }
+
+    pub fn dim(&self) -> usize {
+        self.shape.iter().product()
+    }
+
+    /// `pos_to_index` of a position relative to the observer.
+    fn cell(&self, p: [f64; 2], cs: (f64, f64)) -> Option<(usize, usize)> {
+        let p = if self.align {
+            [cs.0 * p[0] + cs.1 * p[1], -cs.1 * p[0] + cs.0 * p[1]]
+        } else {
+            p
+        };
+        let i = ((p[0] - self.grid_min[0]) / self.step[0]).floor();
+        let j = ((p[1] - self.grid_min[1]) / self.step[1]).floor();
+        if i >= 0.0 && j >= 0.0 && (i as usize) < self.shape[1] && (j as usize) < self.shape[2] {
+            Some((i as usize, j as usize))
+        } else {
+            None
+        }
+    }
+
+    pub fn observe(&self, world: &World, ego: usize, out: &mut [f32]) {
+        let (nx, ny) = (self.shape[1], self.shape[2]);
+        out.fill(f32::NAN);
+        let o = &world.vehicles[ego];
+        let origin = vehicle_features(world, o, true);
+        let cs = (o.heading.cos(), o.heading.sin());
+        for (layer, feat) in self.layers.iter().enumerate() {
+            let plane = &mut out[layer * nx * ny..(layer + 1) * nx * ny];
+            match feat {
+                Some(f) => {
+                    for v in world.vehicles.iter().rev() {
+                        let mut d = vehicle_features(world, v, true);
+                        for k in 1..=4 {
+                            d[k] -= origin[k];
+                        }
+                        // Normalised, then x/y un-normalised again for the cell (highway-env's
+                        // round trip through lmap).
+                        let norm = |k: usize, x: f64| match self.ranges[k] {
+                            Some([lo, hi]) => super::road::lmap(x, [lo, hi], [-1.0, 1.0]),
+                            None => x,
+                        };
+                        let unnorm = |k: usize, x: f64| match self.ranges[k] {
+                            Some([lo, hi]) => super::road::lmap(x, [-1.0, 1.0], [lo, hi]),
+                            None => x,
+                        };
+                        let x = unnorm(1, norm(1, d[1]));
+                        let y = unnorm(2, norm(2, d[2]));
+                        if let Some((i, j)) = self.cell([x, y], cs) {
+                            plane[i * ny + j] = norm(*f as usize, d[*f as usize]) as f32;
+                        }
+                    }
+                }
+                None => self.fill_road(world, o, cs, plane),
+            }
+        }
+        for x in out.iter_mut() {
+            let mut v = *x;
+            if self.clip {
+                v = v.clamp(-1.0, 1.0);
+            }
+            if self.as_image {
+                v = (((v.clamp(-1.0, 1.0) + 1.0) / 2.0 * 255.0) as u8) as f32;
+            }
+            *x = if v.is_nan() { 0.0 } else { v };
+        }
+    }
+
+    /// `fill_road_layer_by_lanes(layer, lane_perception_distance = 100)`.
+    fn fill_road(&self, world: &World, o: &Vehicle, cs: (f64, f64), plane: &mut [f32]) {
+        let spacing = self.step[0].min(self.step[1]);
+        let ny = self.shape[2];
+        for (_, lane) in world.network.all_lanes() {
+            let (origin, _) = lane.local_coordinates(o.position);
+            let (start, stop) = (origin - 100.0, origin + 100.0);
+            let n = ((stop - start) / spacing).ceil().max(0.0) as usize;
+            let mut last = f64::NAN;
+            for k in 0..n {
+                let wp = (start + k as f64 * spacing).clamp(0.0, lane.length);
+                if wp == last {
+                    continue; // clipped waypoints repeat: same cell
+                }
+                last = wp;
+                let p = lane.position(wp, 0.0);
+                if let Some((i, j)) = self.cell([p[0] - o.position[0], p[1] - o.position[1]], cs) {
+                    plane[i * ny + j] = 1.0;
+                }
+            }
+        }
+    }
+}

@@ -46,6 +46,10 @@ fn trace(name: &str) -> Value {
         "highway_fast_long" => include_str!("../../tests/data/driving/highway_fast_long.json"),
         "highway_continuous" => include_str!("../../tests/data/driving/highway_continuous.json"),
         "parking" => include_str!("../../tests/data/driving/parking.json"),
+        "racetrack" => include_str!("../../tests/data/driving/racetrack.json"),
+        "racetrack_kinematics" => {
+            include_str!("../../tests/data/driving/racetrack_kinematics.json")
+        }
         _ => unreachable!(),
     };
     serde_json::from_str(text).unwrap()
@@ -148,6 +152,11 @@ fn replay(name: &str) {
 
 /// The world inside a snapshot (restored into a fresh instance of the concrete type).
 fn world_of(id: &str, cfg: &Value, snap: &[u8]) -> World {
+    if id == super::racetrack::ID {
+        let mut p = super::racetrack::RacetrackEnv::from_json(cfg).unwrap();
+        p.restore(snap).unwrap();
+        return p.world().clone();
+    }
     if id == super::parking::ID {
         let mut p = super::parking::ParkingEnv::from_json(cfg).unwrap();
         p.restore(snap).unwrap();
@@ -157,6 +166,16 @@ fn world_of(id: &str, cfg: &Value, snap: &[u8]) -> World {
         p.restore(snap).unwrap();
         p.world().clone()
     }
+}
+
+#[test]
+fn replays_highway_env_racetrack_occupancy_grid_trace() {
+    replay("racetrack");
+}
+
+#[test]
+fn replays_highway_env_racetrack_with_kinematics() {
+    replay("racetrack_kinematics");
 }
 
 #[test]
@@ -988,4 +1007,123 @@ fn swept_collision_pairs_equal_the_double_loop() {
         crashes > 100,
         "the scenes are dense enough to collide ({crashes})"
     );
+}
+
+// ---------------------------------------------------------------------------------------------
+// racetrack-v0.
+
+use super::racetrack::RacetrackEnv;
+
+/// A lane-keeping steering action for the racetrack ego (the generator's controller).
+fn keep_lane(e: &RacetrackEnv) -> Vec<f32> {
+    let w = e.world();
+    let v = &w.vehicles[0];
+    let lane = &w.network.lanes()[v.lane];
+    let (s, lat) = lane.local_coordinates(v.position);
+    let ang = lane.local_angle(v.heading, s);
+    let steer =
+        (-0.15 * lat - 1.2 * ang).clamp(-std::f64::consts::FRAC_PI_4, std::f64::consts::FRAC_PI_4);
+    vec![(steer / std::f64::consts::FRAC_PI_4) as f32]
+}
+
+#[test]
+fn racetrack_scene_statistics_and_constant_speed() {
+    let mut e = RacetrackEnv::from_json(&Value::Null).unwrap();
+    let mut b = Buffers::new(&e);
+    assert_eq!(e.spec().obs_dim(), 2 * 12 * 12);
+    assert_eq!(e.spec().action_dim(), 1);
+    let net = super::racetrack::racetrack_network();
+    assert_eq!(net.lanes().len(), 18);
+    let (a, bn, c) = (
+        net.node_id("a").unwrap(),
+        net.node_id("b").unwrap(),
+        net.node_id("c").unwrap(),
+    );
+    for seed in 0..20 {
+        e.reset(Some(seed), b.out()).unwrap();
+        let w = e.world();
+        assert_eq!(
+            w.vehicles.len(),
+            2,
+            "integers(other_vehicles = 1) is always 0 extra cars"
+        );
+        let (ego, idm) = (w.vehicles[0], w.vehicles[1]);
+        assert_eq!((ego.kind, ego.speed), (Kind::Plain, 10.0));
+        assert!(ego.lane_index.from == a && ego.lane_index.to == bn);
+        let (s, _) = w
+            .network
+            .lane(ego.lane_index)
+            .local_coordinates(ego.position);
+        assert!((20.0..50.0).contains(&(s + 1e-9)));
+        assert_eq!((idm.kind, idm.delta), (Kind::Idm, 4.0));
+        assert!((6.0..9.0).contains(&idm.speed));
+        assert!(
+            idm.lane_index.from == bn
+                && idm.lane_index.to == c
+                && idm.lane_index.id == ego.lane_index.id
+        );
+        // The on_road layer marks centreline cells, the presence layer the ego's own cell.
+        assert!(b.obs[144..].iter().filter(|&&x| x == 1.0).count() > 10);
+        assert_eq!(
+            b.obs[6 * 12 + 6],
+            1.0,
+            "the observer sits in the centre cell"
+        );
+    }
+    for _ in 0..10 {
+        let a = keep_lane(&e);
+        e.step(&a, b.out()).unwrap();
+        assert_eq!(
+            b.info("speed"),
+            10.0,
+            "steering only: the speed never changes"
+        );
+    }
+}
+
+#[test]
+fn racetrack_reward_terms_and_off_road_termination() {
+    // Alone on lane ("a","b",0) at its centre, heading along it.
+    let scene = json!({"vehicles": [{"position": [50.0, 0.0], "heading": 0.0, "speed": 10.0}]});
+    let mut e = RacetrackEnv::from_json(&json!({"scene": scene})).unwrap();
+    let mut b = Buffers::new(&e);
+    e.reset(Some(0), b.out()).unwrap();
+    let r = e.step(&[0.0], b.out()).unwrap();
+    assert_eq!(b.info("rewards.lane_centering_reward"), 1.0);
+    assert_eq!(r.reward, 1.0, "(1 − 0 − 0 + 1) / 2");
+    // An unclipped action of norm 3 (clipped for the dynamics, not for the penalty):
+    // (lc − 0.9 + 1) / 2.
+    let r = e.step(&[3.0], b.out()).unwrap();
+    let lc = b.info("rewards.lane_centering_reward") as f64;
+    assert_eq!(b.info("rewards.action_reward"), 3.0);
+    if !r.terminated {
+        assert!((r.reward as f64 - (lc - 0.9 + 1.0) / 2.0).abs() < 1e-6);
+    }
+    // Keep steering hard: off the road → reward 0, terminated, off_road cost.
+    let mut ended = false;
+    for _ in 0..30 {
+        let r = e.step(&[1.0], b.out()).unwrap();
+        if r.terminated {
+            assert_eq!(r.reward, 0.0);
+            assert_eq!(b.costs[1], 1.0);
+            ended = true;
+            break;
+        }
+    }
+    assert!(ended);
+}
+
+#[test]
+fn racetrack_truncates_at_step_1501() {
+    let scene = json!({"vehicles": [{"position": [50.0, 0.0], "heading": 0.0, "speed": 10.0}]});
+    let mut e = RacetrackEnv::from_json(&json!({"scene": scene})).unwrap();
+    let mut b = Buffers::new(&e);
+    e.reset(Some(0), b.out()).unwrap();
+    assert_eq!(e.spec().max_episode_steps, Some(1501));
+    for step in 1..=1501 {
+        let a = keep_lane(&e);
+        let r = e.step(&a, b.out()).unwrap();
+        assert!(!r.terminated, "left the track at step {step}");
+        assert_eq!(r.truncated, step == 1501, "step {step}");
+    }
 }

@@ -66,6 +66,12 @@ CASES = [
      [[1.0, 0.3], [1.0, 0.3], [0.5, 0.8], [0.2, -0.5], [-0.3, 0.1], [1.0, 1.0], [0.9, -1.0], [0.4, 0.0],
       [1.0, 0.2], [1.0, -0.2], [0.7, 0.5], [-1.0, 0.0], [0.0, 0.0], [1.0, 0.6], [1.0, 0.6], [1.0, -0.6],
       [0.8, 0.0], [0.8, 0.0], [1.0, 0.0], [1.0, 0.0], [1.0, 0.0], [1.0, 0.0], [1.0, 0.0], [1.0, 0.0]]),
+    # Steering that follows the first bend for a while, then drifts off the road.
+    ("racetrack", "racetrack-v0", {}, 4, "track:60"),
+    ("racetrack_kinematics", "racetrack-v0",
+     {"observation": {"type": "Kinematics", "features": ["presence", "x", "y", "vx", "vy", "lat_off", "ang_off"]},
+      "other_vehicles": 3},
+     7, "track:25"),
 ]
 
 
@@ -84,28 +90,47 @@ def run(env_id, cfg, seed, actions):
         scene["goal"] = {"position": [float(goal.position[0]), float(goal.position[1])],
                          "heading": float(goal.heading), "length": float(goal.LENGTH), "width": float(goal.WIDTH)}
     steps = []
+    if isinstance(actions, str):
+        # "track:N": N steps of a lane-keeping steering controller, recorded as float32 actions.
+        n = int(actions.split(":")[1])
+        actions = []
+        for _ in range(n):
+            v = u.vehicle
+            s_, lat = v.lane.local_coordinates(v.position)
+            ang = v.lane.local_angle(v.heading, s_)
+            steer = np.clip(-0.15 * lat - 1.2 * ang, -np.pi / 4, np.pi / 4)
+            actions.append([float(np.float32(steer / (np.pi / 4)))])
+            obs2, r, term, trunc, inf = env.step(np.array(actions[-1], dtype=np.float32))
+            steps.append(record(env, obs2, r, term, trunc, inf))
+            if term or trunc:
+                break
+        return env, obs, scene, steps, actions
     for a in actions:
         act = np.array(a, dtype=np.float32) if isinstance(a, list) else a
         obs2, r, term, trunc, inf = env.step(act)
-        steps.append({"obs": flat_obs(obs2), "reward": float(r), "is_success": bool(inf.get("is_success", False)),
-                      "terminated": bool(term), "truncated": bool(trunc), "speed": float(inf["speed"]),
-                      "crashed": bool(inf["crashed"]),
-                      "rewards": {k: float(v) for k, v in inf.get("rewards", {}).items()},
-                      "vehicles": state(env)})
+        steps.append(record(env, obs2, r, term, trunc, inf))
         if term or trunc:
             break
-    return env, obs, scene, steps
+    return env, obs, scene, steps, actions
+
+
+def record(env, obs2, r, term, trunc, inf):
+    return {"obs": flat_obs(obs2), "reward": float(r), "is_success": bool(inf.get("is_success", False)),
+            "terminated": bool(term), "truncated": bool(trunc), "speed": float(inf["speed"]),
+            "crashed": bool(inf["crashed"]),
+            "rewards": {k: float(v) for k, v in inf.get("rewards", {}).items()},
+            "vehicles": state(env)}
 
 
 for name, env_id, cfg, seeds, actions in CASES:
     # A list of seeds: the first whose episode runs the whole action sequence without a crash.
     for seed in (seeds if isinstance(seeds, list) else [seeds]):
-        env, obs, scene, steps = run(env_id, cfg, seed, actions)
+        env, obs, scene, steps, acts = run(env_id, cfg, seed, actions)
         if not isinstance(seeds, list) or (len(steps) == len(actions) and not steps[-1]["crashed"]):
             break
     data = {"env": env_id, "config": cfg, "seed": seed, "scene": scene,
             "reset_obs": flat_obs(obs),
-            "actions": actions[:len(steps)], "steps": steps}
+            "actions": acts[:len(steps)], "steps": steps}
     with open(f"{out_dir}/{name}.json", "w") as f:
         json.dump(data, f, separators=(",", ":"))
     print(name, len(steps), "steps, crashed:", steps[-1]["crashed"])
