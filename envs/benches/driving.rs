@@ -47,6 +47,7 @@ fn cases() -> Vec<(&'static str, &'static str, Value)> {
         ("highway-v0", "default", json!({})),
         ("highway-fast-v0", "default", json!({})),
         ("racetrack-v0", "default", json!({})),
+        ("intersection-v0", "default", json!({})),
         ("parking-v0", "default", json!({})),
     ]
 }

@@ -31,7 +31,7 @@ pub struct Registry {
 impl Registry {
     /// Every environment this crate provides.
     pub fn builtin() -> Self {
-        Self { entries: vec![act::entry(), driving::highway::entry(), driving::highway::fast_entry(), driving::parking::entry(), driving::racetrack::entry()] }
+        Self { entries: vec![act::entry(), driving::highway::entry(), driving::highway::fast_entry(), driving::parking::entry(), driving::racetrack::entry(), driving::intersection::entry()] }
     }
 
     pub fn entries(&self) -> &[EnvEntry] {

@@ -34,6 +34,7 @@ pub fn vehicle_from_spec(
     i: usize,
     s: &VehicleSpec,
     ego_kind: Kind,
+    is_ego: bool,
 ) -> Result<Vehicle, EnvError> {
     let key = |f: &str| format!("scene.vehicles[{i}].{f}");
     finite(&key("position[0]"), s.position[0])?;
@@ -42,7 +43,7 @@ pub fn vehicle_from_spec(
     finite(&key("speed"), s.speed)?;
     let kind = match s.kind.as_deref() {
         None => {
-            if i == 0 {
+            if is_ego {
                 ego_kind
             } else {
                 Kind::Idm
@@ -59,17 +60,14 @@ pub fn vehicle_from_spec(
             ))
         }
     };
-    if i == 0 && kind != ego_kind {
+    if is_ego && kind != ego_kind {
         return Err(invalid(
             key("kind"),
             format!("the ego must be {ego_kind:?} under this action type, got {kind:?}"),
         ));
     }
-    if i > 0 && kind == Kind::Mdp {
-        return Err(invalid(
-            key("kind"),
-            "only the ego (vehicle 0) can be an mdp vehicle",
-        ));
+    if !is_ego && kind == Kind::Mdp {
+        return Err(invalid(key("kind"), "only the ego can be an mdp vehicle"));
     }
     let g = world.network.closest_lane(s.position, s.heading);
     let li = world.network.index_of(g);
@@ -117,6 +115,7 @@ pub fn vehicle_from_spec(
         });
     }
     v.route = Route::from_steps(&steps).expect("length checked");
+    v.routed = !steps.is_empty();
     if let Some(c) = s.check_collisions {
         v.check_collisions = c;
     }
@@ -124,6 +123,7 @@ pub fn vehicle_from_spec(
         v.enable_lane_change = e;
     }
     v.crashed = s.crashed;
+    v.yielding = s.yielding;
     Ok(v)
 }
 
@@ -170,10 +170,21 @@ pub fn place_scene(world: &mut World, scene: &SceneSpec, ego_kind: Kind) -> Resu
     }
     world.vehicles.clear();
     world.objects.clear();
+    if let Some(steps) = scene.road_steps {
+        world.frames = steps;
+    }
+    let ego = scene.ego.unwrap_or(0);
+    if ego >= scene.vehicles.len() {
+        return Err(invalid(
+            "scene.ego",
+            format!("must index one of the {} vehicles", scene.vehicles.len()),
+        ));
+    }
     for (i, s) in scene.vehicles.iter().enumerate() {
-        let v = vehicle_from_spec(world, i, s, ego_kind)?;
+        let v = vehicle_from_spec(world, i, s, ego_kind, i == ego)?;
         world.vehicles.push(v);
     }
+    world.ego = ego;
     for (i, o) in scene.objects.iter().enumerate() {
         let obj = object_from_spec(world, &format!("scene.objects[{i}]"), o, o.solid)?;
         world.objects.push(obj);
@@ -252,6 +263,7 @@ fn read_lane(r: &mut SnapshotReader<'_>, world: &World) -> Result<LaneIndex, Env
 /// Writes every vehicle and object of `world` (the road itself is config).
 pub fn write_world(w: &mut SnapshotWriter, world: &World) {
     w.u64(world.frames);
+    w.u32(world.ego as u32);
     w.u32(world.vehicles.len() as u32);
     for v in &world.vehicles {
         w.u8(v.kind.code());
@@ -286,6 +298,9 @@ pub fn write_world(w: &mut SnapshotWriter, world: &World) {
         write_lane(w, v.target_lane_index);
         w.u32(v.speed_index as u32);
         w.bool(v.enable_lane_change);
+        w.bool(v.yielding);
+        w.u32(v.yield_timer);
+        w.bool(v.routed);
         let route = v.route.as_slice();
         w.u32(route.len() as u32);
         for s in route {
@@ -314,6 +329,7 @@ pub fn read_world(
 ) -> Result<(), EnvError> {
     let bad = |m: &str| EnvError::InvalidSnapshot(m.to_string());
     let frames = r.u64()?;
+    let ego = r.u32()? as usize;
     let n = r.u32()? as usize;
     if n > max_vehicles {
         return Err(bad("more vehicles than this instance allows"));
@@ -354,6 +370,9 @@ pub fn read_world(
             return Err(bad("speed index out of range"));
         }
         v.enable_lane_change = r.bool()?;
+        v.yielding = r.bool()?;
+        v.yield_timer = r.u32()?;
+        v.routed = r.bool()?;
         let len = r.u32()? as usize;
         if len > MAX_ROUTE {
             return Err(bad("route too long"));
@@ -398,8 +417,13 @@ pub fn read_world(
             lane,
         });
     }
+    if n > 0 && ego >= n {
+        return Err(bad("ego index out of range"));
+    }
     world.frames = frames;
-    world.vehicles = vehicles;
+    world.ego = ego;
+    world.vehicles.clear();
+    world.vehicles.extend_from_slice(&vehicles);
     world.objects = objects;
     Ok(())
 }
@@ -419,7 +443,7 @@ pub fn simulate(
     let dt = 1.0 / sim_hz as f64;
     for _ in 0..per_step {
         if *frames % per_step == 0 {
-            action_type.act(world, 0, action);
+            action_type.act(world, world.ego, action);
         }
         world.act();
         world.step(dt);

@@ -358,7 +358,7 @@ pub type LaneSpec = (String, String, u16);
 pub type RouteSpec = (String, String, Option<u16>);
 
 /// An explicit initial scene: every vehicle and object, so that a scene can be pinned,
-/// replayed and compared with highway-env step by step. Vehicle 0 is the ego.
+/// replayed and compared with highway-env step by step. Vehicle `ego` (0) is the ego.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SceneSpec {
@@ -369,6 +369,14 @@ pub struct SceneSpec {
     /// solid).
     #[serde(default)]
     pub goal: Option<ObjectSpec>,
+    /// intersection-v0: the RegulatedRoad's frame counter (`road.steps`), which sets the phase
+    /// of its 2 Hz priority rules (45 after a random reset).
+    #[serde(default)]
+    pub road_steps: Option<u64>,
+    /// Which vehicle is the ego. Default 0; only intersection-v0 accepts another (highway-env
+    /// appends its ego last there).
+    #[serde(default)]
+    pub ego: Option<usize>,
 }
 
 /// One vehicle of an explicit scene. Absent fields take highway-env's constructor defaults.
@@ -404,6 +412,9 @@ pub struct VehicleSpec {
     pub enable_lane_change: Option<bool>,
     #[serde(default)]
     pub crashed: bool,
+    /// RegulatedRoad `is_yielding`.
+    #[serde(default)]
+    pub yielding: bool,
 }
 
 /// A static object of an explicit scene: an obstacle (solid) or a landmark (not solid).

@@ -225,6 +225,9 @@ impl HighwayConfig {
         }
         positive("ttc_margin", self.ttc_margin)?;
         if let Some(s) = &self.scene {
+            if s.ego.is_some_and(|e| e != 0) {
+                return Err(invalid("scene.ego", "the ego is vehicle 0 in this env"));
+            }
             // Placement is checked against the road; build one to find bad lanes now.
             let mut w = World::new(RoadNetwork::straight_road(self.lanes_count, 10000.0, 30.0));
             if let ActionType::DiscreteMeta { target_speeds, .. } = ActionType::new(&self.action) {

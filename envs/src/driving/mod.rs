@@ -8,6 +8,7 @@
 //! * [`observation`], [`action`] — highway-env's observation and action types.
 //! * [`config`] — the `observation`/`action` dicts and explicit scenes.
 //! * [`highway`] — `highway-v0` and `highway-fast-v0`.
+//! * [`intersection`] — `intersection-v0` (RegulatedRoad priorities, per-step spawning).
 //! * [`racetrack`] — `racetrack-v0` (OccupancyGrid, steering only).
 //! * [`parking`] — `parking-v0` (goal-conditioned, Dict observation, `compute_reward` for HER).
 //!
@@ -19,6 +20,7 @@ pub mod collision;
 pub mod common;
 pub mod config;
 pub mod highway;
+pub mod intersection;
 pub mod observation;
 pub mod parking;
 pub mod racetrack;

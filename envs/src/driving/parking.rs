@@ -196,6 +196,9 @@ impl ParkingConfig {
             ));
         }
         if let Some(s) = &self.scene {
+            if s.ego.is_some_and(|e| e != 0) {
+                return Err(invalid("scene.ego", "the ego is vehicle 0 in this env"));
+            }
             if s.goal.is_none() {
                 return Err(invalid("scene.goal", "parking-v0 scenes need a goal"));
             }
@@ -463,6 +466,8 @@ impl ParkingEnv {
                 vehicles: scene.vehicles.clone(),
                 objects: Vec::new(),
                 goal: None,
+                road_steps: None,
+                ego: None,
             };
             place_scene(world, &vehicles_only, ego_kind)?;
             let goal = scene

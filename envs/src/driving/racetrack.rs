@@ -222,6 +222,9 @@ impl RacetrackConfig {
             ));
         }
         if let Some(s) = &self.scene {
+            if s.ego.is_some_and(|e| e != 0) {
+                return Err(invalid("scene.ego", "the ego is vehicle 0 in this env"));
+            }
             let mut w = World::new(racetrack_network());
             place_scene(&mut w, s, ActionType::new(&self.action).ego_kind())?;
         }

@@ -98,7 +98,7 @@ pub fn draw(
     for (i, v) in world.vehicles.iter().enumerate().rev() {
         let color = if v.crashed {
             CRASHED
-        } else if i == 0 {
+        } else if i == world.ego {
             EGO
         } else {
             OTHER

@@ -650,16 +650,19 @@ impl RoadNetwork {
         (nid, self.lane(LaneIndex::new(to, next_to, nid)).distance(p))
     }
 
-    /// Breadth-first shortest path of nodes from `start` to `goal` (`shortest_path`).
+    /// Breadth-first shortest path of nodes from `start` to `goal` (`shortest_path`:
+    /// successors are expanded in sorted name order, the first path found wins).
     pub fn shortest_path(&self, start: u16, goal: u16) -> Vec<u16> {
         let mut queue = std::collections::VecDeque::new();
         queue.push_back(vec![start]);
         while let Some(path) = queue.pop_front() {
             let node = *path.last().expect("non-empty path");
-            for next in self.successors(node) {
-                if path.contains(&next) {
-                    continue;
-                }
+            let mut next_nodes: Vec<u16> = self
+                .successors(node)
+                .filter(|n| !path.contains(n))
+                .collect();
+            next_nodes.sort_by(|a, b| self.node_name(*a).cmp(self.node_name(*b)));
+            for next in next_nodes {
                 let mut p = path.clone();
                 p.push(next);
                 if next == goal {

@@ -47,6 +47,8 @@ fn trace(name: &str) -> Value {
         "highway_continuous" => include_str!("../../tests/data/driving/highway_continuous.json"),
         "parking" => include_str!("../../tests/data/driving/parking.json"),
         "racetrack" => include_str!("../../tests/data/driving/racetrack.json"),
+        "intersection" => include_str!("../../tests/data/driving/intersection.json"),
+        "intersection_slow" => include_str!("../../tests/data/driving/intersection_slow.json"),
         "racetrack_kinematics" => {
             include_str!("../../tests/data/driving/racetrack_kinematics.json")
         }
@@ -152,6 +154,11 @@ fn replay(name: &str) {
 
 /// The world inside a snapshot (restored into a fresh instance of the concrete type).
 fn world_of(id: &str, cfg: &Value, snap: &[u8]) -> World {
+    if id == super::intersection::ID {
+        let mut p = super::intersection::IntersectionEnv::from_json(cfg).unwrap();
+        p.restore(snap).unwrap();
+        return p.world().clone();
+    }
     if id == super::racetrack::ID {
         let mut p = super::racetrack::RacetrackEnv::from_json(cfg).unwrap();
         p.restore(snap).unwrap();
@@ -166,6 +173,12 @@ fn world_of(id: &str, cfg: &Value, snap: &[u8]) -> World {
         p.restore(snap).unwrap();
         p.world().clone()
     }
+}
+
+#[test]
+fn replays_highway_env_intersection_traces() {
+    replay("intersection");
+    replay("intersection_slow");
 }
 
 #[test]
@@ -1126,4 +1139,142 @@ fn racetrack_truncates_at_step_1501() {
         assert!(!r.terminated, "left the track at step {step}");
         assert_eq!(r.truncated, step == 1501, "step {step}");
     }
+}
+
+// ---------------------------------------------------------------------------------------------
+// intersection-v0.
+
+use super::intersection::{intersection_network, IntersectionEnv};
+
+#[test]
+fn intersection_geometry_priorities_and_routes() {
+    let net = intersection_network();
+    assert_eq!(net.lanes().len(), 20);
+    let id = |n: &str| net.node_id(n).unwrap();
+    let lane = |a: &str, b: &str| net.lane(LaneIndex::new(id(a), id(b), 0));
+    // Access lane o0 → ir0: from (2, 111) to (2, 11), priority 1 (vertical).
+    let l = lane("o0", "ir0");
+    assert!((l.position(0.0, 0.0)[1] - 111.0).abs() < 1e-9 && (l.length - 100.0).abs() < 1e-9);
+    assert_eq!(l.priority, 1);
+    assert_eq!(
+        lane("o1", "ir1").priority,
+        3,
+        "horizontal roads have the right of way"
+    );
+    assert_eq!(
+        lane("ir1", "il2").priority,
+        2,
+        "horizontal left turns one less"
+    );
+    assert_eq!(lane("ir0", "il1").priority, 0, "vertical left turns");
+    // Right turn radius 9, left turn radius 13: quarter circles.
+    assert!((lane("ir0", "il3").length - 9.0 * std::f64::consts::FRAC_PI_2).abs() < 1e-9);
+    assert!((lane("ir0", "il1").length - 13.0 * std::f64::consts::FRAC_PI_2).abs() < 1e-9);
+    // The ego's left turn: ir0 → il1 → o1.
+    assert_eq!(
+        net.shortest_path(id("ir0"), id("o1")),
+        vec![id("ir0"), id("il1"), id("o1")]
+    );
+}
+
+#[test]
+fn intersection_reset_statistics_and_idm_parameters_stay_local() {
+    let mut e = IntersectionEnv::from_json(&Value::Null).unwrap();
+    let mut b = Buffers::new(&e);
+    assert_eq!(e.spec().obs_dim(), 15 * 7);
+    assert_eq!(e.spec().action_space, crate::Space::Discrete { n: 3 });
+    let mut counts = Vec::new();
+    for seed in 0..30 {
+        e.reset(Some(seed), b.out()).unwrap();
+        let w = e.world();
+        let ego = w.vehicles[w.ego];
+        assert_eq!(w.ego, w.vehicles.len() - 1, "the ego is appended last");
+        assert_eq!(
+            (ego.kind, ego.speed, ego.target_speed, ego.speed_index),
+            (Kind::Mdp, 10.0, 9.0, 2)
+        );
+        assert_eq!(w.network.node_name(ego.route.last().unwrap().to), "o1");
+        assert_eq!(w.frames, 45, "3 s of warm-up frames on the regulated road");
+        for (i, v) in w.vehicles.iter().enumerate().filter(|(i, _)| *i != w.ego) {
+            let (dx, dy) = (
+                v.position[0] - ego.position[0],
+                v.position[1] - ego.position[1],
+            );
+            assert!(
+                (dx * dx + dy * dy).sqrt() >= 20.0,
+                "vehicle {i} too close to the ego"
+            );
+            assert!(v.routed && (3.5..4.5).contains(&v.delta));
+        }
+        // Absolute ego row: x/100, y/100.
+        assert!((b.obs[1] - (ego.position[0] / 100.0) as f32).abs() < 1e-6);
+        counts.push(w.vehicles.len());
+        assert_eq!(
+            (
+                w.idm.distance_wanted,
+                w.idm.comfort_acc_max,
+                w.idm.comfort_acc_min
+            ),
+            (7.0, 6.0, -3.0)
+        );
+    }
+    let mean = counts.iter().sum::<usize>() as f64 / counts.len() as f64;
+    assert!(
+        mean > 2.0 && mean < 10.0,
+        "mean vehicles after reset {mean}"
+    );
+    // highway-env mutates IDMVehicle's class; here highway-v0 keeps its own parameters.
+    let h = HighwayEnv::from_json(&Value::Null, false).unwrap();
+    assert_eq!(
+        (h.world().idm.distance_wanted, h.world().idm.comfort_acc_max),
+        (10.0, 3.0)
+    );
+}
+
+#[test]
+fn intersection_regulation_stops_the_lower_priority_vehicle() {
+    // Two IDM cars heading for the centre on conflicting routes: the vertical one (priority 1)
+    // yields to the horizontal one (priority 3) at a regulation tick.
+    let scene = json!({
+        "vehicles": [
+            {"position": [2.0, 60.0], "heading": -std::f64::consts::FRAC_PI_2, "speed": 0.0},
+            {"kind": "idm", "position": [2.0, 16.0], "heading": -std::f64::consts::FRAC_PI_2, "speed": 8.0,
+             "route": [["o0", "ir0", 0], ["ir0", "il2", null], ["il2", "o2", null]]},
+            {"kind": "idm", "position": [16.0, -2.0], "heading": std::f64::consts::PI, "speed": 8.0,
+             "route": [["o3", "ir3", 0], ["ir3", "il1", null], ["il1", "o1", null]]}
+        ],
+        "road_steps": 6,
+    });
+    let mut e =
+        IntersectionEnv::from_json(&json!({"scene": scene, "spawn_probability": 0})).unwrap();
+    let mut b = Buffers::new(&e);
+    e.reset(Some(0), b.out()).unwrap();
+    e.step(&[1.0], b.out()).unwrap();
+    let w = e.world();
+    assert!(
+        w.vehicles[1].yielding && w.vehicles[1].target_speed == 0.0,
+        "the vertical car yields"
+    );
+    assert!(!w.vehicles[2].yielding && w.vehicles[2].target_speed == 8.0);
+    assert!(w.vehicles[1].speed < w.vehicles[2].speed);
+}
+
+#[test]
+fn intersection_arrival_reward_and_clearing() {
+    // The ego already on its exit lane il1 → o1, past 25 m: arrived, reward = arrived_reward.
+    let (x, y) = (-50.0, -2.0);
+    let scene = json!({"vehicles": [{"position": [x, y], "heading": std::f64::consts::PI, "speed": 9.0,
+                                     "target_speed": 9.0, "route": [["il1", "o1", 0]]},
+                                    {"kind": "idm", "position": [-105.0, 2.0], "heading": 0.0, "speed": 5.0}]});
+    let mut e =
+        IntersectionEnv::from_json(&json!({"scene": scene, "spawn_probability": 0})).unwrap();
+    let mut b = Buffers::new(&e);
+    e.reset(Some(0), b.out()).unwrap();
+    let r = e.step(&[1.0], b.out()).unwrap();
+    assert!(r.terminated);
+    assert_eq!(r.reward, 1.0);
+    assert_eq!(b.info("rewards.arrived_reward"), 1.0);
+    assert_eq!(b.info("agents_terminated"), 1.0);
+    // The scene's second car had no route (route None in highway-env): cleared after the step.
+    assert_eq!(e.world().vehicles.len(), 1);
 }

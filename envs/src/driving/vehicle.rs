@@ -92,12 +92,19 @@ pub struct Vehicle {
     pub target_lane_index: LaneIndex,
     pub target_speed: f64,
     pub route: Route,
+    /// `route is not None` (a planned route, possibly fully consumed).
+    pub routed: bool,
     // MDPVehicle
     pub speed_index: usize,
     // IDMVehicle
     pub delta: f64,
     pub timer: f64,
     pub enable_lane_change: bool,
+    // RegulatedRoad
+    /// `is_yielding`: stopped by the road's priority rules (target speed 0).
+    pub yielding: bool,
+    /// `yield_timer`, in regulation ticks.
+    pub yield_timer: u32,
 }
 
 impl Vehicle {
@@ -129,10 +136,13 @@ impl Vehicle {
             target_lane_index: lane_index,
             target_speed: speed,
             route: Route::default(),
+            routed: false,
             speed_index: 0,
             delta: 4.0,
             timer: 0.0,
             enable_lane_change: true,
+            yielding: false,
+            yield_timer: 0,
         }
     }
 

@@ -79,6 +79,8 @@ struct LaneCache {
     /// Collision sweep scratch: vehicles by x, candidate pairs.
     order: Vec<u32>,
     pairs: Vec<(u32, u32)>,
+    /// RegulatedRoad: each vehicle's constant-speed route prediction at t = 0.25 … 2.75 s.
+    predictions: Vec<[([f64; 2], f64); PREDICTION_STEPS]>,
 }
 
 /// The cache belongs to no state: cloning gives an empty one, and it never affects equality.
@@ -107,6 +109,11 @@ pub struct World {
     pub target_speeds: Vec<f64>,
     /// Frames simulated on this road (`Road.steps` of a RegulatedRoad).
     pub frames: u64,
+    /// A `RegulatedRoad`: priorities enforced at `REGULATION_FREQUENCY` = 2 Hz.
+    pub regulated: bool,
+    /// Index of the controlled vehicle in `vehicles` (highway-env's road order: 0 everywhere
+    /// but intersection-v0, which appends the ego last).
+    pub ego: usize,
     cache: CacheCell,
 }
 
@@ -119,6 +126,8 @@ impl World {
             idm: IdmParams::default(),
             target_speeds: DEFAULT_TARGET_SPEEDS.to_vec(),
             frames: 0,
+            regulated: false,
+            ego: 0,
             cache: CacheCell::default(),
         }
     }
@@ -140,8 +149,12 @@ impl World {
                 row.reserve(things - row.len());
             }
         }
-        let n = self.vehicles.len();
+        let n = self.vehicles.capacity();
         let c = &mut *c;
+        if c.predictions.capacity() < n {
+            let len = c.predictions.len();
+            c.predictions.reserve(n - len);
+        }
         if c.order.capacity() < n {
             let len = c.order.len();
             c.order.reserve(n - len);
@@ -178,6 +191,8 @@ impl World {
             self.target_speeds.clone_from(&other.target_speeds);
         }
         self.frames = other.frames;
+        self.regulated = other.regulated;
+        self.ego = other.ego;
         self.prepare();
     }
 
@@ -532,6 +547,16 @@ impl World {
     /// `Road.step(dt)`: integrate every vehicle, update its lane, then handle collisions for
     /// pairs i < j and vehicle–object pairs.
     pub fn step(&mut self, dt: f64) {
+        if self.regulated {
+            // RegulatedRoad.step: count the frame, enforce the rules every int(1/dt/2) frames,
+            // then the plain step.
+            self.frames += 1;
+            let period = (1.0 / dt / REGULATION_FREQUENCY) as u64;
+            if period > 0 && self.frames % period == 0 {
+                self.enforce_road_rules();
+            }
+            self.frames -= 1;
+        }
         let net = &self.network;
         for v in self.vehicles.iter_mut() {
             v.integrate(dt);
@@ -760,4 +785,204 @@ impl World {
 fn far_apart(dx: f64, dy: f64, sum_lw: f64, reach: f64) -> bool {
     let bound = (sum_lw / 2.0 + reach.abs()) * (1.0 + 1e-9) + 1e-9;
     dx * dx + dy * dy > bound * bound
+}
+
+/// `RegulatedRoad.REGULATION_FREQUENCY`, Hz.
+pub const REGULATION_FREQUENCY: f64 = 2.0;
+/// `RegulatedRoad.YIELD_DURATION`, s: 0, so a yielding vehicle is released at the next tick.
+pub const YIELD_DURATION: f64 = 0.0;
+
+/// `is_conflict_possible(horizon = 3, step = 0.25)`: `np.arange(0.25, 3, 0.25)`, 11 times.
+pub const PREDICTION_STEPS: usize = 11;
+
+impl World {
+    /// `predict_trajectory_constant_speed(times)` of vehicle `i`: along its route (controlled
+    /// vehicles), or by integrating a copy with zero acceleration and its steering (plain).
+    pub fn predict(&self, i: usize) -> [([f64; 2], f64); PREDICTION_STEPS] {
+        let v = &self.vehicles[i];
+        let mut out = [([0.0; 2], 0.0); PREDICTION_STEPS];
+        if v.kind.is_controlled() {
+            let s0 = self.network.lanes()[v.lane].local_coordinates(v.position).0;
+            for (k, o) in out.iter_mut().enumerate() {
+                let t = 0.25 + k as f64 * 0.25;
+                *o = self.position_heading_along_route(v, s0 + v.speed * t);
+            }
+        } else {
+            let mut c = *v;
+            c.acceleration = 0.0;
+            for o in out.iter_mut() {
+                c.integrate(0.25);
+                *o = (c.position, c.heading);
+            }
+        }
+        out
+    }
+
+    /// `RoadNetwork.position_heading_along_route(route or [lane_index], s, 0, lane_index)`.
+    fn position_heading_along_route(&self, v: &Vehicle, mut s: f64) -> ([f64; 2], f64) {
+        let own = [super::road::RouteStep {
+            from: v.lane_index.from,
+            to: v.lane_index.to,
+            id: Some(v.lane_index.id),
+        }];
+        let route = if v.route.is_empty() {
+            &own[..]
+        } else {
+            v.route.as_slice()
+        };
+        let head = |r: &super::road::RouteStep| {
+            let id = r.id.unwrap_or_else(|| {
+                let n = self.network.lanes_on(v.lane_index.from, v.lane_index.to);
+                if (v.lane_index.id as usize) < n {
+                    v.lane_index.id
+                } else {
+                    0
+                }
+            });
+            LaneIndex::new(r.from, r.to, id)
+        };
+        let mut k = 0;
+        let mut li = head(&route[0]);
+        while route.len() - k > 1 {
+            let len = match self.network.lane_number(li) {
+                Some(g) => self.network.lanes()[g].length,
+                None => break,
+            };
+            if s <= len {
+                break;
+            }
+            s -= len;
+            k += 1;
+            li = head(&route[k]);
+        }
+        match self.network.lane_number(li) {
+            Some(g) => {
+                let lane = &self.network.lanes()[g];
+                (lane.position(s, 0.0), lane.heading_at(s))
+            }
+            // A route through a lane id the next road lacks: highway-env raises; keep still.
+            None => (v.position, v.heading),
+        }
+    }
+
+    /// `RegulatedRoad.enforce_road_rules`: release the vehicles that yielded, then make the
+    /// lower-priority (or, at equal priority, the rear) vehicle of every possible conflict
+    /// yield — only non-MDP controlled vehicles do.
+    pub fn enforce_road_rules(&mut self) {
+        for v in self.vehicles.iter_mut() {
+            if v.yielding {
+                if v.yield_timer as f64 >= YIELD_DURATION * REGULATION_FREQUENCY {
+                    v.target_speed = self.network.lanes()[v.lane]
+                        .speed_limit
+                        .unwrap_or(v.target_speed);
+                    v.yielding = false;
+                } else {
+                    v.yield_timer += 1;
+                }
+            }
+        }
+        let n = self.vehicles.len();
+        if n < 2 {
+            return;
+        }
+        let mut cache = std::mem::take(self.cache.0.get_mut());
+        cache.predictions.clear();
+        for i in 0..n {
+            let p = self.predict(i);
+            cache.predictions.push(p);
+        }
+        for i in 0..n - 1 {
+            for j in i + 1..n {
+                if !conflict_possible(
+                    &self.vehicles[i],
+                    &self.vehicles[j],
+                    &cache.predictions[i],
+                    &cache.predictions[j],
+                ) {
+                    continue;
+                }
+                let y = self.respect_priorities(i, j);
+                let v = &mut self.vehicles[y];
+                if v.kind.is_controlled() && v.kind != Kind::Mdp {
+                    v.target_speed = 0.0;
+                    v.yielding = true;
+                    v.yield_timer = 0;
+                }
+            }
+        }
+        *self.cache.0.get_mut() = cache;
+    }
+
+    /// `respect_priorities(v1, v2)`: the index that yields.
+    fn respect_priorities(&self, i: usize, j: usize) -> usize {
+        let (a, b) = (&self.vehicles[i], &self.vehicles[j]);
+        let (pa, pb) = (
+            self.network.lanes()[a.lane].priority,
+            self.network.lanes()[b.lane].priority,
+        );
+        if pa > pb {
+            j
+        } else if pa < pb {
+            i
+        } else {
+            let front = |v: &Vehicle, o: &Vehicle| {
+                let d = v.direction();
+                d[0] * (o.position[0] - v.position[0]) + d[1] * (o.position[1] - v.position[1])
+            };
+            if front(a, b) > front(b, a) {
+                i
+            } else {
+                j
+            }
+        }
+    }
+}
+
+fn conflict_possible(
+    v1: &Vehicle,
+    v2: &Vehicle,
+    p1: &[([f64; 2], f64); PREDICTION_STEPS],
+    p2: &[([f64; 2], f64); PREDICTION_STEPS],
+) -> bool {
+    for (&(a, ha), &(b, hb)) in p1.iter().zip(p2) {
+        let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+        if (dx * dx + dy * dy).sqrt() > v1.length {
+            continue;
+        }
+        let r1 = (a, 1.5 * v1.length, 0.9 * v1.width, ha);
+        let r2 = (b, 1.5 * v2.length, 0.9 * v2.width, hb);
+        if has_corner_inside(r1, r2) || has_corner_inside(r2, r1) {
+            return true;
+        }
+    }
+    false
+}
+
+type Rect = ([f64; 2], f64, f64, f64);
+
+/// `utils.has_corner_inside(rect1, rect2)`: any of rect1's 4 corners, centre or 4 edge
+/// midpoints inside rect2 (tested with highway-env's `point_in_rotated_rectangle`).
+fn has_corner_inside((c1, l1, w1, a1): Rect, (c2, l2, w2, a2): Rect) -> bool {
+    let (hl, hw) = (l1 / 2.0, w1 / 2.0);
+    let pts = [
+        [-hl, -hw],
+        [-hl, hw],
+        [hl, hw],
+        [hl, -hw],
+        [0.0, 0.0],
+        [-hl, 0.0],
+        [hl, 0.0],
+        [0.0, -hw],
+        [0.0, hw],
+    ];
+    let (c, s) = (a1.cos(), a1.sin());
+    let (c2c, c2s) = (a2.cos(), a2.sin());
+    pts.iter().any(|&[x, y]| {
+        let p = [c * x + -s * y + c1[0], s * x + c * y + c1[1]];
+        // `r = [[c, -s], [s, c]]; ru = r.dot(point - center)`: highway-env rotates by +angle
+        // here (not −angle); kept for identical decisions.
+        let (dx, dy) = (p[0] - c2[0], p[1] - c2[1]);
+        let ru = [c2c * dx + -c2s * dy, c2s * dx + c2c * dy];
+        -l2 / 2.0 <= ru[0] && ru[0] <= l2 / 2.0 && -w2 / 2.0 <= ru[1] && ru[1] <= w2 / 2.0
+    })
 }

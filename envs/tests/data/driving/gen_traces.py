@@ -36,6 +36,8 @@ def dump_vehicle(v):
         d["kind"] = "controlled"
     else:
         d["kind"] = "vehicle"
+    if getattr(v, "is_yielding", False):
+        d["yielding"] = True
     if isinstance(v, ControlledVehicle):
         d["target_speed"] = float(v.target_speed)
         d["target_lane_index"] = lane(v.target_lane_index)
@@ -68,6 +70,12 @@ CASES = [
       [0.8, 0.0], [0.8, 0.0], [1.0, 0.0], [1.0, 0.0], [1.0, 0.0], [1.0, 0.0], [1.0, 0.0], [1.0, 0.0]]),
     # Steering that follows the first bend for a while, then drifts off the road.
     ("racetrack", "racetrack-v0", {}, 4, "track:60"),
+    # Spawning off (spawn_probability 0) so the trace is deterministic after the pinned start;
+    # the initial traffic and the 3 s warm-up are highway-env's.
+    ("intersection", "intersection-v0", {"spawn_probability": 0}, [0, 1, 2, 3, 4, 5],
+     [1, 1, 2, 1, 0, 1, 2, 2, 1, 1, 1, 1, 1]),
+    ("intersection_slow", "intersection-v0", {"spawn_probability": 0}, 8,
+     [0, 0, 1, 0, 0, 1, 2, 2, 2, 2, 2, 2, 2]),
     ("racetrack_kinematics", "racetrack-v0",
      {"observation": {"type": "Kinematics", "features": ["presence", "x", "y", "vx", "vy", "lat_off", "ang_off"]},
       "other_vehicles": 3},
@@ -85,6 +93,9 @@ def run(env_id, cfg, seed, actions):
     obs, info = env.reset(seed=seed)
     u = env.unwrapped
     scene = {"vehicles": [dump_vehicle(v) for v in u.road.vehicles]}
+    if hasattr(u.road, "steps"):
+        scene["road_steps"] = int(u.road.steps)
+    scene["ego"] = u.road.vehicles.index(u.vehicle)
     goal = getattr(u.vehicle, "goal", None)
     if goal is not None:
         scene["goal"] = {"position": [float(goal.position[0]), float(goal.position[1])],
@@ -119,7 +130,7 @@ def record(env, obs2, r, term, trunc, inf):
             "terminated": bool(term), "truncated": bool(trunc), "speed": float(inf["speed"]),
             "crashed": bool(inf["crashed"]),
             "rewards": {k: float(v) for k, v in inf.get("rewards", {}).items()},
-            "vehicles": state(env)}
+            "vehicles": state(env), "arrived": bool(getattr(env.unwrapped, "has_arrived", lambda v: False)(env.unwrapped.vehicle))}
 
 
 for name, env_id, cfg, seeds, actions in CASES:

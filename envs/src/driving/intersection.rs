@@ -1,0 +1,828 @@
+//! `intersection-v0` (highway-env `envs/intersection_env.py`, `IntersectionEnv`): cross a
+//! four-way intersection (turning left to `o1` by default) among IDM traffic that follows
+//! routes and yields by road priority (`RegulatedRoad`), with vehicles spawned every step.
+//!
+//! highway-env sets `IDMVehicle.DISTANCE_WANTED = 7`, `COMFORT_ACC_MAX = 6`,
+//! `COMFORT_ACC_MIN = −3` on the class, process-wide; here they are this env's own IDM
+//! parameters and leave every other env alone.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+
+use super::action::ActionType;
+use super::common::{min_ttc_swept, place_scene, read_world, simulate, write_world};
+use super::config::{
+    finite, merge_top_level, positive, range, ActionConfig, DiscreteMetaConfig, KinematicsConfig,
+    ObservationConfig, SceneSpec,
+};
+use super::observation::Kinematics;
+use super::road::{
+    lmap, py_mod, Lane, LaneIndex, LineType, RoadNetwork, Route, RouteStep, DEFAULT_WIDTH,
+};
+use super::vehicle::{speed_to_index, Kind, Vehicle, LENGTH};
+use super::world::{Thing, World};
+use crate::config::invalid;
+use crate::snapshot::fingerprint;
+use crate::{
+    parse_config, BoxSpace, Env, EnvEntry, EnvError, EnvOutput, EnvSpec, Image, SnapshotReader,
+    SnapshotWriter, Space, StepResult,
+};
+
+pub const ID: &str = "intersection-v0";
+
+/// Room for spawned traffic; beyond it the vehicle list would have to grow.
+const VEHICLE_CAPACITY: usize = 128;
+
+/// intersection-v0's config: `IntersectionEnv.default_config()` over
+/// `AbstractEnv.default_config()` (highway-env 1.12.1; `shared/reference/highway-env.md`
+/// §7.3), plus hardline keys at the end.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct IntersectionConfig {
+    /// Kinematics, 15 rows × presence, x, y, vx, vy, cos_h, sin_h, ranges x/y ±100, vx/vy
+    /// ±20, absolute, `flatten: false`, `observe_intentions: false`.
+    pub observation: ObservationConfig,
+    /// DiscreteMetaAction, longitudinal only (0 SLOWER, 1 IDLE, 2 FASTER), target speeds
+    /// [0, 4.5, 9].
+    pub action: ActionConfig,
+    /// 15.
+    pub simulation_frequency: u32,
+    /// 1.
+    pub policy_frequency: u32,
+    /// s. 13.
+    pub duration: f64,
+    /// The ego's exit node; `null` draws one of o1..o3. "o1" (a left turn).
+    pub destination: Option<String>,
+    /// Only 1 is implemented.
+    pub controlled_vehicles: usize,
+    /// Spawn attempts at reset (minus one, at linspace(0, 80, n) m). 10.
+    pub initial_vehicle_count: usize,
+    /// Per-step spawn probability. 0.6.
+    pub spawn_probability: f64,
+    /// 600 × 600 px, ego at [0.5, 0.6], 7.15 px/m.
+    pub screen_width: u32,
+    pub screen_height: u32,
+    pub centering_position: [f64; 2],
+    pub scaling: f64,
+    /// −5.
+    pub collision_reward: f64,
+    /// 1.
+    pub high_speed_reward: f64,
+    /// 1 (and the whole reward once arrived).
+    pub arrived_reward: f64,
+    /// [7, 9] m/s.
+    pub reward_speed_range: [f64; 2],
+    /// false.
+    pub normalize_reward: bool,
+    /// false.
+    pub offroad_terminal: bool,
+    /// Base keys accepted without effect (only the IDM type is implemented).
+    pub other_vehicles_type: String,
+    pub show_trajectories: bool,
+    pub render_agent: bool,
+    pub offscreen_rendering: bool,
+    pub manual_control: bool,
+    pub real_time_rendering: bool,
+    pub neighbour_vehicles_connected_lanes: bool,
+    /// hardline: the `ttc` cost is 1 when the ego would touch another vehicle within this many
+    /// seconds at constant velocities. 2.
+    pub ttc_margin: f64,
+    /// hardline: an explicit initial scene (after highway-env's 3 s warm-up; `road_steps`
+    /// sets the regulation phase, 45 after a random reset).
+    pub scene: Option<SceneSpec>,
+}
+
+impl Default for IntersectionConfig {
+    fn default() -> Self {
+        let range = |lo: f64, hi: f64| [lo, hi];
+        let features_range = [
+            ("x", range(-100.0, 100.0)),
+            ("y", range(-100.0, 100.0)),
+            ("vx", range(-20.0, 20.0)),
+            ("vy", range(-20.0, 20.0)),
+        ]
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v))
+        .collect();
+        Self {
+            observation: ObservationConfig::Kinematics(KinematicsConfig {
+                vehicles_count: 15,
+                features: ["presence", "x", "y", "vx", "vy", "cos_h", "sin_h"]
+                    .map(String::from)
+                    .to_vec(),
+                features_range: Some(features_range),
+                absolute: true,
+                flatten: Some(false),
+                observe_intentions: false,
+                ..KinematicsConfig::default()
+            }),
+            action: ActionConfig::DiscreteMetaAction(DiscreteMetaConfig {
+                longitudinal: true,
+                lateral: false,
+                target_speeds: Some(vec![0.0, 4.5, 9.0]),
+            }),
+            simulation_frequency: 15,
+            policy_frequency: 1,
+            duration: 13.0,
+            destination: Some("o1".into()),
+            controlled_vehicles: 1,
+            initial_vehicle_count: 10,
+            spawn_probability: 0.6,
+            screen_width: 600,
+            screen_height: 600,
+            centering_position: [0.5, 0.6],
+            scaling: 5.5 * 1.3,
+            collision_reward: -5.0,
+            high_speed_reward: 1.0,
+            arrived_reward: 1.0,
+            reward_speed_range: [7.0, 9.0],
+            normalize_reward: false,
+            offroad_terminal: false,
+            other_vehicles_type: super::highway::IDM_VEHICLE.into(),
+            show_trajectories: false,
+            render_agent: true,
+            offscreen_rendering: true,
+            manual_control: false,
+            real_time_rendering: false,
+            neighbour_vehicles_connected_lanes: false,
+            ttc_margin: 2.0,
+            scene: None,
+        }
+    }
+}
+
+/// `IntersectionEnv._make_road`: per corner k (rotated by 90°·k), the access lane
+/// o{k} → ir{k}, the right turn ir{k} → il{k−1}, the left turn ir{k} → il{k+1}, the straight
+/// ir{k} → il{k+2} and the exit il{k−1} → o{k−1}; priorities 3 (horizontal) / 1 (vertical),
+/// left turns one less; all 10 m/s.
+pub fn intersection_network() -> RoadNetwork {
+    use LineType::{Continuous as C, None as N, Striped as S};
+    let w = DEFAULT_WIDTH;
+    let right_turn_radius = w + 5.0;
+    let left_turn_radius = right_turn_radius + w;
+    let outer_distance = right_turn_radius + w / 2.0;
+    let access_length = 50.0 + 50.0;
+    let mut net = RoadNetwork::new();
+    for corner in 0..4i32 {
+        let angle = (90.0 * corner as f64).to_radians();
+        let priority = if corner % 2 == 1 { 3 } else { 1 };
+        let (c, s) = (angle.cos(), angle.sin());
+        let rot = |p: [f64; 2]| [c * p[0] + -s * p[1], s * p[0] + c * p[1]];
+        let name = |prefix: &str, k: i32| format!("{prefix}{}", k.rem_euclid(4));
+        let start = rot([w / 2.0, access_length + outer_distance]);
+        let end = rot([w / 2.0, outer_distance]);
+        net.add_lane(
+            &name("o", corner),
+            &name("ir", corner),
+            Lane::straight(start, end, w, [S, C], 10.0).with_priority(priority),
+        );
+        let r_center = rot([outer_distance, outer_distance]);
+        let right = Lane::circular(
+            r_center,
+            right_turn_radius,
+            angle + 180f64.to_radians(),
+            angle + 270f64.to_radians(),
+            true,
+            w,
+            [N, C],
+            10.0,
+        );
+        net.add_lane(
+            &name("ir", corner),
+            &name("il", corner - 1),
+            right.with_priority(priority),
+        );
+        let l_center = rot([-left_turn_radius + w / 2.0, left_turn_radius - w / 2.0]);
+        let left = Lane::circular(
+            l_center,
+            left_turn_radius,
+            angle + 0f64.to_radians(),
+            angle + (-90f64).to_radians(),
+            false,
+            w,
+            [N, N],
+            10.0,
+        );
+        net.add_lane(
+            &name("ir", corner),
+            &name("il", corner + 1),
+            left.with_priority(priority - 1),
+        );
+        let start = rot([w / 2.0, outer_distance]);
+        let end = rot([w / 2.0, -outer_distance]);
+        net.add_lane(
+            &name("ir", corner),
+            &name("il", corner + 2),
+            Lane::straight(start, end, w, [S, N], 10.0).with_priority(priority),
+        );
+        let start = rot([access_length + outer_distance, w / 2.0]);
+        let end = rot([outer_distance, w / 2.0]);
+        net.add_lane(
+            &name("il", corner - 1),
+            &name("o", corner - 1),
+            Lane::straight(end, start, w, [N, C], 10.0).with_priority(priority),
+        );
+    }
+    net
+}
+
+impl IntersectionConfig {
+    pub fn validate(&self) -> Result<(), EnvError> {
+        match &self.observation {
+            ObservationConfig::Kinematics(k) => k.validate("observation")?,
+            _ => {
+                return Err(invalid(
+                    "observation.type",
+                    "intersection-v0 implements Kinematics observations",
+                ))
+            }
+        }
+        self.action.validate()?;
+        if self.simulation_frequency == 0 || self.simulation_frequency > 1000 {
+            return Err(invalid("simulation_frequency", "must be in 1..=1000"));
+        }
+        if self.policy_frequency == 0 || self.policy_frequency > self.simulation_frequency {
+            return Err(invalid(
+                "policy_frequency",
+                "must be in 1..=simulation_frequency",
+            ));
+        }
+        positive("duration", self.duration)?;
+        if let Some(d) = &self.destination {
+            if !["o0", "o1", "o2", "o3"].contains(&d.as_str()) {
+                return Err(invalid(
+                    "destination",
+                    "must be one of o0, o1, o2, o3 or null",
+                ));
+            }
+        }
+        if self.controlled_vehicles != 1 {
+            return Err(invalid(
+                "controlled_vehicles",
+                "only 1 controlled vehicle is implemented",
+            ));
+        }
+        if self.initial_vehicle_count > 60 {
+            return Err(invalid("initial_vehicle_count", "at most 60"));
+        }
+        if !(0.0..=1.0).contains(&self.spawn_probability) {
+            return Err(invalid("spawn_probability", "must be in [0, 1]"));
+        }
+        positive("scaling", self.scaling)?;
+        for (k, v) in [
+            ("collision_reward", self.collision_reward),
+            ("high_speed_reward", self.high_speed_reward),
+            ("arrived_reward", self.arrived_reward),
+        ] {
+            finite(k, v)?;
+        }
+        range("reward_speed_range", self.reward_speed_range)?;
+        if self.normalize_reward && self.collision_reward == self.arrived_reward {
+            return Err(invalid(
+                "collision_reward",
+                "normalize_reward needs collision_reward ≠ arrived_reward",
+            ));
+        }
+        positive("ttc_margin", self.ttc_margin)?;
+        if self.neighbour_vehicles_connected_lanes {
+            return Err(invalid(
+                "neighbour_vehicles_connected_lanes",
+                "only false is implemented",
+            ));
+        }
+        if let Some(s) = &self.scene {
+            if s.vehicles.len() > VEHICLE_CAPACITY / 2 {
+                return Err(invalid(
+                    "scene.vehicles",
+                    format!("at most {}", VEHICLE_CAPACITY / 2),
+                ));
+            }
+            let mut w = World::new(intersection_network());
+            if let ActionType::DiscreteMeta { target_speeds, .. } = ActionType::new(&self.action) {
+                w.target_speeds = target_speeds;
+            }
+            place_scene(&mut w, s, ActionType::new(&self.action).ego_kind())?;
+        }
+        Ok(())
+    }
+}
+
+/// The registry entry of `intersection-v0`.
+pub fn entry() -> EnvEntry {
+    EnvEntry::new(
+        ID,
+        "highway-env intersection-v0: turn left across a 4-way junction with priority-yielding IDM traffic, 13 s",
+        || serde_json::to_value(IntersectionConfig::default()).expect("config serialises"),
+        |config| Ok(Box::new(IntersectionEnv::from_json(config)?)),
+    )
+}
+
+/// Reward terms, in highway-env's `_agent_rewards` order.
+pub const REWARD_KEYS: [&str; 4] = [
+    "collision_reward",
+    "high_speed_reward",
+    "arrived_reward",
+    "on_road_reward",
+];
+
+#[derive(Debug, Clone, Copy)]
+struct Outcome {
+    terms: [f64; 4],
+    reward: f64,
+    crashed: bool,
+    arrived: bool,
+    on_road: bool,
+    min_ttc: f64,
+    speed: f64,
+}
+
+pub struct IntersectionEnv {
+    cfg: IntersectionConfig,
+    spec: EnvSpec,
+    fingerprint: u64,
+    obs: Kinematics,
+    action: ActionType,
+    world: World,
+    what_if: World,
+    rng: ChaCha8Rng,
+    time: f64,
+    frames: u64,
+    needs_reset: bool,
+    close: Vec<(f64, Thing)>,
+}
+
+/// A standard normal draw (Box–Muller on the env's RNG; highway-env uses numpy's).
+fn normal(rng: &mut ChaCha8Rng) -> f64 {
+    let u1 = 1.0 - rng.random::<f64>();
+    let u2 = rng.random::<f64>();
+    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+}
+
+impl IntersectionEnv {
+    pub fn from_json(config: &Value) -> Result<Self, EnvError> {
+        let merged = merge_top_level(
+            serde_json::to_value(IntersectionConfig::default()).expect("config serialises"),
+            config,
+        )?;
+        Self::new(parse_config(&merged)?)
+    }
+
+    pub fn new(cfg: IntersectionConfig) -> Result<Self, EnvError> {
+        cfg.validate()?;
+        let ObservationConfig::Kinematics(kc) = &cfg.observation else {
+            unreachable!("validate admits Kinematics only")
+        };
+        let obs = Kinematics::new(kc);
+        let action = ActionType::new(&cfg.action);
+        let mut world = World::new(intersection_network());
+        world.regulated = true;
+        world.idm.distance_wanted = 7.0;
+        world.idm.comfort_acc_max = 6.0;
+        world.idm.comfort_acc_min = -3.0;
+        if let ActionType::DiscreteMeta { target_speeds, .. } = &action {
+            world.target_speeds = target_speeds.clone();
+        }
+        world.vehicles.reserve(VEHICLE_CAPACITY);
+        let mut what_if = world.clone();
+        what_if.vehicles.reserve(VEHICLE_CAPACITY);
+        let mut info_keys = vec!["speed".to_string(), "crashed".to_string()];
+        match action.space() {
+            Space::Box(b) => info_keys.extend((0..b.flat_dim()).map(|i| format!("action[{i}]"))),
+            _ => info_keys.push("action".into()),
+        }
+        info_keys.extend(REWARD_KEYS.iter().map(|k| format!("rewards.{k}")));
+        info_keys.extend(["agents_rewards", "agents_terminated", "min_ttc"].map(String::from));
+        let lo = (cfg.collision_reward.min(0.0) + cfg.arrived_reward.min(0.0)).min(0.0);
+        let hi =
+            (cfg.high_speed_reward.max(0.0) + cfg.arrived_reward.max(0.0)).max(cfg.arrived_reward);
+        let spec = EnvSpec {
+            id: ID.into(),
+            observation_space: Space::Box(BoxSpace {
+                shape: vec![obs.rows, obs.features.len()],
+                low: vec![f32::NEG_INFINITY; obs.dim()],
+                high: vec![f32::INFINITY; obs.dim()],
+            }),
+            action_space: action.space(),
+            cost_channels: super::highway::COST_CHANNELS
+                .iter()
+                .map(|s| s.to_string())
+                .collect(),
+            info_keys,
+            reward_range: if cfg.normalize_reward {
+                (0.0, 1.0)
+            } else {
+                (lo as f32, hi as f32)
+            },
+            max_episode_steps: Some(super::highway::steps_until(
+                cfg.duration,
+                cfg.policy_frequency,
+            )),
+        };
+        let fingerprint = fingerprint(&serde_json::to_vec(&cfg).expect("config serialises"));
+        Ok(Self {
+            spec,
+            fingerprint,
+            obs,
+            action,
+            world,
+            what_if,
+            rng: ChaCha8Rng::seed_from_u64(0),
+            time: 0.0,
+            frames: 0,
+            needs_reset: true,
+            close: Vec::with_capacity(VEHICLE_CAPACITY),
+            cfg,
+        })
+    }
+
+    pub fn config(&self) -> &IntersectionConfig {
+        &self.cfg
+    }
+
+    pub fn world(&self) -> &World {
+        &self.world
+    }
+
+    /// `plan_route_to(destination)`: the current lane, then the shortest path's roads.
+    fn plan_route(world: &World, v: &mut Vehicle, destination: &str) {
+        let mut steps = vec![RouteStep {
+            from: v.lane_index.from,
+            to: v.lane_index.to,
+            id: Some(v.lane_index.id),
+        }];
+        if let Some(goal) = world.network.node_id(destination) {
+            let path = world.network.shortest_path(v.lane_index.to, goal);
+            for w in path.windows(2) {
+                steps.push(RouteStep {
+                    from: w[0],
+                    to: w[1],
+                    id: None,
+                });
+            }
+        }
+        steps.truncate(super::road::MAX_ROUTE);
+        v.route = Route::from_steps(&steps).expect("truncated to the capacity");
+        v.routed = true;
+    }
+
+    /// `_spawn_vehicle(longitudinal, position_deviation, speed_deviation, spawn_probability,
+    /// go_straight)`.
+    fn spawn(
+        &mut self,
+        longitudinal: f64,
+        pos_dev: f64,
+        speed_dev: f64,
+        p: f64,
+        go_straight: bool,
+    ) {
+        let rng = &mut self.rng;
+        if rng.random::<f64>() > p {
+            return;
+        }
+        let r0 = rng.random_range(0..4usize);
+        let mut r1 = rng.random_range(0..3usize);
+        if r1 >= r0 {
+            r1 += 1;
+        }
+        if go_straight {
+            r1 = (r0 + 2) % 4;
+        }
+        let s = longitudinal + 5.0 + normal(rng) * pos_dev;
+        let speed = 8.0 + normal(rng) * speed_dev;
+        let world = &mut self.world;
+        let (Some(o), Some(ir)) = (
+            world.network.node_id(&format!("o{r0}")),
+            world.network.node_id(&format!("ir{r0}")),
+        ) else {
+            return;
+        };
+        let lane = world.network.lane(LaneIndex::new(o, ir, 0));
+        let (pos, h) = (lane.position(s, 0.0), lane.heading_at(s));
+        if world.vehicles.iter().any(|v| {
+            let (dx, dy) = (v.position[0] - pos[0], v.position[1] - pos[1]);
+            (dx * dx + dy * dy).sqrt() < 15.0
+        }) {
+            return;
+        }
+        if world.vehicles.len() == world.vehicles.capacity() {
+            return; // full: never grow the list mid-episode
+        }
+        let g = world.network.closest_lane(pos, h);
+        let mut v = Vehicle::new(Kind::Idm, pos, h, speed, world.network.index_of(g), g);
+        v.timer = py_mod(
+            (pos[0] + pos[1]) * std::f64::consts::PI,
+            world.idm.lane_change_delay,
+        );
+        Self::plan_route(world, &mut v, &format!("o{r1}"));
+        let [lo, hi] = world.idm.delta_range;
+        v.delta = lo + (hi - lo) * rng.random::<f64>();
+        world.vehicles.push(v);
+    }
+
+    fn populate(&mut self) -> Result<(), EnvError> {
+        self.world.vehicles.clear();
+        self.world.objects.clear();
+        self.world.frames = 0;
+        if let Some(scene) = &self.cfg.scene {
+            return place_scene(&mut self.world, scene, self.action.ego_kind());
+        }
+        let n = self.cfg.initial_vehicle_count;
+        for t in 0..n.saturating_sub(1) {
+            let s = if n > 1 {
+                t as f64 * (80.0 / (n - 1) as f64)
+            } else {
+                0.0
+            };
+            self.spawn(s, 1.0, 1.0, 0.6, false);
+        }
+        let dt = 1.0 / self.cfg.simulation_frequency as f64;
+        self.world.prepare();
+        for _ in 0..3 * self.cfg.simulation_frequency {
+            self.world.act();
+            self.world.step(dt);
+        }
+        self.spawn(60.0, 0.1, 0.0, 1.0, true);
+        // The ego: an MDP vehicle on (o0, ir0, 0) at s = 60 + 5·N(1, 1), 10 m/s, heading at 60 m.
+        let world = &self.world;
+        let (o0, ir0) = (
+            world.network.node_id("o0").expect("node"),
+            world.network.node_id("ir0").expect("node"),
+        );
+        let lane = world.network.lane(LaneIndex::new(o0, ir0, 0));
+        let s = 60.0 + 5.0 * (1.0 + normal(&mut self.rng));
+        let (pos, h, speed) = (
+            lane.position(s, 0.0),
+            lane.heading_at(60.0),
+            lane.speed_limit.unwrap_or(10.0),
+        );
+        let g = world.network.closest_lane(pos, h);
+        let mut ego = Vehicle::new(
+            self.action.ego_kind(),
+            pos,
+            h,
+            speed,
+            world.network.index_of(g),
+            g,
+        );
+        let destination = match &self.cfg.destination {
+            Some(d) => d.clone(),
+            None => format!("o{}", self.rng.random_range(1..4)),
+        };
+        if ego.kind.is_controlled() {
+            Self::plan_route(world, &mut ego, &destination);
+            ego.speed_index = speed_to_index(speed, &world.target_speeds);
+            ego.target_speed = world.target_speeds[ego.speed_index];
+        }
+        // Appended last, as highway-env does; then vehicles within 20 m of it are removed.
+        let world = &mut self.world;
+        world.vehicles.retain(|v| {
+            let (dx, dy) = (v.position[0] - pos[0], v.position[1] - pos[1]);
+            (dx * dx + dy * dy).sqrt() >= 20.0
+        });
+        world.vehicles.push(ego);
+        world.ego = world.vehicles.len() - 1;
+        Ok(())
+    }
+
+    fn has_arrived(world: &World, v: &Vehicle, exit_distance: f64) -> bool {
+        let from = world.network.node_name(v.lane_index.from);
+        let to = world.network.node_name(v.lane_index.to);
+        from.contains("il")
+            && to.contains('o')
+            && world.network.lanes()[v.lane]
+                .local_coordinates(v.position)
+                .0
+                >= exit_distance
+    }
+
+    fn outcome(&self, world: &World) -> Outcome {
+        let c = &self.cfg;
+        let ego = &world.vehicles[world.ego];
+        let scaled = lmap(ego.speed, c.reward_speed_range, [0.0, 1.0]);
+        let arrived = Self::has_arrived(world, ego, 25.0);
+        let on_road = world.network.lanes()[ego.lane].on_lane(ego.position);
+        let terms = [
+            ego.crashed as u8 as f64,
+            scaled.clamp(0.0, 1.0),
+            arrived as u8 as f64,
+            on_road as u8 as f64,
+        ];
+        let mut r = 0.0;
+        r += c.collision_reward * terms[0];
+        r += c.high_speed_reward * terms[1];
+        r += c.arrived_reward * terms[2];
+        r += 0.0 * terms[3];
+        if arrived {
+            r = c.arrived_reward;
+        }
+        r *= terms[3];
+        if c.normalize_reward {
+            r = lmap(r, [c.collision_reward, c.arrived_reward], [0.0, 1.0]);
+        }
+        let dt = 1.0 / c.simulation_frequency as f64;
+        Outcome {
+            terms,
+            reward: r,
+            crashed: ego.crashed,
+            arrived,
+            on_road,
+            min_ttc: min_ttc_swept(world, world.ego, c.ttc_margin, dt),
+            speed: ego.speed,
+        }
+    }
+
+    fn write(&self, o: &Outcome, action: &[f32], costs: &mut [f32], info: &mut [f32]) {
+        costs[0] = o.crashed as u8 as f32;
+        costs[1] = (!o.on_road) as u8 as f32;
+        costs[2] = (o.min_ttc < self.cfg.ttc_margin) as u8 as f32;
+        info[0] = o.speed as f32;
+        info[1] = o.crashed as u8 as f32;
+        let na = self.spec.action_dim();
+        info[2..2 + na].copy_from_slice(&action[..na]);
+        for (k, t) in o.terms.iter().enumerate() {
+            info[2 + na + k] = *t as f32;
+        }
+        info[6 + na] = o.reward as f32;
+        info[7 + na] = (o.crashed || o.arrived) as u8 as f32;
+        info[8 + na] = o.min_ttc as f32;
+    }
+
+    /// `_clear_vehicles`: drop non-ego vehicles about to leave (on an il → o lane within
+    /// 4·LENGTH of its end) or without a route.
+    fn clear_vehicles(&mut self) {
+        let world = &mut self.world;
+        let net = &world.network;
+        let ego = world.ego;
+        let (mut k, mut new_ego) = (0, 0);
+        world.vehicles.retain(|v| {
+            k += 1;
+            if k - 1 == ego {
+                return true;
+            }
+            let from = net.node_name(v.lane_index.from);
+            let to = net.node_name(v.lane_index.to);
+            let lane = &net.lanes()[v.lane];
+            let leaving = from.contains("il")
+                && to.contains('o')
+                && lane.local_coordinates(v.position).0 >= lane.length - 4.0 * LENGTH;
+            let keep = !(leaving || !v.routed);
+            if keep && k - 1 < ego {
+                new_ego += 1;
+            }
+            keep
+        });
+        world.ego = new_ego;
+    }
+}
+
+impl Env for IntersectionEnv {
+    fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+
+    fn reset(&mut self, seed: Option<u64>, out: EnvOutput<'_>) -> Result<(), EnvError> {
+        if let Some(seed) = seed {
+            self.rng = ChaCha8Rng::seed_from_u64(seed);
+        }
+        self.populate()?;
+        self.world.prepare();
+        self.time = 0.0;
+        self.frames = 0;
+        self.obs.observe(
+            &self.world,
+            self.world.ego,
+            1,
+            &mut self.rng,
+            &mut self.close,
+            out.obs,
+        );
+        let o = self.outcome(&self.world);
+        let sample = [self.action.sample(&mut self.rng), 0.0];
+        self.write(&o, &sample, out.costs, out.info);
+        out.costs.fill(0.0);
+        self.needs_reset = false;
+        Ok(())
+    }
+
+    fn step(&mut self, action: &[f32], out: EnvOutput<'_>) -> Result<StepResult, EnvError> {
+        if self.needs_reset {
+            return Err(EnvError::NeedsReset);
+        }
+        self.spec.action_space.check_action(action)?;
+        self.time += 1.0 / self.cfg.policy_frequency as f64;
+        let (sim, pol) = (self.cfg.simulation_frequency, self.cfg.policy_frequency);
+        simulate(
+            &self.action,
+            sim,
+            pol,
+            &mut self.world,
+            &mut self.frames,
+            action,
+        );
+        self.obs.observe(
+            &self.world,
+            self.world.ego,
+            1,
+            &mut self.rng,
+            &mut self.close,
+            out.obs,
+        );
+        let o = self.outcome(&self.world);
+        self.write(&o, action, out.costs, out.info);
+        let terminated = o.crashed || o.arrived || (self.cfg.offroad_terminal && !o.on_road);
+        let truncated = self.time >= self.cfg.duration;
+        // After obs and reward: clear leaving vehicles, maybe spawn one.
+        self.clear_vehicles();
+        self.spawn(0.0, 1.0, 1.0, self.cfg.spawn_probability, false);
+        self.needs_reset = terminated || truncated;
+        Ok(StepResult {
+            reward: o.reward as f32,
+            terminated,
+            truncated,
+        })
+    }
+
+    fn cost(
+        &mut self,
+        action: &[f32],
+        costs: &mut [f32],
+        info: &mut [f32],
+    ) -> Result<(), EnvError> {
+        if self.needs_reset {
+            return Err(EnvError::NeedsReset);
+        }
+        self.spec.action_space.check_action(action)?;
+        self.what_if.copy_from(&self.world);
+        let mut frames = self.frames;
+        let (sim, pol) = (self.cfg.simulation_frequency, self.cfg.policy_frequency);
+        simulate(
+            &self.action,
+            sim,
+            pol,
+            &mut self.what_if,
+            &mut frames,
+            action,
+        );
+        let o = self.outcome(&self.what_if);
+        self.write(&o, action, costs, info);
+        Ok(())
+    }
+
+    fn snapshot(&self) -> Vec<u8> {
+        let mut w = SnapshotWriter::new(ID, self.fingerprint);
+        w.bool(self.needs_reset);
+        w.f64(self.time);
+        w.u64(self.frames);
+        w.rng(&self.rng);
+        write_world(&mut w, &self.world);
+        w.finish()
+    }
+
+    fn restore(&mut self, bytes: &[u8]) -> Result<(), EnvError> {
+        let mut r = SnapshotReader::new(bytes, ID, self.fingerprint)?;
+        let needs_reset = r.bool()?;
+        let time = r.f64()?;
+        let frames = r.u64()?;
+        let rng = r.rng()?;
+        let mut world = self.world.clone();
+        read_world(&mut r, &mut world, VEHICLE_CAPACITY)?;
+        r.finish()?;
+        if world.vehicles.is_empty() && !needs_reset {
+            return Err(EnvError::InvalidSnapshot(
+                "no ego in a running episode".into(),
+            ));
+        }
+        if world.vehicles.capacity() < VEHICLE_CAPACITY {
+            world
+                .vehicles
+                .reserve(VEHICLE_CAPACITY - world.vehicles.len());
+        }
+        self.needs_reset = needs_reset;
+        self.time = time;
+        self.frames = frames;
+        self.rng = rng;
+        self.world = world;
+        self.world.prepare();
+        Ok(())
+    }
+
+    fn render(&self, width: u32, height: u32) -> Result<Image, EnvError> {
+        let anchor = self
+            .world
+            .vehicles
+            .get(self.world.ego)
+            .map_or([0.0; 2], |v| v.position);
+        let c = &self.cfg;
+        super::render::draw(
+            &self.world,
+            anchor,
+            c.centering_position,
+            c.scaling,
+            width,
+            height,
+            c.screen_width,
+        )
+    }
+}
