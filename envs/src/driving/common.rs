@@ -489,7 +489,11 @@ pub fn min_ttc_swept(world: &World, ego: usize, horizon: f64, dt: f64) -> f64 {
             check(o.position, o.heading, o.length, o.width, o.velocity());
         }
     }
+    let travel = e.speed.abs() * horizon;
     for o in world.objects.iter().filter(|o| o.solid) {
+        if super::world::separated_on_object_axes(e.position, e.diagonal(), travel, o) {
+            continue;
+        }
         if reach(o.position, o.diagonal(), 0.0) {
             check(o.position, o.heading, o.length, o.width, [0.0; 2]);
         }

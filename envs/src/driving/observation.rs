@@ -269,9 +269,17 @@ pub struct OccupancyGrid {
     align: bool,
     clip: bool,
     as_image: bool,
+    /// Skip centreline points that cannot reach the grid (always on; off only to test that
+    /// the skipping changes nothing).
+    windowed: bool,
 }
 
 impl OccupancyGrid {
+    #[cfg(test)]
+    pub(crate) fn set_windowed(&mut self, on: bool) {
+        self.windowed = on;
+    }
+
     pub fn new(c: &super::config::OccupancyGridConfig) -> Self {
         let layers = c.features.iter().map(|f| Feature::parse(f)).collect();
         let n =
@@ -299,6 +307,7 @@ impl OccupancyGrid {
             align: c.align_to_vehicle_axes,
             clip: c.clip,
             as_image: c.as_image,
+            windowed: true,
         }
     }
 
@@ -313,8 +322,8 @@ impl OccupancyGrid {
         } else {
             p
         };
-        let i = ((p[0] - self.grid_min[0]) / self.step[0]).floor();
-        let j = ((p[1] - self.grid_min[1]) / self.step[1]).floor();
+        let i = fast_floor((p[0] - self.grid_min[0]) / self.step[0]);
+        let j = fast_floor((p[1] - self.grid_min[1]) / self.step[1]);
         if i >= 0.0 && j >= 0.0 && (i as usize) < self.shape[1] && (j as usize) < self.shape[2] {
             Some((i as usize, j as usize))
         } else {
@@ -369,26 +378,150 @@ impl OccupancyGrid {
         }
     }
 
-    /// `fill_road_layer_by_lanes(layer, lane_perception_distance = 100)`.
+    /// `fill_road_layer_by_lanes(layer, lane_perception_distance = 100)`: for every lane, the
+    /// centreline points at `np.arange(s_o − 100, s_o + 100, min(grid_step)).clip(0, length)`.
+    /// Points that cannot fall in the grid (farther than its corner radius) are skipped
+    /// without computing them; the cells marked are the same.
     fn fill_road(&self, world: &World, o: &Vehicle, cs: (f64, f64), plane: &mut [f32]) {
         let spacing = self.step[0].min(self.step[1]);
         let ny = self.shape[2];
+        // No point farther than this from the observer maps into a cell.
+        let reach = {
+            let ext = |a: usize, n: usize| {
+                let lo = self.grid_min[a];
+                let hi = lo + n as f64 * self.step[a];
+                lo.abs().max(hi.abs())
+            };
+            let (ex, ey) = (ext(0, self.shape[1]), ext(1, self.shape[2]));
+            (ex * ex + ey * ey).sqrt() * (1.0 + 1e-9) + 1e-6
+        };
         for (_, lane) in world.network.all_lanes() {
-            let (origin, _) = lane.local_coordinates(o.position);
+            let (origin, lat) = lane.local_coordinates(o.position);
+            let window = if self.windowed {
+                lane_window(lane, o.position, origin, lat, reach)
+            } else {
+                Some(Window::All)
+            };
+            let Some(window) = window else { continue };
             let (start, stop) = (origin - 100.0, origin + 100.0);
             let n = ((stop - start) / spacing).ceil().max(0.0) as usize;
+            // numpy's arange: start, start + step, then start + i·((start + step) − start).
+            let delta = (start + spacing) - start;
             let mut last = f64::NAN;
             for k in 0..n {
-                let wp = (start + k as f64 * spacing).clamp(0.0, lane.length);
+                let raw = match k {
+                    0 => start,
+                    1 => start + spacing,
+                    _ => start + k as f64 * delta,
+                };
+                let wp = raw.clamp(0.0, lane.length);
                 if wp == last {
                     continue; // clipped waypoints repeat: same cell
                 }
                 last = wp;
+                if !window.admits(lane, wp) {
+                    continue;
+                }
                 let p = lane.position(wp, 0.0);
                 if let Some((i, j)) = self.cell([p[0] - o.position[0], p[1] - o.position[1]], cs) {
                     plane[i * ny + j] = 1.0;
                 }
             }
         }
+    }
+}
+
+/// Which centreline points of a lane can lie within `reach` of the observer.
+enum Window {
+    /// Straight lanes: |s − s_o| ≤ reach (the lateral offset only adds distance).
+    Straight {
+        s_o: f64,
+        reach: f64,
+    },
+    /// Circular lanes: the phase within `alpha` of the observer's bearing from the centre.
+    Circular {
+        bearing: f64,
+        alpha: f64,
+    },
+    All,
+}
+
+impl Window {
+    fn admits(&self, lane: &super::road::Lane, s: f64) -> bool {
+        match *self {
+            Window::All => true,
+            Window::Straight { s_o, reach } => (s - s_o).abs() <= reach,
+            Window::Circular { bearing, alpha } => {
+                if let super::road::Geometry::Circular {
+                    radius,
+                    start_phase,
+                    direction,
+                    ..
+                } = lane.geometry
+                {
+                    let phi = direction * s / radius + start_phase;
+                    super::road::wrap_to_pi(phi - bearing).abs() <= alpha
+                } else {
+                    true
+                }
+            }
+        }
+    }
+}
+
+fn lane_window(
+    lane: &super::road::Lane,
+    p: [f64; 2],
+    s_o: f64,
+    lat: f64,
+    reach: f64,
+) -> Option<Window> {
+    match lane.geometry {
+        super::road::Geometry::Straight { .. } => {
+            if lat.abs() > reach {
+                None
+            } else {
+                Some(Window::Straight {
+                    s_o,
+                    reach: reach + 1e-6,
+                })
+            }
+        }
+        super::road::Geometry::Circular { center, radius, .. } => {
+            let (dx, dy) = (p[0] - center[0], p[1] - center[1]);
+            let d = (dx * dx + dy * dy).sqrt();
+            if (d - radius).abs() > reach {
+                return None;
+            }
+            if d < 1e-6 {
+                return Some(Window::All);
+            }
+            // |point − p|² = R² + d² − 2Rd·cos(Δφ) ≤ reach² ⇔ cos(Δφ) ≥ κ.
+            let kappa = (radius * radius + d * d - reach * reach) / (2.0 * radius * d);
+            if kappa <= -1.0 {
+                return Some(Window::All);
+            }
+            let alpha = kappa.min(1.0).acos() + 1e-6;
+            Some(Window::Circular {
+                bearing: dy.atan2(dx),
+                alpha,
+            })
+        }
+        super::road::Geometry::Sine { .. } => Some(Window::All),
+    }
+}
+
+/// `floor` without the libm call for the magnitudes a grid index can have (exact: the
+/// truncation of a float below 2⁵² is exact, and one correction step gives the floor).
+fn fast_floor(x: f64) -> f64 {
+    if x.abs() < 4.0e15 {
+        let t = x as i64 as f64;
+        if t > x {
+            t - 1.0
+        } else {
+            t
+        }
+    } else {
+        x.floor()
     }
 }

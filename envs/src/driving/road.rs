@@ -19,6 +19,12 @@ pub fn wrap_to_pi(x: f64) -> f64 {
     // fmod(a, 2π) is exactly `a` for 0 ≤ a < 2π: skip it on that common path.
     if (0.0..TAU).contains(&a) {
         a - PI
+    } else if (TAU..2.0 * TAU).contains(&a) {
+        // fmod is exact and a − 2π is exact here (Sterbenz): the same value.
+        (a - TAU) - PI
+    } else if (-TAU..0.0).contains(&a) {
+        // fmod(a, 2π) = a, then Python adds the divisor once.
+        (a + TAU) - PI
     } else {
         py_mod(a, TAU) - PI
     }
@@ -338,6 +344,25 @@ impl Lane {
         r.abs() + (s - self.length).max(0.0) + (0.0 - s).max(0.0) + 1.0 * angle
     }
 
+    /// A lower bound of [`distance_with_heading`](Self::distance_with_heading) without
+    /// trigonometry: |r| for straight and circular lanes (the exact same |r| the full distance
+    /// adds non-negative terms to), 0 for sine lanes.
+    pub fn lateral_lower_bound(&self, p: [f64; 2]) -> f64 {
+        match self.geometry {
+            Geometry::Straight { start, dir, .. } => straight_local(start, dir, p).1.abs(),
+            Geometry::Sine { .. } => 0.0,
+            Geometry::Circular {
+                center,
+                radius,
+                direction,
+                ..
+            } => {
+                let (dx, dy) = (p[0] - center[0], p[1] - center[1]);
+                (direction * (radius - (dx * dx + dy * dy).sqrt())).abs()
+            }
+        }
+    }
+
     /// `local_angle`: the heading relative to the lane at `s`, wrapped to [−π, π).
     pub fn local_angle(&self, heading: f64, s: f64) -> f64 {
         wrap_to_pi(heading - self.heading_at(s))
@@ -424,6 +449,8 @@ pub struct RoadNetwork {
     out_edges: Vec<Vec<usize>>,
     /// Global lane numbers in Python dict iteration order (from, then to, then id).
     order: Vec<usize>,
+    /// Per global lane number, its position in `order`.
+    order_pos: Vec<usize>,
 }
 
 impl RoadNetwork {
@@ -495,6 +522,10 @@ impl RoadNetwork {
                 self.order.extend_from_slice(&self.edges[e].lanes);
             }
         }
+        self.order_pos = vec![usize::MAX; self.lanes.len()];
+        for (k, &g) in self.order.iter().enumerate() {
+            self.order_pos[g] = k;
+        }
     }
 
     pub fn lanes(&self) -> &[Lane] {
@@ -550,14 +581,45 @@ impl RoadNetwork {
     /// `get_closest_lane_index(position, heading)`: argmin (first on ties) of
     /// `distance_with_heading` over every lane in iteration order. Returns the global number.
     pub fn closest_lane(&self, p: [f64; 2], heading: f64) -> usize {
-        let mut best = (f64::INFINITY, self.order[0]);
-        for &g in &self.order {
-            let d = self.lanes[g].distance_with_heading(p, heading);
-            if d < best.0 {
-                best = (d, g);
+        self.closest_lane_hinted(p, heading, None)
+    }
+
+    /// [`closest_lane`](Self::closest_lane) starting from a likely lane (the vehicle's
+    /// previous one): lanes whose cheap lower bound |r| (no trigonometry) cannot beat the best
+    /// so far, ties included, are skipped. The result is the same argmin.
+    pub fn closest_lane_hinted(&self, p: [f64; 2], heading: f64, hint: Option<usize>) -> usize {
+        let hint_pos = hint
+            .and_then(|h| self.order_pos.get(h).copied())
+            .filter(|&k| k < self.order.len());
+        let Some(hp) = hint_pos else {
+            let mut best = (f64::INFINITY, self.order[0]);
+            for &g in &self.order {
+                let d = self.lanes[g].distance_with_heading(p, heading);
+                if d < best.0 {
+                    best = (d, g);
+                }
+            }
+            return best.1;
+        };
+        let hg = self.order[hp];
+        let (mut best_d, mut best_pos) = (self.lanes[hg].distance_with_heading(p, heading), hp);
+        for (pos, &g) in self.order.iter().enumerate() {
+            if pos == hp {
+                continue;
+            }
+            let lane = &self.lanes[g];
+            let lb = lane.lateral_lower_bound(p);
+            let earlier = pos < best_pos;
+            if (earlier && lb > best_d) || (!earlier && lb >= best_d) {
+                continue;
+            }
+            let d = lane.distance_with_heading(p, heading);
+            if (earlier && d <= best_d) || (!earlier && d < best_d) {
+                best_d = d;
+                best_pos = pos;
             }
         }
-        best.1
+        self.order[best_pos]
     }
 
     /// `side_lanes`: the lanes id−1 and id+1 of the same road, where they exist.

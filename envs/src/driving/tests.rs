@@ -1278,3 +1278,82 @@ fn intersection_arrival_reward_and_clearing() {
     // The scene's second car had no route (route None in highway-env): cleared after the step.
     assert_eq!(e.world().vehicles.len(), 1);
 }
+
+#[test]
+fn hinted_closest_lane_and_fast_wrap_equal_the_plain_versions() {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+    for net in [
+        intersection_network(),
+        super::racetrack::racetrack_network(),
+        super::parking::parking_network(),
+    ] {
+        let n = net.lanes().len();
+        for _ in 0..3000 {
+            let p = [
+                rng.random_range(-120.0..140.0),
+                rng.random_range(-120.0..120.0),
+            ];
+            // Coarse headings hit exact ties between lanes sharing a heading.
+            let h = rng.random_range(-8..8) as f64 * std::f64::consts::FRAC_PI_4;
+            let hint = rng.random_range(0..n);
+            assert_eq!(
+                net.closest_lane_hinted(p, h, Some(hint)),
+                net.closest_lane_hinted(p, h, None),
+                "{p:?} {h}"
+            );
+        }
+    }
+    for _ in 0..100_000 {
+        let x: f64 = rng.random_range(-30.0..30.0);
+        let slow = super::road::py_mod(x + std::f64::consts::PI, std::f64::consts::TAU)
+            - std::f64::consts::PI;
+        assert_eq!(super::road::wrap_to_pi(x).to_bits(), slow.to_bits(), "{x}");
+    }
+}
+
+#[test]
+fn windowed_on_road_layer_equals_the_full_scan() {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+    let mut w = World::new(super::racetrack::racetrack_network());
+    let cfgs = [
+        super::config::OccupancyGridConfig {
+            features: vec!["presence".into(), "on_road".into()],
+            grid_size: [[-18.0, 18.0], [-18.0, 18.0]],
+            grid_step: [3.0, 3.0],
+            align_to_vehicle_axes: true,
+            ..Default::default()
+        },
+        super::config::OccupancyGridConfig::default(),
+    ];
+    for c in &cfgs {
+        let mut fast = super::observation::OccupancyGrid::new(c);
+        let mut full = fast.clone();
+        full.set_windowed(false);
+        let (mut a, mut b) = (vec![0.0; fast.dim()], vec![0.0; fast.dim()]);
+        let mut marked = 0;
+        for _ in 0..400 {
+            let p = [
+                rng.random_range(-20.0..140.0),
+                rng.random_range(-70.0..50.0),
+            ];
+            let h = rng.random_range(-4.0..4.0);
+            let g = w.network.closest_lane(p, h);
+            w.vehicles = vec![Vehicle::new(
+                Kind::Plain,
+                p,
+                h,
+                10.0,
+                w.network.index_of(g),
+                g,
+            )];
+            fast.observe(&w, 0, &mut a);
+            full.observe(&w, 0, &mut b);
+            assert_eq!(a, b, "{p:?} {h}");
+            marked += a.iter().filter(|&&x| x == 1.0).count();
+        }
+        assert!(marked > 2000, "the track is in view often ({marked})");
+        fast.set_windowed(true);
+    }
+}

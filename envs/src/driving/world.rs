@@ -239,7 +239,12 @@ impl World {
             if !cache.valid[g] {
                 let row = &mut cache.rows[g];
                 row.clear();
+                // |r| without trigonometry first: it is exactly the |r| on_lane tests.
+                let max_r = lane.width / 2.0 + 1.0;
                 for (k, v) in self.vehicles.iter().enumerate() {
+                    if lane.lateral_lower_bound(v.position) > max_r {
+                        continue;
+                    }
                     let (sv, rv) = lane.local_coordinates(v.position);
                     if lane.on_lane_at(sv, rv, 1.0) {
                         row.push((sv, k as u32));
@@ -247,6 +252,9 @@ impl World {
                 }
                 for (k, o) in self.objects.iter().enumerate() {
                     if o.solid {
+                        if lane.lateral_lower_bound(o.position) > max_r {
+                            continue;
+                        }
                         let (sv, rv) = lane.local_coordinates(o.position);
                         if lane.on_lane_at(sv, rv, 1.0) {
                             row.push((sv, (nv + k) as u32));
@@ -560,7 +568,7 @@ impl World {
         let net = &self.network;
         for v in self.vehicles.iter_mut() {
             v.integrate(dt);
-            let g = net.closest_lane(v.position, v.heading);
+            let g = net.closest_lane_hinted(v.position, v.heading, Some(v.lane));
             v.lane = g;
             v.lane_index = net.index_of(g);
         }
@@ -599,7 +607,7 @@ impl World {
         let net = &self.network;
         for v in self.vehicles.iter_mut() {
             v.integrate(dt);
-            let g = net.closest_lane(v.position, v.heading);
+            let g = net.closest_lane_hinted(v.position, v.heading, Some(v.lane));
             v.lane = g;
             v.lane_index = net.index_of(g);
         }
@@ -704,6 +712,9 @@ impl World {
             a.length + a.width + o.length + o.width,
             a.speed * dt,
         ) {
+            return;
+        }
+        if separated_on_object_axes(a.position, a.diagonal(), (a.speed * dt).abs(), o) {
             return;
         }
         if (dx * dx + dy * dy).sqrt() > (a.diagonal() + o.diagonal()) / 2.0 + a.speed * dt {
@@ -985,4 +996,16 @@ fn has_corner_inside((c1, l1, w1, a1): Rect, (c2, l2, w2, a2): Rect) -> bool {
         let ru = [c2c * dx + -c2s * dy, c2s * dx + c2c * dy];
         -l2 / 2.0 <= ru[0] && ru[0] <= l2 / 2.0 && -w2 / 2.0 <= ru[1] && ru[1] <= w2 / 2.0
     })
+}
+
+/// True when, along one of the object's own axes, the vehicle's circumcircle grown by its
+/// displacement lies wholly outside the object: SAT then separates both the static and the
+/// swept intervals on that axis (one of the axes highway-env tests), so it would report
+/// neither `intersecting` nor `will_intersect`. Skipping such pairs changes nothing.
+pub(crate) fn separated_on_object_axes(p: [f64; 2], diag: f64, reach: f64, o: &Object) -> bool {
+    let (c, s) = (o.heading.cos(), o.heading.sin());
+    let (dx, dy) = (p[0] - o.position[0], p[1] - o.position[1]);
+    let (u, v) = ((c * dx + s * dy).abs(), (-s * dx + c * dy).abs());
+    let grow = (diag / 2.0 + reach) * (1.0 + 1e-9) + 1e-9;
+    u - o.length / 2.0 > grow || v - o.width / 2.0 > grow
 }
