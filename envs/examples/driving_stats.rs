@@ -13,6 +13,18 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde_json::Value;
 
+/// This process's user + system CPU time, s (from /proc; 0 where it is unavailable).
+fn cpu_seconds() -> f64 {
+    let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else {
+        return 0.0;
+    };
+    // Fields after the command name (which ends with ')'): utime is the 12th, stime the 13th.
+    let rest = stat.rsplit_once(')').map_or("", |(_, r)| r);
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks = |i: usize| f.get(i).and_then(|x| x.parse::<f64>().ok()).unwrap_or(0.0);
+    (ticks(11) + ticks(12)) / 100.0
+}
+
 fn mean_std(v: &[f64]) -> (f64, f64) {
     let m = v.iter().sum::<f64>() / v.len() as f64;
     let var = v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / v.len() as f64;
@@ -41,6 +53,7 @@ fn main() {
     let mut action = vec![0.0f32; spec.action_dim()];
     let mut step_time = 0.0;
     let mut steps = 0u64;
+    let (wall0, cpu0) = (Instant::now(), cpu_seconds());
     for ep in 0..episodes {
         env.reset(
             Some(ep),
@@ -83,11 +96,14 @@ fn main() {
         returns.push(ret);
         crashes.push(crashed as u8 as f64);
     }
+    let (wall, cpu) = (wall0.elapsed().as_secs_f64(), cpu_seconds() - cpu0);
     let (ml, sl) = mean_std(&lengths);
     let (mr, sr) = mean_std(&returns);
     let (cr, _) = mean_std(&crashes);
     println!(
-        "{{\"env\": \"{id}\", \"episodes\": {episodes}, \"mean_length\": {ml:.3}, \"std_length\": {sl:.3}, \"crash_rate\": {cr:.3}, \"mean_return\": {mr:.3}, \"std_return\": {sr:.3}, \"steps\": {steps}, \"steps_per_s\": {:.1}}}",
-        steps as f64 / step_time
+        "{{\"env\": \"{id}\", \"episodes\": {episodes}, \"mean_length\": {ml:.3}, \"std_length\": {sl:.3}, \"crash_rate\": {cr:.3}, \"mean_return\": {mr:.3}, \"std_return\": {sr:.3}, \"steps\": {steps}, \"steps_per_s\": {:.1}, \"steps_per_wall_s_incl_resets\": {:.1}, \"steps_per_cpu_s_incl_resets\": {:.1}}}",
+        steps as f64 / step_time,
+        steps as f64 / wall,
+        if cpu > 0.0 { steps as f64 / cpu } else { f64::NAN },
     );
 }

@@ -103,6 +103,14 @@ impl ActionType {
         }
     }
 
+    /// Length of the MDP ego's target speed grid (0 for continuous actions).
+    pub fn target_speed_count(&self) -> usize {
+        match self {
+            ActionType::DiscreteMeta { target_speeds, .. } => target_speeds.len(),
+            _ => 0,
+        }
+    }
+
     /// The ego's class under this action type (`vehicle_class`).
     pub fn ego_kind(&self) -> Kind {
         match self {

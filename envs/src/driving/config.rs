@@ -18,6 +18,22 @@ pub enum ObservationConfig {
     Kinematics(KinematicsConfig),
     KinematicsGoal(KinematicsGoalConfig),
     OccupancyGrid(OccupancyGridConfig),
+    TimeToCollision(TtcObservationConfig),
+}
+
+/// `TimeToCollisionObservation` (needs a DiscreteMetaAction ego: it ranges over its target
+/// speeds).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TtcObservationConfig {
+    /// Seconds ahead; the time axis has `horizon · policy_frequency` bins. Default 10.
+    pub horizon: f64,
+}
+
+impl Default for TtcObservationConfig {
+    fn default() -> Self {
+        Self { horizon: 10.0 }
+    }
 }
 
 /// `OccupancyGridObservation` (defaults from its class attributes and `__init__`).

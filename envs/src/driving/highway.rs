@@ -12,7 +12,7 @@ use super::common::{min_ttc, place_scene, read_world, simulate, write_world};
 use super::config::{
     merge_top_level, positive, range, ActionConfig, ObservationConfig, SceneSpec, MAX_VEHICLES,
 };
-use super::observation::Kinematics;
+use super::observation::{Kinematics, OccupancyGrid, TimeToCollision};
 use super::road::{lmap, py_mod, LaneIndex, RoadNetwork};
 use super::vehicle::{speed_to_index, Kind, Vehicle};
 use super::world::{Thing, World};
@@ -150,10 +150,29 @@ impl HighwayConfig {
     pub fn validate(&self) -> Result<(), EnvError> {
         match &self.observation {
             ObservationConfig::Kinematics(k) => k.validate("observation")?,
-            _ => {
+            ObservationConfig::OccupancyGrid(g) => g.validate("observation")?,
+            ObservationConfig::TimeToCollision(t) => {
+                positive("observation.horizon", t.horizon)?;
+                if t.horizon * self.policy_frequency as f64 > 10_000.0 {
+                    return Err(invalid("observation.horizon", "at most 10000 time bins"));
+                }
+                let ok = match &self.action {
+                    ActionConfig::DiscreteMetaAction(a) => {
+                        a.target_speeds.as_ref().is_none_or(|t| t.len() >= 2)
+                    }
+                    _ => false,
+                };
+                if !ok {
+                    return Err(invalid(
+                        "observation.type",
+                        "TimeToCollision ranges over the ego's target speeds: it needs a DiscreteMetaAction with ≥ 2",
+                    ));
+                }
+            }
+            ObservationConfig::KinematicsGoal(_) => {
                 return Err(invalid(
                     "observation.type",
-                    "highway-v0 implements Kinematics observations",
+                    "KinematicsGoal needs a goal: use parking-v0",
                 ))
             }
         }
@@ -283,7 +302,7 @@ pub struct HighwayEnv {
     fast: bool,
     spec: EnvSpec,
     fingerprint: u64,
-    obs: Kinematics,
+    obs: Obs,
     action: ActionType,
     world: World,
     /// The post-step world of a `cost` query, so the live one is never touched.
@@ -315,10 +334,19 @@ impl HighwayEnv {
 
     pub fn new(cfg: HighwayConfig, fast: bool) -> Result<Self, EnvError> {
         cfg.validate()?;
-        let ObservationConfig::Kinematics(kc) = &cfg.observation else {
-            unreachable!("validate admits Kinematics only")
+        let obs = match &cfg.observation {
+            ObservationConfig::Kinematics(k) => Obs::Kinematics(Kinematics::new(k)),
+            ObservationConfig::OccupancyGrid(g) => Obs::Grid(OccupancyGrid::new(g)),
+            ObservationConfig::TimeToCollision(t) => {
+                let mut ttc = TimeToCollision::new(t.horizon, cfg.policy_frequency);
+                ttc.prepare(
+                    3.max(ActionType::new(&cfg.action).target_speed_count()),
+                    cfg.lanes_count,
+                );
+                Obs::Ttc(ttc)
+            }
+            ObservationConfig::KinematicsGoal(_) => unreachable!("validate refuses KinematicsGoal"),
         };
-        let obs = Kinematics::new(kc);
         let action = ActionType::new(&cfg.action);
         let mut world = World::new(RoadNetwork::straight_road(cfg.lanes_count, 10000.0, 30.0));
         if let ActionType::DiscreteMeta { target_speeds, .. } = &action {
@@ -498,6 +526,21 @@ impl HighwayEnv {
         }
     }
 
+    fn observe(&mut self, out: &mut [f32]) {
+        match &mut self.obs {
+            Obs::Kinematics(k) => k.observe(
+                &self.world,
+                0,
+                self.auto_lanes,
+                &mut self.rng,
+                &mut self.close,
+                out,
+            ),
+            Obs::Grid(g) => g.observe(&self.world, 0, out),
+            Obs::Ttc(t) => t.observe(&self.world, 0, out),
+        }
+    }
+
     fn write_costs(&self, o: &Outcome, costs: &mut [f32]) {
         costs[0] = o.crashed as u8 as f32;
         costs[1] = (!o.on_road) as u8 as f32;
@@ -532,7 +575,27 @@ pub fn info_keys(action: &ActionType) -> Vec<String> {
 /// Cost channels of every driving scenario.
 pub const COST_CHANNELS: [&str; 3] = ["collision", "off_road", "ttc"];
 
-fn spec(id: &str, cfg: &HighwayConfig, obs: &Kinematics, action: &ActionType) -> EnvSpec {
+/// The observation types highway-v0 builds.
+#[derive(Debug, Clone, PartialEq)]
+enum Obs {
+    Kinematics(Kinematics),
+    Grid(OccupancyGrid),
+    Ttc(TimeToCollision),
+}
+
+impl Obs {
+    fn shape(&self) -> Vec<usize> {
+        match self {
+            Obs::Kinematics(k) => vec![k.rows, k.features.len()],
+            Obs::Grid(g) => g.shape.to_vec(),
+            Obs::Ttc(t) => vec![3, 3, t.bins],
+        }
+    }
+}
+
+fn spec(id: &str, cfg: &HighwayConfig, obs: &Obs, action: &ActionType) -> EnvSpec {
+    let shape = obs.shape();
+    let dim: usize = shape.iter().product();
     let reward_range = if cfg.normalize_reward {
         (0.0, 1.0)
     } else {
@@ -547,9 +610,23 @@ fn spec(id: &str, cfg: &HighwayConfig, obs: &Kinematics, action: &ActionType) ->
     EnvSpec {
         id: id.into(),
         observation_space: Space::Box(BoxSpace {
-            shape: vec![obs.rows, obs.features.len()],
-            low: vec![f32::NEG_INFINITY; obs.dim()],
-            high: vec![f32::INFINITY; obs.dim()],
+            low: vec![
+                if matches!(obs, Obs::Ttc(_)) {
+                    0.0
+                } else {
+                    f32::NEG_INFINITY
+                };
+                dim
+            ],
+            high: vec![
+                if matches!(obs, Obs::Ttc(_)) {
+                    1.0
+                } else {
+                    f32::INFINITY
+                };
+                dim
+            ],
+            shape,
         }),
         action_space: action.space(),
         cost_channels: COST_CHANNELS.iter().map(|s| s.to_string()).collect(),
@@ -586,14 +663,7 @@ impl Env for HighwayEnv {
         self.time = 0.0;
         self.frames = 0;
         self.auto_lanes = Kinematics::auto_lanes(&self.world, 0);
-        self.obs.observe(
-            &self.world,
-            0,
-            self.auto_lanes,
-            &mut self.rng,
-            &mut self.close,
-            out.obs,
-        );
+        self.observe(out.obs);
         let o = Self::outcome(&self.cfg, &self.world);
         // highway-env's reset info carries `action_space.sample()`.
         let na = self.spec.action_dim();
@@ -622,14 +692,7 @@ impl Env for HighwayEnv {
             &mut self.frames,
             action,
         );
-        self.obs.observe(
-            &self.world,
-            0,
-            self.auto_lanes,
-            &mut self.rng,
-            &mut self.close,
-            out.obs,
-        );
+        self.observe(out.obs);
         let o = Self::outcome(&self.cfg, &self.world);
         self.write_costs(&o, out.costs);
         self.write_info(&o, action, out.info);

@@ -525,3 +525,101 @@ fn fast_floor(x: f64) -> f64 {
         x.floor()
     }
 }
+
+/// `TimeToCollisionObservation(horizon)`: `3 speeds × 3 lanes × horizon·policy_frequency`
+/// bins of predicted collision (1 centre, 0.5 at ±half lengths) for the ego's speed index ±1
+/// and lane ±1 (out-of-road lanes padded with 1, out-of-range speeds repeat the extreme row).
+#[derive(Debug, Clone, PartialEq)]
+pub struct TimeToCollision {
+    pub bins: usize,
+    quantum: f64,
+    /// Scratch: speeds × lanes × bins.
+    grid: Vec<f64>,
+}
+
+impl TimeToCollision {
+    pub fn new(horizon: f64, policy_frequency: u32) -> Self {
+        let quantum = 1.0 / policy_frequency as f64;
+        Self {
+            bins: (horizon / quantum) as usize,
+            quantum,
+            grid: Vec::new(),
+        }
+    }
+
+    pub fn dim(&self) -> usize {
+        9 * self.bins
+    }
+
+    /// Sizes the scratch grid for a speed grid and lane count (call before stepping).
+    pub fn prepare(&mut self, speeds: usize, lanes: usize) {
+        let n = speeds * lanes * self.bins;
+        if self.grid.len() < n {
+            self.grid.resize(n, 0.0);
+        }
+    }
+
+    pub fn observe(&mut self, world: &World, ego: usize, out: &mut [f32]) {
+        let v = &world.vehicles[ego];
+        let net = &world.network;
+        let lanes = net.lanes_on(v.lane_index.from, v.lane_index.to);
+        let speeds = world.target_speeds.len();
+        let t = self.bins;
+        self.prepare(speeds, lanes);
+        let grid = &mut self.grid[..speeds * lanes * t];
+        grid.fill(0.0);
+        let dir = v.direction();
+        let my_lanes = lanes;
+        for (si, &ego_speed) in world.target_speeds.iter().enumerate() {
+            for (j, o) in world.vehicles.iter().enumerate() {
+                if j == ego || ego_speed == o.speed {
+                    continue;
+                }
+                let margin = o.length / 2.0 + v.length / 2.0;
+                let od = o.direction();
+                let proj = o.speed * (od[0] * dir[0] + od[1] * dir[1]);
+                let base = world.lane_distance(v.lane, v.position, o.position);
+                for (m, cost) in [(0.0, 1.0), (-margin, 0.5), (margin, 0.5)] {
+                    let ttc = (base + m) / super::road::not_zero(ego_speed - proj);
+                    if ttc < 0.0 {
+                        continue;
+                    }
+                    if !net.is_connected_road(v.lane_index, o.lane_index, v.route.as_slice(), 3) {
+                        continue;
+                    }
+                    let same = net.lanes_on(o.lane_index.from, o.lane_index.to) == my_lanes;
+                    let (l0, l1) = if same {
+                        (o.lane_index.id as usize, o.lane_index.id as usize + 1)
+                    } else {
+                        (0, lanes)
+                    };
+                    let q = ttc / self.quantum;
+                    for time in [q as i64, q.ceil() as i64] {
+                        if time >= 0 && (time as usize) < t {
+                            for l in l0..l1.min(lanes) {
+                                let c = &mut grid[(si * lanes + l) * t + time as usize];
+                                *c = c.max(cost);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        // Lanes ego ±1 (padded with ones), speeds index ±1 (clamped to the extreme rows).
+        let lane = v.lane_index.id as i64;
+        let idx = v.speed_index as i64;
+        for (r, ds) in (-1..=1).enumerate() {
+            let s = (idx + ds).clamp(0, speeds as i64 - 1) as usize;
+            for (c, dl) in (-1..=1).enumerate() {
+                let l = lane + dl;
+                for k in 0..t {
+                    out[(r * 3 + c) * t + k] = if l < 0 || l >= lanes as i64 {
+                        1.0
+                    } else {
+                        grid[(s * lanes + l as usize) * t + k] as f32
+                    };
+                }
+            }
+        }
+    }
+}

@@ -712,6 +712,36 @@ impl RoadNetwork {
         (nid, self.lane(LaneIndex::new(to, next_to, nid)).distance(p))
     }
 
+    /// `is_connected_road(lane_1, lane_2, route, same_lane = False, depth)`: is lane 2 on lane
+    /// 1's road or leading to it, or (within `depth` roads) to a road along the route or any
+    /// road after it?
+    pub fn is_connected_road(
+        &self,
+        l1: LaneIndex,
+        l2: LaneIndex,
+        route: &[RouteStep],
+        depth: u32,
+    ) -> bool {
+        if l2.same_road(&l1) || l2.to == l1.from {
+            return true;
+        }
+        if depth == 0 {
+            return false;
+        }
+        match route.first() {
+            Some(r) if r.from == l1.from && r.to == l1.to => {
+                self.is_connected_road(l1, l2, &route[1..], depth)
+            }
+            Some(r) if r.from == l1.to => {
+                let next = LaneIndex::new(r.from, r.to, r.id.unwrap_or(u16::MAX));
+                self.is_connected_road(next, l2, &route[1..], depth - 1)
+            }
+            _ => self.successors(l1.to).any(|to| {
+                self.is_connected_road(LaneIndex::new(l1.to, to, l1.id), l2, route, depth - 1)
+            }),
+        }
+    }
+
     /// Breadth-first shortest path of nodes from `start` to `goal` (`shortest_path`:
     /// successors are expanded in sorted name order, the first path found wins).
     pub fn shortest_path(&self, start: u16, goal: u16) -> Vec<u16> {

@@ -45,6 +45,8 @@ fn trace(name: &str) -> Value {
         "highway_fast_meta" => include_str!("../../tests/data/driving/highway_fast_meta.json"),
         "highway_fast_long" => include_str!("../../tests/data/driving/highway_fast_long.json"),
         "highway_continuous" => include_str!("../../tests/data/driving/highway_continuous.json"),
+        "highway_ttc" => include_str!("../../tests/data/driving/highway_ttc.json"),
+        "highway_fast_grid" => include_str!("../../tests/data/driving/highway_fast_grid.json"),
         "parking" => include_str!("../../tests/data/driving/parking.json"),
         "racetrack" => include_str!("../../tests/data/driving/racetrack.json"),
         "intersection" => include_str!("../../tests/data/driving/intersection.json"),
@@ -210,6 +212,12 @@ fn replays_highway_env_highway_trace_with_lane_changes() {
 fn replays_highway_env_highway_fast_traces() {
     replay("highway_fast_meta");
     replay("highway_fast_long");
+}
+
+#[test]
+fn replays_highway_env_time_to_collision_and_occupancy_grid_observations() {
+    replay("highway_ttc");
+    replay("highway_fast_grid");
 }
 
 #[test]
