@@ -19,6 +19,38 @@ pub enum ObservationConfig {
     KinematicsGoal(KinematicsGoalConfig),
     OccupancyGrid(OccupancyGridConfig),
     TimeToCollision(TtcObservationConfig),
+    LidarObservation(LidarConfig),
+}
+
+/// `LidarObservation`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LidarConfig {
+    /// Angular sectors. Default 16.
+    pub cells: usize,
+    /// m. Default 60.
+    pub maximum_range: f64,
+    /// Divide by maximum_range. Default true.
+    pub normalize: bool,
+}
+
+impl Default for LidarConfig {
+    fn default() -> Self {
+        Self {
+            cells: 16,
+            maximum_range: 60.0,
+            normalize: true,
+        }
+    }
+}
+
+impl LidarConfig {
+    pub fn validate(&self, key: &str) -> Result<(), EnvError> {
+        if !(1..=3600).contains(&self.cells) {
+            return Err(invalid(format!("{key}.cells"), "must be in 1..=3600"));
+        }
+        positive(&format!("{key}.maximum_range"), self.maximum_range)
+    }
 }
 
 /// `TimeToCollisionObservation` (needs a DiscreteMetaAction ego: it ranges over its target

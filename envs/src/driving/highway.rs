@@ -12,7 +12,7 @@ use super::common::{min_ttc, place_scene, read_world, simulate, write_world};
 use super::config::{
     merge_top_level, positive, range, ActionConfig, ObservationConfig, SceneSpec, MAX_VEHICLES,
 };
-use super::observation::{Kinematics, OccupancyGrid, TimeToCollision};
+use super::observation::{Kinematics, Lidar, OccupancyGrid, TimeToCollision};
 use super::road::{lmap, py_mod, LaneIndex, RoadNetwork};
 use super::vehicle::{speed_to_index, Kind, Vehicle};
 use super::world::{Thing, World};
@@ -169,6 +169,7 @@ impl HighwayConfig {
                     ));
                 }
             }
+            ObservationConfig::LidarObservation(l) => l.validate("observation")?,
             ObservationConfig::KinematicsGoal(_) => {
                 return Err(invalid(
                     "observation.type",
@@ -345,6 +346,7 @@ impl HighwayEnv {
                 );
                 Obs::Ttc(ttc)
             }
+            ObservationConfig::LidarObservation(l) => Obs::Lidar(Lidar::new(l)),
             ObservationConfig::KinematicsGoal(_) => unreachable!("validate refuses KinematicsGoal"),
         };
         let action = ActionType::new(&cfg.action);
@@ -538,6 +540,7 @@ impl HighwayEnv {
             ),
             Obs::Grid(g) => g.observe(&self.world, 0, out),
             Obs::Ttc(t) => t.observe(&self.world, 0, out),
+            Obs::Lidar(l) => l.observe(&self.world, 0, out),
         }
     }
 
@@ -581,6 +584,7 @@ enum Obs {
     Kinematics(Kinematics),
     Grid(OccupancyGrid),
     Ttc(TimeToCollision),
+    Lidar(Lidar),
 }
 
 impl Obs {
@@ -589,6 +593,7 @@ impl Obs {
             Obs::Kinematics(k) => vec![k.rows, k.features.len()],
             Obs::Grid(g) => g.shape.to_vec(),
             Obs::Ttc(t) => vec![3, 3, t.bins],
+            Obs::Lidar(l) => vec![l.cells, 2],
         }
     }
 }

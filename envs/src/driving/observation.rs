@@ -623,3 +623,173 @@ impl TimeToCollision {
         }
     }
 }
+
+/// `LidarObservation(cells, maximum_range, normalize)`: per angular sector of the observer,
+/// [distance to the nearest solid vehicle or object, its relative speed along the ray].
+/// The grid is float32 as in highway-env (distances are rounded when stored and compared
+/// against the stored values).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Lidar {
+    pub cells: usize,
+    range: f64,
+    normalize: bool,
+    angle: f64,
+}
+
+impl Lidar {
+    pub fn new(c: &super::config::LidarConfig) -> Self {
+        Self {
+            cells: c.cells,
+            range: c.maximum_range,
+            normalize: c.normalize,
+            angle: 2.0 * std::f64::consts::PI / c.cells as f64,
+        }
+    }
+
+    pub fn dim(&self) -> usize {
+        2 * self.cells
+    }
+
+    fn to_angle(&self, p: [f64; 2], o: [f64; 2]) -> f64 {
+        (p[1] - o[1]).atan2(p[0] - o[0]) + self.angle / 2.0
+    }
+
+    fn to_index(&self, angle: f64) -> usize {
+        ((angle / self.angle).floor() as i64).rem_euclid(self.cells as i64) as usize
+    }
+
+    fn direction(&self, index: usize) -> [f64; 2] {
+        let a = index as f64 * self.angle;
+        [a.cos(), a.sin()]
+    }
+
+    pub fn observe(&self, world: &World, ego: usize, out: &mut [f32]) {
+        let e = &world.vehicles[ego];
+        let (origin, ov) = (e.position, e.velocity());
+        let range32 = self.range as f32;
+        for k in 0..self.cells {
+            out[2 * k] = range32;
+            out[2 * k + 1] = range32;
+        }
+        let solids = world
+            .vehicles
+            .iter()
+            .enumerate()
+            .filter(|&(j, _)| j != ego)
+            .map(|(_, v)| (v.position, v.heading, v.length, v.width, v.velocity()))
+            .chain(
+                world
+                    .objects
+                    .iter()
+                    .filter(|o| o.solid)
+                    .map(|o| (o.position, o.heading, o.length, o.width, [0.0; 2])),
+            );
+        for (p, h, l, w, vel) in solids {
+            let (dx, dy) = (p[0] - origin[0], p[1] - origin[1]);
+            let centre = (dx * dx + dy * dy).sqrt();
+            if centre > self.range {
+                continue;
+            }
+            let ci = self.to_index(self.to_angle(p, origin));
+            let distance = centre - w / 2.0;
+            let rel = [vel[0] - ov[0], vel[1] - ov[1]];
+            let put = |k: usize, d: f64, out: &mut [f32]| {
+                if d <= out[2 * k] as f64 {
+                    let dir = self.direction(k);
+                    out[2 * k] = d as f32;
+                    out[2 * k + 1] = (rel[0] * dir[0] + rel[1] * dir[1]) as f32;
+                }
+            };
+            put(ci, distance, out);
+            let corners = rect_corners(p, l, w, h);
+            let angles = corners.map(|c| self.to_angle(c, origin));
+            let (mut lo, mut hi) = (angles[0], angles[0]);
+            for &a in &angles[1..] {
+                if a < lo {
+                    lo = a;
+                }
+                if a > hi {
+                    hi = a;
+                }
+            }
+            let half_pi = std::f64::consts::FRAC_PI_2;
+            if lo < -half_pi && half_pi < hi {
+                (lo, hi) = (hi, lo + 2.0 * std::f64::consts::PI);
+            }
+            let (start, end) = (self.to_index(lo), self.to_index(hi));
+            let sweep = |k: usize, out: &mut [f32]| {
+                let dir = self.direction(k);
+                let q = [
+                    origin[0] + self.range * dir[0],
+                    origin[1] + self.range * dir[1],
+                ];
+                let d = distance_to_rect(origin, q, &corners);
+                put(k, d, out);
+            };
+            if start < end {
+                for k in start..=end {
+                    sweep(k, out);
+                }
+            } else {
+                // Wrapping around 0 (start == end sweeps every sector, as highway-env does).
+                for k in (start..self.cells).chain(0..=end) {
+                    sweep(k, out);
+                }
+            }
+        }
+        if self.normalize {
+            for x in out[..2 * self.cells].iter_mut() {
+                *x /= range32;
+            }
+        }
+    }
+}
+
+/// `utils.rect_corners(center, length, width, angle)` (no midpoints, no centre).
+fn rect_corners(c: [f64; 2], l: f64, w: f64, angle: f64) -> [[f64; 2]; 4] {
+    let (hl, hw) = (l / 2.0, w / 2.0);
+    let (co, si) = (angle.cos(), angle.sin());
+    [[-hl, -hw], [-hl, hw], [hl, hw], [hl, -hw]]
+        .map(|[x, y]| [co * x + -si * y + c[0], si * x + co * y + c[1]])
+}
+
+fn interval_distance(min_a: f64, max_a: f64, min_b: f64, max_b: f64) -> f64 {
+    if min_a < min_b {
+        min_b - max_a
+    } else {
+        min_a - max_b
+    }
+}
+
+/// `utils.distance_to_rect((r, q), rect)`: where the segment r → q enters the rectangle, or ∞.
+fn distance_to_rect(r: [f64; 2], q: [f64; 2], rect: &[[f64; 2]; 4]) -> f64 {
+    let [a, b, _, d] = *rect;
+    let unit = |x: [f64; 2]| {
+        let n = (x[0] * x[0] + x[1] * x[1]).sqrt();
+        [x[0] / n, x[1] / n]
+    };
+    let u = unit([b[0] - a[0], b[1] - a[1]]);
+    let v = unit([d[0] - a[0], d[1] - a[1]]);
+    let dot = |x: [f64; 2], y: [f64; 2]| x[0] * y[0] + x[1] * y[1];
+    let qr = [q[0] - r[0], q[1] - r[1]];
+    let (rqu, rqv) = (dot(qr, u), dot(qr, v));
+    let ar = [a[0] - r[0], a[1] - r[1]];
+    let (br, dr) = ([b[0] - r[0], b[1] - r[1]], [d[0] - r[0], d[1] - r[1]]);
+    let mut i1 = [dot(ar, u) / rqu, dot(br, u) / rqu];
+    let mut i2 = [dot(ar, v) / rqv, dot(dr, v) / rqv];
+    if !(rqu >= 0.0) {
+        i1.reverse();
+    }
+    if !(rqv >= 0.0) {
+        i2.reverse();
+    }
+    if interval_distance(i1[0], i1[1], i2[0], i2[1]) <= 0.0
+        && interval_distance(0.0, 1.0, i1[0], i1[1]) <= 0.0
+        && interval_distance(0.0, 1.0, i2[0], i2[1]) <= 0.0
+    {
+        let m = if i2[0] > i1[0] { i2[0] } else { i1[0] };
+        m * (qr[0] * qr[0] + qr[1] * qr[1]).sqrt()
+    } else {
+        f64::INFINITY
+    }
+}

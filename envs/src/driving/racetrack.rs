@@ -13,7 +13,7 @@ use super::config::{
     finite, merge_top_level, positive, ActionConfig, ContinuousConfig, ObservationConfig,
     OccupancyGridConfig, SceneSpec, MAX_VEHICLES,
 };
-use super::observation::{Kinematics, OccupancyGrid};
+use super::observation::{Kinematics, Lidar, OccupancyGrid};
 use super::road::{lmap, py_mod, Lane, LaneIndex, LineType, RoadNetwork};
 use super::vehicle::{Kind, Vehicle};
 use super::world::{Thing, World};
@@ -164,6 +164,7 @@ pub fn racetrack_network() -> RoadNetwork {
 enum Obs {
     Grid(OccupancyGrid),
     Kinematics(Kinematics),
+    Lidar(Lidar),
 }
 
 impl RacetrackConfig {
@@ -171,10 +172,11 @@ impl RacetrackConfig {
         match &self.observation {
             ObservationConfig::OccupancyGrid(g) => g.validate("observation")?,
             ObservationConfig::Kinematics(k) => k.validate("observation")?,
+            ObservationConfig::LidarObservation(l) => l.validate("observation")?,
             _ => {
                 return Err(invalid(
                     "observation.type",
-                    "racetrack-v0 implements OccupancyGrid and Kinematics",
+                    "racetrack-v0 implements OccupancyGrid, Kinematics and LidarObservation",
                 ))
             }
         }
@@ -298,7 +300,12 @@ impl RacetrackEnv {
                 let shape = vec![k.rows, k.features.len()];
                 (Obs::Kinematics(k), shape)
             }
-            _ => unreachable!("validate admits OccupancyGrid and Kinematics"),
+            ObservationConfig::LidarObservation(l) => {
+                let l = Lidar::new(l);
+                let shape = vec![l.cells, 2];
+                (Obs::Lidar(l), shape)
+            }
+            _ => unreachable!("validate admits OccupancyGrid, Kinematics and LidarObservation"),
         };
         let action = ActionType::new(&cfg.action);
         let mut world = World::new(racetrack_network());
@@ -482,6 +489,7 @@ impl RacetrackEnv {
                 &mut self.close,
                 out,
             ),
+            Obs::Lidar(l) => l.observe(&self.world, 0, out),
         }
     }
 

@@ -47,6 +47,7 @@ fn trace(name: &str) -> Value {
         "highway_continuous" => include_str!("../../tests/data/driving/highway_continuous.json"),
         "highway_ttc" => include_str!("../../tests/data/driving/highway_ttc.json"),
         "highway_fast_grid" => include_str!("../../tests/data/driving/highway_fast_grid.json"),
+        "highway_lidar" => include_str!("../../tests/data/driving/highway_lidar.json"),
         "parking" => include_str!("../../tests/data/driving/parking.json"),
         "racetrack" => include_str!("../../tests/data/driving/racetrack.json"),
         "intersection" => include_str!("../../tests/data/driving/intersection.json"),
@@ -218,6 +219,7 @@ fn replays_highway_env_highway_fast_traces() {
 fn replays_highway_env_time_to_collision_and_occupancy_grid_observations() {
     replay("highway_ttc");
     replay("highway_fast_grid");
+    replay("highway_lidar");
 }
 
 #[test]

@@ -62,6 +62,8 @@ CASES = [
      [1, 3, 1, 2, 1, 4, 0, 1]),
     ("highway_fast_grid", "highway-fast-v0", {"observation": {"type": "OccupancyGrid"}}, [0, 1, 2, 3, 4, 5],
      [1, 3, 1, 2, 1, 4, 0, 1]),
+    ("highway_lidar", "highway-v0", {"observation": {"type": "LidarObservation"}}, [0, 1, 2, 3, 4, 5],
+     [1, 3, 1, 2, 1, 4, 0, 1]),
     ("highway_continuous", "highway-v0",
      {"action": {"type": "ContinuousAction"},
       "observation": {"type": "Kinematics", "vehicles_count": 7,
