@@ -3,7 +3,11 @@
 
 /// A rectangle's corners in highway-env's order, closed (the first corner repeated).
 pub fn polygon(position: [f64; 2], heading: f64, length: f64, width: f64) -> [[f64; 2]; 5] {
-    let (c, s) = (heading.cos(), heading.sin());
+    polygon_cs(position, [heading.cos(), heading.sin()], length, width)
+}
+
+/// [`polygon`] from a precomputed `[cos h, sin h]`.
+pub fn polygon_cs(position: [f64; 2], [c, s]: [f64; 2], length: f64, width: f64) -> [[f64; 2]; 5] {
     let corners = [
         [-length / 2.0, -width / 2.0],
         [-length / 2.0, width / 2.0],

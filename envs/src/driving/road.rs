@@ -451,6 +451,8 @@ pub struct RoadNetwork {
     order: Vec<usize>,
     /// Per global lane number, its position in `order`.
     order_pos: Vec<usize>,
+    /// `from · nodes + to` → edge number + 1 (0: no such edge), for O(1) lane lookups.
+    edge_table: Vec<u32>,
 }
 
 impl RoadNetwork {
@@ -522,6 +524,11 @@ impl RoadNetwork {
                 self.order.extend_from_slice(&self.edges[e].lanes);
             }
         }
+        let n = self.nodes.len();
+        self.edge_table = vec![0; n * n];
+        for (k, e) in self.edges.iter().enumerate() {
+            self.edge_table[e.from as usize * n + e.to as usize] = k as u32 + 1;
+        }
         self.order_pos = vec![usize::MAX; self.lanes.len()];
         for (k, &g) in self.order.iter().enumerate() {
             self.order_pos[g] = k;
@@ -556,10 +563,15 @@ impl RoadNetwork {
 
     /// Number of lanes on the edge `from → to` (0 when there is no such edge).
     pub fn lanes_on(&self, from: u16, to: u16) -> usize {
-        self.out_edges
-            .get(from as usize)
-            .and_then(|out| out.iter().copied().find(|&e| self.edges[e].to == to))
-            .map_or(0, |e| self.edges[e].lanes.len())
+        let n = self.nodes.len();
+        let (f, t) = (from as usize, to as usize);
+        if f >= n || t >= n {
+            return 0;
+        }
+        match self.edge_table.get(f * n + t) {
+            Some(&e) if e > 0 => self.edges[e as usize - 1].lanes.len(),
+            _ => 0,
+        }
     }
 
     /// Outgoing `to` nodes of `node`, in insertion order.

@@ -73,7 +73,11 @@ impl Kind {
 pub struct Vehicle {
     pub kind: Kind,
     pub position: [f64; 2],
+    /// Rad, never wrapped. Change it only through [`Vehicle::set_heading`] or `integrate`,
+    /// which keep the cached direction in step.
     pub heading: f64,
+    /// `[cos h, sin h]`, computed once per heading change.
+    dir: [f64; 2],
     pub speed: f64,
     /// The closest lane, updated after every step.
     pub lane_index: LaneIndex,
@@ -121,6 +125,7 @@ impl Vehicle {
             kind,
             position,
             heading,
+            dir: [heading.cos(), heading.sin()],
             speed,
             lane_index,
             lane,
@@ -148,7 +153,12 @@ impl Vehicle {
 
     /// `direction = [cos h, sin h]`.
     pub fn direction(&self) -> [f64; 2] {
-        [self.heading.cos(), self.heading.sin()]
+        self.dir
+    }
+
+    pub fn set_heading(&mut self, heading: f64) {
+        self.heading = heading;
+        self.dir = [heading.cos(), heading.sin()];
     }
 
     /// `velocity = speed · direction` (no slip angle).
@@ -194,7 +204,7 @@ impl Vehicle {
             self.position[1] += impact[1];
             self.crashed = true;
         }
-        self.heading += self.speed * beta.sin() / (self.length / 2.0) * dt;
+        self.set_heading(self.heading + self.speed * beta.sin() / (self.length / 2.0) * dt);
         self.speed += self.acceleration * dt;
     }
 }

@@ -2,7 +2,7 @@
 //! behaviours (ControlledVehicle controllers, MDPVehicle, IDM + MOBIL) and one simulation frame
 //! (act all → step all → collide all).
 
-use super::collision::{polygon, polygons_intersect};
+use super::collision::{polygon, polygon_cs, polygons_intersect};
 use super::road::{not_zero, wrap_to_pi, LaneIndex, RoadNetwork};
 use super::vehicle::*;
 
@@ -24,6 +24,9 @@ pub struct Kin {
     pub target_speed: f64,
     /// `isinstance(v, Vehicle)`: obstacles are not.
     pub is_vehicle: bool,
+    /// cos and sin of the heading (computed once).
+    pub cos: f64,
+    pub sin: f64,
 }
 
 impl Kin {
@@ -35,6 +38,8 @@ impl Kin {
             lane: v.lane,
             target_speed: v.idm_target_speed(),
             is_vehicle: true,
+            cos: v.direction()[0],
+            sin: v.direction()[1],
         }
     }
     pub fn of_object(o: &Object) -> Self {
@@ -45,13 +50,12 @@ impl Kin {
             lane: o.lane,
             target_speed: 0.0,
             is_vehicle: false,
+            cos: o.heading.cos(),
+            sin: o.heading.sin(),
         }
     }
     fn velocity(&self) -> [f64; 2] {
-        [
-            self.speed * self.heading.cos(),
-            self.speed * self.heading.sin(),
-        ]
+        [self.speed * self.cos, self.speed * self.sin]
     }
 }
 
@@ -336,18 +340,30 @@ impl World {
     /// `IDMVehicle.acceleration(ego_vehicle, front_vehicle)` as computed by a vehicle with
     /// exponent `delta` (the caller's δ is used even for other vehicles, as in highway-env).
     pub fn idm_acceleration(&self, delta: f64, ego: Option<Kin>, front: Option<Kin>) -> f64 {
-        let Some(ego) = ego else { return 0.0 };
-        if !ego.is_vehicle {
-            return 0.0;
-        }
+        let free = ego.map(|e| self.idm_free(delta, &e));
+        self.idm_with_free(free, ego, front)
+    }
+
+    /// The free-road term `COMFORT_ACC_MAX · (1 − (v / v0)^δ)` of `idm_acceleration`, which
+    /// does not depend on the front vehicle (computed once per ego and reused).
+    pub fn idm_free(&self, delta: f64, ego: &Kin) -> f64 {
         let p = &self.idm;
         let lane = &self.network.lanes()[ego.lane];
         let mut target = ego.target_speed;
         if let Some(limit) = lane.speed_limit {
             target = target.clamp(0.0, limit);
         }
-        let mut a =
-            p.comfort_acc_max * (1.0 - (ego.speed.max(0.0) / not_zero(target).abs()).powf(delta));
+        p.comfort_acc_max * (1.0 - (ego.speed.max(0.0) / not_zero(target).abs()).powf(delta))
+    }
+
+    /// `idm_acceleration` given the ego's free-road term (from [`Self::idm_free`]).
+    pub fn idm_with_free(&self, free: Option<f64>, ego: Option<Kin>, front: Option<Kin>) -> f64 {
+        let Some(ego) = ego else { return 0.0 };
+        if !ego.is_vehicle {
+            return 0.0;
+        }
+        let p = &self.idm;
+        let mut a = free.unwrap_or_else(|| self.idm_free(4.0, &ego));
         if let Some(f) = front {
             let d = self.lane_distance(ego.lane, ego.position, f.position);
             a -= p.comfort_acc_max * (self.desired_gap(&ego, &f) / not_zero(d)).powi(2);
@@ -360,7 +376,7 @@ impl World {
         let p = &self.idm;
         let ab = -p.comfort_acc_max * p.comfort_acc_min;
         let (ve, vf) = (ego.velocity(), front.velocity());
-        let dir = [ego.heading.cos(), ego.heading.sin()];
+        let dir = [ego.cos, ego.sin];
         let dv = (ve[0] - vf[0]) * dir[0] + (ve[1] - vf[1]) * dir[1];
         p.distance_wanted + ego.speed * p.time_wanted + ego.speed * dv / (2.0 * ab.sqrt())
     }
@@ -447,10 +463,11 @@ impl World {
             .clamp(-MAX_STEERING_ANGLE, MAX_STEERING_ANGLE);
         let me = Kin::of(v);
         let (front, _) = self.neighbours(Some(i), v.position, v.lane_index);
-        let mut a = self.idm_acceleration(v.delta, Some(me), front.map(|t| self.kin(t)));
+        let free_me = Some(self.idm_free(v.delta, &me));
+        let mut a = self.idm_with_free(free_me, Some(me), front.map(|t| self.kin(t)));
         if v.lane_index != v.target_lane_index {
             let (front, _) = self.neighbours(Some(i), v.position, v.target_lane_index);
-            let b = self.idm_acceleration(v.delta, Some(me), front.map(|t| self.kin(t)));
+            let b = self.idm_with_free(free_me, Some(me), front.map(|t| self.kin(t)));
             a = a.min(b);
         }
         v.acceleration = a.clamp(-self.idm.acc_max, self.idm.acc_max);
@@ -502,14 +519,16 @@ impl World {
         let k = |t: Option<Thing>| t.map(|t| self.kin(t));
         let (new_pre, new_fol) = self.neighbours(Some(i), v.position, cand);
         let (new_pre, new_fol) = (k(new_pre), k(new_fol));
-        let new_following_a = self.idm_acceleration(v.delta, new_fol, new_pre);
-        let new_following_pred_a = self.idm_acceleration(v.delta, new_fol, Some(me));
+        let free_new = new_fol.map(|f| self.idm_free(v.delta, &f));
+        let new_following_a = self.idm_with_free(free_new, new_fol, new_pre);
+        let new_following_pred_a = self.idm_with_free(free_new, new_fol, Some(me));
         if new_following_pred_a < -p.lane_change_max_braking_imposed {
             return false;
         }
         let (old_pre, old_fol) = self.neighbours(Some(i), v.position, v.lane_index);
         let (old_pre, old_fol) = (k(old_pre), k(old_fol));
-        let self_pred_a = self.idm_acceleration(v.delta, Some(me), new_pre);
+        let free_me = Some(self.idm_free(v.delta, &me));
+        let self_pred_a = self.idm_with_free(free_me, Some(me), new_pre);
         match v.route.first() {
             Some(step) if step.id.is_some() => {
                 let want = step.id.unwrap_or(0) as i64;
@@ -522,9 +541,10 @@ impl World {
                 }
             }
             _ => {
-                let self_a = self.idm_acceleration(v.delta, Some(me), old_pre);
-                let old_following_a = self.idm_acceleration(v.delta, old_fol, Some(me));
-                let old_following_pred_a = self.idm_acceleration(v.delta, old_fol, old_pre);
+                let self_a = self.idm_with_free(free_me, Some(me), old_pre);
+                let free_old = old_fol.map(|f| self.idm_free(v.delta, &f));
+                let old_following_a = self.idm_with_free(free_old, old_fol, Some(me));
+                let old_following_pred_a = self.idm_with_free(free_old, old_fol, old_pre);
                 let jerk = self_pred_a - self_a
                     + p.politeness
                         * (new_following_pred_a - new_following_a + old_following_pred_a
@@ -686,8 +706,8 @@ impl World {
         if (dx * dx + dy * dy).sqrt() > (a.diagonal() + b.diagonal()) / 2.0 + a.speed * dt {
             return;
         }
-        let pa = polygon(a.position, a.heading, a.length, a.width);
-        let pb = polygon(b.position, b.heading, b.length, b.width);
+        let pa = polygon_cs(a.position, a.direction(), a.length, a.width);
+        let pb = polygon_cs(b.position, b.direction(), b.length, b.width);
         let (va, vb) = (a.velocity(), b.velocity());
         let c = polygons_intersect(&pa, &pb, [va[0] * dt, va[1] * dt], [vb[0] * dt, vb[1] * dt]);
         if c.will_intersect {
@@ -720,7 +740,7 @@ impl World {
         if (dx * dx + dy * dy).sqrt() > (a.diagonal() + o.diagonal()) / 2.0 + a.speed * dt {
             return;
         }
-        let pa = polygon(a.position, a.heading, a.length, a.width);
+        let pa = polygon_cs(a.position, a.direction(), a.length, a.width);
         let po = polygon(o.position, o.heading, o.length, o.width);
         let va = a.velocity();
         let c = polygons_intersect(&pa, &po, [va[0] * dt, va[1] * dt], [0.0, 0.0]);
