@@ -31,7 +31,16 @@ pub struct Registry {
 impl Registry {
     /// Every environment this crate provides.
     pub fn builtin() -> Self {
-        Self { entries: vec![act::entry(), driving::highway::entry(), driving::highway::fast_entry(), driving::parking::entry(), driving::racetrack::entry(), driving::intersection::entry()] }
+        Self {
+            entries: vec![
+                act::entry(),
+                driving::highway::entry(),
+                driving::highway::fast_entry(),
+                driving::racetrack::entry(),
+                driving::intersection::entry(),
+                driving::parking::entry(),
+            ],
+        }
     }
 
     pub fn entries(&self) -> &[EnvEntry] {

@@ -1367,3 +1367,55 @@ fn windowed_on_road_layer_equals_the_full_scan() {
         fast.set_windowed(true);
     }
 }
+
+#[test]
+fn every_driving_id_renders_and_runs_in_a_vec_env_with_autoreset() {
+    use crate::{Batch, VecEnv};
+    let reg = Registry::builtin();
+    for id in [
+        ID,
+        FAST_ID,
+        super::racetrack::ID,
+        super::intersection::ID,
+        super::parking::ID,
+    ] {
+        let mut e = reg.make(id, &Value::Null).unwrap();
+        let mut b = Buffers::new(e.as_ref());
+        e.reset(Some(3), b.out()).unwrap();
+        let img = e.render(320, 240).unwrap();
+        assert_eq!((img.width, img.height), (320, 240));
+        assert!(
+            img.rgba.chunks(4).any(|p| p == [50, 200, 0, 255]),
+            "{id}: the ego is drawn"
+        );
+        assert!(e.render(5000, 10).is_err());
+        // Two instances, seeds 7 and 8, stepped until both have auto-reset at least once.
+        let mut v = reg.make_vec(id, &Value::Null, 2).unwrap();
+        let mut batch = Batch::new(v.spec(), 2);
+        v.reset(Some(7), &mut batch).unwrap();
+        let dim = v.spec().action_dim();
+        let discrete = matches!(v.spec().action_space, crate::Space::Discrete { .. });
+        let mut resets = [0; 2];
+        for t in 0..2000 {
+            let actions: Vec<f32> = (0..2 * dim)
+                .map(|k| {
+                    if discrete {
+                        ((t + k) % 2) as f32
+                    } else {
+                        (((t * 7 + k) as f32) * 0.37).sin()
+                    }
+                })
+                .collect();
+            v.step(&actions, &mut batch).unwrap();
+            for (i, r) in resets.iter_mut().enumerate() {
+                if batch.has_final[i] {
+                    *r += 1;
+                }
+            }
+            if resets.iter().all(|&r| r > 0) {
+                break;
+            }
+        }
+        assert!(resets.iter().all(|&r| r > 0), "{id}: {resets:?}");
+    }
+}
