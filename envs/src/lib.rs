@@ -14,6 +14,7 @@
 
 pub mod act;
 mod config;
+pub mod driving;
 pub mod dvml;
 mod env;
 mod error;

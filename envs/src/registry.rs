@@ -1,6 +1,6 @@
 use serde_json::Value;
 
-use crate::{act, dvml, Env, EnvError, LocalVecEnv};
+use crate::{act, driving, dvml, Env, EnvError, LocalVecEnv};
 
 /// One registered environment.
 #[derive(Clone, Copy)]
@@ -33,7 +33,16 @@ impl Registry {
     /// Every environment this crate provides.
     pub fn builtin() -> Self {
         Self {
-            entries: vec![act::entry(), dvml::entry(), dvml::hallway_entry()],
+            entries: vec![
+                act::entry(),
+                dvml::entry(),
+                dvml::hallway_entry(),
+                driving::highway::entry(),
+                driving::highway::fast_entry(),
+                driving::racetrack::entry(),
+                driving::intersection::entry(),
+                driving::parking::entry(),
+            ],
         }
     }
 
