@@ -16,7 +16,7 @@ use std::time::{Duration, Instant};
 
 use hardline_client::http::HttpClient;
 use hardline_client::{BlockingClient, Client};
-use hardline_envs::{Batch, EnvOutput, Registry, VecEnv};
+use hardline_envs::{Batch, EnvOutput, Registry, Space, VecEnv};
 use hardline_proto::v1 as pb;
 use serde_json::{json, Value};
 
@@ -79,8 +79,22 @@ struct Row {
     p99_us: Option<f64>,
 }
 
-fn action(t: usize, i: usize) -> f32 {
-    (((t * 7 + i * 13) % 17) as f32 / 4.0) - 2.0
+/// A varied, valid batch of actions for step `t`: `rows` rows of the space's flat dimension.
+fn actions_for(space: &Space, t: usize, rows: usize) -> Vec<f32> {
+    let dim = space.flat_dim();
+    (0..rows * dim)
+        .map(|k| {
+            let (i, j) = (k / dim, k % dim);
+            let u = ((t * 7 + i * 13 + j * 5) % 17) as f32 / 16.0;
+            match space {
+                Space::Discrete { n } => ((t * 7 + i * 13) % *n as usize) as f32,
+                Space::Box(b) if b.low[j].is_finite() && b.high[j].is_finite() => {
+                    b.low[j] + (b.high[j] - b.low[j]) * u
+                }
+                _ => 2.0 * u - 1.0,
+            }
+        })
+        .collect()
 }
 
 fn percentile(sorted: &[Duration], p: f64) -> f64 {
@@ -231,11 +245,14 @@ fn run() -> Result<(), String> {
         },
     )
     .map_err(|x| e(&x))?;
+    let singles: Vec<Vec<f32>> = (0..17)
+        .map(|t| actions_for(&spec.action_space, t, 1))
+        .collect();
     rows.push(measure("in-process Env", 1, 1, runs, || {
         timed(s, 1, false, |t| {
             let r = env
                 .step(
-                    &[action(t, 0)],
+                    &singles[t % 17],
                     EnvOutput {
                         obs: &mut obs,
                         costs: &mut costs,
@@ -260,7 +277,7 @@ fn run() -> Result<(), String> {
     let mut batch = Batch::new(vec_env.spec(), n);
     vec_env.reset(Some(0), &mut batch).map_err(|x| e(&x))?;
     let actions: Vec<Vec<f32>> = (0..17)
-        .map(|t| (0..n).map(|i| action(t, i)).collect())
+        .map(|t| actions_for(&spec.action_space, t, n))
         .collect();
     rows.push(measure("in-process VecEnv", n, 1, runs, || {
         timed(s, n, false, |t| {
@@ -276,7 +293,7 @@ fn run() -> Result<(), String> {
     client.reset(&one.id, None).map_err(|x| e(&x))?;
     rows.push(measure("gRPC unary Step", 1, 1, runs, || {
         timed(s, 1, true, |t| {
-            drop(client.step(&one.id, &[action(t, 0)], 1).unwrap())
+            drop(client.step(&one.id, &singles[t % 17], 1).unwrap())
         })
     }));
     let many = client
@@ -308,7 +325,14 @@ fn run() -> Result<(), String> {
     ];
     for (mode, instances, handles) in modes {
         rows.push(measure(mode, instances, w, runs, || {
-            runtime.block_on(session_run(async_client.clone(), &handles, instances, w, s))
+            runtime.block_on(session_run(
+                async_client.clone(),
+                &handles,
+                if instances == 1 { &singles } else { &actions },
+                instances,
+                w,
+                s,
+            ))
         }));
     }
 
@@ -334,11 +358,7 @@ fn run() -> Result<(), String> {
     .map_err(|x| e(&x))?;
     let path = format!("/v1/envs/{hid}/step");
     let bodies: Vec<Vec<u8>> = (0..17)
-        .map(|t| {
-            json!({"actions": [[action(t, 0)]]})
-                .to_string()
-                .into_bytes()
-        })
+        .map(|t| json!({"actions": [singles[t]]}).to_string().into_bytes())
         .collect();
     rows.push(measure("HTTP JSON step", 1, 1, runs, || {
         timed(s, 1, true, |t| {
@@ -356,6 +376,7 @@ fn run() -> Result<(), String> {
 async fn session_run(
     mut client: Client,
     handles: &[String],
+    plans: &[Vec<f32>],
     instances: usize,
     window: usize,
     seconds: f64,
@@ -364,11 +385,11 @@ async fn session_run(
     let mut session = client.session().await.unwrap();
     let requests: Vec<pb::StepRequest> = (0..17 * handles.len())
         .map(|t| {
-            let actions: Vec<f32> = (0..instances).map(|i| action(t, i)).collect();
+            let actions = &plans[(t / handles.len()) % plans.len()];
             let handle = handles[t % handles.len()].clone();
             pb::StepRequest {
                 handle,
-                actions: Some(hardline_client::rows_tensor(&actions, instances)),
+                actions: Some(hardline_client::rows_tensor(actions, instances)),
             }
         })
         .collect();
