@@ -38,9 +38,10 @@ impl Default for Limits {
     }
 }
 
-/// Batches of at least this many instances step on tokio's blocking pool, so a large step never
-/// stalls the runtime's I/O threads; smaller ones (microseconds) run inline.
-const BLOCKING_INSTANCES: usize = 256;
+/// A call whose previous call on the same handle took longer than this runs on tokio's blocking
+/// pool, so a slow env or a large batch never stalls the runtime's I/O threads; fast calls
+/// (microseconds, the common case) run inline, which is cheaper than a thread hop.
+const BLOCKING_AFTER: Duration = Duration::from_micros(200);
 
 /// Most candidate actions one Cost call may score.
 const MAX_CANDIDATES: usize = 1 << 16;
@@ -67,6 +68,8 @@ struct Handle {
     spec_pb: pb::EnvSpec,
     /// Milliseconds since the hub started, at the last call.
     last_used_ms: AtomicU64,
+    /// How long the last call's env work took, nanoseconds (picks inline vs blocking pool).
+    last_work_ns: AtomicU64,
     state: Arc<tokio::sync::Mutex<HandleState>>,
 }
 
@@ -262,6 +265,7 @@ impl Hub {
             num_envs,
             spec_pb: spec_pb.clone(),
             last_used_ms: AtomicU64::new(self.now_ms()),
+            last_work_ns: AtomicU64::new(0),
             state: Arc::new(tokio::sync::Mutex::new(HandleState {
                 batch: Batch::new(&spec, num_envs),
                 envs,
@@ -285,20 +289,30 @@ impl Hub {
         })
     }
 
-    /// Runs `work` on the handle's state: inline for small batches, on the blocking pool for
-    /// large ones. Calls on one handle queue on its lock, so they run one at a time.
+    /// Runs `work` on the handle's state: inline while this handle's calls are fast, on the
+    /// blocking pool once one was slow. Calls on one handle queue on its lock, so they run one
+    /// at a time.
     async fn with_state<T, F>(&self, handle: &Handle, work: F) -> Result<T, ApiError>
     where
         T: Send + 'static,
         F: FnOnce(&mut HandleState) -> Result<T, ApiError> + Send + 'static,
     {
         let mut guard = handle.state.clone().lock_owned().await;
-        if handle.num_envs < BLOCKING_INSTANCES {
-            return work(&mut guard);
-        }
-        tokio::task::spawn_blocking(move || work(&mut guard))
-            .await
-            .map_err(|e| ApiError::new(Code::Internal, format!("worker failed: {e}")))?
+        let slow = handle.last_work_ns.load(Ordering::Relaxed) > BLOCKING_AFTER.as_nanos() as u64;
+        let timed = move |state: &mut HandleState| {
+            let started = Instant::now();
+            let result = work(state);
+            (result, started.elapsed().as_nanos() as u64)
+        };
+        let (result, nanos) = if slow {
+            tokio::task::spawn_blocking(move || timed(&mut guard))
+                .await
+                .map_err(|e| ApiError::new(Code::Internal, format!("worker failed: {e}")))?
+        } else {
+            timed(&mut guard)
+        };
+        handle.last_work_ns.store(nanos, Ordering::Relaxed);
+        result
     }
 
     async fn reset(
