@@ -474,3 +474,72 @@ fn sigterm_shuts_the_server_down_cleanly() {
     let status = server.terminate();
     assert!(status.success(), "exit status {status:?}");
 }
+
+/// A valid, varied action batch for any action space.
+fn actions_for(space: &hardline_envs::Space, t: usize, rows: usize) -> Vec<f32> {
+    let dim = space.flat_dim();
+    (0..rows * dim)
+        .map(|k| {
+            let (i, j) = (k / dim, k % dim);
+            let u = ((t * 7 + i * 13 + j * 5) % 17) as f32 / 16.0;
+            match space {
+                hardline_envs::Space::Discrete { n } => ((t * 7 + i * 13) % *n as usize) as f32,
+                hardline_envs::Space::Box(b) if b.low[j].is_finite() && b.high[j].is_finite() => {
+                    b.low[j] + (b.high[j] - b.low[j]) * u
+                }
+                _ => 2.0 * u - 1.0,
+            }
+        })
+        .collect()
+}
+
+#[test]
+fn every_registered_env_is_bit_identical_in_process_and_over_grpc() {
+    let server = Server::start(&[]);
+    let registry = Registry::builtin();
+    let (n, steps) = (2, 25);
+    for entry in registry.entries() {
+        let cfg = json!({});
+        let mut local = registry.make_vec(entry.id, &cfg, n).unwrap();
+        let mut remote = RemoteVecEnv::make(&server.grpc_url(), entry.id, &cfg, n).unwrap();
+        assert_eq!(
+            remote.spec(),
+            local.spec(),
+            "{}: spec survives the wire",
+            entry.id
+        );
+        let space = local.spec().action_space.clone();
+        let run = |env: &mut dyn VecEnv| {
+            let mut b = Batch::new(env.spec(), n);
+            env.reset(Some(21), &mut b).unwrap();
+            let mut out = vec![(b.obs.clone(), b.info.clone())];
+            for t in 0..steps {
+                env.step(&actions_for(&space, t, n), &mut b).unwrap();
+                out.push((
+                    b.obs.clone(),
+                    [
+                        b.rewards.clone(),
+                        b.costs.clone(),
+                        b.info.clone(),
+                        b.final_obs.clone(),
+                    ]
+                    .concat(),
+                ));
+            }
+            out
+        };
+        // NaN-free comparison of every float, bit for bit.
+        let bits = |trace: Vec<(Vec<f32>, Vec<f32>)>| -> Vec<Vec<u32>> {
+            trace
+                .into_iter()
+                .map(|(a, b)| a.iter().chain(&b).map(|v| v.to_bits()).collect())
+                .collect()
+        };
+        assert_eq!(
+            bits(run(&mut remote)),
+            bits(run(&mut local)),
+            "{}",
+            entry.id
+        );
+    }
+}
