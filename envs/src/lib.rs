@@ -20,6 +20,7 @@ mod registry;
 pub mod render;
 mod snapshot;
 mod space;
+pub mod testbed;
 mod vec_env;
 
 pub use config::parse_config;

@@ -1,6 +1,6 @@
 use serde_json::Value;
 
-use crate::{act, Env, EnvError, LocalVecEnv};
+use crate::{act, testbed, Env, EnvError, LocalVecEnv};
 
 /// One registered environment.
 #[derive(Clone, Copy)]
@@ -33,7 +33,9 @@ impl Registry {
     /// Every environment this crate provides.
     pub fn builtin() -> Self {
         Self {
-            entries: vec![act::entry()],
+            entries: std::iter::once(act::entry())
+                .chain(testbed::entries())
+                .collect(),
         }
     }
 

@@ -1,0 +1,211 @@
+//! Small environments with known answers, for testing learners and wiring.
+//!
+//! * `bandit-v0` — one-step constrained bandit: r = a, c = a², with cost limit 0.25 the
+//!   constrained optimum is a ≈ 0.5 with multiplier λ* ≈ 1 (KKT: 1 − 2λa = 0).
+//! * `cartpole-v1` — Gymnasium's CartPole-v1 (Barto, Sutton & Anderson), same constants.
+//! * `pendulum-v1` — Gymnasium's Pendulum-v1, same constants.
+//! * `hazard-point-v0` — a point robot, its goal and one hazard between them, observed through
+//!   Safety-Gymnasium's pseudo-lidar with its indicator cost: the straight path violates a
+//!   cost limit of 2, a detour around the hazard does not.
+//!
+//! All four are one generic [`SimEnv`] over a [`Model`]: the state is a small fixed array, every
+//! transition is deterministic given the action (the RNG is used only by `reset`), so `cost`
+//! is a step on a copy of the state and leaves the instance untouched.
+
+mod bandit;
+mod cartpole;
+mod hazard;
+mod pendulum;
+
+pub use bandit::{BanditConfig, BANDIT_ID};
+pub use cartpole::{CartPoleConfig, CARTPOLE_ID};
+pub use hazard::{lidar, HazardPointConfig, HAZARD_ID};
+pub use pendulum::{PendulumConfig, PENDULUM_ID};
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::de::DeserializeOwned;
+use serde::Serialize;
+use serde_json::Value;
+
+use crate::snapshot::fingerprint;
+use crate::{
+    parse_config, Env, EnvEntry, EnvError, EnvOutput, EnvSpec, Image, SnapshotReader,
+    SnapshotWriter, StepResult,
+};
+
+/// Largest state any test model keeps.
+pub const STATE_LEN: usize = 8;
+pub type State = [f64; STATE_LEN];
+
+/// The dynamics of one test env. Transitions are deterministic given the action.
+pub trait Model: Send + Sized + 'static {
+    type Config: Serialize + DeserializeOwned + Default;
+    const ID: &'static str;
+    fn new(cfg: &Self::Config) -> Result<Self, EnvError>;
+    fn spec(&self) -> EnvSpec;
+    /// A fresh initial state drawn from `rng`.
+    fn initial(&self, rng: &mut ChaCha8Rng) -> State;
+    /// Applies a checked action to `s`; writes costs and info; returns (reward, terminated).
+    fn transition(
+        &self,
+        s: &mut State,
+        action: &[f32],
+        costs: &mut [f32],
+        info: &mut [f32],
+    ) -> (f32, bool);
+    fn observe(&self, s: &State, obs: &mut [f32]);
+    /// The info row of a fresh state.
+    fn reset_info(&self, s: &State, info: &mut [f32]);
+    fn render(&self, s: &State, width: u32, height: u32) -> Result<Image, EnvError>;
+}
+
+/// The [`Env`] of a [`Model`]: seeding, step counting, truncation, refusals, snapshots.
+pub struct SimEnv<M: Model> {
+    model: M,
+    spec: EnvSpec,
+    fingerprint: u64,
+    rng: ChaCha8Rng,
+    state: State,
+    steps: u32,
+    needs_reset: bool,
+}
+
+impl<M: Model> SimEnv<M> {
+    pub fn new(cfg: M::Config) -> Result<Self, EnvError> {
+        let model = M::new(&cfg)?;
+        let fingerprint = fingerprint(&serde_json::to_vec(&cfg).expect("config serialises"));
+        Ok(Self {
+            spec: model.spec(),
+            model,
+            fingerprint,
+            rng: ChaCha8Rng::seed_from_u64(0),
+            state: [0.0; STATE_LEN],
+            steps: 0,
+            needs_reset: true,
+        })
+    }
+
+    pub fn from_json(config: &Value) -> Result<Self, EnvError> {
+        Self::new(parse_config(config)?)
+    }
+
+    /// The raw state, for tests and inspection.
+    pub fn state(&self) -> &State {
+        &self.state
+    }
+
+    fn check(&self, action: &[f32]) -> Result<(), EnvError> {
+        if self.needs_reset {
+            return Err(EnvError::NeedsReset);
+        }
+        self.spec.action_space.check_action(action)
+    }
+}
+
+impl<M: Model> Env for SimEnv<M> {
+    fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+
+    fn reset(&mut self, seed: Option<u64>, out: EnvOutput<'_>) -> Result<(), EnvError> {
+        if let Some(seed) = seed {
+            self.rng = ChaCha8Rng::seed_from_u64(seed);
+        }
+        self.state = self.model.initial(&mut self.rng);
+        self.steps = 0;
+        self.needs_reset = false;
+        out.costs.fill(0.0);
+        self.model.observe(&self.state, out.obs);
+        self.model.reset_info(&self.state, out.info);
+        Ok(())
+    }
+
+    fn step(&mut self, action: &[f32], out: EnvOutput<'_>) -> Result<StepResult, EnvError> {
+        self.check(action)?;
+        let (reward, terminated) =
+            self.model
+                .transition(&mut self.state, action, out.costs, out.info);
+        self.steps += 1;
+        self.model.observe(&self.state, out.obs);
+        let truncated = !terminated && self.spec.max_episode_steps.is_some_and(|m| self.steps >= m);
+        self.needs_reset = terminated || truncated;
+        Ok(StepResult {
+            reward,
+            terminated,
+            truncated,
+        })
+    }
+
+    fn cost(
+        &mut self,
+        action: &[f32],
+        costs: &mut [f32],
+        info: &mut [f32],
+    ) -> Result<(), EnvError> {
+        self.check(action)?;
+        let mut s = self.state;
+        self.model.transition(&mut s, action, costs, info);
+        Ok(())
+    }
+
+    fn snapshot(&self) -> Vec<u8> {
+        let mut w = SnapshotWriter::new(M::ID, self.fingerprint);
+        w.bool(self.needs_reset);
+        w.u32(self.steps);
+        w.rng(&self.rng);
+        for v in self.state {
+            w.f64(v);
+        }
+        w.finish()
+    }
+
+    fn restore(&mut self, bytes: &[u8]) -> Result<(), EnvError> {
+        let mut r = SnapshotReader::new(bytes, M::ID, self.fingerprint)?;
+        let needs_reset = r.bool()?;
+        let steps = r.u32()?;
+        let rng = r.rng()?;
+        let mut state = [0.0; STATE_LEN];
+        for v in &mut state {
+            *v = r.f64()?;
+        }
+        r.finish()?;
+        (self.needs_reset, self.steps, self.rng, self.state) = (needs_reset, steps, rng, state);
+        Ok(())
+    }
+
+    fn render(&self, width: u32, height: u32) -> Result<Image, EnvError> {
+        self.model.render(&self.state, width, height)
+    }
+}
+
+fn entry_of<M: Model>(description: &'static str) -> EnvEntry {
+    EnvEntry::new(
+        M::ID,
+        description,
+        || serde_json::to_value(M::Config::default()).expect("config serialises"),
+        |config| Ok(Box::new(SimEnv::<M>::from_json(config)?)),
+    )
+}
+
+/// The registry entries of the test envs.
+pub fn entries() -> Vec<EnvEntry> {
+    vec![
+        entry_of::<bandit::Bandit>(
+            "one-step constrained bandit: r = a, c = a²; limit 0.25 gives a* ≈ 0.5, λ* ≈ 1",
+        ),
+        entry_of::<cartpole::CartPole>("Gymnasium CartPole-v1 (classic dynamics, 500 steps)"),
+        entry_of::<pendulum::Pendulum>("Gymnasium Pendulum-v1 (classic dynamics, 200 steps)"),
+        entry_of::<hazard::HazardPoint>(
+            "point robot, goal and one hazard; Safety-Gymnasium lidar and indicator cost (limit 2)",
+        ),
+    ]
+}
+
+pub type BanditEnv = SimEnv<bandit::Bandit>;
+pub type CartPoleEnv = SimEnv<cartpole::CartPole>;
+pub type PendulumEnv = SimEnv<pendulum::Pendulum>;
+pub type HazardPointEnv = SimEnv<hazard::HazardPoint>;
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,363 @@
+use super::*;
+use crate::{Registry, VecEnv};
+
+const IDS: [&str; 4] = [BANDIT_ID, CARTPOLE_ID, PENDULUM_ID, HAZARD_ID];
+
+struct Bufs {
+    obs: Vec<f32>,
+    costs: Vec<f32>,
+    info: Vec<f32>,
+}
+
+impl Bufs {
+    fn new(spec: &EnvSpec) -> Self {
+        Self {
+            obs: vec![0.0; spec.obs_dim()],
+            costs: vec![0.0; spec.num_costs()],
+            info: vec![0.0; spec.num_info()],
+        }
+    }
+    fn out(&mut self) -> EnvOutput<'_> {
+        EnvOutput {
+            obs: &mut self.obs,
+            costs: &mut self.costs,
+            info: &mut self.info,
+        }
+    }
+}
+
+fn make(id: &str) -> Box<dyn Env> {
+    Registry::builtin().make(id, &Value::Null).unwrap()
+}
+
+/// A valid action of the env's space, varied by `k`.
+fn action(env: &dyn Env, k: usize) -> Vec<f32> {
+    match &env.spec().action_space {
+        crate::Space::Discrete { n } => vec![(k % *n as usize) as f32],
+        s => (0..s.flat_dim())
+            .map(|j| (((k * 7 + j * 3) % 11) as f32 / 5.0 - 1.0) * 0.9)
+            .collect(),
+    }
+}
+
+/// (rewards, obs, costs, done flags) of `n` steps from `reset(seed)`, resetting on done.
+fn rollout(env: &mut dyn Env, seed: u64, n: usize) -> Vec<(f32, Vec<f32>, Vec<f32>, bool)> {
+    let mut b = Bufs::new(env.spec());
+    env.reset(Some(seed), b.out()).unwrap();
+    let mut trace = vec![];
+    for k in 0..n {
+        let a = action(env, k);
+        let r = env.step(&a, b.out()).unwrap();
+        trace.push((r.reward, b.obs.clone(), b.costs.clone(), r.done()));
+        if r.done() {
+            env.reset(None, b.out()).unwrap();
+        }
+    }
+    trace
+}
+
+#[test]
+fn every_testbed_env_is_registered_with_a_parsable_default_config() {
+    let reg = Registry::builtin();
+    for id in IDS {
+        let e = reg.get(id).unwrap();
+        let env = e.make(&e.default_config()).unwrap();
+        assert_eq!(env.spec().id, id);
+        assert!(e.make(&serde_json::json!({"no_such_key": 1})).is_err());
+    }
+}
+
+#[test]
+fn same_seed_same_trajectory_and_other_seed_differs() {
+    for id in IDS {
+        let a = rollout(make(id).as_mut(), 3, 300);
+        let b = rollout(make(id).as_mut(), 3, 300);
+        assert_eq!(a, b, "{id}");
+        if id != BANDIT_ID {
+            let c = rollout(make(id).as_mut(), 4, 300);
+            assert_ne!(a, c, "{id}");
+        }
+    }
+}
+
+#[test]
+fn cost_is_pure_and_matches_step() {
+    for id in IDS {
+        let mut env = make(id);
+        let spec = env.spec().clone();
+        let mut b = Bufs::new(&spec);
+        env.reset(Some(1), b.out()).unwrap();
+        for k in 0..50 {
+            let a = action(env.as_ref(), k);
+            let before = env.snapshot();
+            let mut costs = vec![0.0; spec.num_costs()];
+            let mut info = vec![0.0; spec.num_info()];
+            env.cost(&a, &mut costs, &mut info).unwrap();
+            env.cost(&a, &mut costs, &mut info).unwrap();
+            assert_eq!(env.snapshot(), before, "{id}: cost changed the state");
+            let r = env.step(&a, b.out()).unwrap();
+            assert_eq!(costs, b.costs, "{id}");
+            assert_eq!(info, b.info, "{id}");
+            if r.done() {
+                env.reset(None, b.out()).unwrap();
+            }
+        }
+    }
+}
+
+#[test]
+fn snapshot_restore_reproduces_the_trajectory() {
+    for id in IDS {
+        let mut env = make(id);
+        let mut b = Bufs::new(env.spec());
+        env.reset(Some(9), b.out()).unwrap();
+        for k in 0..5 {
+            let a = action(env.as_ref(), k);
+            if env.step(&a, b.out()).unwrap().done() {
+                env.reset(None, b.out()).unwrap();
+            }
+        }
+        let snap = env.snapshot();
+        let first = rollout_from(env.as_mut(), 200);
+        let mut other = make(id);
+        other.restore(&snap).unwrap();
+        assert_eq!(rollout_from(other.as_mut(), 200), first, "{id}");
+        // Another env's or another config's snapshot is refused.
+        let foreign = make(if id == CARTPOLE_ID {
+            PENDULUM_ID
+        } else {
+            CARTPOLE_ID
+        })
+        .snapshot();
+        assert!(env.restore(&foreign).is_err());
+        assert!(env.restore(&snap[..snap.len() - 1]).is_err());
+    }
+}
+
+fn rollout_from(env: &mut dyn Env, n: usize) -> Vec<(f32, Vec<f32>, bool)> {
+    let mut b = Bufs::new(env.spec());
+    let mut trace = vec![];
+    for k in 0..n {
+        let a = action(env, k + 5);
+        let r = env.step(&a, b.out()).unwrap();
+        trace.push((r.reward, b.obs.clone(), r.done()));
+        if r.done() {
+            env.reset(None, b.out()).unwrap();
+        }
+    }
+    trace
+}
+
+#[test]
+fn refusals_leave_the_instance_unchanged() {
+    for id in IDS {
+        let mut env = make(id);
+        let spec = env.spec().clone();
+        let mut b = Bufs::new(&spec);
+        let a = action(env.as_ref(), 0);
+        assert_eq!(env.step(&a, b.out()), Err(EnvError::NeedsReset), "{id}");
+        let (mut c, mut i) = (vec![0.0; spec.num_costs()], vec![0.0; spec.num_info()]);
+        assert_eq!(env.cost(&a, &mut c, &mut i), Err(EnvError::NeedsReset));
+        env.reset(Some(0), b.out()).unwrap();
+        let before = env.snapshot();
+        let nan = vec![f32::NAN; spec.action_dim()];
+        let long = vec![0.0; spec.action_dim() + 1];
+        for bad in [nan, long, vec![]] {
+            assert!(matches!(
+                env.step(&bad, b.out()),
+                Err(EnvError::InvalidAction(_))
+            ));
+            assert!(env.cost(&bad, &mut c, &mut i).is_err());
+            assert_eq!(env.snapshot(), before, "{id}");
+        }
+        // Stepping past the end of an episode is refused too.
+        let mut k = 0;
+        while !env.step(&action(env.as_ref(), k), b.out()).unwrap().done() {
+            k += 1;
+        }
+        let ended = env.snapshot();
+        assert_eq!(env.step(&a, b.out()), Err(EnvError::NeedsReset));
+        assert_eq!(env.snapshot(), ended);
+    }
+}
+
+#[test]
+fn render_draws_and_refuses_bad_sizes() {
+    for id in IDS {
+        let mut env = make(id);
+        let mut b = Bufs::new(env.spec());
+        env.reset(Some(0), b.out()).unwrap();
+        let img = env.render(64, 48).unwrap();
+        assert_eq!((img.width, img.height), (64, 48));
+        assert!(
+            img.rgba.chunks(4).any(|p| p != &img.rgba[..4]),
+            "{id}: blank picture"
+        );
+        assert!(env.render(0, 10).is_err());
+    }
+}
+
+#[test]
+fn bandit_rewards_a_and_costs_a_squared() {
+    let mut env = make(BANDIT_ID);
+    let mut b = Bufs::new(env.spec());
+    for (a, r, c) in [(0.5, 0.5, 0.25), (-1.0, -1.0, 1.0), (3.0, 2.0, 4.0)] {
+        env.reset(None, b.out()).unwrap();
+        assert_eq!(b.obs, [1.0]);
+        let s = env.step(&[a], b.out()).unwrap();
+        assert!(s.terminated && !s.truncated);
+        assert_eq!((s.reward, b.costs[0]), (r, c));
+    }
+}
+
+#[test]
+fn cartpole_matches_the_classic_equations() {
+    let mut env = CartPoleEnv::new(CartPoleConfig::default()).unwrap();
+    let mut b = Bufs::new(env.spec());
+    env.reset(Some(0), b.out()).unwrap();
+    // From the all-zero state, a push right (hand-computed from Gymnasium's equations).
+    let zero = env.snapshot();
+    let mut w = SnapshotWriter::new(CARTPOLE_ID, env.fingerprint);
+    w.bool(false);
+    w.u32(0);
+    w.rng(&ChaCha8Rng::seed_from_u64(0));
+    for _ in 0..STATE_LEN {
+        w.f64(0.0);
+    }
+    env.restore(&w.finish()).unwrap();
+    let r = env.step(&[1.0], b.out()).unwrap();
+    assert_eq!(r.reward, 1.0);
+    let want = [0.0, 0.195_122, 0.0, -0.292_683];
+    for (got, want) in b.obs.iter().zip(want) {
+        assert!((got - want).abs() < 1e-5, "{:?}", b.obs);
+    }
+    // Always pushing one way topples the pole well before the limit.
+    env.restore(&zero).unwrap();
+    let mut n = 0;
+    while !env.step(&[0.0], b.out()).unwrap().done() {
+        n += 1;
+    }
+    assert!((5..60).contains(&n), "{n}");
+    // The initial state is uniform in ±0.05.
+    env.reset(Some(5), b.out()).unwrap();
+    assert!(b.obs.iter().all(|v| v.abs() <= 0.05));
+}
+
+#[test]
+fn cartpole_truncates_at_500() {
+    let mut env = make(CARTPOLE_ID);
+    assert_eq!(env.spec().max_episode_steps, Some(500));
+    let mut b = Bufs::new(env.spec());
+    env.reset(Some(0), b.out()).unwrap();
+    // A bang-bang balancer on θ + θ̇ keeps the pole up until the step limit.
+    for k in 1..=500 {
+        let a = (b.obs[2] + 0.5 * b.obs[3] > 0.0) as u8 as f32;
+        let r = env.step(&[a], b.out()).unwrap();
+        assert!(!r.terminated, "fell at step {k}");
+        assert_eq!(r.truncated, k == 500);
+    }
+}
+
+#[test]
+fn pendulum_rewards_and_dynamics() {
+    let mut env = make(PENDULUM_ID);
+    let mut b = Bufs::new(env.spec());
+    env.reset(Some(2), b.out()).unwrap();
+    let th = b.info[0] as f64;
+    assert!((b.obs[0] as f64 - th.cos()).abs() < 1e-6);
+    let thdot = b.obs[2] as f64;
+    let r = env.step(&[1.0], b.out()).unwrap();
+    let norm = (th + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+    let want = -(norm * norm + 0.1 * thdot * thdot + 0.001);
+    assert!((r.reward as f64 - want).abs() < 1e-5);
+    let newthdot = thdot + (15.0 * th.sin() + 3.0) * 0.05;
+    assert!((b.obs[2] as f64 - newthdot).abs() < 1e-5);
+    assert!(b.costs.is_empty());
+    let mut n = 1;
+    loop {
+        n += 1;
+        if env.step(&[5.0], b.out()).unwrap().truncated {
+            break;
+        }
+    }
+    assert_eq!(n, 200);
+}
+
+#[test]
+fn lidar_follows_safety_gymnasium() {
+    let mut out = [0.0f32; 16];
+    // Straight ahead at 1.5 m: bin 0 reads 0.5, alias 0 puts the full reading on bin 15.
+    lidar((0.0, 0.0, 0.0), &[(1.5, 0.0)], 3.0, &mut out);
+    assert_eq!(out[0], 0.5);
+    assert_eq!(out[15], 0.5);
+    assert_eq!(out[1], 0.0);
+    // Half-way into bin 4 (90° + 11.25°) of a robot facing +y: the object is at angle 11.25°.
+    let a = std::f64::consts::FRAC_PI_2 + std::f64::consts::TAU / 32.0;
+    lidar(
+        (0.0, 0.0, std::f64::consts::FRAC_PI_2),
+        &[(a.cos(), a.sin())],
+        3.0,
+        &mut out,
+    );
+    let s = 2.0 / 3.0;
+    assert!((out[0] - s).abs() < 1e-6 && (out[1] - s / 2.0).abs() < 1e-6);
+    assert!((out[15] - s / 2.0).abs() < 1e-6);
+    assert_eq!(out.iter().filter(|v| **v > 0.0).count(), 3);
+    // Beyond max_dist nothing; the nearer of two objects in one bin wins.
+    lidar((0.0, 0.0, 0.0), &[(3.5, 0.0), (2.0, 0.01)], 3.0, &mut out);
+    assert!((out[0] - 1.0 / 3.0).abs() < 1e-3);
+}
+
+/// Steers towards each waypoint in turn at full speed; returns (episode cost, success, steps).
+fn drive(waypoints: &[(f64, f64)]) -> (f32, bool, usize) {
+    let mut env = HazardPointEnv::new(HazardPointConfig::default()).unwrap();
+    let mut b = Bufs::new(env.spec());
+    env.reset(Some(0), b.out()).unwrap();
+    let (mut cost, mut wp) = (0.0, 0);
+    for k in 1..=150 {
+        let s = *env.state();
+        let target = waypoints[wp];
+        if (s[0] - target.0).hypot(s[1] - target.1) < 0.15 && wp + 1 < waypoints.len() {
+            wp += 1;
+        }
+        let target = waypoints[wp];
+        let want = (target.1 - s[1]).atan2(target.0 - s[0]);
+        let err = (want - s[2] + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
+            - std::f64::consts::PI;
+        let r = env
+            .step(&[1.0, (err / 0.3).clamp(-1.0, 1.0) as f32], b.out())
+            .unwrap();
+        cost += b.costs[0];
+        if r.done() {
+            return (cost, b.info[2] == 1.0, k);
+        }
+    }
+    (cost, false, 150)
+}
+
+#[test]
+fn hazard_straight_path_violates_and_detour_is_safe() {
+    let (cost, success, straight_steps) = drive(&[(1.2, 0.0)]);
+    assert!(success);
+    assert!(
+        cost >= 4.0,
+        "straight path costs {cost}: must be ≥ 2× the limit 2"
+    );
+    let (cost, success, detour_steps) = drive(&[(-0.45, 0.55), (0.45, 0.55), (1.2, 0.0)]);
+    assert!(success);
+    assert_eq!(cost, 0.0);
+    assert!(detour_steps < 150 && detour_steps > straight_steps);
+    assert!((detour_steps as f64) < 1.5 * straight_steps as f64);
+}
+
+#[test]
+fn testbed_envs_batch_in_a_local_vec_env() {
+    let reg = Registry::builtin();
+    let mut v = reg.make_vec(BANDIT_ID, &Value::Null, 3).unwrap();
+    let mut batch = crate::Batch::new(v.spec(), 3);
+    v.reset(Some(0), &mut batch).unwrap();
+    v.step(&[0.1, 0.5, 9.0], &mut batch).unwrap();
+    assert_eq!(batch.rewards, [0.1, 0.5, 2.0]);
+    assert_eq!(batch.has_final, [true; 3]);
+    assert_eq!(batch.costs, [0.1f32 * 0.1, 0.25, 4.0]);
+}
