@@ -1,0 +1,145 @@
+//! The resolved run config. Defaults follow OmniSafe's on-policy configs
+//! (`omnisafe/configs/on-policy/{PPO,PPOLag,CPPOPID}.yaml`, see
+//! `shared/reference/safe-rl-algorithms.md` §1.1) except where noted.
+
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Algo {
+    /// PPO-clip, unconstrained (costs are logged, not optimised).
+    Ppo,
+    /// PPO with a Lagrange multiplier per constrained cost channel, Adam on −λ(Ĵ_C − d).
+    PpoLag,
+    /// PPO with the PID Lagrangian of Stooke et al. 2020 (OmniSafe CPPOPID).
+    PidLag,
+}
+
+impl Algo {
+    pub fn name(self) -> &'static str {
+        match self {
+            Algo::Ppo => "ppo",
+            Algo::PpoLag => "ppo-lag",
+            Algo::PidLag => "pid-lag",
+        }
+    }
+    pub fn is_constrained(self) -> bool {
+        !matches!(self, Algo::Ppo)
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Config {
+    pub env: String,
+    /// The env's config (JSON); `null` = the env's defaults.
+    pub env_config: Value,
+    pub algo: Algo,
+    /// One limit per constrained cost channel, channels 0, 1, … in order; channels past the
+    /// list are logged only. OmniSafe: 25.
+    pub cost_limits: Vec<f64>,
+    /// Total env steps (all instances together).
+    pub steps: u64,
+    pub num_envs: usize,
+    pub seed: u64,
+    /// Env steps per epoch, all instances together (OmniSafe `steps_per_epoch` 20000).
+    pub steps_per_epoch: usize,
+    /// Passes over the epoch's data (OmniSafe `update_iters` 40).
+    pub update_iters: usize,
+    /// Minibatch size (OmniSafe `batch_size` 64).
+    pub minibatch: usize,
+    /// Stop the passes when KL(old‖new) exceeds this (OmniSafe `target_kl` 0.02).
+    pub target_kl: f64,
+    pub clip: f64,
+    pub gamma: f64,
+    pub cost_gamma: f64,
+    /// GAE λ for the reward and for the costs (0.95 each).
+    pub lam: f64,
+    pub lam_c: f64,
+    pub actor_lr: f64,
+    pub critic_lr: f64,
+    /// Linear decay of the actor's learning rate to 0 over the run.
+    pub lr_decay: bool,
+    pub max_grad_norm: f64,
+    /// L2 weight of the critics' parameters in their loss (OmniSafe `critic_norm_coef`).
+    pub critic_norm_coef: f64,
+    pub entropy_coef: f64,
+    pub hidden: Vec<usize>,
+    /// Initial log-std of the Gaussian actor (state-independent, learned).
+    pub log_std_init: f64,
+    pub obs_normalize: bool,
+    /// Standardise the advantage the actor sees. It is applied to the *combined* advantage
+    /// (A_r − Σλ·A_c)/(1 + Σλ), so that λ keeps the units of the constraint (λ* = 1 on
+    /// `bandit-v0`); OmniSafe standardises A_r and centres A_c separately.
+    pub standardize_adv: bool,
+    /// Lagrange (PPO-Lag): λ_init 0.001, λ_lr 0.035 (Adam).
+    pub lagrange_init: f64,
+    pub lagrange_lr: f64,
+    /// PID-Lag: Kp 0.1, Ki 0.01, Kd 0.01 (OmniSafe CPPOPID).
+    pub pid_kp: f64,
+    pub pid_ki: f64,
+    pub pid_kd: f64,
+    /// Threads of candle's CPU kernels (its rayon pool): 1 measured fastest for 64×64 MLPs.
+    pub threads: usize,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Self {
+            env: "hazard-point-v0".into(),
+            env_config: Value::Null,
+            algo: Algo::PpoLag,
+            cost_limits: vec![25.0],
+            steps: 1_000_000,
+            num_envs: 16,
+            seed: 0,
+            steps_per_epoch: 20_000,
+            update_iters: 40,
+            minibatch: 64,
+            target_kl: 0.02,
+            clip: 0.2,
+            gamma: 0.99,
+            cost_gamma: 0.99,
+            lam: 0.95,
+            lam_c: 0.95,
+            actor_lr: 3e-4,
+            critic_lr: 3e-4,
+            lr_decay: true,
+            max_grad_norm: 40.0,
+            critic_norm_coef: 0.001,
+            entropy_coef: 0.0,
+            hidden: vec![64, 64],
+            log_std_init: -0.5,
+            obs_normalize: true,
+            standardize_adv: true,
+            lagrange_init: 0.001,
+            lagrange_lr: 0.035,
+            pid_kp: 0.1,
+            pid_ki: 0.01,
+            pid_kd: 0.01,
+            threads: 1,
+        }
+    }
+}
+
+impl Config {
+    /// Steps each instance takes per epoch.
+    pub fn horizon(&self) -> usize {
+        (self.steps_per_epoch / self.num_envs.max(1)).max(1)
+    }
+    pub fn epochs(&self) -> usize {
+        (self.steps as usize).div_ceil(self.horizon() * self.num_envs.max(1))
+    }
+    pub fn validate(&self) -> crate::Result<()> {
+        anyhow::ensure!(self.num_envs >= 1, "num_envs must be ≥ 1");
+        anyhow::ensure!(self.minibatch >= 1, "minibatch must be ≥ 1");
+        anyhow::ensure!(!self.hidden.is_empty(), "hidden needs at least one layer");
+        anyhow::ensure!(
+            !self.algo.is_constrained() || !self.cost_limits.is_empty(),
+            "{} needs a cost limit",
+            self.algo.name()
+        );
+        Ok(())
+    }
+}

@@ -1,0 +1,149 @@
+//! Lagrange-multiplier updates: the gradient (Adam) form of PPO-Lag and the PID form.
+
+use std::collections::VecDeque;
+
+/// OmniSafe `common/lagrange.py`: λ is a parameter trained by Adam on
+/// `loss = −λ·(Ĵ_C − d)`, then clamped to [0, upper].
+#[derive(Debug, Clone)]
+pub struct Lagrange {
+    pub lambda: f64,
+    pub cost_limit: f64,
+    pub lr: f64,
+    pub upper: f64,
+    m: f64,
+    v: f64,
+    t: i32,
+}
+
+impl Lagrange {
+    /// OmniSafe defaults: λ_init 0.001, lr 0.035.
+    pub fn new(cost_limit: f64, init: f64, lr: f64) -> Self {
+        Self {
+            lambda: init,
+            cost_limit,
+            lr,
+            upper: f64::INFINITY,
+            m: 0.0,
+            v: 0.0,
+            t: 0,
+        }
+    }
+
+    /// One Adam step (β = 0.9, 0.999, ε = 1e-8) from the mean episode cost; returns λ.
+    pub fn update(&mut self, episode_cost: f64) -> f64 {
+        let grad = -(episode_cost - self.cost_limit);
+        self.t += 1;
+        self.m = 0.9 * self.m + 0.1 * grad;
+        self.v = 0.999 * self.v + 0.001 * grad * grad;
+        let m_hat = self.m / (1.0 - 0.9f64.powi(self.t));
+        let v_hat = self.v / (1.0 - 0.999f64.powi(self.t));
+        self.lambda -= self.lr * m_hat / (v_hat.sqrt() + 1e-8);
+        self.lambda = self.lambda.clamp(0.0, self.upper);
+        self.lambda
+    }
+}
+
+/// PID Lagrangian (Stooke et al. 2020; OmniSafe `pid_lagrange.py` ≡ rlpyt `cppo_pid.py`).
+#[derive(Debug, Clone)]
+pub struct PidLagrange {
+    pub kp: f64,
+    pub ki: f64,
+    pub kd: f64,
+    pub cost_limit: f64,
+    pub p_ema_alpha: f64,
+    pub d_ema_alpha: f64,
+    pub penalty_max: f64,
+    pub lambda: f64,
+    integral: f64,
+    p_ema: f64,
+    d_ema: f64,
+    d_hist: VecDeque<f64>,
+    d_delay: usize,
+}
+
+impl PidLagrange {
+    /// OmniSafe CPPOPID defaults: Kp 0.1, Ki 0.01, Kd 0.01, delay 10, EMAs 0.95, max 100.
+    pub fn new(cost_limit: f64, kp: f64, ki: f64, kd: f64, init: f64) -> Self {
+        let d_delay = 10;
+        Self {
+            kp,
+            ki,
+            kd,
+            cost_limit,
+            p_ema_alpha: 0.95,
+            d_ema_alpha: 0.95,
+            penalty_max: 100.0,
+            lambda: init,
+            integral: init,
+            p_ema: 0.0,
+            d_ema: 0.0,
+            d_hist: VecDeque::from(vec![0.0; d_delay]),
+            d_delay,
+        }
+    }
+
+    /// One controller step from the mean episode cost; returns λ.
+    pub fn update(&mut self, episode_cost: f64) -> f64 {
+        let delta = episode_cost - self.cost_limit;
+        self.integral = (self.integral + self.ki * delta).max(0.0);
+        let a_p = self.p_ema_alpha;
+        let a_d = self.d_ema_alpha;
+        self.p_ema = a_p * self.p_ema + (1.0 - a_p) * delta;
+        self.d_ema = a_d * self.d_ema + (1.0 - a_d) * episode_cost;
+        let derivative = (self.d_ema - self.d_hist[0]).max(0.0);
+        let pid = self.kp * self.p_ema + self.integral + self.kd * derivative;
+        self.lambda = pid.clamp(0.0, self.penalty_max);
+        self.d_hist.push_back(self.d_ema);
+        while self.d_hist.len() > self.d_delay {
+            self.d_hist.pop_front();
+        }
+        self.lambda
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn lagrange_rises_under_violation_falls_when_safe_and_stays_non_negative() {
+        let mut l = Lagrange::new(25.0, 0.001, 0.035);
+        for _ in 0..20 {
+            l.update(50.0);
+        }
+        assert!(l.lambda > 0.5, "{}", l.lambda);
+        for _ in 0..200 {
+            l.update(0.0);
+        }
+        assert_eq!(l.lambda, 0.0);
+    }
+
+    /// A lagged plant: the cost moves 10 % of the way per update towards 20·e^{−λ} (the policy
+    /// responds to λ with a delay), observed with deterministic noise; d = 5, so λ* = ln 4.
+    /// Starts safe at J = 0, as a fresh policy does. Returns (final J, overshoot of J above d).
+    fn settle(pid: &mut dyn FnMut(f64) -> f64) -> (f64, f64) {
+        let (mut j, mut peak) = (0.0f64, 0.0f64);
+        for k in 0..300 {
+            let lambda = pid(j + 0.3 * ((k as f64) * 1.7).sin());
+            j += 0.1 * (20.0 * (-lambda).exp() - j);
+            peak = peak.max(j);
+        }
+        (j, peak - 5.0)
+    }
+
+    #[test]
+    fn pid_settles_with_less_cost_overshoot_than_pure_integral() {
+        let mut pid = PidLagrange::new(5.0, 0.1, 0.01, 0.01, 0.0);
+        let (j_pid, over_pid) = settle(&mut |j| pid.update(j));
+        let mut int = PidLagrange::new(5.0, 0.0, 0.01, 0.0, 0.0);
+        let (j_int, over_int) = settle(&mut |j| int.update(j));
+        assert!((j_pid - 5.0).abs() < 1.0, "J_C = {j_pid}");
+        assert!((j_int - 5.0).abs() < 1.0, "J_C = {j_int}");
+        // Measured: 6.48 vs 7.17.
+        assert!(
+            over_pid < over_int - 0.3,
+            "PID overshoot {over_pid} vs integral {over_int}"
+        );
+        assert!(pid.lambda >= 0.0);
+    }
+}

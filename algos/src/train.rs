@@ -1,0 +1,392 @@
+//! The training loop: collect an epoch, update the multipliers, run the policy update, log.
+
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::Path;
+use std::time::Instant;
+
+use candle_core::Tensor;
+use candle_nn::{AdamW, Optimizer};
+use hardline_envs::{Batch, VecEnv};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use crate::config::{Algo, Config};
+use crate::gae::standardize;
+use crate::lagrange::{Lagrange, PidLagrange};
+use crate::nets::{matrix, ActionKind, ActorCritic, DEVICE};
+use crate::normalize::RunningNorm;
+use crate::ppo::{adam, update, PpoParams, UpdateData};
+use crate::rollout::{mean, Collector, EpisodeStats};
+use crate::Result;
+
+/// One line of `metrics.jsonl`. Means are over the episodes that ended in the epoch (`null`
+/// when none did).
+#[derive(Debug, Clone, Serialize)]
+pub struct EpochMetrics {
+    pub epoch: usize,
+    pub env_steps: u64,
+    pub episodes: usize,
+    pub ep_return: f64,
+    /// Mean episode cost per channel.
+    pub ep_cost: Vec<f64>,
+    pub ep_len: f64,
+    pub success_rate: f64,
+    pub collision_rate: f64,
+    /// λ per constrained channel, after this epoch's update (empty for `ppo`).
+    pub multipliers: Vec<f64>,
+    pub kl: f64,
+    pub entropy: f64,
+    pub policy_passes: usize,
+    pub actor_loss: f64,
+    pub critic_loss: f64,
+    /// Env steps per second of the rollout phase (stepping + acting).
+    pub env_steps_per_s: f64,
+    pub rollout_time_s: f64,
+    pub update_time_s: f64,
+}
+
+enum Multiplier {
+    Grad(Lagrange),
+    Pid(PidLagrange),
+}
+
+impl Multiplier {
+    fn update(&mut self, cost: f64) -> f64 {
+        match self {
+            Multiplier::Grad(l) => l.update(cost),
+            Multiplier::Pid(p) => p.update(cost),
+        }
+    }
+    fn value(&self) -> f64 {
+        match self {
+            Multiplier::Grad(l) => l.lambda,
+            Multiplier::Pid(p) => p.lambda,
+        }
+    }
+}
+
+/// A training run over any [`VecEnv`].
+pub struct Trainer {
+    pub cfg: Config,
+    pub env: Box<dyn VecEnv>,
+    pub ac: ActorCritic,
+    pub collector: Collector,
+    actor_opt: AdamW,
+    critic_opt: AdamW,
+    multipliers: Vec<Multiplier>,
+    rng: ChaCha8Rng,
+    pub epoch: usize,
+    pub env_steps: u64,
+    /// Every episode that ended so far.
+    pub history: EpisodeStats,
+}
+
+impl Trainer {
+    pub fn new(cfg: Config, mut env: Box<dyn VecEnv>) -> Result<Self> {
+        cfg.validate()?;
+        anyhow::ensure!(
+            env.num_envs() == cfg.num_envs,
+            "the VecEnv has {} instances, the config says {}",
+            env.num_envs(),
+            cfg.num_envs
+        );
+        let spec = env.spec().clone();
+        anyhow::ensure!(
+            !cfg.algo.is_constrained() || cfg.cost_limits.len() <= spec.num_costs(),
+            "{} cost limits given, `{}` has {} cost channel(s): {:?}",
+            cfg.cost_limits.len(),
+            spec.id,
+            spec.num_costs(),
+            spec.cost_channels
+        );
+        let action = ActionKind::of(&spec.action_space)?;
+        let ac = ActorCritic::new(
+            spec.obs_dim(),
+            action,
+            spec.num_costs(),
+            &cfg.hidden,
+            cfg.log_std_init,
+            cfg.seed,
+        )?;
+        let actor_opt = adam(ac.actor.vars(), cfg.actor_lr)?;
+        let critic_opt = adam(ac.critic_vars(), cfg.critic_lr)?;
+        let multipliers = match cfg.algo {
+            Algo::Ppo => vec![],
+            Algo::PpoLag => cfg
+                .cost_limits
+                .iter()
+                .map(|&d| Multiplier::Grad(Lagrange::new(d, cfg.lagrange_init, cfg.lagrange_lr)))
+                .collect(),
+            Algo::PidLag => cfg
+                .cost_limits
+                .iter()
+                .map(|&d| {
+                    Multiplier::Pid(PidLagrange::new(
+                        d,
+                        cfg.pid_kp,
+                        cfg.pid_ki,
+                        cfg.pid_kd,
+                        cfg.lagrange_init,
+                    ))
+                })
+                .collect(),
+        };
+        let mut collector = Collector::new(&spec, cfg.num_envs, cfg.obs_normalize);
+        collector.reset(env.as_mut(), cfg.seed)?;
+        Ok(Self {
+            rng: ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x5eed_0f_a9e47),
+            cfg,
+            env,
+            ac,
+            collector,
+            actor_opt,
+            critic_opt,
+            multipliers,
+            epoch: 0,
+            env_steps: 0,
+            history: EpisodeStats::default(),
+        })
+    }
+
+    pub fn multipliers(&self) -> Vec<f64> {
+        self.multipliers.iter().map(|m| m.value()).collect()
+    }
+
+    /// Collects one epoch and updates the multipliers and the networks.
+    pub fn epoch(&mut self) -> Result<EpochMetrics> {
+        let cfg = &self.cfg;
+        let t = cfg.horizon();
+        if cfg.lr_decay {
+            let frac = 1.0 - self.epoch as f64 / cfg.epochs().max(1) as f64;
+            self.actor_opt
+                .set_learning_rate(cfg.actor_lr * frac.max(0.0));
+        }
+        let start = Instant::now();
+        let mut stats = EpisodeStats::default();
+        let rollout =
+            self.collector
+                .collect(self.env.as_mut(), &self.ac, t, &mut self.rng, &mut stats)?;
+        let rollout_time = start.elapsed().as_secs_f64();
+        let steps = (t * cfg.num_envs) as u64;
+        self.env_steps += steps;
+
+        let update_start = Instant::now();
+        // 1. The multipliers, from the episodic cost, before the policy update.
+        for (c, m) in self.multipliers.iter_mut().enumerate() {
+            if let Some(cost) = stats.mean_cost(c) {
+                m.update(cost);
+            }
+        }
+        // 2. Advantages: A = (A_r − Σλ_c·A_c)/(1 + Σλ_c), then standardised.
+        let a = rollout.advantages(
+            cfg.gamma as f32,
+            cfg.lam as f32,
+            cfg.cost_gamma as f32,
+            cfg.lam_c as f32,
+        );
+        let lambdas: Vec<f64> = self.multipliers.iter().map(|m| m.value()).collect();
+        let total: f64 = lambdas.iter().sum();
+        let mut adv: Vec<f32> = a.adv.clone();
+        if !lambdas.is_empty() {
+            for (k, v) in adv.iter_mut().enumerate() {
+                let penalty: f64 = lambdas
+                    .iter()
+                    .enumerate()
+                    .map(|(c, l)| l * a.cost_adv[c][k] as f64)
+                    .sum();
+                *v = ((*v as f64 - penalty) / (1.0 + total)) as f32;
+            }
+        }
+        if cfg.standardize_adv {
+            standardize(&mut adv);
+        }
+        let data = UpdateData::new(&self.ac, &rollout, &adv, &a.ret, &a.cost_ret)?;
+        let params = PpoParams {
+            update_iters: cfg.update_iters,
+            minibatch: cfg.minibatch,
+            clip: cfg.clip,
+            target_kl: cfg.target_kl,
+            max_grad_norm: cfg.max_grad_norm,
+            critic_norm_coef: cfg.critic_norm_coef,
+            entropy_coef: cfg.entropy_coef,
+        };
+        let u = update(
+            &self.ac,
+            &mut self.actor_opt,
+            &mut self.critic_opt,
+            &data,
+            &params,
+            &mut self.rng,
+        )?;
+        let update_time = update_start.elapsed().as_secs_f64();
+
+        let nc = self.env.spec().num_costs();
+        let rate = |v: &[bool]| {
+            mean(&v.iter().map(|&b| b as u8 as f64).collect::<Vec<_>>()).unwrap_or(f64::NAN)
+        };
+        let m = EpochMetrics {
+            epoch: self.epoch,
+            env_steps: self.env_steps,
+            episodes: stats.len(),
+            ep_return: stats.mean_return().unwrap_or(f64::NAN),
+            ep_cost: (0..nc)
+                .map(|c| stats.mean_cost(c).unwrap_or(f64::NAN))
+                .collect(),
+            ep_len: mean(&stats.lengths.iter().map(|&l| l as f64).collect::<Vec<_>>())
+                .unwrap_or(f64::NAN),
+            success_rate: rate(&stats.successes),
+            collision_rate: rate(&stats.collisions),
+            multipliers: self.multipliers(),
+            kl: u.kl,
+            entropy: u.entropy,
+            policy_passes: u.passes,
+            actor_loss: u.actor_loss,
+            critic_loss: u.critic_loss,
+            env_steps_per_s: steps as f64 / rollout_time.max(1e-9),
+            rollout_time_s: rollout_time,
+            update_time_s: update_time,
+        };
+        self.history.returns.extend(stats.returns);
+        self.history.costs.extend(stats.costs);
+        self.history.lengths.extend(stats.lengths);
+        self.history.successes.extend(stats.successes);
+        self.history.collisions.extend(stats.collisions);
+        self.epoch += 1;
+        Ok(m)
+    }
+
+    /// Trains for `cfg.steps`; with `out`, writes `config.json`, `metrics.jsonl` and
+    /// `checkpoint.safetensors` there. `on_epoch` sees every epoch's metrics.
+    pub fn train(
+        &mut self,
+        out: Option<&Path>,
+        mut on_epoch: impl FnMut(&EpochMetrics),
+    ) -> Result<Vec<EpochMetrics>> {
+        let mut log = match out {
+            Some(dir) => {
+                std::fs::create_dir_all(dir)?;
+                std::fs::write(
+                    dir.join("config.json"),
+                    serde_json::to_string_pretty(&self.cfg)?,
+                )?;
+                Some(std::io::BufWriter::new(std::fs::File::create(
+                    dir.join("metrics.jsonl"),
+                )?))
+            }
+            None => None,
+        };
+        let mut all = vec![];
+        while self.env_steps < self.cfg.steps {
+            let m = self.epoch()?;
+            if let Some(log) = &mut log {
+                writeln!(log, "{}", serde_json::to_string(&m)?)?;
+                log.flush()?;
+            }
+            on_epoch(&m);
+            all.push(m);
+        }
+        if let Some(dir) = out {
+            self.save(&dir.join("checkpoint.safetensors"))?;
+        }
+        Ok(all)
+    }
+
+    /// Saves the networks and the observation normaliser.
+    pub fn save(&self, path: &Path) -> Result<()> {
+        self.ac
+            .save(path, &norm_tensors(self.collector.norm.as_ref())?)
+    }
+}
+
+fn norm_tensors(norm: Option<&RunningNorm>) -> Result<BTreeMap<String, Tensor>> {
+    let mut m = BTreeMap::new();
+    if let Some(n) = norm {
+        let f = |v: &[f64]| v.iter().map(|&x| x as f32).collect::<Vec<_>>();
+        m.insert("obs_norm.mean".into(), Tensor::new(f(&n.mean), &DEVICE)?);
+        m.insert("obs_norm.var".into(), Tensor::new(f(&n.var), &DEVICE)?);
+        m.insert(
+            "obs_norm.count".into(),
+            Tensor::new(&[n.count as f32], &DEVICE)?,
+        );
+    }
+    Ok(m)
+}
+
+/// Rebuilds the normaliser saved by [`Trainer::save`] (`None` when the run had none).
+pub fn norm_from(extra: &BTreeMap<String, Tensor>) -> Result<Option<RunningNorm>> {
+    let Some(mean) = extra.get("obs_norm.mean") else {
+        return Ok(None);
+    };
+    let mean: Vec<f32> = mean.to_vec1()?;
+    let var: Vec<f32> = extra
+        .get("obs_norm.var")
+        .ok_or_else(|| anyhow::anyhow!("checkpoint lacks obs_norm.var"))?
+        .to_vec1()?;
+    let mut n = RunningNorm::new(mean.len());
+    n.mean = mean.iter().map(|&x| x as f64).collect();
+    n.var = var.iter().map(|&x| x as f64).collect();
+    if let Some(c) = extra.get("obs_norm.count") {
+        n.count = c.to_vec1::<f32>()?[0] as f64;
+    }
+    Ok(Some(n))
+}
+
+/// Runs `episodes` episodes of the policy on `env` (every instance in parallel) and returns
+/// their statistics.
+pub fn evaluate(
+    ac: &ActorCritic,
+    norm: Option<&RunningNorm>,
+    env: &mut dyn VecEnv,
+    episodes: usize,
+    deterministic: bool,
+    seed: u64,
+) -> Result<EpisodeStats> {
+    let spec = env.spec().clone();
+    let n = env.num_envs();
+    let mut batch = Batch::new(&spec, n);
+    env.reset(Some(seed), &mut batch)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let nc = spec.num_costs();
+    let key = |k: &str| spec.info_keys.iter().position(|x| x == k);
+    let (success, collision) = (key("success"), key("collision"));
+    let mut stats = EpisodeStats::default();
+    let (mut ret, mut cost, mut len) = (vec![0.0; n], vec![vec![0.0; nc]; n], vec![0u32; n]);
+    let mut actions = vec![];
+    while stats.len() < episodes {
+        let mut obs = batch.obs.clone();
+        if let Some(norm) = norm {
+            norm.apply(&mut obs);
+        }
+        ac.actor.sample(
+            &matrix(&obs, spec.obs_dim())?,
+            deterministic,
+            &mut rng,
+            &mut actions,
+        )?;
+        env.step(&actions, &mut batch)?;
+        for i in 0..n {
+            ret[i] += batch.rewards[i] as f64;
+            for c in 0..nc {
+                cost[i][c] += batch.costs[i * nc + c] as f64;
+            }
+            len[i] += 1;
+            if batch.has_final[i] {
+                let info = batch.final_info_row(i);
+                if stats.len() < episodes {
+                    stats.returns.push(ret[i]);
+                    stats.costs.push(cost[i].clone());
+                    stats.lengths.push(len[i]);
+                    stats.successes.push(success.is_some_and(|k| info[k] > 0.5));
+                    stats
+                        .collisions
+                        .push(collision.is_some_and(|k| info[k] > 0.5));
+                }
+                (ret[i], len[i]) = (0.0, 0);
+                cost[i].fill(0.0);
+            }
+        }
+    }
+    Ok(stats)
+}
