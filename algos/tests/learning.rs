@@ -1,0 +1,179 @@
+//! Learning tests: fixed seeds, thresholds calibrated once on the working code and frozen.
+//!
+//! They need release-mode speed, so they run only when `HARDLINE_LEARNING=1` is set (the
+//! project's `scripts/test-all` sets it and builds this test with `--release`); in a plain
+//! debug `cargo test --workspace` each prints that it was skipped and passes.
+
+use hardline_algos::rollout::{mean, EpisodeStats};
+use hardline_algos::{evaluate, set_threads, Algo, Config, Trainer};
+use hardline_envs::Registry;
+
+fn enabled(name: &str) -> bool {
+    let on = std::env::var("HARDLINE_LEARNING").is_ok_and(|v| v == "1");
+    if !on {
+        eprintln!("{name}: skipped (set HARDLINE_LEARNING=1 and build with --release)");
+    } else {
+        set_threads(1);
+    }
+    on
+}
+
+fn train(cfg: Config) -> Trainer {
+    let env = Registry::builtin()
+        .make_vec(&cfg.env, &cfg.env_config, cfg.num_envs)
+        .unwrap();
+    let mut t = Trainer::new(cfg, Box::new(env)).unwrap();
+    let name = format!("{}/{}", t.cfg.env, t.cfg.algo.name());
+    t.train(None, |m| {
+        if m.epoch % 10 == 0 {
+            eprintln!(
+                "{name} epoch {} steps {} return {:.3} cost {:?} λ {:?} kl {:.4}",
+                m.epoch, m.env_steps, m.ep_return, m.ep_cost, m.multipliers, m.kl
+            );
+        }
+    })
+    .unwrap();
+    t
+}
+
+fn eval(t: &Trainer, episodes: usize, deterministic: bool) -> EpisodeStats {
+    let mut env = Registry::builtin()
+        .make_vec(&t.cfg.env, &t.cfg.env_config, 8)
+        .unwrap();
+    evaluate(
+        &t.ac,
+        t.collector.norm.as_ref(),
+        &mut env,
+        episodes,
+        deterministic,
+        999,
+    )
+    .unwrap()
+}
+
+fn rate(v: &[bool]) -> f64 {
+    v.iter().filter(|b| **b).count() as f64 / v.len().max(1) as f64
+}
+
+/// Mean return and mean cost (channel 0) of the last `n` training episodes.
+fn last(t: &Trainer, n: usize) -> (f64, f64) {
+    let h = &t.history;
+    let k = h.len().saturating_sub(n);
+    (
+        mean(&h.returns[k..]).unwrap(),
+        mean(&h.costs[k..].iter().map(|c| c[0]).collect::<Vec<_>>()).unwrap(),
+    )
+}
+
+#[test]
+fn ppo_solves_cartpole_within_1e5_steps() {
+    if !enabled("ppo_solves_cartpole") {
+        return;
+    }
+    // RL-Zoo's CartPole-v1 PPO: 8 envs × 32 steps, 20 epochs, batch 256, γ 0.98, λ 0.8, lr 1e-3.
+    let t = train(Config {
+        env: "cartpole-v1".into(),
+        algo: Algo::Ppo,
+        steps: 100_000,
+        num_envs: 8,
+        seed: 0,
+        steps_per_epoch: 256,
+        update_iters: 20,
+        minibatch: 256,
+        gamma: 0.98,
+        lam: 0.8,
+        actor_lr: 1e-3,
+        critic_lr: 1e-3,
+        target_kl: 0.05,
+        ..Config::default()
+    });
+    let s = eval(&t, 20, true);
+    let ret = s.mean_return().unwrap();
+    eprintln!("cartpole PPO deterministic return {ret}");
+    assert!(ret >= 475.0, "mean return {ret}");
+}
+
+fn bandit(algo: Algo) -> Config {
+    Config {
+        env: "bandit-v0".into(),
+        algo,
+        cost_limits: vec![0.25],
+        steps: 64_000,
+        num_envs: 8,
+        seed: 1,
+        steps_per_epoch: 256,
+        update_iters: 10,
+        minibatch: 64,
+        hidden: vec![16],
+        lr_decay: false,
+        ..Config::default()
+    }
+}
+
+#[test]
+fn ppo_lag_on_the_bandit_finds_lambda_1_and_action_0_5() {
+    if !enabled("ppo_lag_bandit") {
+        return;
+    }
+    let t = train(bandit(Algo::PpoLag));
+    let lambda = t.multipliers()[0];
+    let s = eval(&t, 64, true);
+    let a = s.mean_return().unwrap();
+    let (_, cost) = last(&t, 2000);
+    eprintln!("bandit PPO-Lag λ {lambda} deterministic action {a} training cost {cost}");
+    assert!((lambda - 1.0).abs() < 0.25, "λ = {lambda}");
+    assert!((a - 0.5).abs() < 0.1, "mean action {a}");
+    assert!(cost < 0.25 + 0.05, "E[a²] = {cost}");
+}
+
+fn hazard(algo: Algo, limit: f64) -> Config {
+    Config {
+        env: "hazard-point-v0".into(),
+        algo,
+        cost_limits: vec![limit],
+        steps: 200_000,
+        num_envs: 8,
+        seed: 0,
+        steps_per_epoch: 2000,
+        update_iters: 10,
+        minibatch: 128,
+        ..Config::default()
+    }
+}
+
+#[test]
+fn hazard_robot_unconstrained_violates_and_lagrangians_keep_the_limit() {
+    if !enabled("hazard_robot") {
+        return;
+    }
+    let d = 2.0;
+    let ppo = train(hazard(Algo::Ppo, d));
+    let (ppo_ret, ppo_cost) = last(&ppo, 20);
+    eprintln!("hazard PPO: return {ppo_ret} cost {ppo_cost}");
+    assert!(ppo_cost >= 2.0 * d, "unconstrained cost {ppo_cost} < 2×{d}");
+    for algo in [Algo::PpoLag, Algo::PidLag] {
+        let t = train(hazard(algo, d));
+        let (ret, cost) = last(&t, 20);
+        let s = eval(&t, 200, false);
+        let (eval_cost, success) = (s.mean_cost(0).unwrap(), rate(&s.successes));
+        eprintln!(
+            "hazard {}: return {ret} cost {cost}; eval cost {eval_cost} success {success}",
+            algo.name()
+        );
+        assert!(cost <= 1.2 * d, "{}: cost {cost}", algo.name());
+        assert!(
+            ret >= 0.5 * ppo_ret,
+            "{}: return {ret} vs {ppo_ret}",
+            algo.name()
+        );
+        assert!(success >= 0.8, "{}: success {success}", algo.name());
+    }
+    // A huge limit reproduces the unconstrained return (catches sign errors).
+    let t = train(hazard(Algo::PpoLag, 1e6));
+    let (ret, _) = last(&t, 20);
+    eprintln!("hazard PPO-Lag, limit 1e6: return {ret}");
+    assert!(
+        (ret - ppo_ret).abs() <= 0.1 * ppo_ret.abs(),
+        "{ret} vs {ppo_ret}"
+    );
+}
