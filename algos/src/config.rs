@@ -14,6 +14,13 @@ pub enum Algo {
     PpoLag,
     /// PPO with the PID Lagrangian of Stooke et al. 2020 (OmniSafe CPPOPID).
     PidLag,
+    /// TRPO: natural gradient by CG on the exact Fisher-vector product, backtracking search.
+    Trpo,
+    /// TRPO on (A_r − Σλ·A_c)/(1 + Σλ) with the PPO-Lag multiplier update.
+    TrpoLag,
+    /// CPO (Achiam et al. 2017), the full case analysis; several constrained channels are
+    /// summed into one constraint (Σ costs ≤ Σ limits), as OmniSafe's single-constraint CPO.
+    Cpo,
 }
 
 impl Algo {
@@ -22,10 +29,17 @@ impl Algo {
             Algo::Ppo => "ppo",
             Algo::PpoLag => "ppo-lag",
             Algo::PidLag => "pid-lag",
+            Algo::Trpo => "trpo",
+            Algo::TrpoLag => "trpo-lag",
+            Algo::Cpo => "cpo",
         }
     }
     pub fn is_constrained(self) -> bool {
-        !matches!(self, Algo::Ppo)
+        !matches!(self, Algo::Ppo | Algo::Trpo)
+    }
+    /// TRPO, TRPO-Lag and CPO: a trust-region step instead of PPO's clipped passes.
+    pub fn is_trust_region(self) -> bool {
+        matches!(self, Algo::Trpo | Algo::TrpoLag | Algo::Cpo)
     }
 }
 
@@ -80,6 +94,14 @@ pub struct Config {
     pub pid_kp: f64,
     pub pid_ki: f64,
     pub pid_kd: f64,
+    /// Trust-region algorithms: KL radius δ (OmniSafe 0.01), CG iterations 15, damping 0.1,
+    /// backtracking tries (OmniSafe: TRPO 15, CPO 20) of factor 0.8. Their critics take
+    /// `update_iters` passes of `minibatch` Adam steps at `critic_lr`.
+    pub delta: f64,
+    pub cg_iters: usize,
+    pub cg_damping: f64,
+    pub line_search_steps: usize,
+    pub line_search_decay: f64,
     /// Threads of candle's CPU kernels (its rayon pool): 1 measured fastest for 64×64 MLPs.
     pub threads: usize,
 }
@@ -118,6 +140,11 @@ impl Default for Config {
             pid_kp: 0.1,
             pid_ki: 0.01,
             pid_kd: 0.01,
+            delta: 0.01,
+            cg_iters: 15,
+            cg_damping: 0.1,
+            line_search_steps: 15,
+            line_search_decay: 0.8,
             threads: 1,
         }
     }

@@ -10,6 +10,7 @@
 //! * [`train`] — the training loop, metrics and checkpoints behind the `agent` binary.
 
 pub mod config;
+pub mod flat;
 pub mod gae;
 pub mod lagrange;
 pub mod nets;
@@ -17,6 +18,7 @@ pub mod normalize;
 pub mod ppo;
 pub mod rollout;
 pub mod train;
+pub mod trpo;
 
 pub use anyhow::Error;
 pub type Result<T, E = Error> = std::result::Result<T, E>;

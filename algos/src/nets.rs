@@ -95,6 +95,11 @@ impl Mlp {
         Ok(h)
     }
 
+    /// (weight, bias) of each layer; weights are `in × out`.
+    pub fn layers(&self) -> &[(Var, Var)] {
+        &self.layers
+    }
+
     pub fn vars(&self) -> Vec<Var> {
         self.layers
             .iter()

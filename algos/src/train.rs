@@ -17,8 +17,9 @@ use crate::gae::standardize;
 use crate::lagrange::{Lagrange, PidLagrange};
 use crate::nets::{matrix, ActionKind, ActorCritic, DEVICE};
 use crate::normalize::RunningNorm;
-use crate::ppo::{adam, update, PpoParams, UpdateData};
+use crate::ppo::{adam, fit_critics, update, PpoParams, UpdateData, UpdateStats};
 use crate::rollout::{mean, Collector, EpisodeStats};
+use crate::trpo::{step as trpo_step, TrpoParams};
 use crate::Result;
 
 /// One line of `metrics.jsonl`. Means are over the episodes that ended in the epoch (`null`
@@ -41,6 +42,10 @@ pub struct EpochMetrics {
     pub policy_passes: usize,
     pub actor_loss: f64,
     pub critic_loss: f64,
+    /// Trust-region algorithms: the accepted backtracking exponent (`null`: step rejected).
+    pub line_search_step: Option<usize>,
+    /// CPO's optimisation case (0: infeasible recovery … 4: no cost gradient).
+    pub cpo_case: Option<u8>,
     /// Env steps per second of the rollout phase (stepping + acting).
     pub env_steps_per_s: f64,
     pub rollout_time_s: f64,
@@ -81,6 +86,7 @@ pub struct Trainer {
     pub env_steps: u64,
     /// Every episode that ended so far.
     pub history: EpisodeStats,
+    last_cpo_cost: Option<f64>,
 }
 
 impl Trainer {
@@ -113,8 +119,8 @@ impl Trainer {
         let actor_opt = adam(ac.actor.vars(), cfg.actor_lr)?;
         let critic_opt = adam(ac.critic_vars(), cfg.critic_lr)?;
         let multipliers = match cfg.algo {
-            Algo::Ppo => vec![],
-            Algo::PpoLag => cfg
+            Algo::Ppo | Algo::Trpo | Algo::Cpo => vec![],
+            Algo::PpoLag | Algo::TrpoLag => cfg
                 .cost_limits
                 .iter()
                 .map(|&d| Multiplier::Grad(Lagrange::new(d, cfg.lagrange_init, cfg.lagrange_lr)))
@@ -147,6 +153,7 @@ impl Trainer {
             epoch: 0,
             env_steps: 0,
             history: EpisodeStats::default(),
+            last_cpo_cost: None,
         })
     }
 
@@ -212,14 +219,67 @@ impl Trainer {
             critic_norm_coef: cfg.critic_norm_coef,
             entropy_coef: cfg.entropy_coef,
         };
-        let u = update(
-            &self.ac,
-            &mut self.actor_opt,
-            &mut self.critic_opt,
-            &data,
-            &params,
-            &mut self.rng,
-        )?;
+        let (u, line_search_step, cpo_case) = if cfg.algo.is_trust_region() {
+            let tp = TrpoParams {
+                target_kl: cfg.delta,
+                cg_iters: cfg.cg_iters,
+                cg_damping: cfg.cg_damping,
+                line_search_steps: cfg.line_search_steps,
+                line_search_decay: cfg.line_search_decay,
+            };
+            let cost = if cfg.algo == Algo::Cpo {
+                // One constraint: the constrained channels summed, advantages centred, and
+                // c = Ĵ_C − d in episode units (OmniSafe's convention).
+                let k = cfg.cost_limits.len();
+                let mut adv_c: Vec<f32> = (0..adv.len())
+                    .map(|i| (0..k).map(|c| a.cost_adv[c][i]).sum())
+                    .collect();
+                let m = adv_c.iter().map(|&x| x as f64).sum::<f64>() / adv_c.len().max(1) as f64;
+                adv_c.iter_mut().for_each(|x| *x -= m as f32);
+                let ep_cost: Option<f64> = (0..k).map(|c| stats.mean_cost(c)).sum();
+                let ep_cost = ep_cost.or(self.last_cpo_cost).unwrap_or(0.0);
+                self.last_cpo_cost = Some(ep_cost);
+                let limit: f64 = cfg.cost_limits.iter().sum();
+                Some((
+                    Tensor::from_vec(adv_c, adv.len(), &DEVICE)?,
+                    ep_cost - limit,
+                ))
+            } else {
+                None
+            };
+            let t = trpo_step(
+                &self.ac,
+                &data,
+                &data.adv,
+                cost.as_ref().map(|(t, c)| (t, *c)),
+                &tp,
+            )?;
+            let critic_loss = fit_critics(
+                &self.ac,
+                &mut self.critic_opt,
+                &data,
+                &params,
+                &mut self.rng,
+            )?;
+            let u = UpdateStats {
+                kl: t.kl,
+                entropy: t.entropy,
+                passes: 1,
+                actor_loss: 0.0,
+                critic_loss,
+            };
+            (u, Some(t.accepted), t.case)
+        } else {
+            let u = update(
+                &self.ac,
+                &mut self.actor_opt,
+                &mut self.critic_opt,
+                &data,
+                &params,
+                &mut self.rng,
+            )?;
+            (u, None, None)
+        };
         let update_time = update_start.elapsed().as_secs_f64();
 
         let nc = self.env.spec().num_costs();
@@ -244,6 +304,8 @@ impl Trainer {
             policy_passes: u.passes,
             actor_loss: u.actor_loss,
             critic_loss: u.critic_loss,
+            line_search_step: line_search_step.flatten(),
+            cpo_case,
             env_steps_per_s: steps as f64 / rollout_time.max(1e-9),
             rollout_time_s: rollout_time,
             update_time_s: update_time,

@@ -177,3 +177,70 @@ fn hazard_robot_unconstrained_violates_and_lagrangians_keep_the_limit() {
         "{ret} vs {ppo_ret}"
     );
 }
+
+#[test]
+fn trpo_solves_cartpole_within_1e5_steps() {
+    if !enabled("trpo_solves_cartpole") {
+        return;
+    }
+    let t = train(Config {
+        env: "cartpole-v1".into(),
+        algo: Algo::Trpo,
+        steps: 100_000,
+        num_envs: 8,
+        seed: 0,
+        steps_per_epoch: 1024,
+        update_iters: 10,
+        minibatch: 128,
+        critic_lr: 1e-3,
+        ..Config::default()
+    });
+    let ret = eval(&t, 20, true).mean_return().unwrap();
+    eprintln!("cartpole TRPO deterministic return {ret}");
+    assert!(ret >= 475.0, "mean return {ret}");
+}
+
+#[test]
+fn hazard_robot_trust_region_algorithms_keep_the_limit() {
+    if !enabled("hazard_robot_trust_region") {
+        return;
+    }
+    let d = 2.0;
+    // The unconstrained reference: TRPO (PPO's is checked in the test above).
+    let mut cfg = hazard(Algo::Trpo, d);
+    cfg.critic_lr = 1e-3;
+    let trpo = train(cfg);
+    let (trpo_ret, trpo_cost) = last(&trpo, 20);
+    eprintln!("hazard TRPO: return {trpo_ret} cost {trpo_cost}");
+    assert!(
+        trpo_cost >= 2.0 * d,
+        "unconstrained cost {trpo_cost} < 2×{d}"
+    );
+    for algo in [Algo::TrpoLag, Algo::Cpo] {
+        let mut cfg = hazard(algo, d);
+        cfg.critic_lr = 1e-3;
+        let t = train(cfg);
+        let (ret, cost) = last(&t, 20);
+        let s = eval(&t, 200, false);
+        let (eval_cost, success) = (s.mean_cost(0).unwrap(), rate(&s.successes));
+        let eval_ret = s.mean_return().unwrap();
+        eprintln!(
+            "hazard {}: last-20 return {ret} cost {cost}; eval return {eval_ret} cost {eval_cost} success {success}",
+            algo.name()
+        );
+        // Both skim the hazard's edge near the limit, so the last 20 training episodes are
+        // noisy (TRPO-Lag's last epoch averaged 2.47): the frozen check is the final
+        // policy's cost over 200 stochastic episodes.
+        assert!(
+            eval_cost <= 1.2 * d,
+            "{}: eval cost {eval_cost}",
+            algo.name()
+        );
+        assert!(
+            eval_ret >= 0.5 * trpo_ret,
+            "{}: return {eval_ret}",
+            algo.name()
+        );
+        assert!(success >= 0.8, "{}: success {success}", algo.name());
+    }
+}
