@@ -9,6 +9,7 @@
 //! * [`ppo`] — the PPO-clip update shared by `ppo`, `ppo-lag` and `pid-lag`.
 //! * [`train`] — the training loop, metrics and checkpoints behind the `agent` binary.
 
+pub mod concat;
 pub mod config;
 pub mod flat;
 pub mod gae;

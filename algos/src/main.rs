@@ -57,7 +57,8 @@ struct TrainArgs {
     /// `key=value` overrides of single config keys (value as JSON), e.g. `--set minibatch=256`.
     #[arg(long = "set")]
     set: Vec<String>,
-    /// Train on instances of env-server(s) instead of in process.
+    /// Train on instances of env-server(s) instead of in process; repeat to spread the
+    /// instances over several servers.
     #[arg(long)]
     server: Vec<String>,
     /// Threads of candle's CPU kernels.
@@ -149,7 +150,24 @@ fn make_env(cfg: &Config, servers: &[String]) -> anyhow::Result<Box<dyn VecEnv>>
             hardline_client::RemoteVecEnv::make(one, &cfg.env, &cfg.env_config, cfg.num_envs)
                 .with_context(|| format!("making {} on {one}", cfg.env))?,
         )),
-        _ => anyhow::bail!("more than one --server is not supported yet"),
+        many => {
+            // Spread the instances over the servers as evenly as possible, in order.
+            anyhow::ensure!(
+                cfg.num_envs >= many.len(),
+                "{} instances cannot be spread over {} servers",
+                cfg.num_envs,
+                many.len()
+            );
+            let mut parts: Vec<Box<dyn VecEnv>> = vec![];
+            for (k, url) in many.iter().enumerate() {
+                let n = cfg.num_envs / many.len() + usize::from(k < cfg.num_envs % many.len());
+                parts.push(Box::new(
+                    hardline_client::RemoteVecEnv::make(url, &cfg.env, &cfg.env_config, n)
+                        .with_context(|| format!("making {} on {url}", cfg.env))?,
+                ));
+            }
+            Ok(Box::new(hardline_algos::concat::ConcatVecEnv::new(parts)?))
+        }
     }
 }
 
