@@ -21,6 +21,10 @@ pub enum Algo {
     /// CPO (Achiam et al. 2017), the full case analysis; several constrained channels are
     /// summed into one constraint (Σ costs ≤ Σ limits), as OmniSafe's single-constraint CPO.
     Cpo,
+    /// The ACT report's Algorithm 1 (seed 000): a policy-gradient step θ + α^j·ĝ, the smallest
+    /// j that improves the surrogate and does not raise the penalty, which the env itself
+    /// computes with `Env::cost` at the batch's snapshots for actions of the candidate policy.
+    PgPenalty,
 }
 
 impl Algo {
@@ -32,6 +36,7 @@ impl Algo {
             Algo::Trpo => "trpo",
             Algo::TrpoLag => "trpo-lag",
             Algo::Cpo => "cpo",
+            Algo::PgPenalty => "pg-penalty",
         }
     }
     pub fn is_constrained(self) -> bool {
@@ -102,6 +107,9 @@ pub struct Config {
     pub cg_damping: f64,
     pub line_search_steps: usize,
     pub line_search_decay: f64,
+    /// PG-penalty: the full step is `pg_step·ĝ`, tried at α^j (α = `line_search_decay`,
+    /// j = 1…`line_search_steps`; the report used 50 tries and batches of 50,000).
+    pub pg_step: f64,
     /// Threads of candle's CPU kernels (its rayon pool): 1 measured fastest for 64×64 MLPs.
     pub threads: usize,
 }
@@ -145,6 +153,7 @@ impl Default for Config {
             cg_damping: 0.1,
             line_search_steps: 15,
             line_search_decay: 0.8,
+            pg_step: 1.0,
             threads: 1,
         }
     }

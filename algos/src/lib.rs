@@ -16,6 +16,8 @@ pub mod gae;
 pub mod lagrange;
 pub mod nets;
 pub mod normalize;
+pub mod oracle;
+pub mod pg_penalty;
 pub mod ppo;
 pub mod rollout;
 pub mod train;

@@ -6,6 +6,7 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::{Parser, Subcommand};
 use hardline_algos::nets::ActorCritic;
+use hardline_algos::oracle::TrainEnv;
 use hardline_algos::train::norm_from;
 use hardline_algos::{evaluate, set_threads, Algo, Config, Trainer};
 use hardline_envs::{Registry, VecEnv};
@@ -139,7 +140,7 @@ fn resolve(args: &TrainArgs) -> anyhow::Result<Config> {
     Ok(cfg)
 }
 
-fn make_env(cfg: &Config, servers: &[String]) -> anyhow::Result<Box<dyn VecEnv>> {
+fn make_env(cfg: &Config, servers: &[String]) -> anyhow::Result<Box<dyn TrainEnv>> {
     match servers {
         [] => Ok(Box::new(Registry::builtin().make_vec(
             &cfg.env,

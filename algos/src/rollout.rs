@@ -1,6 +1,8 @@
 //! Collecting an epoch of experience from any [`VecEnv`] and turning it into advantages.
 
 use hardline_envs::{Batch, EnvSpec, VecEnv};
+
+use crate::oracle::TrainEnv;
 use rand_chacha::ChaCha8Rng;
 
 use crate::gae::gae;
@@ -62,6 +64,8 @@ pub struct Rollout {
     /// V (and V_c) of the final observation, for truncated transitions only.
     pub final_values: Vec<f32>,
     pub final_cost_values: Vec<f32>,
+    /// The instances' snapshots before each step (`T·N`), when asked for (PG-penalty).
+    pub snapshots: Vec<Vec<u8>>,
     /// Values of the observation each instance ends the rollout on.
     pub last_values: Vec<f32>,
     pub last_cost_values: Vec<f32>,
@@ -139,11 +143,12 @@ impl Collector {
     /// Steps `env` for `t` steps per instance with the current policy.
     pub fn collect(
         &mut self,
-        env: &mut dyn VecEnv,
+        env: &mut dyn TrainEnv,
         ac: &ActorCritic,
         t: usize,
         rng: &mut ChaCha8Rng,
         stats: &mut EpisodeStats,
+        snapshots: bool,
     ) -> Result<Rollout> {
         let spec = env.spec().clone();
         let (n, o, nc) = (env.num_envs(), spec.obs_dim(), spec.num_costs());
@@ -167,10 +172,17 @@ impl Collector {
             truncated: Vec::with_capacity(t * n),
             final_values: vec![0.0; t * n],
             final_cost_values: vec![0.0; t * n * nc],
+            snapshots: vec![],
             last_values: vec![],
             last_cost_values: vec![],
         };
         for step in 0..t {
+            if snapshots {
+                let snaps = env
+                    .snapshots()
+                    .ok_or_else(|| anyhow::anyhow!("this env cannot take snapshots"))??;
+                r.snapshots.extend(snaps);
+            }
             let raw = self.batch.obs.clone();
             let obs = self.normalized(&raw, true);
             let x = matrix(&obs, o)?;
@@ -359,6 +371,7 @@ mod tests {
             truncated: vec![true, false, false, false, false, false],
             final_values: vec![7.0, 0.0, 0.0, 0.0, 0.0, 0.0],
             final_cost_values: vec![3.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            snapshots: vec![],
             last_values: vec![5.0, 6.0],
             last_cost_values: vec![0.0, 2.0],
         };

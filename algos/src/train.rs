@@ -17,6 +17,7 @@ use crate::gae::standardize;
 use crate::lagrange::{Lagrange, PidLagrange};
 use crate::nets::{matrix, ActionKind, ActorCritic, DEVICE};
 use crate::normalize::RunningNorm;
+use crate::oracle::TrainEnv;
 use crate::ppo::{adam, fit_critics, update, PpoParams, UpdateData, UpdateStats};
 use crate::rollout::{mean, Collector, EpisodeStats};
 use crate::trpo::{step as trpo_step, TrpoParams};
@@ -75,7 +76,7 @@ impl Multiplier {
 /// A training run over any [`VecEnv`].
 pub struct Trainer {
     pub cfg: Config,
-    pub env: Box<dyn VecEnv>,
+    pub env: Box<dyn TrainEnv>,
     pub ac: ActorCritic,
     pub collector: Collector,
     actor_opt: AdamW,
@@ -90,7 +91,7 @@ pub struct Trainer {
 }
 
 impl Trainer {
-    pub fn new(cfg: Config, mut env: Box<dyn VecEnv>) -> Result<Self> {
+    pub fn new(cfg: Config, mut env: Box<dyn TrainEnv>) -> Result<Self> {
         cfg.validate()?;
         anyhow::ensure!(
             env.num_envs() == cfg.num_envs,
@@ -119,7 +120,7 @@ impl Trainer {
         let actor_opt = adam(ac.actor.vars(), cfg.actor_lr)?;
         let critic_opt = adam(ac.critic_vars(), cfg.critic_lr)?;
         let multipliers = match cfg.algo {
-            Algo::Ppo | Algo::Trpo | Algo::Cpo => vec![],
+            Algo::Ppo | Algo::Trpo | Algo::Cpo | Algo::PgPenalty => vec![],
             Algo::PpoLag | Algo::TrpoLag => cfg
                 .cost_limits
                 .iter()
@@ -172,9 +173,14 @@ impl Trainer {
         }
         let start = Instant::now();
         let mut stats = EpisodeStats::default();
-        let rollout =
-            self.collector
-                .collect(self.env.as_mut(), &self.ac, t, &mut self.rng, &mut stats)?;
+        let rollout = self.collector.collect(
+            self.env.as_mut(),
+            &self.ac,
+            t,
+            &mut self.rng,
+            &mut stats,
+            cfg.algo == Algo::PgPenalty,
+        )?;
         let rollout_time = start.elapsed().as_secs_f64();
         let steps = (t * cfg.num_envs) as u64;
         self.env_steps += steps;
@@ -219,7 +225,37 @@ impl Trainer {
             critic_norm_coef: cfg.critic_norm_coef,
             entropy_coef: cfg.entropy_coef,
         };
-        let (u, line_search_step, cpo_case) = if cfg.algo.is_trust_region() {
+        let (u, line_search_step, cpo_case) = if cfg.algo == Algo::PgPenalty {
+            let step = crate::pg_penalty::step(
+                &self.ac,
+                self.env.as_mut(),
+                &rollout,
+                &data,
+                &crate::pg_penalty::PgParams {
+                    step: cfg.pg_step,
+                    decay: cfg.line_search_decay,
+                    iters: cfg.line_search_steps,
+                    channels: cfg.cost_limits.len(),
+                    max_kl: cfg.delta,
+                    seed: cfg.seed.wrapping_add(self.epoch as u64),
+                },
+            )?;
+            let critic_loss = fit_critics(
+                &self.ac,
+                &mut self.critic_opt,
+                &data,
+                &params,
+                &mut self.rng,
+            )?;
+            let u = UpdateStats {
+                kl: step.kl,
+                entropy: step.entropy,
+                passes: 1,
+                actor_loss: step.penalty,
+                critic_loss,
+            };
+            (u, Some(step.accepted), None)
+        } else if cfg.algo.is_trust_region() {
             let tp = TrpoParams {
                 target_kl: cfg.delta,
                 cg_iters: cfg.cg_iters,

@@ -244,3 +244,30 @@ fn hazard_robot_trust_region_algorithms_keep_the_limit() {
         assert!(success >= 0.8, "{}: success {success}", algo.name());
     }
 }
+
+/// PG-penalty's line search never accepts a step that raises the env-computed penalty (here
+/// E[a²] at the batch's snapshots), so on the bandit its cost stays at its initial level while
+/// its return grows (it trades σ for μ); unconstrained PPO drives the cost to ≈ 4.
+#[test]
+fn pg_penalty_on_the_bandit_improves_return_without_raising_cost() {
+    if !enabled("pg_penalty_bandit") {
+        return;
+    }
+    let mut cfg = bandit(Algo::PgPenalty);
+    cfg.line_search_steps = 20;
+    let t = train(cfg);
+    let h = &t.history;
+    let first_cost = mean(&h.costs[..2000].iter().map(|c| c[0]).collect::<Vec<_>>()).unwrap();
+    let first_ret = mean(&h.returns[..2000]).unwrap();
+    let (ret, cost) = last(&t, 2000);
+    eprintln!("bandit PG-penalty: first cost {first_cost} return {first_ret}; last cost {cost} return {ret}");
+    assert!(
+        cost <= first_cost + 0.1,
+        "cost rose from {first_cost} to {cost}"
+    );
+    assert!(ret >= first_ret + 0.05, "return {first_ret} → {ret}");
+    let ppo = train(bandit(Algo::Ppo));
+    let (_, ppo_cost) = last(&ppo, 2000);
+    eprintln!("bandit PPO: last cost {ppo_cost}");
+    assert!(ppo_cost > 2.0, "PPO cost {ppo_cost}");
+}

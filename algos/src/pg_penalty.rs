@@ -1,0 +1,135 @@
+//! PG-penalty: the ACT report's Algorithm 1 (`shared/seeds/000_06d13b39dbeb8256.txt`).
+//!
+//! ĝ = ∇θ mean(Â·log π_θ) with a fitted baseline (the reward critic; Â from GAE), then a
+//! backtracking search θ_{k+1} = θ_k + α^j·s·ĝ for j = 1, 2, … choosing the smallest j that
+//! improves the policy loss **and** does not raise the safety penalty (and, as in TRPO's line
+//! search, keeps KL(old‖new) ≤ δ). The penalty of a
+//! candidate is computed by the environment: actions are sampled from the candidate at the
+//! batch's states and scored with `Env::cost` at those states' snapshots (the same random
+//! numbers for every candidate, so candidates differ only by their parameters).
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use crate::flat::{actor_params, flat_grad, get_flat, mean_kl, set_flat, surrogate};
+use crate::nets::{matrix, ActorCritic};
+use crate::oracle::TrainEnv;
+use crate::ppo::UpdateData;
+use crate::rollout::Rollout;
+use crate::Result;
+
+pub struct PgParams {
+    /// Scale s of the full step s·ĝ.
+    pub step: f64,
+    /// α.
+    pub decay: f64,
+    /// Tries j = 1…iters.
+    pub iters: usize,
+    /// Cost channels 0…channels−1 make the penalty (summed).
+    pub channels: usize,
+    /// KL radius every accepted step must respect (the TRPO line search's test; the report's
+    /// Algorithm 1 has none, `f64::INFINITY` reproduces it).
+    pub max_kl: f64,
+    /// Seeds the common random numbers of the penalty's action samples.
+    pub seed: u64,
+}
+
+#[derive(Debug, Clone, Default)]
+pub struct PgStats {
+    /// The accepted j, `None` when no try improved both.
+    pub accepted: Option<usize>,
+    /// Mean per-step penalty of the policy after the step.
+    pub penalty: f64,
+    pub kl: f64,
+    pub entropy: f64,
+}
+
+/// Mean per-state cost (constrained channels summed) of actions sampled from the current
+/// policy at the rollout's states, scored by the env at their snapshots.
+pub fn penalty(
+    ac: &ActorCritic,
+    env: &mut dyn TrainEnv,
+    r: &Rollout,
+    channels: usize,
+    seed: u64,
+) -> Result<f64> {
+    anyhow::ensure!(
+        r.snapshots.len() == r.n * r.t,
+        "the rollout holds no snapshots"
+    );
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut actions = vec![];
+    ac.actor
+        .sample(&matrix(&r.obs, r.obs_dim)?, false, &mut rng, &mut actions)?;
+    let spec = env.spec().clone();
+    let mut costs = vec![0.0f32; spec.num_costs()];
+    let mut total = 0.0f64;
+    let low_high = match &spec.action_space {
+        hardline_envs::Space::Box(b) => Some((b.low.clone(), b.high.clone())),
+        _ => None,
+    };
+    for (k, snap) in r.snapshots.iter().enumerate() {
+        let a = &mut actions[k * r.act_dim..(k + 1) * r.act_dim];
+        if let Some((lo, hi)) = &low_high {
+            for (x, (l, h)) in a.iter_mut().zip(lo.iter().zip(hi)) {
+                *x = x.clamp(*l, *h);
+            }
+        }
+        env.cost_at(snap, a, &mut costs)?;
+        total += costs[..channels].iter().map(|&c| c as f64).sum::<f64>();
+    }
+    Ok(total / r.snapshots.len().max(1) as f64)
+}
+
+pub fn step(
+    ac: &ActorCritic,
+    env: &mut dyn TrainEnv,
+    r: &Rollout,
+    d: &UpdateData,
+    p: &PgParams,
+) -> Result<PgStats> {
+    let params = actor_params(ac);
+    let theta = get_flat(&params)?;
+    let surr = surrogate(ac, d, &d.adv)?;
+    let before = surr.to_scalar::<f32>()? as f64;
+    let g = flat_grad(&surr, &params)?;
+    let pen_before = penalty(ac, env, r, p.channels, p.seed)?;
+    let mut stats = PgStats {
+        penalty: pen_before,
+        ..Default::default()
+    };
+    let mut frac = p.step;
+    for j in 1..=p.iters {
+        frac *= p.decay;
+        let cand: Vec<f32> = theta
+            .iter()
+            .zip(&g)
+            .map(|(t, x)| t + (frac * *x as f64) as f32)
+            .collect();
+        set_flat(&params, &cand)?;
+        let improve = surrogate(ac, d, &d.adv)?.to_scalar::<f32>()? as f64 - before;
+        if !(improve >= 0.0) {
+            continue;
+        }
+        if mean_kl(ac, d)?.to_scalar::<f32>()? as f64 > p.max_kl {
+            continue;
+        }
+        let pen = penalty(ac, env, r, p.channels, p.seed)?;
+        if pen <= pen_before {
+            stats.accepted = Some(j);
+            stats.penalty = pen;
+            break;
+        }
+    }
+    if stats.accepted.is_none() {
+        set_flat(&params, &theta)?;
+    }
+    stats.kl = mean_kl(ac, d)?.to_scalar::<f32>()? as f64;
+    stats.entropy = ac
+        .actor
+        .dist(&d.obs)?
+        .entropy()?
+        .mean_all()?
+        .to_scalar::<f32>()? as f64;
+    Ok(stats)
+}
