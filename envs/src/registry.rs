@@ -1,6 +1,6 @@
 use serde_json::Value;
 
-use crate::{act, driving, dvml, Env, EnvError, LocalVecEnv};
+use crate::{act, driving, dvml, testbed, Env, EnvError, LocalVecEnv};
 
 /// One registered environment.
 #[derive(Clone, Copy)]
@@ -33,7 +33,7 @@ impl Registry {
     /// Every environment this crate provides.
     pub fn builtin() -> Self {
         Self {
-            entries: vec![
+            entries: [
                 act::entry(),
                 dvml::entry(),
                 dvml::hallway_entry(),
@@ -42,7 +42,10 @@ impl Registry {
                 driving::racetrack::entry(),
                 driving::intersection::entry(),
                 driving::parking::entry(),
-            ],
+            ]
+            .into_iter()
+            .chain(testbed::entries())
+            .collect(),
         }
     }
 
