@@ -62,21 +62,27 @@ pub fn penalty(
     ac.actor
         .sample(&matrix(&r.obs, r.obs_dim)?, false, &mut rng, &mut actions)?;
     let spec = env.spec().clone();
-    let mut costs = vec![0.0f32; spec.num_costs()];
     let mut total = 0.0f64;
     let low_high = match &spec.action_space {
         hardline_envs::Space::Box(b) => Some((b.low.clone(), b.high.clone())),
         _ => None,
     };
-    for (k, snap) in r.snapshots.iter().enumerate() {
-        let a = &mut actions[k * r.act_dim..(k + 1) * r.act_dim];
-        if let Some((lo, hi)) = &low_high {
+    if let Some((lo, hi)) = &low_high {
+        for a in actions.chunks_exact_mut(r.act_dim) {
             for (x, (l, h)) in a.iter_mut().zip(lo.iter().zip(hi)) {
                 *x = x.clamp(*l, *h);
             }
         }
-        env.cost_at(snap, a, &mut costs)?;
-        total += costs[..channels].iter().map(|&c| c as f64).sum::<f64>();
+    }
+    let nc = spec.num_costs();
+    let mut all = vec![0.0f32; r.snapshots.len() * nc];
+    env.cost_at_many(
+        &r.snapshots,
+        &actions[..r.snapshots.len() * r.act_dim],
+        &mut all,
+    )?;
+    for row in all.chunks_exact(nc) {
+        total += row[..channels].iter().map(|&c| c as f64).sum::<f64>();
     }
     Ok(total / r.snapshots.len().max(1) as f64)
 }

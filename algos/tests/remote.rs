@@ -55,6 +55,8 @@ fn in_process_and_grpc_training_give_identical_metrics() {
     for cfg in [
         short("hazard-point-v0", Algo::PpoLag, 2.0),
         short("cartpole-v1", Algo::Ppo, 0.0),
+        // PG-penalty scores the batch's snapshots with the server's Cost call.
+        short("act-v0", Algo::PgPenalty, 1.0),
     ] {
         let local = Registry::builtin()
             .make_vec(&cfg.env, &cfg.env_config, cfg.num_envs)
