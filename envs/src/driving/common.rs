@@ -8,6 +8,7 @@ use super::vehicle::{speed_to_index, Kind, Object, Vehicle};
 use super::world::{Thing, World};
 use crate::config::invalid;
 use crate::{EnvError, SnapshotReader, SnapshotWriter};
+use rand_chacha::ChaCha8Rng;
 
 fn lane_of(world: &World, key: &str, l: &LaneSpec) -> Result<LaneIndex, EnvError> {
     let (from, to) = (world.network.node_id(&l.0), world.network.node_id(&l.1));
@@ -426,6 +427,66 @@ pub fn read_world(
     world.vehicles.extend_from_slice(&vehicles);
     world.objects = objects;
     Ok(())
+}
+
+/// The state every driving episode keeps beside its world, in the order its snapshot starts.
+pub struct EpisodeHeader {
+    pub needs_reset: bool,
+    pub time: f64,
+    pub frames: u64,
+    pub rng: ChaCha8Rng,
+}
+
+/// Writes the header every driving snapshot starts with.
+pub fn write_episode(
+    w: &mut SnapshotWriter,
+    needs_reset: bool,
+    time: f64,
+    frames: u64,
+    rng: &ChaCha8Rng,
+) {
+    w.bool(needs_reset);
+    w.f64(time);
+    w.u64(frames);
+    w.rng(rng);
+}
+
+pub fn read_episode(r: &mut SnapshotReader) -> Result<EpisodeHeader, EnvError> {
+    Ok(EpisodeHeader {
+        needs_reset: r.bool()?,
+        time: r.f64()?,
+        frames: r.u64()?,
+        rng: r.rng()?,
+    })
+}
+
+/// The world that ends a snapshot, read into a copy of `live` (so refused bytes change nothing),
+/// with every byte consumed.
+pub fn read_last_world(
+    mut r: SnapshotReader,
+    live: &World,
+    capacity: usize,
+) -> Result<World, EnvError> {
+    let mut world = live.clone();
+    read_world(&mut r, &mut world, capacity)?;
+    r.finish()?;
+    Ok(world)
+}
+
+/// `cost`'s look-ahead: `world` copied into `what_if` and advanced by one policy step under
+/// `action`; the live world and frame counter stay as they are.
+pub fn look_ahead(
+    action_type: &ActionType,
+    sim_hz: u32,
+    policy_hz: u32,
+    world: &World,
+    what_if: &mut World,
+    frames: u64,
+    action: &[f32],
+) {
+    what_if.copy_from(world);
+    let mut frames = frames;
+    simulate(action_type, sim_hz, policy_hz, what_if, &mut frames, action);
 }
 
 /// `AbstractEnv._simulate`: `simulation_frequency // policy_frequency` frames, the action applied

@@ -10,7 +10,8 @@ use serde_json::Value;
 
 use super::action::ActionType;
 use super::common::{
-    min_ttc_swept, object_from_spec, place_scene, read_world, simulate, write_world,
+    look_ahead, min_ttc_swept, object_from_spec, place_scene, read_episode, read_last_world,
+    simulate, write_episode, write_world,
 };
 use super::config::{
     finite, merge_top_level, positive, ActionConfig, ContinuousConfig, KinematicsGoalConfig,
@@ -658,15 +659,13 @@ impl Env for ParkingEnv {
             return Err(EnvError::NeedsReset);
         }
         self.spec.action_space.check_action(action)?;
-        self.what_if.copy_from(&self.world);
-        let mut frames = self.frames;
-        let (sim, pol) = (self.cfg.simulation_frequency, self.cfg.policy_frequency);
-        simulate(
+        look_ahead(
             &self.action,
-            sim,
-            pol,
+            self.cfg.simulation_frequency,
+            self.cfg.policy_frequency,
+            &self.world,
             &mut self.what_if,
-            &mut frames,
+            self.frames,
             action,
         );
         let o = self.outcome(&self.what_if);
@@ -676,34 +675,26 @@ impl Env for ParkingEnv {
 
     fn snapshot(&self) -> Vec<u8> {
         let mut w = SnapshotWriter::new(ID, self.fingerprint);
-        w.bool(self.needs_reset);
-        w.f64(self.time);
-        w.u64(self.frames);
-        w.rng(&self.rng);
+        write_episode(&mut w, self.needs_reset, self.time, self.frames, &self.rng);
         write_world(&mut w, &self.world);
         w.finish()
     }
 
     fn restore(&mut self, bytes: &[u8]) -> Result<(), EnvError> {
         let mut r = SnapshotReader::new(bytes, ID, self.fingerprint)?;
-        let needs_reset = r.bool()?;
-        let time = r.f64()?;
-        let frames = r.u64()?;
-        let rng = r.rng()?;
-        let mut world = self.world.clone();
-        read_world(&mut r, &mut world, MAX_VEHICLES)?;
-        r.finish()?;
-        if !needs_reset
+        let h = read_episode(&mut r)?;
+        let world = read_last_world(r, &self.world, MAX_VEHICLES)?;
+        if !h.needs_reset
             && (world.vehicles.is_empty() || world.objects.first().is_none_or(|g| g.solid))
         {
             return Err(EnvError::InvalidSnapshot(
                 "a running parking episode needs an ego and a goal".into(),
             ));
         }
-        self.needs_reset = needs_reset;
-        self.time = time;
-        self.frames = frames;
-        self.rng = rng;
+        self.needs_reset = h.needs_reset;
+        self.time = h.time;
+        self.frames = h.frames;
+        self.rng = h.rng;
         self.world = world;
         self.world.prepare();
         Ok(())

@@ -8,7 +8,10 @@ use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
 use super::action::ActionType;
-use super::common::{min_ttc, place_scene, read_world, simulate, write_world};
+use super::common::{
+    look_ahead, min_ttc, place_scene, read_episode, read_last_world, simulate, write_episode,
+    write_world,
+};
 use super::config::{
     finite, merge_top_level, positive, ActionConfig, ContinuousConfig, ObservationConfig,
     OccupancyGridConfig, SceneSpec, MAX_VEHICLES,
@@ -573,15 +576,13 @@ impl Env for RacetrackEnv {
             return Err(EnvError::NeedsReset);
         }
         self.spec.action_space.check_action(action)?;
-        self.what_if.copy_from(&self.world);
-        let mut frames = self.frames;
-        let (sim, pol) = (self.cfg.simulation_frequency, self.cfg.policy_frequency);
-        simulate(
+        look_ahead(
             &self.action,
-            sim,
-            pol,
+            self.cfg.simulation_frequency,
+            self.cfg.policy_frequency,
+            &self.world,
             &mut self.what_if,
-            &mut frames,
+            self.frames,
             action,
         );
         let o = Self::outcome(&self.cfg, &self.what_if, action);
@@ -591,35 +592,27 @@ impl Env for RacetrackEnv {
 
     fn snapshot(&self) -> Vec<u8> {
         let mut w = SnapshotWriter::new(ID, self.fingerprint);
-        w.bool(self.needs_reset);
-        w.f64(self.time);
-        w.u64(self.frames);
+        write_episode(&mut w, self.needs_reset, self.time, self.frames, &self.rng);
         w.u32(self.auto_lanes as u32);
-        w.rng(&self.rng);
         write_world(&mut w, &self.world);
         w.finish()
     }
 
     fn restore(&mut self, bytes: &[u8]) -> Result<(), EnvError> {
         let mut r = SnapshotReader::new(bytes, ID, self.fingerprint)?;
-        let needs_reset = r.bool()?;
-        let time = r.f64()?;
-        let frames = r.u64()?;
+        let h = read_episode(&mut r)?;
         let auto_lanes = r.u32()? as usize;
-        let rng = r.rng()?;
-        let mut world = self.world.clone();
-        read_world(&mut r, &mut world, MAX_VEHICLES)?;
-        r.finish()?;
-        if world.vehicles.is_empty() && !needs_reset {
+        let world = read_last_world(r, &self.world, MAX_VEHICLES)?;
+        if world.vehicles.is_empty() && !h.needs_reset {
             return Err(EnvError::InvalidSnapshot(
                 "no ego in a running episode".into(),
             ));
         }
-        self.needs_reset = needs_reset;
-        self.time = time;
-        self.frames = frames;
+        self.needs_reset = h.needs_reset;
+        self.time = h.time;
+        self.frames = h.frames;
         self.auto_lanes = auto_lanes;
-        self.rng = rng;
+        self.rng = h.rng;
         self.world = world;
         self.world.prepare();
         Ok(())
