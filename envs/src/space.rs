@@ -77,6 +77,29 @@ impl Space {
     }
 }
 
+impl Space {
+    /// `rows` valid actions for step `t`, varied over time, rows and elements and the same on
+    /// every call: Discrete indices cycle through 0..n, finite Box bounds are covered in 17 steps,
+    /// unbounded elements stay in [−1, 1]. For benchmarks and tests that need actions without a
+    /// policy.
+    pub fn cycled_actions(&self, t: usize, rows: usize) -> Vec<f32> {
+        let dim = self.flat_dim();
+        (0..rows * dim)
+            .map(|k| {
+                let (i, j) = (k / dim, k % dim);
+                let u = ((t * 7 + i * 13 + j * 5) % 17) as f32 / 16.0;
+                match self {
+                    Space::Discrete { n } => ((t * 7 + i * 13) % *n as usize) as f32,
+                    Space::Box(b) if b.low[j].is_finite() && b.high[j].is_finite() => {
+                        b.low[j] + (b.high[j] - b.low[j]) * u
+                    }
+                    _ => 2.0 * u - 1.0,
+                }
+            })
+            .collect()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -101,6 +124,18 @@ mod tests {
         for bad in [5.0, -1.0, 1.5, f32::INFINITY] {
             assert!(d.check_action(&[bad]).is_err(), "{bad} accepted");
         }
+    }
+
+    #[test]
+    fn cycled_actions_are_valid_and_varied() {
+        let d = Space::Discrete { n: 5 };
+        let a: Vec<f32> = (0..10).flat_map(|t| d.cycled_actions(t, 3)).collect();
+        assert!(a.chunks(1).all(|x| d.check_action(x).is_ok()));
+        assert!((0..5).all(|k| a.contains(&(k as f32))));
+        let b = Space::Box(BoxSpace::uniform(2, -2.0, 2.0));
+        let rows = b.cycled_actions(3, 4);
+        assert!(rows.iter().all(|v| (-2.0..=2.0).contains(v)));
+        assert_ne!(rows[0], rows[2], "rows differ");
     }
 
     #[test]

@@ -475,24 +475,6 @@ fn sigterm_shuts_the_server_down_cleanly() {
     assert!(status.success(), "exit status {status:?}");
 }
 
-/// A valid, varied action batch for any action space.
-fn actions_for(space: &hardline_envs::Space, t: usize, rows: usize) -> Vec<f32> {
-    let dim = space.flat_dim();
-    (0..rows * dim)
-        .map(|k| {
-            let (i, j) = (k / dim, k % dim);
-            let u = ((t * 7 + i * 13 + j * 5) % 17) as f32 / 16.0;
-            match space {
-                hardline_envs::Space::Discrete { n } => ((t * 7 + i * 13) % *n as usize) as f32,
-                hardline_envs::Space::Box(b) if b.low[j].is_finite() && b.high[j].is_finite() => {
-                    b.low[j] + (b.high[j] - b.low[j]) * u
-                }
-                _ => 2.0 * u - 1.0,
-            }
-        })
-        .collect()
-}
-
 #[test]
 fn every_registered_env_is_bit_identical_in_process_and_over_grpc() {
     let server = Server::start(&[]);
@@ -514,7 +496,7 @@ fn every_registered_env_is_bit_identical_in_process_and_over_grpc() {
             env.reset(Some(21), &mut b).unwrap();
             let mut out = vec![(b.obs.clone(), b.info.clone())];
             for t in 0..steps {
-                env.step(&actions_for(&space, t, n), &mut b).unwrap();
+                env.step(&space.cycled_actions(t, n), &mut b).unwrap();
                 out.push((
                     b.obs.clone(),
                     [

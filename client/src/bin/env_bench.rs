@@ -16,7 +16,7 @@ use std::time::{Duration, Instant};
 
 use hardline_client::http::HttpClient;
 use hardline_client::{BlockingClient, Client};
-use hardline_envs::{Batch, EnvOutput, Registry, Space, VecEnv};
+use hardline_envs::{Batch, EnvOutput, Registry, VecEnv};
 use hardline_proto::v1 as pb;
 use serde_json::{json, Value};
 
@@ -77,24 +77,6 @@ struct Row {
     steps_per_sec: f64,
     p50_us: Option<f64>,
     p99_us: Option<f64>,
-}
-
-/// A varied, valid batch of actions for step `t`: `rows` rows of the space's flat dimension.
-fn actions_for(space: &Space, t: usize, rows: usize) -> Vec<f32> {
-    let dim = space.flat_dim();
-    (0..rows * dim)
-        .map(|k| {
-            let (i, j) = (k / dim, k % dim);
-            let u = ((t * 7 + i * 13 + j * 5) % 17) as f32 / 16.0;
-            match space {
-                Space::Discrete { n } => ((t * 7 + i * 13) % *n as usize) as f32,
-                Space::Box(b) if b.low[j].is_finite() && b.high[j].is_finite() => {
-                    b.low[j] + (b.high[j] - b.low[j]) * u
-                }
-                _ => 2.0 * u - 1.0,
-            }
-        })
-        .collect()
 }
 
 fn percentile(sorted: &[Duration], p: f64) -> f64 {
@@ -246,7 +228,7 @@ fn run() -> Result<(), String> {
     )
     .map_err(|x| e(&x))?;
     let singles: Vec<Vec<f32>> = (0..17)
-        .map(|t| actions_for(&spec.action_space, t, 1))
+        .map(|t| spec.action_space.cycled_actions(t, 1))
         .collect();
     rows.push(measure("in-process Env", 1, 1, runs, || {
         timed(s, 1, false, |t| {
@@ -277,7 +259,7 @@ fn run() -> Result<(), String> {
     let mut batch = Batch::new(vec_env.spec(), n);
     vec_env.reset(Some(0), &mut batch).map_err(|x| e(&x))?;
     let actions: Vec<Vec<f32>> = (0..17)
-        .map(|t| actions_for(&spec.action_space, t, n))
+        .map(|t| spec.action_space.cycled_actions(t, n))
         .collect();
     rows.push(measure("in-process VecEnv", n, 1, runs, || {
         timed(s, n, false, |t| {
