@@ -2,6 +2,7 @@
 //! (`omnisafe/configs/on-policy/{PPO,PPOLag,CPPOPID}.yaml`, see
 //! `shared/reference/safe-rl-algorithms.md` §1.1) except where noted.
 
+use anyhow::Context;
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
@@ -112,6 +113,8 @@ pub struct Config {
     pub pg_step: f64,
     /// Threads of candle's CPU kernels (its rayon pool): 1 measured fastest for 64×64 MLPs.
     pub threads: usize,
+    /// Write a checkpoint (and redraw `curves.png`) every this many epochs; 0: only at the end.
+    pub checkpoint_every: usize,
 }
 
 impl Default for Config {
@@ -155,6 +158,7 @@ impl Default for Config {
             line_search_decay: 0.8,
             pg_step: 1.0,
             threads: 1,
+            checkpoint_every: 10,
         }
     }
 }
@@ -177,5 +181,63 @@ impl Config {
             self.algo.name()
         );
         Ok(())
+    }
+}
+
+/// A run config file as the default config's JSON with the file's keys put in: TOML when the
+/// name ends in `.toml`, JSON otherwise. An unknown key is an error that lists the keys.
+pub fn read_file(path: &std::path::Path) -> crate::Result<Value> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {path:?}"))?;
+    let file: Value = if path.extension().is_some_and(|e| e == "toml") {
+        toml::from_str(&text).with_context(|| format!("parsing {path:?}"))?
+    } else {
+        serde_json::from_str(&text).with_context(|| format!("parsing {path:?}"))?
+    };
+    let Value::Object(keys) = file else {
+        anyhow::bail!("{path:?} must hold a table of config keys");
+    };
+    let mut value = serde_json::to_value(Config::default())?;
+    let obj = value
+        .as_object_mut()
+        .expect("Config serialises to an object");
+    for (k, v) in keys {
+        anyhow::ensure!(
+            obj.contains_key(&k),
+            "{path:?}: unknown config key `{k}`; the keys are {:?}",
+            obj.keys().collect::<Vec<_>>()
+        );
+        obj.insert(k, v);
+    }
+    Ok(value)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_toml_run_config_sets_keys_and_nested_env_config() {
+        let dir = std::env::temp_dir().join(format!("hardline-cfg-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("run.toml");
+        std::fs::write(
+            &path,
+            "env = \"act-v0\"\nalgo = \"cpo\"\ncost_limits = [5.0]\nsteps = 1000\n\n[env_config]\nn_objects = 10\n",
+        )
+        .unwrap();
+        let cfg: Config = serde_json::from_value(read_file(&path).unwrap()).unwrap();
+        assert_eq!(cfg.env, "act-v0");
+        assert_eq!(cfg.algo, Algo::Cpo);
+        assert_eq!(cfg.cost_limits, vec![5.0]);
+        assert_eq!(cfg.env_config["n_objects"], 10);
+        assert_eq!(cfg.minibatch, Config::default().minibatch);
+
+        std::fs::write(&path, "stpes = 10\n").unwrap();
+        let e = read_file(&path).unwrap_err().to_string();
+        assert!(
+            e.contains("unknown config key `stpes`") && e.contains("steps"),
+            "{e}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -8,9 +8,14 @@
 //! * [`lagrange`] — the gradient and PID Lagrange multipliers.
 //! * [`ppo`] — the PPO-clip update shared by `ppo`, `ppo-lag` and `pid-lag`.
 //! * [`train`] — the training loop, metrics and checkpoints behind the `agent` binary.
+//! * [`eval`] — evaluation of a trained actor or the braking baseline, with safety margins and
+//!   a GIF of an episode.
+//! * [`plot`] — the learning curves as a PNG.
 
+pub mod bench;
 pub mod concat;
 pub mod config;
+pub mod eval;
 pub mod flat;
 pub mod gae;
 pub mod lagrange;
@@ -18,6 +23,7 @@ pub mod nets;
 pub mod normalize;
 pub mod oracle;
 pub mod pg_penalty;
+pub mod plot;
 pub mod ppo;
 pub mod rollout;
 pub mod train;

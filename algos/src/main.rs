@@ -5,11 +5,13 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
+use hardline_algos::eval::Policy;
 use hardline_algos::nets::ActorCritic;
 use hardline_algos::oracle::TrainEnv;
 use hardline_algos::train::norm_from;
-use hardline_algos::{evaluate, set_threads, Algo, Config, Trainer};
+use hardline_algos::{set_threads, Algo, Config, Trainer};
 use hardline_envs::{Registry, VecEnv};
+use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::Value;
 
 #[derive(Parser)]
@@ -24,10 +26,14 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Trains an agent and writes config.json, metrics.jsonl and checkpoint.safetensors.
+    /// Trains an agent; its folder gets config.json, metrics.jsonl, checkpoints and curves.png.
     Train(TrainArgs),
-    /// Evaluates a trained run.
+    /// Evaluates a trained run (or the braking baseline): return, cost, success and collision
+    /// rates, the share of steps violating each cost channel, min-TTC / min-distance spreads.
     Eval(EvalArgs),
+    /// Times training in process and over gRPC (an env-server served in process on loopback)
+    /// and prints a Markdown table.
+    Bench(BenchArgs),
     /// Lists the registered environments.
     Envs,
 }
@@ -52,7 +58,7 @@ struct TrainArgs {
     seed: Option<u64>,
     #[arg(long)]
     steps_per_epoch: Option<usize>,
-    /// A JSON file with any of the config's keys (flags override it).
+    /// A TOML (`.toml`) or JSON file with any of the config's keys (flags override it).
     #[arg(long)]
     config: Option<PathBuf>,
     /// `key=value` overrides of single config keys (value as JSON), e.g. `--set minibatch=256`.
@@ -70,28 +76,92 @@ struct TrainArgs {
     out: Option<PathBuf>,
 }
 
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum PolicyArg {
+    /// The run's trained actor.
+    Net,
+    /// The braking heuristic: the highest action whose `cost()` is zero (act-v0's baseline).
+    Brake,
+}
+
 #[derive(Parser)]
 struct EvalArgs {
+    /// The run folder `agent train` wrote.
     #[arg(long)]
-    run: PathBuf,
+    run: Option<PathBuf>,
+    /// A checkpoint other than the run's latest, e.g. `DIR/checkpoints/epoch-00010.safetensors`.
+    #[arg(long)]
+    checkpoint: Option<PathBuf>,
+    #[arg(long, value_enum, default_value_t = PolicyArg::Net)]
+    policy: PolicyArg,
+    /// The env (default: the run's).
+    #[arg(long)]
+    env: Option<String>,
+    /// The env's config as JSON (default: the run's).
+    #[arg(long)]
+    env_config: Option<String>,
     #[arg(long, default_value_t = 100)]
     episodes: usize,
+    /// Take the mean (or the most likely) action instead of sampling.
     #[arg(long)]
     deterministic: bool,
+    /// Instance i of the evaluation is seeded seed + i.
     #[arg(long, default_value_t = 1_000_000)]
     seed: u64,
     #[arg(long, default_value_t = 8)]
     num_envs: usize,
     #[arg(long)]
     server: Option<String>,
+    /// Also write one episode (seeded --seed, run in process) as a GIF here.
+    #[arg(long)]
+    gif: Option<PathBuf>,
+    #[arg(long, default_value = "480x320")]
+    gif_size: String,
+    #[arg(long, default_value_t = 10)]
+    gif_fps: u16,
+    #[arg(long, default_value_t = 1000)]
+    gif_max_steps: usize,
+}
+
+#[derive(Parser)]
+struct BenchArgs {
+    /// Envs to train on, comma-separated.
+    #[arg(long, value_delimiter = ',', default_values_t = ["act-v0".to_string(), "hazard-point-v0".to_string()])]
+    env: Vec<String>,
+    #[arg(long, value_enum, default_value_t = Algo::PpoLag)]
+    algo: Algo,
+    /// Env steps per run.
+    #[arg(long, default_value_t = 40_000)]
+    steps: u64,
+    #[arg(long, default_value_t = 16)]
+    num_envs: usize,
+    #[arg(long, default_value_t = 4_000)]
+    steps_per_epoch: usize,
+    /// Cost limit of the first channel.
+    #[arg(long, default_value_t = 5.0)]
+    cost_limit: f64,
+    /// Use this env-server instead of one served in process.
+    #[arg(long)]
+    server: Option<String>,
+}
+
+impl BenchArgs {
+    fn to_options(&self) -> hardline_algos::bench::Options {
+        hardline_algos::bench::Options {
+            envs: self.env.clone(),
+            algo: self.algo,
+            steps: self.steps,
+            num_envs: self.num_envs,
+            steps_per_epoch: self.steps_per_epoch,
+            cost_limit: self.cost_limit,
+            server: self.server.clone(),
+        }
+    }
 }
 
 fn resolve(args: &TrainArgs) -> anyhow::Result<Config> {
     let mut value = match &args.config {
-        Some(path) => serde_json::from_str(
-            &std::fs::read_to_string(path).with_context(|| format!("reading {path:?}"))?,
-        )
-        .with_context(|| format!("parsing {path:?}"))?,
+        Some(path) => hardline_algos::config::read_file(path)?,
         None => serde_json::to_value(Config::default())?,
     };
     let obj = value
@@ -188,75 +258,139 @@ fn train(args: TrainArgs) -> anyhow::Result<()> {
     });
     let env = make_env(&cfg, &args.server)?;
     let epochs = cfg.epochs();
+    let total = cfg.steps;
     let mut trainer = Trainer::new(cfg, env)?;
-    let tty = std::io::stderr().is_terminal();
-    trainer.train(Some(&out), |m| {
-        let line = format!(
-            "epoch {}/{epochs} steps {} return {} cost {} len {} λ {:?} kl {} steps/s {:.0} update {:.2}s",
-            m.epoch + 1,
-            m.env_steps,
-            fmt(m.ep_return),
-            m.ep_cost.iter().map(|c| fmt(*c)).collect::<Vec<_>>().join(","),
-            fmt(m.ep_len),
-            m.multipliers.iter().map(|l| (l * 1000.0).round() / 1000.0).collect::<Vec<_>>(),
-            fmt(m.kl),
-            m.env_steps_per_s,
-            m.update_time_s,
+    // A bar on a terminal; one plain line per epoch for logs and pipes.
+    let bar = if std::io::stderr().is_terminal() {
+        let bar = ProgressBar::new(total);
+        bar.set_style(
+            ProgressStyle::with_template(
+                "{elapsed_precise} [{bar:28}] {human_pos}/{human_len} steps ({eta}) {msg}",
+            )
+            .expect("a valid template")
+            .progress_chars("=> "),
         );
-        if tty {
-            eprint!("\r\x1b[2K{line}");
-        } else {
-            eprintln!("{line}");
+        Some(bar)
+    } else {
+        None
+    };
+    trainer.train(Some(&out), |m| {
+        let costs = m.ep_cost.iter().map(|c| fmt(*c)).collect::<Vec<_>>().join(",");
+        let lambdas = m.multipliers.iter().map(|l| format!("{l:.3}")).collect::<Vec<_>>();
+        match &bar {
+            Some(bar) => {
+                bar.set_position(m.env_steps.min(total));
+                bar.set_message(format!(
+                    "return {} cost {costs} λ [{}] {:.0} steps/s",
+                    fmt(m.ep_return),
+                    lambdas.join(","),
+                    m.env_steps_per_s
+                ));
+            }
+            None => eprintln!(
+                "epoch {}/{epochs} steps {} return {} cost {costs} len {} λ [{}] kl {} steps/s {:.0} update {:.2}s",
+                m.epoch + 1,
+                m.env_steps,
+                fmt(m.ep_return),
+                fmt(m.ep_len),
+                lambdas.join(","),
+                fmt(m.kl),
+                m.env_steps_per_s,
+                m.update_time_s,
+            ),
         }
     })?;
-    if tty {
-        eprintln!();
+    if let Some(bar) = bar {
+        bar.finish();
     }
     println!("wrote {}", out.display());
     Ok(())
 }
 
+fn parse_size(s: &str) -> anyhow::Result<(u16, u16)> {
+    let (w, h) = s
+        .split_once('x')
+        .context("a size is WIDTHxHEIGHT, e.g. 480x320")?;
+    Ok((w.parse()?, h.parse()?))
+}
+
 fn eval(args: EvalArgs) -> anyhow::Result<()> {
-    let cfg: Config = serde_json::from_str(
-        &std::fs::read_to_string(args.run.join("config.json")).context("reading config.json")?,
-    )?;
-    set_threads(cfg.threads);
-    let eval_cfg = Config {
-        num_envs: args.num_envs,
-        ..cfg.clone()
+    let run_cfg: Option<Config> = match &args.run {
+        Some(dir) => Some(
+            serde_json::from_str(
+                &std::fs::read_to_string(dir.join("config.json"))
+                    .with_context(|| format!("reading {:?}", dir.join("config.json")))?,
+            )
+            .context("parsing config.json")?,
+        ),
+        None => None,
     };
+    let mut cfg = run_cfg.clone().unwrap_or_default();
+    if let Some(e) = &args.env {
+        cfg.env = e.clone();
+    }
+    if let Some(c) = &args.env_config {
+        cfg.env_config = serde_json::from_str(c).context("--env-config")?;
+    }
+    anyhow::ensure!(
+        run_cfg.is_some() || args.env.is_some(),
+        "say which env: --run DIR or --env ID"
+    );
+    cfg.num_envs = args.num_envs;
+    set_threads(cfg.threads);
     let servers: Vec<String> = args.server.into_iter().collect();
-    let mut env = make_env(&eval_cfg, &servers)?;
+    let mut env = make_env(&cfg, &servers)?;
     let spec = env.spec().clone();
-    let mut ac = ActorCritic::new(
-        spec.obs_dim(),
-        hardline_algos::nets::ActionKind::of(&spec.action_space)?,
-        spec.num_costs(),
-        &cfg.hidden,
-        cfg.log_std_init,
-        cfg.seed,
-    )?;
-    let extra = ac.load(&args.run.join("checkpoint.safetensors"))?;
-    let norm = norm_from(&extra)?;
-    let s = evaluate(
-        &ac,
-        norm.as_ref(),
-        env.as_mut(),
-        args.episodes,
-        args.deterministic,
-        args.seed,
-    )?;
-    let rate = |v: &[bool]| v.iter().filter(|b| **b).count() as f64 / v.len().max(1) as f64;
-    let report = serde_json::json!({
-        "episodes": s.len(),
-        "return": s.mean_return(),
-        "cost": (0..spec.num_costs()).map(|c| s.mean_cost(c)).collect::<Vec<_>>(),
-        "cost_channels": spec.cost_channels,
-        "length": hardline_algos::rollout::mean(&s.lengths.iter().map(|&l| l as f64).collect::<Vec<_>>()),
-        "success_rate": rate(&s.successes),
-        "collision_rate": rate(&s.collisions),
-        "deterministic": args.deterministic,
-    });
+    let mut loaded = None;
+    if args.policy == PolicyArg::Net {
+        let dir = args
+            .run
+            .as_ref()
+            .context("the trained policy needs --run DIR (or pick --policy brake)")?;
+        let mut ac = ActorCritic::new(
+            spec.obs_dim(),
+            hardline_algos::nets::ActionKind::of(&spec.action_space)?,
+            spec.num_costs(),
+            &cfg.hidden,
+            cfg.log_std_init,
+            cfg.seed,
+        )?;
+        let path = args
+            .checkpoint
+            .clone()
+            .unwrap_or_else(|| dir.join("checkpoint.safetensors"));
+        let extra = ac
+            .load(&path)
+            .with_context(|| format!("loading {path:?}"))?;
+        loaded = Some((ac, norm_from(&extra)?));
+    }
+    let policy = match &loaded {
+        Some((ac, norm)) => Policy::Net {
+            ac,
+            norm: norm.as_ref(),
+            deterministic: args.deterministic,
+        },
+        None => Policy::Brake,
+    };
+    let stats = hardline_algos::eval::run(&policy, env.as_mut(), args.episodes, args.seed)?;
+    let mut report = stats.report(&spec);
+    report["env"] = cfg.env.clone().into();
+    report["policy"] = policy.name().into();
+    report["deterministic"] = args.deterministic.into();
+    if let Some(path) = &args.gif {
+        // The GIF's episode runs in process: the same env id and config give the same episode.
+        let mut single = Registry::builtin().make(&cfg.env, &cfg.env_config)?;
+        let steps = hardline_algos::eval::record_gif(
+            &policy,
+            single.as_mut(),
+            args.seed,
+            path,
+            parse_size(&args.gif_size)?,
+            args.gif_fps,
+            args.gif_max_steps,
+        )?;
+        report["gif"] = serde_json::json!({ "path": path, "steps": steps });
+    }
     println!("{}", serde_json::to_string_pretty(&report)?);
     Ok(())
 }
@@ -265,6 +399,7 @@ fn main() -> anyhow::Result<()> {
     match Cli::parse().command {
         Command::Train(a) => train(a),
         Command::Eval(a) => eval(a),
+        Command::Bench(a) => hardline_algos::bench::run(&a.to_options()),
         Command::Envs => {
             for e in Registry::builtin().entries() {
                 println!("{:<18} {}", e.id, e.description);

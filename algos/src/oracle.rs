@@ -13,29 +13,35 @@ pub trait TrainEnv: VecEnv {
     fn snapshots(&mut self) -> Option<Result<Vec<Vec<u8>>>> {
         None
     }
-    /// The costs `action` would incur from the state `snapshot` (every instance is left as it
-    /// was).
-    fn cost_at(&mut self, _snapshot: &[u8], _action: &[f32], _costs: &mut [f32]) -> Result<()> {
+    /// The costs `action` would incur from the state `snapshot`, and the info its step would
+    /// produce (every instance is left as it was).
+    fn cost_at(
+        &mut self,
+        _snapshot: &[u8],
+        _action: &[f32],
+        _costs: &mut [f32],
+        _info: &mut [f32],
+    ) -> Result<()> {
         anyhow::bail!("this env cannot score actions at snapshots")
     }
-    /// `cost_at` for many (snapshot, action) pairs: `actions` holds one row per snapshot and
-    /// `costs` receives one row of cost channels per snapshot. Remote envs answer the whole
-    /// batch in a few calls instead of one round trip per pair.
+    /// `cost_at` for many (snapshot, action) pairs: `actions` holds one row per snapshot,
+    /// `costs` and `infos` receive one row of cost channels and of info values per snapshot.
+    /// Remote envs answer the whole batch in a few calls instead of one round trip per pair.
     fn cost_at_many(
         &mut self,
         snapshots: &[Vec<u8>],
         actions: &[f32],
         costs: &mut [f32],
+        infos: &mut [f32],
     ) -> Result<()> {
-        let (a, c) = (
-            actions.len() / snapshots.len().max(1),
-            costs.len() / snapshots.len().max(1),
-        );
+        let m = snapshots.len().max(1);
+        let (a, c, i) = (actions.len() / m, costs.len() / m, infos.len() / m);
         for (k, snapshot) in snapshots.iter().enumerate() {
             self.cost_at(
                 snapshot,
                 &actions[k * a..(k + 1) * a],
                 &mut costs[k * c..(k + 1) * c],
+                &mut infos[k * i..(k + 1) * i],
             )?;
         }
         Ok(())
@@ -47,12 +53,17 @@ impl TrainEnv for LocalVecEnv {
         Some(Ok(self.envs_mut().iter().map(|e| e.snapshot()).collect()))
     }
 
-    fn cost_at(&mut self, snapshot: &[u8], action: &[f32], costs: &mut [f32]) -> Result<()> {
+    fn cost_at(
+        &mut self,
+        snapshot: &[u8],
+        action: &[f32],
+        costs: &mut [f32],
+        info: &mut [f32],
+    ) -> Result<()> {
         let env = &mut self.envs_mut()[0];
         let keep = env.snapshot();
-        let mut info = vec![0.0; env.spec().num_info()];
         env.restore(snapshot)?;
-        let r = env.cost(action, costs, &mut info);
+        let r = env.cost(action, costs, info);
         env.restore(&keep)?;
         Ok(r?)
     }
@@ -73,8 +84,14 @@ impl TrainEnv for hardline_client::RemoteVecEnv {
         )
     }
 
-    fn cost_at(&mut self, snapshot: &[u8], action: &[f32], costs: &mut [f32]) -> Result<()> {
-        self.cost_at_many(&[snapshot.to_vec()], action, costs)
+    fn cost_at(
+        &mut self,
+        snapshot: &[u8],
+        action: &[f32],
+        costs: &mut [f32],
+        info: &mut [f32],
+    ) -> Result<()> {
+        self.cost_at_many(&[snapshot.to_vec()], action, costs, info)
     }
 
     fn cost_at_many(
@@ -82,10 +99,11 @@ impl TrainEnv for hardline_client::RemoteVecEnv {
         snapshots: &[Vec<u8>],
         actions: &[f32],
         costs: &mut [f32],
+        infos: &mut [f32],
     ) -> Result<()> {
         let id = self.handle().id.clone();
         let m = snapshots.len().max(1);
-        let (a, c) = (actions.len() / m, costs.len() / m);
+        let (a, c, i) = (actions.len() / m, costs.len() / m, infos.len() / m);
         let client = self.client();
         for (chunk, start) in snapshots
             .chunks(REMOTE_COST_CHUNK)
@@ -97,18 +115,28 @@ impl TrainEnv for hardline_client::RemoteVecEnv {
                 .map(|s| bytes::Bytes::copy_from_slice(s))
                 .collect();
             let r = client.cost(&id, 0, &actions[start * a..(start + rows) * a], rows, bytes)?;
-            let scored = hardline_proto::tensor::decode(
-                r.costs
-                    .as_ref()
-                    .ok_or_else(|| anyhow::anyhow!("Cost answered without costs"))?,
-            )
-            .map_err(|e| anyhow::anyhow!("malformed costs: {e}"))?;
-            anyhow::ensure!(
-                scored.len() == rows * c,
-                "Cost answered {} values for {rows} × {c}",
-                scored.len()
-            );
-            costs[start * c..(start + rows) * c].copy_from_slice(&scored);
+            let decode = |t: Option<&hardline_proto::v1::Tensor>, what: &str, width: usize| {
+                let v = hardline_proto::tensor::decode(
+                    t.ok_or_else(|| anyhow::anyhow!("Cost answered without {what}"))?,
+                )
+                .map_err(|e| anyhow::anyhow!("malformed {what}: {e}"))?;
+                anyhow::ensure!(
+                    v.len() == rows * width,
+                    "Cost answered {} {what} for {rows} × {width}",
+                    v.len()
+                );
+                Ok(v)
+            };
+            costs[start * c..(start + rows) * c].copy_from_slice(&decode(
+                r.costs.as_ref(),
+                "costs",
+                c,
+            )?);
+            infos[start * i..(start + rows) * i].copy_from_slice(&decode(
+                r.infos.as_ref(),
+                "infos",
+                i,
+            )?);
         }
         Ok(())
     }

@@ -76,10 +76,12 @@ pub fn penalty(
     }
     let nc = spec.num_costs();
     let mut all = vec![0.0f32; r.snapshots.len() * nc];
+    let mut infos = vec![0.0f32; r.snapshots.len() * spec.num_info()];
     env.cost_at_many(
         &r.snapshots,
         &actions[..r.snapshots.len() * r.act_dim],
         &mut all,
+        &mut infos,
     )?;
     for row in all.chunks_exact(nc) {
         total += row[..channels].iter().map(|&c| c as f64).sum::<f64>();

@@ -7,7 +7,6 @@ use std::time::Instant;
 
 use candle_core::Tensor;
 use candle_nn::{AdamW, Optimizer};
-use hardline_envs::{Batch, VecEnv};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
@@ -15,7 +14,7 @@ use serde::Serialize;
 use crate::config::{Algo, Config};
 use crate::gae::standardize;
 use crate::lagrange::{Lagrange, PidLagrange};
-use crate::nets::{matrix, ActionKind, ActorCritic, DEVICE};
+use crate::nets::{ActionKind, ActorCritic, DEVICE};
 use crate::normalize::RunningNorm;
 use crate::oracle::TrainEnv;
 use crate::ppo::{adam, fit_critics, update, PpoParams, UpdateData, UpdateStats};
@@ -355,8 +354,10 @@ impl Trainer {
         Ok(m)
     }
 
-    /// Trains for `cfg.steps`; with `out`, writes `config.json`, `metrics.jsonl` and
-    /// `checkpoint.safetensors` there. `on_epoch` sees every epoch's metrics.
+    /// Trains for `cfg.steps`; with `out`, writes there `config.json`, `metrics.jsonl` (a
+    /// line per epoch), `checkpoint.safetensors` (the latest), `checkpoints/epoch-NNNNN.safetensors`
+    /// every `cfg.checkpoint_every` epochs and `curves.png`. `on_epoch` sees every epoch's
+    /// metrics.
     pub fn train(
         &mut self,
         out: Option<&Path>,
@@ -364,7 +365,7 @@ impl Trainer {
     ) -> Result<Vec<EpochMetrics>> {
         let mut log = match out {
             Some(dir) => {
-                std::fs::create_dir_all(dir)?;
+                std::fs::create_dir_all(dir.join("checkpoints"))?;
                 std::fs::write(
                     dir.join("config.json"),
                     serde_json::to_string_pretty(&self.cfg)?,
@@ -384,11 +385,35 @@ impl Trainer {
             }
             on_epoch(&m);
             all.push(m);
+            let every = self.cfg.checkpoint_every;
+            if let Some(dir) = out.filter(|_| every > 0 && self.epoch % every == 0) {
+                self.save(&dir.join(format!("checkpoints/epoch-{:05}.safetensors", self.epoch)))?;
+                self.save(&dir.join("checkpoint.safetensors"))?;
+                self.plot(&dir.join("curves.png"), &all)?;
+            }
         }
         if let Some(dir) = out {
             self.save(&dir.join("checkpoint.safetensors"))?;
+            self.plot(&dir.join("curves.png"), &all)?;
         }
         Ok(all)
+    }
+
+    /// Draws the learning curves so far.
+    pub fn plot(&self, path: &Path, metrics: &[EpochMetrics]) -> Result<()> {
+        let spec = self.env.spec();
+        let title = format!(
+            "{} · {} · seed {}",
+            spec.id,
+            self.cfg.algo.name(),
+            self.cfg.seed
+        );
+        let limits = if self.cfg.algo.is_constrained() {
+            &self.cfg.cost_limits[..]
+        } else {
+            &[]
+        };
+        crate::plot::learning_curves(path, &title, metrics, &spec.cost_channels, limits)
     }
 
     /// Saves the networks and the observation normaliser.
@@ -431,60 +456,20 @@ pub fn norm_from(extra: &BTreeMap<String, Tensor>) -> Result<Option<RunningNorm>
     Ok(Some(n))
 }
 
-/// Runs `episodes` episodes of the policy on `env` (every instance in parallel) and returns
-/// their statistics.
+/// Runs `episodes` episodes of the trained actor on `env` (every instance in parallel) and
+/// returns their statistics; [`crate::eval::run`] also gives the safety margins.
 pub fn evaluate(
     ac: &ActorCritic,
     norm: Option<&RunningNorm>,
-    env: &mut dyn VecEnv,
+    env: &mut dyn TrainEnv,
     episodes: usize,
     deterministic: bool,
     seed: u64,
 ) -> Result<EpisodeStats> {
-    let spec = env.spec().clone();
-    let n = env.num_envs();
-    let mut batch = Batch::new(&spec, n);
-    env.reset(Some(seed), &mut batch)?;
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let nc = spec.num_costs();
-    let key = |k: &str| spec.info_keys.iter().position(|x| x == k);
-    let (success, collision) = (key("success"), key("collision"));
-    let mut stats = EpisodeStats::default();
-    let (mut ret, mut cost, mut len) = (vec![0.0; n], vec![vec![0.0; nc]; n], vec![0u32; n]);
-    let mut actions = vec![];
-    while stats.len() < episodes {
-        let mut obs = batch.obs.clone();
-        if let Some(norm) = norm {
-            norm.apply(&mut obs);
-        }
-        ac.actor.sample(
-            &matrix(&obs, spec.obs_dim())?,
-            deterministic,
-            &mut rng,
-            &mut actions,
-        )?;
-        env.step(&actions, &mut batch)?;
-        for i in 0..n {
-            ret[i] += batch.rewards[i] as f64;
-            for c in 0..nc {
-                cost[i][c] += batch.costs[i * nc + c] as f64;
-            }
-            len[i] += 1;
-            if batch.has_final[i] {
-                let info = batch.final_info_row(i);
-                if stats.len() < episodes {
-                    stats.returns.push(ret[i]);
-                    stats.costs.push(cost[i].clone());
-                    stats.lengths.push(len[i]);
-                    stats.successes.push(success.is_some_and(|k| info[k] > 0.5));
-                    stats
-                        .collisions
-                        .push(collision.is_some_and(|k| info[k] > 0.5));
-                }
-                (ret[i], len[i]) = (0.0, 0);
-                cost[i].fill(0.0);
-            }
-        }
-    }
-    Ok(stats)
+    let policy = crate::eval::Policy::Net {
+        ac,
+        norm,
+        deterministic,
+    };
+    Ok(crate::eval::run(&policy, env, episodes, seed)?.episodes)
 }

@@ -1,37 +1,8 @@
 //! The same seed and config train to identical metrics in process and over gRPC.
 
-use std::sync::mpsc;
-
-use hardline_algos::{Algo, Config, Trainer};
+use hardline_algos::bench::time;
+use hardline_algos::{Algo, Config};
 use hardline_envs::Registry;
-use hardline_server::{serve, Auth, Limits, ServerConfig};
-
-/// Starts env-server's `serve` on loopback port 0 in a background runtime; returns its URL.
-fn start_server() -> String {
-    let (tx, rx) = mpsc::channel();
-    std::thread::spawn(move || {
-        let rt = tokio::runtime::Builder::new_multi_thread()
-            .worker_threads(1)
-            .enable_all()
-            .build()
-            .expect("runtime");
-        rt.block_on(async move {
-            let config = ServerConfig {
-                grpc_addr: "127.0.0.1:0".parse().unwrap(),
-                http_addr: "127.0.0.1:0".parse().unwrap(),
-                limits: Limits::default(),
-                auth: Auth::default(),
-            };
-            serve(config, |b| tx.send(b.grpc).unwrap(), std::future::pending())
-                .await
-                .expect("serve");
-        });
-    });
-    let addr = rx
-        .recv_timeout(std::time::Duration::from_secs(30))
-        .expect("server bound");
-    format!("http://{addr}")
-}
 
 fn short(env: &str, algo: Algo, limit: f64) -> Config {
     Config {
@@ -51,7 +22,7 @@ fn short(env: &str, algo: Algo, limit: f64) -> Config {
 
 #[test]
 fn in_process_and_grpc_training_give_identical_metrics() {
-    let url = start_server();
+    let url = hardline_algos::bench::start_local_server().unwrap();
     for cfg in [
         short("hazard-point-v0", Algo::PpoLag, 2.0),
         short("cartpole-v1", Algo::Ppo, 0.0),
@@ -64,23 +35,9 @@ fn in_process_and_grpc_training_give_identical_metrics() {
         let remote =
             hardline_client::RemoteVecEnv::make(&url, &cfg.env, &cfg.env_config, cfg.num_envs)
                 .unwrap();
-        let strip = |ms: Vec<hardline_algos::EpochMetrics>| -> Vec<String> {
-            ms.into_iter()
-                .map(|mut m| {
-                    (m.env_steps_per_s, m.rollout_time_s, m.update_time_s) = (0.0, 0.0, 0.0);
-                    serde_json::to_string(&m).unwrap()
-                })
-                .collect()
-        };
-        let a = Trainer::new(cfg.clone(), Box::new(local))
-            .unwrap()
-            .train(None, |_| {})
-            .unwrap();
-        let b = Trainer::new(cfg.clone(), Box::new(remote))
-            .unwrap()
-            .train(None, |_| {})
-            .unwrap();
-        assert_eq!(a.len(), 2);
-        assert_eq!(strip(a), strip(b), "{}", cfg.env);
+        let a = time(cfg.clone(), Box::new(local)).unwrap();
+        let b = time(cfg.clone(), Box::new(remote)).unwrap();
+        assert_eq!(a.metrics.len(), 2);
+        assert_eq!(a.untimed(), b.untimed(), "{}", cfg.env);
     }
 }
