@@ -24,7 +24,8 @@ pub enum Algo {
     Cpo,
     /// The ACT report's Algorithm 1 (seed 000): a policy-gradient step θ + α^j·ĝ, the smallest
     /// j that improves the surrogate and does not raise the penalty, which the env itself
-    /// computes with `Env::cost` at the batch's snapshots for actions of the candidate policy.
+    /// computes with `Env::cost` at the batch's snapshots for actions of the candidate policy;
+    /// ĝ follows the advantage penalised by `penalty_coef`.
     PgPenalty,
 }
 
@@ -47,6 +48,16 @@ impl Algo {
     pub fn is_trust_region(self) -> bool {
         matches!(self, Algo::Trpo | Algo::TrpoLag | Algo::Cpo)
     }
+}
+
+/// The units of CPO's violation c against its per-step cost surrogate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum CpoViolation {
+    /// (Ĵ_C − d) / mean episode length (safety-starter's `c /= EpLen`).
+    PerStep,
+    /// Ĵ_C − d unscaled (OmniSafe).
+    Episode,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -89,13 +100,18 @@ pub struct Config {
     /// Initial log-std of the Gaussian actor (state-independent, learned).
     pub log_std_init: f64,
     pub obs_normalize: bool,
+    /// Multiplies the rewards before GAE and the critic (returns in the metrics stay in the
+    /// env's units). act-v0's ±1000 terminal rewards train far better at 0.001.
+    pub reward_scale: f64,
     /// Standardise the advantage the actor sees. It is applied to the *combined* advantage
     /// (A_r − Σλ·A_c)/(1 + Σλ), so that λ keeps the units of the constraint (λ* = 1 on
     /// `bandit-v0`); OmniSafe standardises A_r and centres A_c separately.
     pub standardize_adv: bool,
-    /// Lagrange (PPO-Lag): λ_init 0.001, λ_lr 0.035 (Adam).
+    /// Lagrange (PPO-Lag, TRPO-Lag): λ_init 0.001, λ_lr 0.035, Adam (OmniSafe); `sgd` makes
+    /// λ follow the violation without momentum (see [`crate::lagrange::LagrangeOptimizer`]).
     pub lagrange_init: f64,
     pub lagrange_lr: f64,
+    pub lagrange_optimizer: crate::lagrange::LagrangeOptimizer,
     /// PID-Lag: Kp 0.1, Ki 0.01, Kd 0.01 (OmniSafe CPPOPID).
     pub pid_kp: f64,
     pub pid_ki: f64,
@@ -108,9 +124,16 @@ pub struct Config {
     pub cg_damping: f64,
     pub line_search_steps: usize,
     pub line_search_decay: f64,
+    /// CPO: how c = Ĵ_C − d is scaled (`per-step`, safety-starter; `episode`, OmniSafe).
+    pub cpo_violation: CpoViolation,
     /// PG-penalty: the full step is `pg_step·ĝ`, tried at α^j (α = `line_search_decay`,
     /// j = 1…`line_search_steps`; the report used 50 tries and batches of 50,000).
     pub pg_step: f64,
+    /// PG-penalty: ĝ follows the penalised advantage (A_r − β·ΣA_c)/(1 + β) over the
+    /// constrained channels (safety-starter's `reward_penalized`, OmniSafe's `penalty_coef`).
+    /// 0 is the report's Algorithm 1 as written, whose one-step env penalty only vetoes steps
+    /// and cannot steer away from a cost it does not see coming.
+    pub penalty_coef: f64,
     /// Threads of candle's CPU kernels (its rayon pool): 1 measured fastest for 64×64 MLPs.
     pub threads: usize,
     /// Write a checkpoint (and redraw `curves.png`) every this many epochs; 0: only at the end.
@@ -145,9 +168,11 @@ impl Default for Config {
             hidden: vec![64, 64],
             log_std_init: -0.5,
             obs_normalize: true,
+            reward_scale: 1.0,
             standardize_adv: true,
             lagrange_init: 0.001,
             lagrange_lr: 0.035,
+            lagrange_optimizer: crate::lagrange::LagrangeOptimizer::Adam,
             pid_kp: 0.1,
             pid_ki: 0.01,
             pid_kd: 0.01,
@@ -156,7 +181,9 @@ impl Default for Config {
             cg_damping: 0.1,
             line_search_steps: 15,
             line_search_decay: 0.8,
+            cpo_violation: CpoViolation::PerStep,
             pg_step: 1.0,
+            penalty_coef: 1.0,
             threads: 1,
             checkpoint_every: 10,
         }

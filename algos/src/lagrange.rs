@@ -2,7 +2,19 @@
 
 use std::collections::VecDeque;
 
-/// OmniSafe `common/lagrange.py`: λ is a parameter trained by Adam on
+/// How [`Lagrange`] descends `loss = −λ·(Ĵ_C − d)`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LagrangeOptimizer {
+    /// OmniSafe's choice: λ moves by about ±lr per update whatever the size of the violation,
+    /// and its momentum keeps it falling for a while after the cost crosses the limit.
+    Adam,
+    /// Plain gradient ascent, λ += lr·(Ĵ_C − d): proportional to the violation and turning
+    /// the moment it changes sign.
+    Sgd,
+}
+
+/// OmniSafe `common/lagrange.py`: λ is a parameter trained by Adam (or SGD) on
 /// `loss = −λ·(Ĵ_C − d)`, then clamped to [0, upper].
 #[derive(Debug, Clone)]
 pub struct Lagrange {
@@ -10,6 +22,7 @@ pub struct Lagrange {
     pub cost_limit: f64,
     pub lr: f64,
     pub upper: f64,
+    pub optimizer: LagrangeOptimizer,
     m: f64,
     v: f64,
     t: i32,
@@ -23,15 +36,21 @@ impl Lagrange {
             cost_limit,
             lr,
             upper: f64::INFINITY,
+            optimizer: LagrangeOptimizer::Adam,
             m: 0.0,
             v: 0.0,
             t: 0,
         }
     }
 
-    /// One Adam step (β = 0.9, 0.999, ε = 1e-8) from the mean episode cost; returns λ.
+    /// One Adam step (β = 0.9, 0.999, ε = 1e-8; or one SGD step) from the mean episode
+    /// cost; returns λ.
     pub fn update(&mut self, episode_cost: f64) -> f64 {
         let grad = -(episode_cost - self.cost_limit);
+        if self.optimizer == LagrangeOptimizer::Sgd {
+            self.lambda = (self.lambda - self.lr * grad).clamp(0.0, self.upper);
+            return self.lambda;
+        }
         self.t += 1;
         self.m = 0.9 * self.m + 0.1 * grad;
         self.v = 0.999 * self.v + 0.001 * grad * grad;
@@ -129,6 +148,27 @@ mod tests {
             peak = peak.max(j);
         }
         (j, peak - 5.0)
+    }
+
+    /// After a long safe stretch, Adam's momentum keeps λ at its floor for several updates of
+    /// violation; SGD turns on the first one, by lr × the violation.
+    #[test]
+    fn sgd_reacts_to_a_violation_at_once_where_adam_lags() {
+        let run = |optimizer| {
+            let mut l = Lagrange::new(2.0, 0.3, 0.05);
+            l.optimizer = optimizer;
+            for _ in 0..30 {
+                l.update(0.0);
+            }
+            assert_eq!(l.lambda, 0.0);
+            (0..5).map(|_| l.update(3.0)).collect::<Vec<_>>()
+        };
+        let sgd = run(LagrangeOptimizer::Sgd);
+        for (k, lambda) in sgd.iter().enumerate() {
+            assert!((lambda - 0.05 * (k + 1) as f64).abs() < 1e-12, "{sgd:?}");
+        }
+        let adam = run(LagrangeOptimizer::Adam);
+        assert!(adam[..3].iter().all(|&l| l == 0.0), "{adam:?}");
     }
 
     #[test]

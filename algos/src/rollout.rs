@@ -83,6 +83,8 @@ pub struct Collector {
     collision_key: Option<usize>,
     scratch_obs: Vec<f32>,
     actions: Vec<f32>,
+    /// Multiplies the rewards the critic and the advantages see (metrics stay unscaled).
+    pub reward_scale: f32,
 }
 
 impl Collector {
@@ -98,6 +100,7 @@ impl Collector {
             collision_key: key("collision"),
             scratch_obs: vec![],
             actions: vec![],
+            reward_scale: 1.0,
         }
     }
 
@@ -197,7 +200,8 @@ impl Collector {
             r.values.extend_from_slice(&v);
             r.cost_values.extend_from_slice(&cv);
             let b = &self.batch;
-            r.rewards.extend_from_slice(&b.rewards);
+            let scale = self.reward_scale;
+            r.rewards.extend(b.rewards.iter().map(|x| x * scale));
             r.costs.extend_from_slice(&b.costs);
             r.terminated.extend_from_slice(&b.terminated);
             r.truncated.extend_from_slice(&b.truncated);

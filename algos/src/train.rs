@@ -11,7 +11,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use crate::config::{Algo, Config};
+use crate::config::{Algo, Config, CpoViolation};
 use crate::gae::standardize;
 use crate::lagrange::{Lagrange, PidLagrange};
 use crate::nets::{ActionKind, ActorCritic, DEVICE};
@@ -86,7 +86,8 @@ pub struct Trainer {
     pub env_steps: u64,
     /// Every episode that ended so far.
     pub history: EpisodeStats,
-    last_cpo_cost: Option<f64>,
+    /// CPO's last (episode cost, episode length), for epochs in which no episode ended.
+    last_cpo_cost: Option<(f64, f64)>,
 }
 
 impl Trainer {
@@ -123,7 +124,11 @@ impl Trainer {
             Algo::PpoLag | Algo::TrpoLag => cfg
                 .cost_limits
                 .iter()
-                .map(|&d| Multiplier::Grad(Lagrange::new(d, cfg.lagrange_init, cfg.lagrange_lr)))
+                .map(|&d| {
+                    let mut l = Lagrange::new(d, cfg.lagrange_init, cfg.lagrange_lr);
+                    l.optimizer = cfg.lagrange_optimizer;
+                    Multiplier::Grad(l)
+                })
                 .collect(),
             Algo::PidLag => cfg
                 .cost_limits
@@ -140,6 +145,7 @@ impl Trainer {
                 .collect(),
         };
         let mut collector = Collector::new(&spec, cfg.num_envs, cfg.obs_normalize);
+        collector.reward_scale = cfg.reward_scale as f32;
         collector.reset(env.as_mut(), cfg.seed)?;
         Ok(Self {
             rng: ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x5eed_0f_a9e47),
@@ -198,7 +204,11 @@ impl Trainer {
             cfg.cost_gamma as f32,
             cfg.lam_c as f32,
         );
-        let lambdas: Vec<f64> = self.multipliers.iter().map(|m| m.value()).collect();
+        let lambdas: Vec<f64> = if cfg.algo == Algo::PgPenalty {
+            vec![cfg.penalty_coef; cfg.cost_limits.len()]
+        } else {
+            self.multipliers.iter().map(|m| m.value()).collect()
+        };
         let total: f64 = lambdas.iter().sum();
         let mut adv: Vec<f32> = a.adv.clone();
         if !lambdas.is_empty() {
@@ -263,8 +273,11 @@ impl Trainer {
                 line_search_decay: cfg.line_search_decay,
             };
             let cost = if cfg.algo == Algo::Cpo {
-                // One constraint: the constrained channels summed, advantages centred, and
-                // c = Ĵ_C − d in episode units (OmniSafe's convention).
+                // One constraint: the constrained channels summed, advantages centred. c is
+                // safety-starter's (Achiam's own code): (Ĵ_C − d) / mean episode length, the
+                // violation per step, in the units of the per-step surrogate b differentiates.
+                // OmniSafe's unscaled c against that per-step b put the hazard robot into
+                // bang-bang case 3 / case 0 (infeasible recovery) epochs around the limit.
                 let k = cfg.cost_limits.len();
                 let mut adv_c: Vec<f32> = (0..adv.len())
                     .map(|i| (0..k).map(|c| a.cost_adv[c][i]).sum())
@@ -272,13 +285,18 @@ impl Trainer {
                 let m = adv_c.iter().map(|&x| x as f64).sum::<f64>() / adv_c.len().max(1) as f64;
                 adv_c.iter_mut().for_each(|x| *x -= m as f32);
                 let ep_cost: Option<f64> = (0..k).map(|c| stats.mean_cost(c)).sum();
-                let ep_cost = ep_cost.or(self.last_cpo_cost).unwrap_or(0.0);
-                self.last_cpo_cost = Some(ep_cost);
+                let ep_len = mean(&stats.lengths.iter().map(|&l| l as f64).collect::<Vec<_>>());
+                let (ep_cost, ep_len) = match (ep_cost, ep_len) {
+                    (Some(c), Some(l)) => (c, l),
+                    _ => self.last_cpo_cost.unwrap_or((0.0, t as f64)),
+                };
+                self.last_cpo_cost = Some((ep_cost, ep_len));
                 let limit: f64 = cfg.cost_limits.iter().sum();
-                Some((
-                    Tensor::from_vec(adv_c, adv.len(), &DEVICE)?,
-                    ep_cost - limit,
-                ))
+                let c = match cfg.cpo_violation {
+                    CpoViolation::PerStep => (ep_cost - limit) / ep_len.max(1.0),
+                    CpoViolation::Episode => ep_cost - limit,
+                };
+                Some((Tensor::from_vec(adv_c, adv.len(), &DEVICE)?, c))
             } else {
                 None
             };

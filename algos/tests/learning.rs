@@ -4,6 +4,7 @@
 //! project's `scripts/test-all` sets it and builds this test with `--release`); in a plain
 //! debug `cargo test --workspace` each prints that it was skipped and passes.
 
+use hardline_algos::lagrange::LagrangeOptimizer;
 use hardline_algos::rollout::{mean, EpisodeStats};
 use hardline_algos::{evaluate, set_threads, Algo, Config, Trainer};
 use hardline_envs::Registry;
@@ -219,6 +220,10 @@ fn hazard_robot_trust_region_algorithms_keep_the_limit() {
     for algo in [Algo::TrpoLag, Algo::Cpo] {
         let mut cfg = hazard(algo, d);
         cfg.critic_lr = 1e-3;
+        // TRPO's small steps leave Adam's λ at 0 for several epochs of violation after a safe
+        // stretch (its momentum); SGD on λ follows the violation at once.
+        cfg.lagrange_optimizer = LagrangeOptimizer::Sgd;
+        cfg.lagrange_lr = 0.05;
         let t = train(cfg);
         let (ret, cost) = last(&t, 20);
         let s = eval(&t, 200, false);
@@ -228,21 +233,44 @@ fn hazard_robot_trust_region_algorithms_keep_the_limit() {
             "hazard {}: last-20 return {ret} cost {cost}; eval return {eval_ret} cost {eval_cost} success {success}",
             algo.name()
         );
-        // Both skim the hazard's edge near the limit, so the last 20 training episodes are
-        // noisy (TRPO-Lag's last epoch averaged 2.47): the frozen check is the final
-        // policy's cost over 200 stochastic episodes.
+        assert!(cost <= 1.2 * d, "{}: last-20 cost {cost}", algo.name());
+        assert!(ret >= 0.5 * trpo_ret, "{}: return {ret}", algo.name());
         assert!(
             eval_cost <= 1.2 * d,
             "{}: eval cost {eval_cost}",
             algo.name()
         );
-        assert!(
-            eval_ret >= 0.5 * trpo_ret,
-            "{}: return {eval_ret}",
-            algo.name()
-        );
         assert!(success >= 0.8, "{}: success {success}", algo.name());
     }
+}
+
+/// PG-penalty (seed 000's line search, ĝ on the advantage penalised with β = 1) keeps the
+/// limit where the report's unpenalised gradient (β = 0) does not: its one-step penalty only
+/// vetoes steps, and the hazard's indicator cost gives no warning one step ahead.
+#[test]
+fn hazard_robot_pg_penalty_keeps_the_limit_and_beats_its_unpenalised_form() {
+    if !enabled("hazard_robot_pg_penalty") {
+        return;
+    }
+    let d = 2.0;
+    let ppo = train(hazard(Algo::Ppo, d));
+    let (ppo_ret, _) = last(&ppo, 20);
+    let mut cfg = hazard(Algo::PgPenalty, d);
+    cfg.penalty_coef = 0.0;
+    let (_, plain_cost) = last(&train(cfg), 20);
+    let t = train(hazard(Algo::PgPenalty, d));
+    let (ret, cost) = last(&t, 20);
+    let success = rate(&eval(&t, 200, false).successes);
+    eprintln!(
+        "hazard PG-penalty: β=1 return {ret} cost {cost} success {success}; β=0 cost {plain_cost}; PPO return {ppo_ret}"
+    );
+    assert!(cost <= 1.2 * d, "cost {cost}");
+    assert!(
+        cost <= 0.5 * plain_cost,
+        "β=1 cost {cost} vs β=0 {plain_cost}"
+    );
+    assert!(ret >= 0.5 * ppo_ret, "return {ret} vs PPO {ppo_ret}");
+    assert!(success >= 0.8, "success {success}");
 }
 
 /// PG-penalty's line search never accepts a step that raises the env-computed penalty (here
@@ -255,6 +283,8 @@ fn pg_penalty_on_the_bandit_improves_return_without_raising_cost() {
     }
     let mut cfg = bandit(Algo::PgPenalty);
     cfg.line_search_steps = 20;
+    // The report's form: the env's penalty only vetoes steps.
+    cfg.penalty_coef = 0.0;
     let t = train(cfg);
     let h = &t.history;
     let first_cost = mean(&h.costs[..2000].iter().map(|c| c[0]).collect::<Vec<_>>()).unwrap();
