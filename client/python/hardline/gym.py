@@ -63,6 +63,7 @@ class HardlineEnv(gymnasium.Env):
         self.render_mode = render_mode
         self._pending = None  # the next episode's first (obs, info), already reset by the server
         self._closed = False
+        self._cost_keys = [f"cost_{name}" for name in spec.cost_channels]
 
     # -- Gymnasium API -------------------------------------------------------------------------
 
@@ -125,11 +126,11 @@ class HardlineEnv(gymnasium.Env):
         return _unflatten(self.spec_.observation_space, row)
 
     def _info(self, row, costs) -> dict:
-        info = {key: float(v) for key, v in zip(self.spec_.info_keys, row)}
+        info = dict(zip(self.spec_.info_keys, row.tolist()))
         if costs is not None:
-            info["cost"] = float(np.sum(costs))
-            for name, c in zip(self.spec_.cost_channels, costs):
-                info[f"cost_{name}"] = float(c)
+            values = costs.tolist()
+            info["cost"] = float(sum(values))
+            info.update(zip(self._cost_keys, values))
         return info
 
 
@@ -177,6 +178,10 @@ class HardlineVectorEnv(gymnasium.vector.VectorEnv):
         self.action_space = batch_space(self.single_action_space, num_envs)
         self.render_mode = render_mode
         self._closed = False
+        self._info_names = [(key, f"_{key}") for key in spec.info_keys]
+        self._cost_names = [(f"cost_{name}", f"_cost_{name}") for name in spec.cost_channels]
+        self._all = np.ones(num_envs, dtype=bool)
+        self._all.flags.writeable = False
 
     def reset(self, *, seed=None, options=None):
         if isinstance(seed, (list, tuple)):
@@ -200,13 +205,14 @@ class HardlineVectorEnv(gymnasium.vector.VectorEnv):
                 final_obs[i] = _unflatten(self.spec_.observation_space, rows[j])
             mask = np.zeros(n, dtype=bool)
             mask[final] = True
-            final_rows = tensor(r.final_infos)
+            mask.flags.writeable = False  # shared by every "_key" entry below
+            # One table of every key's final values; each key reads a column view of it.
+            table = np.zeros((len(self._info_names), n), dtype=np.float32)
+            table[:, final] = tensor(r.final_infos).T
             final_info = {}
-            for k, key in enumerate(self.spec_.info_keys):
-                values = np.zeros(n, dtype=np.float32)
-                values[final] = final_rows[:, k]
-                final_info[key], final_info[f"_{key}"] = values, mask.copy()
-            infos.update({"final_obs": final_obs, "_final_obs": mask, "final_info": final_info, "_final_info": mask.copy()})
+            for k, (key, mask_key) in enumerate(self._info_names):
+                final_info[key], final_info[mask_key] = table[k], mask
+            infos.update({"final_obs": final_obs, "_final_obs": mask, "final_info": final_info, "_final_info": mask})
         rewards = tensor(r.rewards).astype(np.float64)
         return (self._obs(tensor(r.observations)), rewards, np.array(r.terminated, dtype=bool),
                 np.array(r.truncated, dtype=bool), infos)
@@ -236,14 +242,17 @@ class HardlineVectorEnv(gymnasium.vector.VectorEnv):
         return out
 
     def _infos(self, rows: np.ndarray, costs: Optional[np.ndarray]) -> dict:
-        mask = np.ones(self.num_envs, dtype=bool)
+        # Every entry is valid for every instance: one shared read-only all-true mask.
+        mask = self._all
         infos = {}
-        for k, key in enumerate(self.spec_.info_keys):
-            infos[key], infos[f"_{key}"] = rows[:, k], mask
+        columns = rows.T
+        for k, (key, mask_key) in enumerate(self._info_names):
+            infos[key], infos[mask_key] = columns[k], mask
         if costs is not None:
             infos["cost"], infos["_cost"] = costs.sum(axis=1), mask
-            for c, name in enumerate(self.spec_.cost_channels):
-                infos[f"cost_{name}"], infos[f"_cost_{name}"] = costs[:, c], mask
+            columns = costs.T
+            for c, (key, mask_key) in enumerate(self._cost_names):
+                infos[key], infos[mask_key] = columns[c], mask
         return infos
 
 
