@@ -1,7 +1,7 @@
 //! Pieces every driving scenario shares: explicit scenes, the TTC cost, snapshots of a world.
 
 use super::action::ActionType;
-use super::collision::{polygon, polygons_intersect};
+use super::collision::{polygon_cs, polygons_intersect};
 use super::config::{finite, LaneSpec, ObjectSpec, SceneSpec, VehicleSpec};
 use super::road::{LaneIndex, Route, RouteStep, MAX_ROUTE};
 use super::vehicle::{speed_to_index, Kind, Object, Vehicle};
@@ -526,19 +526,27 @@ pub fn min_ttc_swept(world: &World, ego: usize, horizon: f64, dt: f64) -> f64 {
         (dx * dx + dy * dy).sqrt()
             <= (e.diagonal() + diag) / 2.0 + (e.speed.abs() + speed.abs()) * horizon
     };
-    let mut check = |p: [f64; 2], h: f64, l: f64, w: f64, v: [f64; 2]| {
+    // Headings are constant along the sweep: one cos/sin per rectangle, the same values
+    // `polygon` would compute at every sample.
+    let cs_e = [e.heading.cos(), e.heading.sin()];
+    let mut check = |p: [f64; 2], h: f64, l: f64, w: f64, v: [f64; 2], diag: f64| {
+        let cs_o = [h.cos(), h.sin()];
+        // Samples where the circumcircles are apart (with a margin far above rounding) cannot
+        // intersect, so SAT runs only near contact; the first hit is unchanged.
+        let apart = ((e.diagonal() + diag) / 2.0) * (1.0 + 1e-9) + 1e-9;
         for k in 0..=steps {
             let t = k as f64 * dt;
             if t >= best {
                 break;
             }
-            let pe = polygon(
-                [e.position[0] + ve[0] * t, e.position[1] + ve[1] * t],
-                e.heading,
-                e.length,
-                e.width,
-            );
-            let po = polygon([p[0] + v[0] * t, p[1] + v[1] * t], h, l, w);
+            let ce = [e.position[0] + ve[0] * t, e.position[1] + ve[1] * t];
+            let co = [p[0] + v[0] * t, p[1] + v[1] * t];
+            let (dx, dy) = (co[0] - ce[0], co[1] - ce[1]);
+            if dx * dx + dy * dy > apart * apart {
+                continue;
+            }
+            let pe = polygon_cs(ce, cs_e, e.length, e.width);
+            let po = polygon_cs(co, cs_o, l, w);
             if polygons_intersect(&pe, &po, [0.0; 2], [0.0; 2]).intersecting {
                 best = t;
                 break;
@@ -547,7 +555,14 @@ pub fn min_ttc_swept(world: &World, ego: usize, horizon: f64, dt: f64) -> f64 {
     };
     for (j, o) in world.vehicles.iter().enumerate() {
         if j != ego && reach(o.position, o.diagonal(), o.speed) {
-            check(o.position, o.heading, o.length, o.width, o.velocity());
+            check(
+                o.position,
+                o.heading,
+                o.length,
+                o.width,
+                o.velocity(),
+                o.diagonal(),
+            );
         }
     }
     let travel = e.speed.abs() * horizon;
@@ -556,7 +571,14 @@ pub fn min_ttc_swept(world: &World, ego: usize, horizon: f64, dt: f64) -> f64 {
             continue;
         }
         if reach(o.position, o.diagonal(), 0.0) {
-            check(o.position, o.heading, o.length, o.width, [0.0; 2]);
+            check(
+                o.position,
+                o.heading,
+                o.length,
+                o.width,
+                [0.0; 2],
+                o.diagonal(),
+            );
         }
     }
     best

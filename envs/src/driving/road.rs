@@ -328,7 +328,33 @@ impl Lane {
 
     /// `after_end`: s > length − 2.5.
     pub fn after_end(&self, p: [f64; 2]) -> bool {
-        self.local_coordinates(p).0 > self.length - VEHICLE_LENGTH / 2.0
+        self.after_end_at(self.local_coordinates(p).0)
+    }
+
+    /// [`after_end`](Self::after_end) from a known `s`.
+    pub fn after_end_at(&self, s: f64) -> bool {
+        s > self.length - VEHICLE_LENGTH / 2.0
+    }
+
+    /// [`is_reachable_from`](Self::is_reachable_from) from known `(s, r)`.
+    pub fn is_reachable_at(&self, s: f64, r: f64) -> bool {
+        !self.forbidden
+            && r.abs() <= 2.0 * self.width
+            && 0.0 <= s
+            && s < self.length + VEHICLE_LENGTH
+    }
+
+    /// `local_coordinates(p)`, or `None` when |r| certainly exceeds `max_r` (found without
+    /// trigonometry where the geometry allows; straight lanes project once).
+    pub fn local_coordinates_within(&self, p: [f64; 2], max_r: f64) -> Option<(f64, f64)> {
+        if let Geometry::Straight { start, dir, .. } = self.geometry {
+            let (s, r) = straight_local(start, dir, p);
+            return (r.abs() <= max_r).then_some((s, r));
+        }
+        if self.lateral_lower_bound(p) > max_r {
+            return None;
+        }
+        Some(self.local_coordinates(p))
     }
 
     /// `distance`: |r| plus how far `s` lies outside `[0, length]`.

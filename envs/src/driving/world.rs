@@ -59,6 +59,34 @@ impl Kin {
     }
 }
 
+/// The neighbours of a position on global lane `g`, each with its own `s` on that lane.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Near {
+    pub g: usize,
+    pub front: Option<(Thing, f64)>,
+    pub rear: Option<(Thing, f64)>,
+}
+
+/// A vehicle or object for IDM, with its `s` on global lane `g` (`usize::MAX`: none known).
+#[derive(Debug, Clone, Copy)]
+struct At {
+    kin: Kin,
+    g: usize,
+    s: f64,
+}
+
+/// One IDM vehicle's own-lane MOBIL terms, shared by its candidate lanes.
+struct Mobil {
+    me: At,
+    free_me: Option<f64>,
+    own: Near,
+    own_front: Option<At>,
+    /// `acceleration(self, old_preceding)`.
+    a_own: f64,
+    /// `(acceleration(old_following, self), acceleration(old_following, old_preceding))`.
+    old: Option<(f64, f64)>,
+}
+
 /// A high-level action of a controlled vehicle (`DiscreteMetaAction` names).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Meta {
@@ -233,35 +261,37 @@ impl World {
             .network
             .lane_number(lane_index)
             .expect("lane index from this network");
+        let s = self.network.lanes()[g].local_coordinates(position).0;
+        let n = self.near(me, g, s);
+        (n.front.map(|f| f.0), n.rear.map(|r| r.0))
+    }
+
+    /// [`neighbours`](Self::neighbours) on global lane `g` of a position whose `s` on that
+    /// lane is known, with each neighbour's own `s` there (the values `local_coordinates`
+    /// gives, so lane distances built from them are the ones highway-env computes).
+    pub(crate) fn near(&self, me: Option<usize>, g: usize, s: f64) -> Near {
         let lane = &self.network.lanes()[g];
-        let s = lane.local_coordinates(position).0;
-        let (mut s_front, mut s_rear) = (f64::NAN, f64::NAN);
-        let (mut front, mut rear) = (None, None);
+        let (mut front, mut rear): (Option<(Thing, f64)>, Option<(Thing, f64)>) = (None, None);
         let mut cache = self.cache.0.borrow_mut();
         if cache.active {
             let nv = self.vehicles.len();
             if !cache.valid[g] {
                 let row = &mut cache.rows[g];
                 row.clear();
-                // |r| without trigonometry first: it is exactly the |r| on_lane tests.
                 let max_r = lane.width / 2.0 + 1.0;
                 for (k, v) in self.vehicles.iter().enumerate() {
-                    if lane.lateral_lower_bound(v.position) > max_r {
-                        continue;
-                    }
-                    let (sv, rv) = lane.local_coordinates(v.position);
-                    if lane.on_lane_at(sv, rv, 1.0) {
-                        row.push((sv, k as u32));
+                    if let Some((sv, rv)) = lane.local_coordinates_within(v.position, max_r) {
+                        if lane.on_lane_at(sv, rv, 1.0) {
+                            row.push((sv, k as u32));
+                        }
                     }
                 }
                 for (k, o) in self.objects.iter().enumerate() {
                     if o.solid {
-                        if lane.lateral_lower_bound(o.position) > max_r {
-                            continue;
-                        }
-                        let (sv, rv) = lane.local_coordinates(o.position);
-                        if lane.on_lane_at(sv, rv, 1.0) {
-                            row.push((sv, (nv + k) as u32));
+                        if let Some((sv, rv)) = lane.local_coordinates_within(o.position, max_r) {
+                            if lane.on_lane_at(sv, rv, 1.0) {
+                                row.push((sv, (nv + k) as u32));
+                            }
                         }
                     }
                 }
@@ -295,7 +325,7 @@ impl World {
                     }
                     k += 1;
                 }
-                front = Some(thing(best));
+                front = Some((thing(best), s_min));
             }
             if p > 0 {
                 let s_max = row[p - 1].0;
@@ -304,10 +334,9 @@ impl World {
                     k -= 1;
                 }
                 // `me` sits at exactly `s`, never among the rears.
-                rear = Some(thing(row[k].1));
+                rear = Some((thing(row[k].1), s_max));
             }
-            let _ = (&mut s_front, &mut s_rear);
-            return (front, rear);
+            return Near { g, front, rear };
         }
         drop(cache);
         let mut consider = |t: Thing, p: [f64; 2]| {
@@ -315,13 +344,11 @@ impl World {
             if !lane.on_lane_at(sv, rv, 1.0) {
                 return;
             }
-            if s <= sv && (front.is_none() || sv <= s_front) {
-                s_front = sv;
-                front = Some(t);
+            if s <= sv && front.is_none_or(|f| sv <= f.1) {
+                front = Some((t, sv));
             }
-            if sv < s && (rear.is_none() || sv > s_rear) {
-                s_rear = sv;
-                rear = Some(t);
+            if sv < s && rear.is_none_or(|r| sv > r.1) {
+                rear = Some((t, sv));
             }
         };
         for (i, v) in self.vehicles.iter().enumerate() {
@@ -334,7 +361,44 @@ impl World {
                 consider(Thing::Object(i), o.position);
             }
         }
-        (front, rear)
+        Near { g, front, rear }
+    }
+
+    /// A neighbour as IDM sees it, with its `s` on the lane it was found on.
+    fn at(&self, g: usize, found: Option<(Thing, f64)>) -> Option<At> {
+        found.map(|(t, s)| At {
+            kin: self.kin(t),
+            g,
+            s,
+        })
+    }
+
+    /// `s` of `at` on global lane `lane`: the known value when it was found there.
+    fn s_on(&self, lane: usize, at: &At) -> f64 {
+        if at.g == lane {
+            at.s
+        } else {
+            self.network.lanes()[lane]
+                .local_coordinates(at.kin.position)
+                .0
+        }
+    }
+
+    /// [`idm_with_free`](Self::idm_with_free) with the lane distance taken from known `s`
+    /// values where the lanes match (the same numbers, fewer projections).
+    fn idm_at(&self, free: Option<f64>, ego: Option<&At>, front: Option<&At>) -> f64 {
+        let Some(ego) = ego else { return 0.0 };
+        if !ego.kin.is_vehicle {
+            return 0.0;
+        }
+        let p = &self.idm;
+        let mut a = free.unwrap_or_else(|| self.idm_free(4.0, &ego.kin));
+        if let Some(f) = front {
+            let l = ego.kin.lane;
+            let d = self.s_on(l, f) - self.s_on(l, ego);
+            a -= p.comfort_acc_max * (self.desired_gap(&ego.kin, &f.kin) / not_zero(d)).powi(2);
+        }
+        a
     }
 
     /// `IDMVehicle.acceleration(ego_vehicle, front_vehicle)` as computed by a vehicle with
@@ -384,7 +448,12 @@ impl World {
     /// `ControlledVehicle.steering_control(target_lane_index)`.
     pub fn steering_control(&self, v: &Vehicle, target: LaneIndex) -> f64 {
         let lane = self.network.lane(target);
-        let (s, r) = lane.local_coordinates(v.position);
+        self.steering_at(v, lane, lane.local_coordinates(v.position))
+    }
+
+    /// [`steering_control`](Self::steering_control) towards `lane`, on which the vehicle has
+    /// coordinates `(s, r)`.
+    fn steering_at(&self, v: &Vehicle, lane: &super::road::Lane, (s, r): (f64, f64)) -> f64 {
         let s_next = s + v.speed * TAU_PURSUIT;
         let future_heading = lane.heading_at(s_next);
         let lateral_speed_command = -KP_LATERAL * r;
@@ -450,31 +519,79 @@ impl World {
     }
 
     /// `IDMVehicle.act()` for vehicle `i` (whose live copy is `v`).
+    ///
+    /// Every lane projection, neighbour query and free-road term is computed once and shared
+    /// between follow_road, MOBIL, steering and IDM: positions do not move during `act`, and
+    /// MOBIL changes neither speed, target speed nor lane, so each is the value highway-env
+    /// recomputes.
     pub fn idm_act(&self, i: usize, v: &mut Vehicle) {
         if v.crashed {
             return;
         }
-        self.follow_road(v);
+        let net = &self.network;
+        let lanes = net.lanes();
+        let target_number =
+            |t: LaneIndex| net.lane_number(t).expect("lane index from this network");
+        // follow_road, keeping the target lane's coordinates for steering.
+        let mut gt = target_number(v.target_lane_index);
+        let mut ct = lanes[gt].local_coordinates(v.position);
+        if lanes[gt].after_end_at(ct.0) {
+            v.target_lane_index = net.next_lane(v.target_lane_index, &mut v.route, v.position);
+            let g = target_number(v.target_lane_index);
+            if g != gt {
+                gt = g;
+                ct = lanes[gt].local_coordinates(v.position);
+            }
+        }
+        let g_own = target_number(v.lane_index);
+        let s_own = if g_own == gt {
+            ct.0
+        } else {
+            lanes[g_own].local_coordinates(v.position).0
+        };
+        let me = At {
+            kin: Kin::of(v),
+            g: g_own,
+            s: s_own,
+        };
+        let free_me = Some(self.idm_free(v.delta, &me.kin));
+        let own = self.near(Some(i), g_own, s_own);
+        let own_front = self.at(g_own, own.front);
+        let a_own = self.idm_at(free_me, Some(&me), own_front.as_ref());
         if v.enable_lane_change {
-            self.change_lane_policy(i, v);
+            let before = v.target_lane_index;
+            let mut m = Mobil {
+                me,
+                free_me,
+                own,
+                own_front,
+                a_own,
+                old: None,
+            };
+            self.change_lane_policy(i, v, &mut m);
+            if v.target_lane_index != before {
+                let g = target_number(v.target_lane_index);
+                if g != gt {
+                    gt = g;
+                    ct = lanes[gt].local_coordinates(v.position);
+                }
+            }
         }
         v.steering = self
-            .steering_control(v, v.target_lane_index)
+            .steering_at(v, &lanes[gt], ct)
             .clamp(-MAX_STEERING_ANGLE, MAX_STEERING_ANGLE);
-        let me = Kin::of(v);
-        let (front, _) = self.neighbours(Some(i), v.position, v.lane_index);
-        let free_me = Some(self.idm_free(v.delta, &me));
-        let mut a = self.idm_with_free(free_me, Some(me), front.map(|t| self.kin(t)));
+        let mut a = a_own;
         if v.lane_index != v.target_lane_index {
-            let (front, _) = self.neighbours(Some(i), v.position, v.target_lane_index);
-            let b = self.idm_with_free(free_me, Some(me), front.map(|t| self.kin(t)));
+            let target = self.near(Some(i), gt, ct.0);
+            let front = self.at(gt, target.front);
+            let b = self.idm_at(free_me, Some(&me), front.as_ref());
             a = a.min(b);
         }
         v.acceleration = a.clamp(-self.idm.acc_max, self.idm.acc_max);
     }
 
     /// MOBIL `change_lane_policy` with its timer.
-    fn change_lane_policy(&self, i: usize, v: &mut Vehicle) {
+    fn change_lane_policy(&self, i: usize, v: &mut Vehicle, m: &mut Mobil) {
         if v.lane_index != v.target_lane_index {
             if v.lane_index.same_road(&v.target_lane_index) {
                 for (j, o) in self.vehicles.iter().enumerate() {
@@ -500,13 +617,19 @@ impl World {
         v.timer = 0.0;
         let (sides, n) = self.network.side_lanes(v.lane_index);
         for &cand in &sides[..n] {
-            if !self.network.lane(cand).is_reachable_from(v.position) {
-                continue;
-            }
             if v.speed.abs() < 1.0 {
                 continue;
             }
-            if self.mobil(i, v, cand) {
+            let gc = self
+                .network
+                .lane_number(cand)
+                .expect("lane index from this network");
+            let lane = &self.network.lanes()[gc];
+            let (s, r) = lane.local_coordinates(v.position);
+            if !lane.is_reachable_at(s, r) {
+                continue;
+            }
+            if self.mobil_at(i, v, cand, gc, s, m) {
                 v.target_lane_index = cand;
             }
         }
@@ -514,21 +637,58 @@ impl World {
 
     /// `IDMVehicle.mobil(lane_index)`: would changing to `cand` be safe and worth it?
     pub fn mobil(&self, i: usize, v: &Vehicle, cand: LaneIndex) -> bool {
+        let net = &self.network;
+        let g_own = net
+            .lane_number(v.lane_index)
+            .expect("lane index from this network");
+        let me = At {
+            kin: Kin::of(v),
+            g: g_own,
+            s: net.lanes()[g_own].local_coordinates(v.position).0,
+        };
+        let free_me = Some(self.idm_free(v.delta, &me.kin));
+        let own = self.near(Some(i), g_own, me.s);
+        let own_front = self.at(g_own, own.front);
+        let a_own = self.idm_at(free_me, Some(&me), own_front.as_ref());
+        let mut m = Mobil {
+            me,
+            free_me,
+            own,
+            own_front,
+            a_own,
+            old: None,
+        };
+        let gc = net.lane_number(cand).expect("lane index from this network");
+        let s = net.lanes()[gc].local_coordinates(v.position).0;
+        self.mobil_at(i, v, cand, gc, s, &mut m)
+    }
+
+    /// [`mobil`](Self::mobil) for `cand` (global lane `gc`, where the vehicle has `s_c`),
+    /// with the terms of the vehicle's own lane from `m` (computed at most once per act).
+    fn mobil_at(
+        &self,
+        i: usize,
+        v: &Vehicle,
+        cand: LaneIndex,
+        gc: usize,
+        s_c: f64,
+        m: &mut Mobil,
+    ) -> bool {
         let p = &self.idm;
-        let me = Kin::of(v);
-        let k = |t: Option<Thing>| t.map(|t| self.kin(t));
-        let (new_pre, new_fol) = self.neighbours(Some(i), v.position, cand);
-        let (new_pre, new_fol) = (k(new_pre), k(new_fol));
-        let free_new = new_fol.map(|f| self.idm_free(v.delta, &f));
-        let new_following_a = self.idm_with_free(free_new, new_fol, new_pre);
-        let new_following_pred_a = self.idm_with_free(free_new, new_fol, Some(me));
+        let me_c = At {
+            s: s_c,
+            g: gc,
+            ..m.me
+        };
+        let new = self.near(Some(i), gc, s_c);
+        let (new_pre, new_fol) = (self.at(gc, new.front), self.at(gc, new.rear));
+        let free_new = new_fol.map(|f| self.idm_free(v.delta, &f.kin));
+        let new_following_a = self.idm_at(free_new, new_fol.as_ref(), new_pre.as_ref());
+        let new_following_pred_a = self.idm_at(free_new, new_fol.as_ref(), Some(&me_c));
         if new_following_pred_a < -p.lane_change_max_braking_imposed {
             return false;
         }
-        let (old_pre, old_fol) = self.neighbours(Some(i), v.position, v.lane_index);
-        let (old_pre, old_fol) = (k(old_pre), k(old_fol));
-        let free_me = Some(self.idm_free(v.delta, &me));
-        let self_pred_a = self.idm_with_free(free_me, Some(me), new_pre);
+        let self_pred_a = self.idm_at(m.free_me, Some(&m.me), new_pre.as_ref());
         match v.route.first() {
             Some(step) if step.id.is_some() => {
                 let want = step.id.unwrap_or(0) as i64;
@@ -541,10 +701,20 @@ impl World {
                 }
             }
             _ => {
-                let self_a = self.idm_with_free(free_me, Some(me), old_pre);
-                let free_old = old_fol.map(|f| self.idm_free(v.delta, &f));
-                let old_following_a = self.idm_with_free(free_old, old_fol, Some(me));
-                let old_following_pred_a = self.idm_with_free(free_old, old_fol, old_pre);
+                let self_a = m.a_own;
+                let (old_following_a, old_following_pred_a) = match m.old {
+                    Some(old) => old,
+                    None => {
+                        let old_fol = self.at(m.own.g, m.own.rear);
+                        let free_old = old_fol.map(|f| self.idm_free(v.delta, &f.kin));
+                        let old = (
+                            self.idm_at(free_old, old_fol.as_ref(), Some(&m.me)),
+                            self.idm_at(free_old, old_fol.as_ref(), m.own_front.as_ref()),
+                        );
+                        m.old = Some(old);
+                        old
+                    }
+                };
                 let jerk = self_pred_a - self_a
                     + p.politeness
                         * (new_following_pred_a - new_following_a + old_following_pred_a
@@ -594,7 +764,32 @@ impl World {
         }
         let n = self.vehicles.len();
         let mut cache = std::mem::take(self.cache.0.get_mut());
-        if !self.candidate_pairs(dt, &mut cache) {
+        let checkers = self.vehicles.iter().filter(|v| v.check_collisions).count();
+        if checkers < n && 4 * checkers <= n && cache.order.capacity() >= n {
+            // Few vehicles check collisions (highway-fast-v0: the ego only), and a pair with
+            // neither checking is skipped anyway: visit only the pairs with a checker, in the
+            // same (i, j) order.
+            cache.order.clear();
+            for (k, v) in self.vehicles.iter().enumerate() {
+                if v.check_collisions {
+                    cache.order.push(k as u32);
+                }
+            }
+            for i in 0..n {
+                if self.vehicles[i].check_collisions {
+                    for j in i + 1..n {
+                        self.collide_vehicles(i, j, dt);
+                    }
+                } else {
+                    for &j in cache.order.iter().filter(|&&j| j as usize > i) {
+                        self.collide_vehicles(i, j as usize, dt);
+                    }
+                }
+                for j in 0..self.objects.len() {
+                    self.collide_object(i, j, dt);
+                }
+            }
+        } else if !self.candidate_pairs(dt, &mut cache) {
             for i in 0..n {
                 for j in i + 1..n {
                     self.collide_vehicles(i, j, dt);
