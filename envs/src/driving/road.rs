@@ -479,6 +479,100 @@ pub struct RoadNetwork {
     order_pos: Vec<usize>,
     /// `from · nodes + to` → edge number + 1 (0: no such edge), for O(1) lane lookups.
     edge_table: Vec<u32>,
+    /// Per global lane number, a box `[x0, y0, x1, y1]` around its centreline, slightly
+    /// padded (unbounded for sine lanes).
+    bounds: Vec<[f64; 4]>,
+    derived: Derived,
+}
+
+/// Look-up tables computed from the lanes, so equal whenever the lanes are: equality skips
+/// them.
+#[derive(Debug, Clone, Default)]
+struct Derived {
+    /// Per global lane number, every other lane with the gap between their centreline boxes,
+    /// nearest first.
+    nearby: Vec<Vec<(f64, u32)>>,
+}
+
+impl PartialEq for Derived {
+    fn eq(&self, _: &Self) -> bool {
+        true
+    }
+}
+
+/// The distance between two boxes `[x0, y0, x1, y1]` (0 when they overlap).
+fn box_gap(a: &[f64; 4], b: &[f64; 4]) -> f64 {
+    let dx = (a[0] - b[2]).max(b[0] - a[2]).max(0.0);
+    let dy = (a[1] - b[3]).max(b[1] - a[3]).max(0.0);
+    (dx * dx + dy * dy).sqrt()
+}
+
+/// A box holding a lane's centreline, padded by far more than rounding. The distance from a
+/// point to it is a lower bound of `distance_with_heading`: |r| reaches the centreline point
+/// at the same `s` (on the lane's line or circle), and how far `s` lies outside `[0, length]`
+/// is at least the chord from there to the nearest end.
+fn centreline_bounds(lane: &Lane) -> [f64; 4] {
+    const PAD: f64 = 1e-6;
+    let unbounded = [
+        f64::NEG_INFINITY,
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+        f64::INFINITY,
+    ];
+    let mut pts: Vec<[f64; 2]> = vec![lane.position(0.0, 0.0), lane.position(lane.length, 0.0)];
+    match lane.geometry {
+        Geometry::Straight { .. } => {}
+        Geometry::Sine { .. } => return unbounded,
+        Geometry::Circular {
+            center,
+            radius,
+            start_phase,
+            end_phase,
+            ..
+        } => {
+            // The arc's extreme points in x and y: phases at multiples of π/2 within it
+            // (the range widened a little, which only grows the box).
+            if !(radius > 0.0) {
+                return unbounded;
+            }
+            let (lo, hi) = (start_phase.min(end_phase), start_phase.max(end_phase));
+            let q = PI / 2.0;
+            let (k0, k1) = ((lo / q - 1e-6).ceil(), (hi / q + 1e-6).floor());
+            if !(k0.is_finite() && k1.is_finite() && k1 - k0 < 8.0) {
+                return unbounded;
+            }
+            let mut k = k0;
+            while k <= k1 {
+                let (c, s) = match (k as i64).rem_euclid(4) {
+                    0 => (1.0, 0.0),
+                    1 => (0.0, 1.0),
+                    2 => (-1.0, 0.0),
+                    _ => (0.0, -1.0),
+                };
+                pts.push([center[0] + radius * c, center[1] + radius * s]);
+                k += 1.0;
+            }
+        }
+    }
+    let mut b = [
+        f64::INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::NEG_INFINITY,
+    ];
+    for p in pts {
+        b = [
+            b[0].min(p[0]),
+            b[1].min(p[1]),
+            b[2].max(p[0]),
+            b[3].max(p[1]),
+        ];
+    }
+    let pad = PAD * (1.0 + b.iter().fold(0.0f64, |m, x| m.max(x.abs())));
+    if !b.iter().all(|x| x.is_finite()) {
+        return unbounded;
+    }
+    [b[0] - pad, b[1] - pad, b[2] + pad, b[3] + pad]
 }
 
 impl RoadNetwork {
@@ -531,6 +625,7 @@ impl RoadNetwork {
         let index = LaneIndex::new(f, t, self.edges[e].lanes.len() as u16);
         self.edges[e].lanes.push(global);
         self.indices.push(index);
+        self.bounds.push(centreline_bounds(&self.lanes[global]));
         self.rebuild_order();
         index
     }
@@ -559,6 +654,18 @@ impl RoadNetwork {
         for (k, &g) in self.order.iter().enumerate() {
             self.order_pos[g] = k;
         }
+        let b = &self.bounds;
+        self.derived.nearby = (0..b.len())
+            .map(|h| {
+                let mut v: Vec<(f64, u32)> = (0..b.len())
+                    .filter(|&g| g != h)
+                    .map(|g| (box_gap(&b[h], &b[g]), g as u32))
+                    .collect();
+                // A NaN gap (none arise from finite boxes) sorts last but never breaks early.
+                v.sort_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)));
+                v
+            })
+            .collect();
     }
 
     pub fn lanes(&self) -> &[Lane] {
@@ -567,12 +674,18 @@ impl RoadNetwork {
 
     /// The global lane number of an index, if the lane exists.
     pub fn lane_number(&self, index: LaneIndex) -> Option<usize> {
-        let out = self.out_edges.get(index.from as usize)?;
-        let e = out
-            .iter()
-            .copied()
-            .find(|&e| self.edges[e].to == index.to)?;
-        self.edges[e].lanes.get(index.id as usize).copied()
+        let n = self.nodes.len();
+        let (f, t) = (index.from as usize, index.to as usize);
+        if f >= n || t >= n {
+            return None;
+        }
+        match self.edge_table.get(f * n + t) {
+            Some(&e) if e > 0 => self.edges[e as usize - 1]
+                .lanes
+                .get(index.id as usize)
+                .copied(),
+            _ => None,
+        }
     }
 
     pub fn index_of(&self, global: usize) -> LaneIndex {
@@ -640,9 +753,20 @@ impl RoadNetwork {
             return best.1;
         };
         let hg = self.order[hp];
-        let (mut best_d, mut best_pos) = (self.lanes[hg].distance_with_heading(p, heading), hp);
-        for (pos, &g) in self.order.iter().enumerate() {
-            if pos == hp {
+        let d_hint = self.lanes[hg].distance_with_heading(p, heading);
+        let (mut best_d, mut best_pos) = (d_hint, hp);
+        // The argmin of (distance, position in order) does not depend on the visiting order:
+        // visit the other lanes nearest the hint's box first. A lane can win only if its box
+        // lies within best_d of p, and p lies within d_hint of the hint's box, so once the
+        // boxes are farther apart than d_hint + best_d (with a margin far above rounding) no
+        // later lane can win.
+        for &(gap, g) in &self.derived.nearby[hg] {
+            if gap > (d_hint + best_d) * (1.0 + 1e-9) + 1e-9 {
+                break;
+            }
+            let (g, pos) = (g as usize, self.order_pos[g as usize]);
+            // Lanes whose centreline box lies farther than the best distance cannot win.
+            if self.box_distance2(g, p) > best_d * best_d {
                 continue;
             }
             let lane = &self.lanes[g];
@@ -658,6 +782,15 @@ impl RoadNetwork {
             }
         }
         self.order[best_pos]
+    }
+
+    /// Squared distance from `p` to lane `g`'s centreline box: at most the square of its
+    /// `distance_with_heading` from `p` (0 where unbounded or `p` is not finite).
+    pub(crate) fn box_distance2(&self, g: usize, p: [f64; 2]) -> f64 {
+        let b = &self.bounds[g];
+        let dx = (b[0] - p[0]).max(p[0] - b[2]).max(0.0);
+        let dy = (b[1] - p[1]).max(p[1] - b[3]).max(0.0);
+        dx * dx + dy * dy
     }
 
     /// `side_lanes`: the lanes id−1 and id+1 of the same road, where they exist.

@@ -1314,6 +1314,25 @@ fn hinted_closest_lane_and_fast_wrap_equal_the_plain_versions() {
             );
         }
     }
+    // The centreline boxes the hinted search skips lanes by are lower bounds, also right at
+    // and beyond a lane's ends.
+    for net in [
+        intersection_network(),
+        super::racetrack::racetrack_network(),
+        super::parking::parking_network(),
+        super::road::RoadNetwork::straight_road(4, 1000.0, 30.0),
+    ] {
+        for (g, lane) in net.lanes().iter().enumerate() {
+            for _ in 0..2000 {
+                let s = rng.random_range(-0.5..1.5) * lane.length;
+                let r = rng.random_range(-8.0..8.0) * rng.random_range(0.0..1.0f64).powi(3);
+                let p = lane.position(s, r);
+                let h = rng.random_range(-4.0..4.0);
+                let d = lane.distance_with_heading(p, h);
+                assert!(net.box_distance2(g, p).sqrt() <= d, "{g} {p:?} {d}");
+            }
+        }
+    }
     for _ in 0..100_000 {
         let x: f64 = rng.random_range(-30.0..30.0);
         let slow = super::road::py_mod(x + std::f64::consts::PI, std::f64::consts::TAU)

@@ -731,13 +731,36 @@ impl World {
     pub fn act(&mut self) {
         self.begin_cache();
         for i in 0..self.vehicles.len() {
-            let mut v = self.vehicles[i];
-            match v.kind {
-                Kind::Plain => continue,
-                Kind::Mdp | Kind::Controlled => self.controlled_act(&mut v, None),
-                Kind::Idm => self.idm_act(i, &mut v),
+            match self.vehicles[i].kind {
+                Kind::Plain => {}
+                Kind::Mdp | Kind::Controlled => {
+                    let mut v = self.vehicles[i];
+                    self.controlled_act(&mut v, None);
+                    self.vehicles[i] = v;
+                }
+                Kind::Idm => {
+                    if self.vehicles[i].crashed {
+                        continue;
+                    }
+                    let mut v = self.vehicles[i];
+                    self.idm_act(i, &mut v);
+                    // Only what idm_act decides is written back (not the whole vehicle twice
+                    // per frame).
+                    let w = &mut self.vehicles[i];
+                    w.target_lane_index = v.target_lane_index;
+                    w.route = v.route;
+                    w.timer = v.timer;
+                    w.steering = v.steering;
+                    w.acceleration = v.acceleration;
+                    #[allow(clippy::eq_op)]
+                    {
+                        debug_assert!(
+                            *w == v || v != v,
+                            "idm_act changed a field not written back"
+                        );
+                    }
+                }
             }
-            self.vehicles[i] = v;
         }
         self.end_cache();
     }
