@@ -272,6 +272,7 @@ impl Lane {
     }
 
     /// Lane coordinates `(s, r)` of a world position.
+    #[inline]
     pub fn local_coordinates(&self, p: [f64; 2]) -> (f64, f64) {
         match self.geometry {
             Geometry::Straight { start, dir, .. } => straight_local(start, dir, p),

@@ -310,7 +310,12 @@ impl World {
             let me = me.map(|m| m as u32);
             // Python scans in order with `s <= s_v and s_v <= s_front` (the last of equal
             // fronts wins) and `s_v < s and s_v > s_rear` (the first of equal rears wins).
-            let p = row.partition_point(|e| e.0 < s);
+            // Rows are short: counting is branch-free and equals the partition point.
+            let p = if row.len() <= 32 {
+                row.iter().map(|e| (e.0 < s) as usize).sum()
+            } else {
+                row.partition_point(|e| e.0 < s)
+            };
             let mut k = p;
             while k < row.len() && Some(row[k].1) == me {
                 k += 1;
@@ -560,15 +565,19 @@ impl World {
         let a_own = self.idm_at(free_me, Some(&me), own_front.as_ref());
         if v.enable_lane_change {
             let before = v.target_lane_index;
-            let mut m = Mobil {
-                me,
-                free_me,
-                own,
-                own_front,
-                a_own,
-                old: None,
-            };
-            self.change_lane_policy(i, v, &mut m);
+            if v.lane_index != v.target_lane_index {
+                self.abort_lane_change(i, v);
+            } else if self.idm.lane_change_delay < v.timer {
+                let mut m = Mobil {
+                    me,
+                    free_me,
+                    own,
+                    own_front,
+                    a_own,
+                    old: None,
+                };
+                self.change_lane_policy(i, v, &mut m);
+            }
             if v.target_lane_index != before {
                 let g = target_number(v.target_lane_index);
                 if g != gt {
@@ -590,30 +599,29 @@ impl World {
         v.acceleration = a.clamp(-self.idm.acc_max, self.idm.acc_max);
     }
 
-    /// MOBIL `change_lane_policy` with its timer.
-    fn change_lane_policy(&self, i: usize, v: &mut Vehicle, m: &mut Mobil) {
-        if v.lane_index != v.target_lane_index {
-            if v.lane_index.same_road(&v.target_lane_index) {
-                for (j, o) in self.vehicles.iter().enumerate() {
-                    if j != i
-                        && o.lane_index != v.target_lane_index
-                        && o.kind.is_controlled()
-                        && o.target_lane_index == v.target_lane_index
-                    {
-                        let d = self.lane_distance(v.lane, v.position, o.position);
-                        let d_star = self.desired_gap(&Kin::of(v), &Kin::of(o));
-                        if 0.0 < d && d < d_star {
-                            v.target_lane_index = v.lane_index;
-                            break;
-                        }
+    /// `change_lane_policy` while a lane change is under way: abort it when another
+    /// controlled vehicle heads for the same lane from a lane of its own, too close ahead.
+    fn abort_lane_change(&self, i: usize, v: &mut Vehicle) {
+        if v.lane_index.same_road(&v.target_lane_index) {
+            for (j, o) in self.vehicles.iter().enumerate() {
+                if j != i
+                    && o.lane_index != v.target_lane_index
+                    && o.kind.is_controlled()
+                    && o.target_lane_index == v.target_lane_index
+                {
+                    let d = self.lane_distance(v.lane, v.position, o.position);
+                    let d_star = self.desired_gap(&Kin::of(v), &Kin::of(o));
+                    if 0.0 < d && d < d_star {
+                        v.target_lane_index = v.lane_index;
+                        break;
                     }
                 }
             }
-            return;
         }
-        if !(self.idm.lane_change_delay < v.timer) {
-            return;
-        }
+    }
+
+    /// MOBIL `change_lane_policy` once the lane-change timer is due, on its own lane.
+    fn change_lane_policy(&self, i: usize, v: &mut Vehicle, m: &mut Mobil) {
         v.timer = 0.0;
         let (sides, n) = self.network.side_lanes(v.lane_index);
         for &cand in &sides[..n] {
@@ -996,11 +1004,15 @@ impl World {
             let (dx, dy) = (p[0] - ego.position[0], p[1] - ego.position[1]);
             (dx * dx + dy * dy).sqrt() < distance
         };
+        // `lane_distance` with the ego's own `s` projected once.
+        let lane = &self.network.lanes()[ego.lane];
+        let s_ego = lane.local_coordinates(ego.position).0;
+        let lane_distance = |p: [f64; 2]| lane.local_coordinates(p).0 - s_ego;
         for (i, v) in self.vehicles.iter().enumerate() {
             if i == me || !near(v.position) {
                 continue;
             }
-            let d = self.lane_distance(ego.lane, ego.position, v.position);
+            let d = lane_distance(v.position);
             if see_behind || -2.0 * ego.length < d {
                 out.push((d, Thing::Vehicle(i)));
             }
@@ -1010,7 +1022,7 @@ impl World {
                 if !near(o.position) {
                     continue;
                 }
-                let d = self.lane_distance(ego.lane, ego.position, o.position);
+                let d = lane_distance(o.position);
                 if -2.0 * ego.length < d {
                     out.push((d, Thing::Object(i)));
                 }
