@@ -75,6 +75,26 @@ struct At {
     s: f64,
 }
 
+/// The fields an IDM vehicle's `act` changes.
+#[derive(Debug, Clone, Copy)]
+struct Decision {
+    target_lane_index: LaneIndex,
+    route: super::road::Route,
+    timer: f64,
+    steering: f64,
+    acceleration: f64,
+}
+
+impl Decision {
+    fn apply(&self, v: &mut Vehicle) {
+        v.target_lane_index = self.target_lane_index;
+        v.route = self.route;
+        v.timer = self.timer;
+        v.steering = self.steering;
+        v.acceleration = self.acceleration;
+    }
+}
+
 /// One IDM vehicle's own-lane MOBIL terms, shared by its candidate lanes.
 struct Mobil {
     me: At,
@@ -524,25 +544,39 @@ impl World {
     }
 
     /// `IDMVehicle.act()` for vehicle `i` (whose live copy is `v`).
+    pub fn idm_act(&self, i: usize, v: &mut Vehicle) {
+        if let Some(d) = self.idm_decide(i, v) {
+            d.apply(v);
+        }
+    }
+
+    /// What `IDMVehicle.act()` decides for vehicle `v` (index `i`), or `None` when crashed.
     ///
     /// Every lane projection, neighbour query and free-road term is computed once and shared
     /// between follow_road, MOBIL, steering and IDM: positions do not move during `act`, and
     /// MOBIL changes neither speed, target speed nor lane, so each is the value highway-env
     /// recomputes.
-    pub fn idm_act(&self, i: usize, v: &mut Vehicle) {
+    fn idm_decide(&self, i: usize, v: &Vehicle) -> Option<Decision> {
         if v.crashed {
-            return;
+            return None;
         }
+        let mut d = Decision {
+            target_lane_index: v.target_lane_index,
+            route: v.route,
+            timer: v.timer,
+            steering: v.steering,
+            acceleration: v.acceleration,
+        };
         let net = &self.network;
         let lanes = net.lanes();
         let target_number =
             |t: LaneIndex| net.lane_number(t).expect("lane index from this network");
         // follow_road, keeping the target lane's coordinates for steering.
-        let mut gt = target_number(v.target_lane_index);
+        let mut gt = target_number(d.target_lane_index);
         let mut ct = lanes[gt].local_coordinates(v.position);
         if lanes[gt].after_end_at(ct.0) {
-            v.target_lane_index = net.next_lane(v.target_lane_index, &mut v.route, v.position);
-            let g = target_number(v.target_lane_index);
+            d.target_lane_index = net.next_lane(d.target_lane_index, &mut d.route, v.position);
+            let g = target_number(d.target_lane_index);
             if g != gt {
                 gt = g;
                 ct = lanes[gt].local_coordinates(v.position);
@@ -564,10 +598,10 @@ impl World {
         let own_front = self.at(g_own, own.front);
         let a_own = self.idm_at(free_me, Some(&me), own_front.as_ref());
         if v.enable_lane_change {
-            let before = v.target_lane_index;
-            if v.lane_index != v.target_lane_index {
-                self.abort_lane_change(i, v);
-            } else if self.idm.lane_change_delay < v.timer {
+            let before = d.target_lane_index;
+            if v.lane_index != d.target_lane_index {
+                self.abort_lane_change(i, v, &mut d);
+            } else if self.idm.lane_change_delay < d.timer {
                 let mut m = Mobil {
                     me,
                     free_me,
@@ -576,43 +610,44 @@ impl World {
                     a_own,
                     old: None,
                 };
-                self.change_lane_policy(i, v, &mut m);
+                self.change_lane_policy(i, v, &mut d, &mut m);
             }
-            if v.target_lane_index != before {
-                let g = target_number(v.target_lane_index);
+            if d.target_lane_index != before {
+                let g = target_number(d.target_lane_index);
                 if g != gt {
                     gt = g;
                     ct = lanes[gt].local_coordinates(v.position);
                 }
             }
         }
-        v.steering = self
+        d.steering = self
             .steering_at(v, &lanes[gt], ct)
             .clamp(-MAX_STEERING_ANGLE, MAX_STEERING_ANGLE);
         let mut a = a_own;
-        if v.lane_index != v.target_lane_index {
+        if v.lane_index != d.target_lane_index {
             let target = self.near(Some(i), gt, ct.0);
             let front = self.at(gt, target.front);
             let b = self.idm_at(free_me, Some(&me), front.as_ref());
             a = a.min(b);
         }
-        v.acceleration = a.clamp(-self.idm.acc_max, self.idm.acc_max);
+        d.acceleration = a.clamp(-self.idm.acc_max, self.idm.acc_max);
+        Some(d)
     }
 
     /// `change_lane_policy` while a lane change is under way: abort it when another
     /// controlled vehicle heads for the same lane from a lane of its own, too close ahead.
-    fn abort_lane_change(&self, i: usize, v: &mut Vehicle) {
-        if v.lane_index.same_road(&v.target_lane_index) {
+    fn abort_lane_change(&self, i: usize, v: &Vehicle, d: &mut Decision) {
+        if v.lane_index.same_road(&d.target_lane_index) {
             for (j, o) in self.vehicles.iter().enumerate() {
                 if j != i
-                    && o.lane_index != v.target_lane_index
+                    && o.lane_index != d.target_lane_index
                     && o.kind.is_controlled()
-                    && o.target_lane_index == v.target_lane_index
+                    && o.target_lane_index == d.target_lane_index
                 {
-                    let d = self.lane_distance(v.lane, v.position, o.position);
+                    let dist = self.lane_distance(v.lane, v.position, o.position);
                     let d_star = self.desired_gap(&Kin::of(v), &Kin::of(o));
-                    if 0.0 < d && d < d_star {
-                        v.target_lane_index = v.lane_index;
+                    if 0.0 < dist && dist < d_star {
+                        d.target_lane_index = v.lane_index;
                         break;
                     }
                 }
@@ -621,8 +656,8 @@ impl World {
     }
 
     /// MOBIL `change_lane_policy` once the lane-change timer is due, on its own lane.
-    fn change_lane_policy(&self, i: usize, v: &mut Vehicle, m: &mut Mobil) {
-        v.timer = 0.0;
+    fn change_lane_policy(&self, i: usize, v: &Vehicle, d: &mut Decision, m: &mut Mobil) {
+        d.timer = 0.0;
         let (sides, n) = self.network.side_lanes(v.lane_index);
         for &cand in &sides[..n] {
             if v.speed.abs() < 1.0 {
@@ -637,8 +672,8 @@ impl World {
             if !lane.is_reachable_at(s, r) {
                 continue;
             }
-            if self.mobil_at(i, v, cand, gc, s, m) {
-                v.target_lane_index = cand;
+            if self.mobil_at(i, v, d, cand, gc, s, m) {
+                d.target_lane_index = cand;
             }
         }
     }
@@ -668,15 +703,24 @@ impl World {
         };
         let gc = net.lane_number(cand).expect("lane index from this network");
         let s = net.lanes()[gc].local_coordinates(v.position).0;
-        self.mobil_at(i, v, cand, gc, s, &mut m)
+        let d = Decision {
+            target_lane_index: v.target_lane_index,
+            route: v.route,
+            timer: v.timer,
+            steering: v.steering,
+            acceleration: v.acceleration,
+        };
+        self.mobil_at(i, v, &d, cand, gc, s, &mut m)
     }
 
     /// [`mobil`](Self::mobil) for `cand` (global lane `gc`, where the vehicle has `s_c`),
     /// with the terms of the vehicle's own lane from `m` (computed at most once per act).
+    #[allow(clippy::too_many_arguments)]
     fn mobil_at(
         &self,
         i: usize,
         v: &Vehicle,
+        d: &Decision,
         cand: LaneIndex,
         gc: usize,
         s_c: f64,
@@ -697,10 +741,10 @@ impl World {
             return false;
         }
         let self_pred_a = self.idm_at(m.free_me, Some(&m.me), new_pre.as_ref());
-        match v.route.first() {
+        match d.route.first() {
             Some(step) if step.id.is_some() => {
                 let want = step.id.unwrap_or(0) as i64;
-                let t = v.target_lane_index.id as i64;
+                let t = d.target_lane_index.id as i64;
                 if (cand.id as i64 - t).signum() != (want - t).signum() {
                     return false;
                 }
@@ -747,25 +791,9 @@ impl World {
                     self.vehicles[i] = v;
                 }
                 Kind::Idm => {
-                    if self.vehicles[i].crashed {
-                        continue;
-                    }
-                    let mut v = self.vehicles[i];
-                    self.idm_act(i, &mut v);
-                    // Only what idm_act decides is written back (not the whole vehicle twice
-                    // per frame).
-                    let w = &mut self.vehicles[i];
-                    w.target_lane_index = v.target_lane_index;
-                    w.route = v.route;
-                    w.timer = v.timer;
-                    w.steering = v.steering;
-                    w.acceleration = v.acceleration;
-                    #[allow(clippy::eq_op)]
-                    {
-                        debug_assert!(
-                            *w == v || v != v,
-                            "idm_act changed a field not written back"
-                        );
+                    // Decided from the vehicle in place (no copy of the whole vehicle).
+                    if let Some(d) = self.idm_decide(i, &self.vehicles[i]) {
+                        d.apply(&mut self.vehicles[i]);
                     }
                 }
             }
