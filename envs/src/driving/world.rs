@@ -556,6 +556,7 @@ impl World {
     /// between follow_road, MOBIL, steering and IDM: positions do not move during `act`, and
     /// MOBIL changes neither speed, target speed nor lane, so each is the value highway-env
     /// recomputes.
+    #[inline(always)]
     fn idm_decide(&self, i: usize, v: &Vehicle) -> Option<Decision> {
         if v.crashed {
             return None;
