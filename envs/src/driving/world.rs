@@ -133,6 +133,8 @@ struct LaneCache {
     pairs: Vec<(u32, u32)>,
     /// RegulatedRoad: each vehicle's constant-speed route prediction at t = 0.25 … 2.75 s.
     predictions: Vec<[([f64; 2], f64); PREDICTION_STEPS]>,
+    /// The box around each vehicle's predicted positions.
+    prediction_boxes: Vec<[f64; 4]>,
 }
 
 /// The cache belongs to no state: cloning gives an empty one, and it never affects equality.
@@ -206,6 +208,10 @@ impl World {
         if c.predictions.capacity() < n {
             let len = c.predictions.len();
             c.predictions.reserve(n - len);
+        }
+        if c.prediction_boxes.capacity() < n {
+            let len = c.prediction_boxes.len();
+            c.prediction_boxes.reserve(n - len);
         }
         if c.order.capacity() < n {
             let len = c.order.len();
@@ -1092,10 +1098,33 @@ impl World {
         let v = &self.vehicles[i];
         let mut out = [([0.0; 2], 0.0); PREDICTION_STEPS];
         if v.kind.is_controlled() {
-            let s0 = self.network.lanes()[v.lane].local_coordinates(v.position).0;
+            let lanes = self.network.lanes();
+            let s0 = lanes[v.lane].local_coordinates(v.position).0;
+            // The route's lanes are looked up once for the 11 samples.
+            let (route, n) = self.route_lanes(v);
             for (k, o) in out.iter_mut().enumerate() {
                 let t = 0.25 + k as f64 * 0.25;
-                *o = self.position_heading_along_route(v, s0 + v.speed * t);
+                // `RoadNetwork.position_heading_along_route(route or [lane_index], s, 0,
+                // lane_index)`.
+                let mut s = s0 + v.speed * t;
+                let mut r = 0;
+                while n - r > 1 {
+                    let len = match route[r] {
+                        Some(g) => lanes[g].length,
+                        None => break,
+                    };
+                    if s <= len {
+                        break;
+                    }
+                    s -= len;
+                    r += 1;
+                }
+                *o = match route[r] {
+                    Some(g) => (lanes[g].position(s, 0.0), lanes[g].heading_at(s)),
+                    // A route through a lane id the next road lacks: highway-env raises; keep
+                    // still.
+                    None => (v.position, v.heading),
+                };
             }
         } else {
             let mut c = *v;
@@ -1108,8 +1137,9 @@ impl World {
         out
     }
 
-    /// `RoadNetwork.position_heading_along_route(route or [lane_index], s, 0, lane_index)`.
-    fn position_heading_along_route(&self, v: &Vehicle, mut s: f64) -> ([f64; 2], f64) {
+    /// The global lane numbers of a controlled vehicle's route steps (or of its own lane when
+    /// it has no route), as `position_heading_along_route` resolves them, and their count.
+    fn route_lanes(&self, v: &Vehicle) -> ([Option<usize>; super::road::MAX_ROUTE], usize) {
         let own = [super::road::RouteStep {
             from: v.lane_index.from,
             to: v.lane_index.to,
@@ -1120,7 +1150,8 @@ impl World {
         } else {
             v.route.as_slice()
         };
-        let head = |r: &super::road::RouteStep| {
+        let mut out = [None; super::road::MAX_ROUTE];
+        for (o, r) in out.iter_mut().zip(route) {
             let id = r.id.unwrap_or_else(|| {
                 let n = self.network.lanes_on(v.lane_index.from, v.lane_index.to);
                 if (v.lane_index.id as usize) < n {
@@ -1129,30 +1160,9 @@ impl World {
                     0
                 }
             });
-            LaneIndex::new(r.from, r.to, id)
-        };
-        let mut k = 0;
-        let mut li = head(&route[0]);
-        while route.len() - k > 1 {
-            let len = match self.network.lane_number(li) {
-                Some(g) => self.network.lanes()[g].length,
-                None => break,
-            };
-            if s <= len {
-                break;
-            }
-            s -= len;
-            k += 1;
-            li = head(&route[k]);
+            *o = self.network.lane_number(LaneIndex::new(r.from, r.to, id));
         }
-        match self.network.lane_number(li) {
-            Some(g) => {
-                let lane = &self.network.lanes()[g];
-                (lane.position(s, 0.0), lane.heading_at(s))
-            }
-            // A route through a lane id the next road lacks: highway-env raises; keep still.
-            None => (v.position, v.heading),
-        }
+        (out, route.len())
     }
 
     /// `RegulatedRoad.enforce_road_rules`: release the vehicles that yielded, then make the
@@ -1177,12 +1187,37 @@ impl World {
         }
         let mut cache = std::mem::take(self.cache.0.get_mut());
         cache.predictions.clear();
+        cache.prediction_boxes.clear();
         for i in 0..n {
             let p = self.predict(i);
+            let mut b = [
+                f64::INFINITY,
+                f64::INFINITY,
+                f64::NEG_INFINITY,
+                f64::NEG_INFINITY,
+            ];
+            for (q, _) in &p {
+                b = [
+                    b[0].min(q[0]),
+                    b[1].min(q[1]),
+                    b[2].max(q[0]),
+                    b[3].max(q[1]),
+                ];
+            }
             cache.predictions.push(p);
+            cache.prediction_boxes.push(b);
         }
         for i in 0..n - 1 {
             for j in i + 1..n {
+                // Predicted paths whose boxes lie farther apart than the conflict distance
+                // (with a margin far above rounding) never come close at any sample.
+                let (a, b) = (&cache.prediction_boxes[i], &cache.prediction_boxes[j]);
+                let gx = (a[0] - b[2]).max(b[0] - a[2]);
+                let gy = (a[1] - b[3]).max(b[1] - a[3]);
+                let reach = self.vehicles[i].length * (1.0 + 1e-9) + 1e-9;
+                if gx > reach || gy > reach {
+                    continue;
+                }
                 if !conflict_possible(
                     &self.vehicles[i],
                     &self.vehicles[j],
@@ -1236,7 +1271,9 @@ fn conflict_possible(
 ) -> bool {
     for (&(a, ha), &(b, hb)) in p1.iter().zip(p2) {
         let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
-        if (dx * dx + dy * dy).sqrt() > v1.length {
+        let d2 = dx * dx + dy * dy;
+        // Far beyond rounding, the square decides without the root.
+        if d2 > v1.length * v1.length * (1.0 + 1e-9) || d2.sqrt() > v1.length {
             continue;
         }
         let r1 = (a, 1.5 * v1.length, 0.9 * v1.width, ha);
