@@ -533,7 +533,7 @@ fn centreline_bounds(lane: &Lane) -> [f64; 4] {
         } => {
             // The arc's extreme points in x and y: phases at multiples of π/2 within it
             // (the range widened a little, which only grows the box).
-            if !(radius > 0.0) {
+            if radius.is_nan() || radius <= 0.0 {
                 return unbounded;
             }
             let (lo, hi) = (start_phase.min(end_phase), start_phase.max(end_phase));

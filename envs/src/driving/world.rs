@@ -297,7 +297,7 @@ impl World {
     /// gives, so lane distances built from them are the ones highway-env computes).
     pub(crate) fn near(&self, me: Option<usize>, g: usize, s: f64) -> Near {
         let lane = &self.network.lanes()[g];
-        let (mut front, mut rear): (Option<(Thing, f64)>, Option<(Thing, f64)>) = (None, None);
+        let (mut front, mut rear) = (None::<(Thing, f64)>, None::<(Thing, f64)>);
         let mut cache = self.cache.0.borrow_mut();
         if cache.active {
             let nv = self.vehicles.len();
