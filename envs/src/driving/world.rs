@@ -59,6 +59,54 @@ impl Kin {
     }
 }
 
+/// The neighbours of a position on global lane `g`, each with its own `s` on that lane.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Near {
+    pub g: usize,
+    pub front: Option<(Thing, f64)>,
+    pub rear: Option<(Thing, f64)>,
+}
+
+/// A vehicle or object for IDM, with its `s` on global lane `g` (`usize::MAX`: none known).
+#[derive(Debug, Clone, Copy)]
+struct At {
+    kin: Kin,
+    g: usize,
+    s: f64,
+}
+
+/// The fields an IDM vehicle's `act` changes.
+#[derive(Debug, Clone, Copy)]
+struct Decision {
+    target_lane_index: LaneIndex,
+    route: super::road::Route,
+    timer: f64,
+    steering: f64,
+    acceleration: f64,
+}
+
+impl Decision {
+    fn apply(&self, v: &mut Vehicle) {
+        v.target_lane_index = self.target_lane_index;
+        v.route = self.route;
+        v.timer = self.timer;
+        v.steering = self.steering;
+        v.acceleration = self.acceleration;
+    }
+}
+
+/// One IDM vehicle's own-lane MOBIL terms, shared by its candidate lanes.
+struct Mobil {
+    me: At,
+    free_me: Option<f64>,
+    own: Near,
+    own_front: Option<At>,
+    /// `acceleration(self, old_preceding)`.
+    a_own: f64,
+    /// `(acceleration(old_following, self), acceleration(old_following, old_preceding))`.
+    old: Option<(f64, f64)>,
+}
+
 /// A high-level action of a controlled vehicle (`DiscreteMetaAction` names).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Meta {
@@ -85,6 +133,8 @@ struct LaneCache {
     pairs: Vec<(u32, u32)>,
     /// RegulatedRoad: each vehicle's constant-speed route prediction at t = 0.25 … 2.75 s.
     predictions: Vec<[([f64; 2], f64); PREDICTION_STEPS]>,
+    /// The box around each vehicle's predicted positions.
+    prediction_boxes: Vec<[f64; 4]>,
 }
 
 /// The cache belongs to no state: cloning gives an empty one, and it never affects equality.
@@ -158,6 +208,10 @@ impl World {
         if c.predictions.capacity() < n {
             let len = c.predictions.len();
             c.predictions.reserve(n - len);
+        }
+        if c.prediction_boxes.capacity() < n {
+            let len = c.prediction_boxes.len();
+            c.prediction_boxes.reserve(n - len);
         }
         if c.order.capacity() < n {
             let len = c.order.len();
@@ -233,35 +287,37 @@ impl World {
             .network
             .lane_number(lane_index)
             .expect("lane index from this network");
+        let s = self.network.lanes()[g].local_coordinates(position).0;
+        let n = self.near(me, g, s);
+        (n.front.map(|f| f.0), n.rear.map(|r| r.0))
+    }
+
+    /// [`neighbours`](Self::neighbours) on global lane `g` of a position whose `s` on that
+    /// lane is known, with each neighbour's own `s` there (the values `local_coordinates`
+    /// gives, so lane distances built from them are the ones highway-env computes).
+    pub(crate) fn near(&self, me: Option<usize>, g: usize, s: f64) -> Near {
         let lane = &self.network.lanes()[g];
-        let s = lane.local_coordinates(position).0;
-        let (mut s_front, mut s_rear) = (f64::NAN, f64::NAN);
-        let (mut front, mut rear) = (None, None);
+        let (mut front, mut rear) = (None::<(Thing, f64)>, None::<(Thing, f64)>);
         let mut cache = self.cache.0.borrow_mut();
         if cache.active {
             let nv = self.vehicles.len();
             if !cache.valid[g] {
                 let row = &mut cache.rows[g];
                 row.clear();
-                // |r| without trigonometry first: it is exactly the |r| on_lane tests.
                 let max_r = lane.width / 2.0 + 1.0;
                 for (k, v) in self.vehicles.iter().enumerate() {
-                    if lane.lateral_lower_bound(v.position) > max_r {
-                        continue;
-                    }
-                    let (sv, rv) = lane.local_coordinates(v.position);
-                    if lane.on_lane_at(sv, rv, 1.0) {
-                        row.push((sv, k as u32));
+                    if let Some((sv, rv)) = lane.local_coordinates_within(v.position, max_r) {
+                        if lane.on_lane_at(sv, rv, 1.0) {
+                            row.push((sv, k as u32));
+                        }
                     }
                 }
                 for (k, o) in self.objects.iter().enumerate() {
                     if o.solid {
-                        if lane.lateral_lower_bound(o.position) > max_r {
-                            continue;
-                        }
-                        let (sv, rv) = lane.local_coordinates(o.position);
-                        if lane.on_lane_at(sv, rv, 1.0) {
-                            row.push((sv, (nv + k) as u32));
+                        if let Some((sv, rv)) = lane.local_coordinates_within(o.position, max_r) {
+                            if lane.on_lane_at(sv, rv, 1.0) {
+                                row.push((sv, (nv + k) as u32));
+                            }
                         }
                     }
                 }
@@ -280,7 +336,12 @@ impl World {
             let me = me.map(|m| m as u32);
             // Python scans in order with `s <= s_v and s_v <= s_front` (the last of equal
             // fronts wins) and `s_v < s and s_v > s_rear` (the first of equal rears wins).
-            let p = row.partition_point(|e| e.0 < s);
+            // Rows are short: counting is branch-free and equals the partition point.
+            let p = if row.len() <= 32 {
+                row.iter().map(|e| (e.0 < s) as usize).sum()
+            } else {
+                row.partition_point(|e| e.0 < s)
+            };
             let mut k = p;
             while k < row.len() && Some(row[k].1) == me {
                 k += 1;
@@ -295,7 +356,7 @@ impl World {
                     }
                     k += 1;
                 }
-                front = Some(thing(best));
+                front = Some((thing(best), s_min));
             }
             if p > 0 {
                 let s_max = row[p - 1].0;
@@ -304,10 +365,9 @@ impl World {
                     k -= 1;
                 }
                 // `me` sits at exactly `s`, never among the rears.
-                rear = Some(thing(row[k].1));
+                rear = Some((thing(row[k].1), s_max));
             }
-            let _ = (&mut s_front, &mut s_rear);
-            return (front, rear);
+            return Near { g, front, rear };
         }
         drop(cache);
         let mut consider = |t: Thing, p: [f64; 2]| {
@@ -315,13 +375,11 @@ impl World {
             if !lane.on_lane_at(sv, rv, 1.0) {
                 return;
             }
-            if s <= sv && (front.is_none() || sv <= s_front) {
-                s_front = sv;
-                front = Some(t);
+            if s <= sv && front.is_none_or(|f| sv <= f.1) {
+                front = Some((t, sv));
             }
-            if sv < s && (rear.is_none() || sv > s_rear) {
-                s_rear = sv;
-                rear = Some(t);
+            if sv < s && rear.is_none_or(|r| sv > r.1) {
+                rear = Some((t, sv));
             }
         };
         for (i, v) in self.vehicles.iter().enumerate() {
@@ -334,7 +392,44 @@ impl World {
                 consider(Thing::Object(i), o.position);
             }
         }
-        (front, rear)
+        Near { g, front, rear }
+    }
+
+    /// A neighbour as IDM sees it, with its `s` on the lane it was found on.
+    fn at(&self, g: usize, found: Option<(Thing, f64)>) -> Option<At> {
+        found.map(|(t, s)| At {
+            kin: self.kin(t),
+            g,
+            s,
+        })
+    }
+
+    /// `s` of `at` on global lane `lane`: the known value when it was found there.
+    fn s_on(&self, lane: usize, at: &At) -> f64 {
+        if at.g == lane {
+            at.s
+        } else {
+            self.network.lanes()[lane]
+                .local_coordinates(at.kin.position)
+                .0
+        }
+    }
+
+    /// [`idm_with_free`](Self::idm_with_free) with the lane distance taken from known `s`
+    /// values where the lanes match (the same numbers, fewer projections).
+    fn idm_at(&self, free: Option<f64>, ego: Option<&At>, front: Option<&At>) -> f64 {
+        let Some(ego) = ego else { return 0.0 };
+        if !ego.kin.is_vehicle {
+            return 0.0;
+        }
+        let p = &self.idm;
+        let mut a = free.unwrap_or_else(|| self.idm_free(4.0, &ego.kin));
+        if let Some(f) = front {
+            let l = ego.kin.lane;
+            let d = self.s_on(l, f) - self.s_on(l, ego);
+            a -= p.comfort_acc_max * (self.desired_gap(&ego.kin, &f.kin) / not_zero(d)).powi(2);
+        }
+        a
     }
 
     /// `IDMVehicle.acceleration(ego_vehicle, front_vehicle)` as computed by a vehicle with
@@ -384,7 +479,12 @@ impl World {
     /// `ControlledVehicle.steering_control(target_lane_index)`.
     pub fn steering_control(&self, v: &Vehicle, target: LaneIndex) -> f64 {
         let lane = self.network.lane(target);
-        let (s, r) = lane.local_coordinates(v.position);
+        self.steering_at(v, lane, lane.local_coordinates(v.position))
+    }
+
+    /// [`steering_control`](Self::steering_control) towards `lane`, on which the vehicle has
+    /// coordinates `(s, r)`.
+    fn steering_at(&self, v: &Vehicle, lane: &super::road::Lane, (s, r): (f64, f64)) -> f64 {
         let s_next = s + v.speed * TAU_PURSUIT;
         let future_heading = lane.heading_at(s_next);
         let lateral_speed_command = -KP_LATERAL * r;
@@ -451,88 +551,207 @@ impl World {
 
     /// `IDMVehicle.act()` for vehicle `i` (whose live copy is `v`).
     pub fn idm_act(&self, i: usize, v: &mut Vehicle) {
-        if v.crashed {
-            return;
+        if let Some(d) = self.idm_decide(i, v) {
+            d.apply(v);
         }
-        self.follow_road(v);
-        if v.enable_lane_change {
-            self.change_lane_policy(i, v);
-        }
-        v.steering = self
-            .steering_control(v, v.target_lane_index)
-            .clamp(-MAX_STEERING_ANGLE, MAX_STEERING_ANGLE);
-        let me = Kin::of(v);
-        let (front, _) = self.neighbours(Some(i), v.position, v.lane_index);
-        let free_me = Some(self.idm_free(v.delta, &me));
-        let mut a = self.idm_with_free(free_me, Some(me), front.map(|t| self.kin(t)));
-        if v.lane_index != v.target_lane_index {
-            let (front, _) = self.neighbours(Some(i), v.position, v.target_lane_index);
-            let b = self.idm_with_free(free_me, Some(me), front.map(|t| self.kin(t)));
-            a = a.min(b);
-        }
-        v.acceleration = a.clamp(-self.idm.acc_max, self.idm.acc_max);
     }
 
-    /// MOBIL `change_lane_policy` with its timer.
-    fn change_lane_policy(&self, i: usize, v: &mut Vehicle) {
-        if v.lane_index != v.target_lane_index {
-            if v.lane_index.same_road(&v.target_lane_index) {
-                for (j, o) in self.vehicles.iter().enumerate() {
-                    if j != i
-                        && o.lane_index != v.target_lane_index
-                        && o.kind.is_controlled()
-                        && o.target_lane_index == v.target_lane_index
-                    {
-                        let d = self.lane_distance(v.lane, v.position, o.position);
-                        let d_star = self.desired_gap(&Kin::of(v), &Kin::of(o));
-                        if 0.0 < d && d < d_star {
-                            v.target_lane_index = v.lane_index;
-                            break;
-                        }
+    /// What `IDMVehicle.act()` decides for vehicle `v` (index `i`), or `None` when crashed.
+    ///
+    /// Every lane projection, neighbour query and free-road term is computed once and shared
+    /// between follow_road, MOBIL, steering and IDM: positions do not move during `act`, and
+    /// MOBIL changes neither speed, target speed nor lane, so each is the value highway-env
+    /// recomputes.
+    #[inline(always)]
+    fn idm_decide(&self, i: usize, v: &Vehicle) -> Option<Decision> {
+        if v.crashed {
+            return None;
+        }
+        let mut d = Decision {
+            target_lane_index: v.target_lane_index,
+            route: v.route,
+            timer: v.timer,
+            steering: v.steering,
+            acceleration: v.acceleration,
+        };
+        let net = &self.network;
+        let lanes = net.lanes();
+        let target_number =
+            |t: LaneIndex| net.lane_number(t).expect("lane index from this network");
+        // follow_road, keeping the target lane's coordinates for steering.
+        let mut gt = target_number(d.target_lane_index);
+        let mut ct = lanes[gt].local_coordinates(v.position);
+        if lanes[gt].after_end_at(ct.0) {
+            d.target_lane_index = net.next_lane(d.target_lane_index, &mut d.route, v.position);
+            let g = target_number(d.target_lane_index);
+            if g != gt {
+                gt = g;
+                ct = lanes[gt].local_coordinates(v.position);
+            }
+        }
+        let g_own = target_number(v.lane_index);
+        let s_own = if g_own == gt {
+            ct.0
+        } else {
+            lanes[g_own].local_coordinates(v.position).0
+        };
+        let me = At {
+            kin: Kin::of(v),
+            g: g_own,
+            s: s_own,
+        };
+        let free_me = Some(self.idm_free(v.delta, &me.kin));
+        let own = self.near(Some(i), g_own, s_own);
+        let own_front = self.at(g_own, own.front);
+        let a_own = self.idm_at(free_me, Some(&me), own_front.as_ref());
+        if v.enable_lane_change {
+            let before = d.target_lane_index;
+            if v.lane_index != d.target_lane_index {
+                self.abort_lane_change(i, v, &mut d);
+            } else if self.idm.lane_change_delay < d.timer {
+                let mut m = Mobil {
+                    me,
+                    free_me,
+                    own,
+                    own_front,
+                    a_own,
+                    old: None,
+                };
+                self.change_lane_policy(i, v, &mut d, &mut m);
+            }
+            if d.target_lane_index != before {
+                let g = target_number(d.target_lane_index);
+                if g != gt {
+                    gt = g;
+                    ct = lanes[gt].local_coordinates(v.position);
+                }
+            }
+        }
+        d.steering = self
+            .steering_at(v, &lanes[gt], ct)
+            .clamp(-MAX_STEERING_ANGLE, MAX_STEERING_ANGLE);
+        let mut a = a_own;
+        if v.lane_index != d.target_lane_index {
+            let target = self.near(Some(i), gt, ct.0);
+            let front = self.at(gt, target.front);
+            let b = self.idm_at(free_me, Some(&me), front.as_ref());
+            a = a.min(b);
+        }
+        d.acceleration = a.clamp(-self.idm.acc_max, self.idm.acc_max);
+        Some(d)
+    }
+
+    /// `change_lane_policy` while a lane change is under way: abort it when another
+    /// controlled vehicle heads for the same lane from a lane of its own, too close ahead.
+    fn abort_lane_change(&self, i: usize, v: &Vehicle, d: &mut Decision) {
+        if v.lane_index.same_road(&d.target_lane_index) {
+            for (j, o) in self.vehicles.iter().enumerate() {
+                if j != i
+                    && o.lane_index != d.target_lane_index
+                    && o.kind.is_controlled()
+                    && o.target_lane_index == d.target_lane_index
+                {
+                    let dist = self.lane_distance(v.lane, v.position, o.position);
+                    let d_star = self.desired_gap(&Kin::of(v), &Kin::of(o));
+                    if 0.0 < dist && dist < d_star {
+                        d.target_lane_index = v.lane_index;
+                        break;
                     }
                 }
             }
-            return;
         }
-        if !(self.idm.lane_change_delay < v.timer) {
-            return;
-        }
-        v.timer = 0.0;
+    }
+
+    /// MOBIL `change_lane_policy` once the lane-change timer is due, on its own lane.
+    fn change_lane_policy(&self, i: usize, v: &Vehicle, d: &mut Decision, m: &mut Mobil) {
+        d.timer = 0.0;
         let (sides, n) = self.network.side_lanes(v.lane_index);
         for &cand in &sides[..n] {
-            if !self.network.lane(cand).is_reachable_from(v.position) {
-                continue;
-            }
             if v.speed.abs() < 1.0 {
                 continue;
             }
-            if self.mobil(i, v, cand) {
-                v.target_lane_index = cand;
+            let gc = self
+                .network
+                .lane_number(cand)
+                .expect("lane index from this network");
+            let lane = &self.network.lanes()[gc];
+            let (s, r) = lane.local_coordinates(v.position);
+            if !lane.is_reachable_at(s, r) {
+                continue;
+            }
+            if self.mobil_at(i, v, d, cand, gc, s, m) {
+                d.target_lane_index = cand;
             }
         }
     }
 
     /// `IDMVehicle.mobil(lane_index)`: would changing to `cand` be safe and worth it?
     pub fn mobil(&self, i: usize, v: &Vehicle, cand: LaneIndex) -> bool {
+        let net = &self.network;
+        let g_own = net
+            .lane_number(v.lane_index)
+            .expect("lane index from this network");
+        let me = At {
+            kin: Kin::of(v),
+            g: g_own,
+            s: net.lanes()[g_own].local_coordinates(v.position).0,
+        };
+        let free_me = Some(self.idm_free(v.delta, &me.kin));
+        let own = self.near(Some(i), g_own, me.s);
+        let own_front = self.at(g_own, own.front);
+        let a_own = self.idm_at(free_me, Some(&me), own_front.as_ref());
+        let mut m = Mobil {
+            me,
+            free_me,
+            own,
+            own_front,
+            a_own,
+            old: None,
+        };
+        let gc = net.lane_number(cand).expect("lane index from this network");
+        let s = net.lanes()[gc].local_coordinates(v.position).0;
+        let d = Decision {
+            target_lane_index: v.target_lane_index,
+            route: v.route,
+            timer: v.timer,
+            steering: v.steering,
+            acceleration: v.acceleration,
+        };
+        self.mobil_at(i, v, &d, cand, gc, s, &mut m)
+    }
+
+    /// [`mobil`](Self::mobil) for `cand` (global lane `gc`, where the vehicle has `s_c`),
+    /// with the terms of the vehicle's own lane from `m` (computed at most once per act).
+    #[allow(clippy::too_many_arguments)]
+    fn mobil_at(
+        &self,
+        i: usize,
+        v: &Vehicle,
+        d: &Decision,
+        cand: LaneIndex,
+        gc: usize,
+        s_c: f64,
+        m: &mut Mobil,
+    ) -> bool {
         let p = &self.idm;
-        let me = Kin::of(v);
-        let k = |t: Option<Thing>| t.map(|t| self.kin(t));
-        let (new_pre, new_fol) = self.neighbours(Some(i), v.position, cand);
-        let (new_pre, new_fol) = (k(new_pre), k(new_fol));
-        let free_new = new_fol.map(|f| self.idm_free(v.delta, &f));
-        let new_following_a = self.idm_with_free(free_new, new_fol, new_pre);
-        let new_following_pred_a = self.idm_with_free(free_new, new_fol, Some(me));
+        let me_c = At {
+            s: s_c,
+            g: gc,
+            ..m.me
+        };
+        let new = self.near(Some(i), gc, s_c);
+        let (new_pre, new_fol) = (self.at(gc, new.front), self.at(gc, new.rear));
+        let free_new = new_fol.map(|f| self.idm_free(v.delta, &f.kin));
+        let new_following_a = self.idm_at(free_new, new_fol.as_ref(), new_pre.as_ref());
+        let new_following_pred_a = self.idm_at(free_new, new_fol.as_ref(), Some(&me_c));
         if new_following_pred_a < -p.lane_change_max_braking_imposed {
             return false;
         }
-        let (old_pre, old_fol) = self.neighbours(Some(i), v.position, v.lane_index);
-        let (old_pre, old_fol) = (k(old_pre), k(old_fol));
-        let free_me = Some(self.idm_free(v.delta, &me));
-        let self_pred_a = self.idm_with_free(free_me, Some(me), new_pre);
-        match v.route.first() {
+        let self_pred_a = self.idm_at(m.free_me, Some(&m.me), new_pre.as_ref());
+        match d.route.first() {
             Some(step) if step.id.is_some() => {
                 let want = step.id.unwrap_or(0) as i64;
-                let t = v.target_lane_index.id as i64;
+                let t = d.target_lane_index.id as i64;
                 if (cand.id as i64 - t).signum() != (want - t).signum() {
                     return false;
                 }
@@ -541,10 +760,20 @@ impl World {
                 }
             }
             _ => {
-                let self_a = self.idm_with_free(free_me, Some(me), old_pre);
-                let free_old = old_fol.map(|f| self.idm_free(v.delta, &f));
-                let old_following_a = self.idm_with_free(free_old, old_fol, Some(me));
-                let old_following_pred_a = self.idm_with_free(free_old, old_fol, old_pre);
+                let self_a = m.a_own;
+                let (old_following_a, old_following_pred_a) = match m.old {
+                    Some(old) => old,
+                    None => {
+                        let old_fol = self.at(m.own.g, m.own.rear);
+                        let free_old = old_fol.map(|f| self.idm_free(v.delta, &f.kin));
+                        let old = (
+                            self.idm_at(free_old, old_fol.as_ref(), Some(&m.me)),
+                            self.idm_at(free_old, old_fol.as_ref(), m.own_front.as_ref()),
+                        );
+                        m.old = Some(old);
+                        old
+                    }
+                };
                 let jerk = self_pred_a - self_a
                     + p.politeness
                         * (new_following_pred_a - new_following_a + old_following_pred_a
@@ -561,13 +790,20 @@ impl World {
     pub fn act(&mut self) {
         self.begin_cache();
         for i in 0..self.vehicles.len() {
-            let mut v = self.vehicles[i];
-            match v.kind {
-                Kind::Plain => continue,
-                Kind::Mdp | Kind::Controlled => self.controlled_act(&mut v, None),
-                Kind::Idm => self.idm_act(i, &mut v),
+            match self.vehicles[i].kind {
+                Kind::Plain => {}
+                Kind::Mdp | Kind::Controlled => {
+                    let mut v = self.vehicles[i];
+                    self.controlled_act(&mut v, None);
+                    self.vehicles[i] = v;
+                }
+                Kind::Idm => {
+                    // Decided from the vehicle in place (no copy of the whole vehicle).
+                    if let Some(d) = self.idm_decide(i, &self.vehicles[i]) {
+                        d.apply(&mut self.vehicles[i]);
+                    }
+                }
             }
-            self.vehicles[i] = v;
         }
         self.end_cache();
     }
@@ -594,7 +830,32 @@ impl World {
         }
         let n = self.vehicles.len();
         let mut cache = std::mem::take(self.cache.0.get_mut());
-        if !self.candidate_pairs(dt, &mut cache) {
+        let checkers = self.vehicles.iter().filter(|v| v.check_collisions).count();
+        if checkers < n && 4 * checkers <= n && cache.order.capacity() >= n {
+            // Few vehicles check collisions (highway-fast-v0: the ego only), and a pair with
+            // neither checking is skipped anyway: visit only the pairs with a checker, in the
+            // same (i, j) order.
+            cache.order.clear();
+            for (k, v) in self.vehicles.iter().enumerate() {
+                if v.check_collisions {
+                    cache.order.push(k as u32);
+                }
+            }
+            for i in 0..n {
+                if self.vehicles[i].check_collisions {
+                    for j in i + 1..n {
+                        self.collide_vehicles(i, j, dt);
+                    }
+                } else {
+                    for &j in cache.order.iter().filter(|&&j| j as usize > i) {
+                        self.collide_vehicles(i, j as usize, dt);
+                    }
+                }
+                for j in 0..self.objects.len() {
+                    self.collide_object(i, j, dt);
+                }
+            }
+        } else if !self.candidate_pairs(dt, &mut cache) {
             for i in 0..n {
                 for j in i + 1..n {
                     self.collide_vehicles(i, j, dt);
@@ -778,11 +1039,15 @@ impl World {
             let (dx, dy) = (p[0] - ego.position[0], p[1] - ego.position[1]);
             (dx * dx + dy * dy).sqrt() < distance
         };
+        // `lane_distance` with the ego's own `s` projected once.
+        let lane = &self.network.lanes()[ego.lane];
+        let s_ego = lane.local_coordinates(ego.position).0;
+        let lane_distance = |p: [f64; 2]| lane.local_coordinates(p).0 - s_ego;
         for (i, v) in self.vehicles.iter().enumerate() {
             if i == me || !near(v.position) {
                 continue;
             }
-            let d = self.lane_distance(ego.lane, ego.position, v.position);
+            let d = lane_distance(v.position);
             if see_behind || -2.0 * ego.length < d {
                 out.push((d, Thing::Vehicle(i)));
             }
@@ -792,7 +1057,7 @@ impl World {
                 if !near(o.position) {
                     continue;
                 }
-                let d = self.lane_distance(ego.lane, ego.position, o.position);
+                let d = lane_distance(o.position);
                 if -2.0 * ego.length < d {
                     out.push((d, Thing::Object(i)));
                 }
@@ -833,10 +1098,33 @@ impl World {
         let v = &self.vehicles[i];
         let mut out = [([0.0; 2], 0.0); PREDICTION_STEPS];
         if v.kind.is_controlled() {
-            let s0 = self.network.lanes()[v.lane].local_coordinates(v.position).0;
+            let lanes = self.network.lanes();
+            let s0 = lanes[v.lane].local_coordinates(v.position).0;
+            // The route's lanes are looked up once for the 11 samples.
+            let (route, n) = self.route_lanes(v);
             for (k, o) in out.iter_mut().enumerate() {
                 let t = 0.25 + k as f64 * 0.25;
-                *o = self.position_heading_along_route(v, s0 + v.speed * t);
+                // `RoadNetwork.position_heading_along_route(route or [lane_index], s, 0,
+                // lane_index)`.
+                let mut s = s0 + v.speed * t;
+                let mut r = 0;
+                while n - r > 1 {
+                    let len = match route[r] {
+                        Some(g) => lanes[g].length,
+                        None => break,
+                    };
+                    if s <= len {
+                        break;
+                    }
+                    s -= len;
+                    r += 1;
+                }
+                *o = match route[r] {
+                    Some(g) => (lanes[g].position(s, 0.0), lanes[g].heading_at(s)),
+                    // A route through a lane id the next road lacks: highway-env raises; keep
+                    // still.
+                    None => (v.position, v.heading),
+                };
             }
         } else {
             let mut c = *v;
@@ -849,8 +1137,9 @@ impl World {
         out
     }
 
-    /// `RoadNetwork.position_heading_along_route(route or [lane_index], s, 0, lane_index)`.
-    fn position_heading_along_route(&self, v: &Vehicle, mut s: f64) -> ([f64; 2], f64) {
+    /// The global lane numbers of a controlled vehicle's route steps (or of its own lane when
+    /// it has no route), as `position_heading_along_route` resolves them, and their count.
+    fn route_lanes(&self, v: &Vehicle) -> ([Option<usize>; super::road::MAX_ROUTE], usize) {
         let own = [super::road::RouteStep {
             from: v.lane_index.from,
             to: v.lane_index.to,
@@ -861,7 +1150,8 @@ impl World {
         } else {
             v.route.as_slice()
         };
-        let head = |r: &super::road::RouteStep| {
+        let mut out = [None; super::road::MAX_ROUTE];
+        for (o, r) in out.iter_mut().zip(route) {
             let id = r.id.unwrap_or_else(|| {
                 let n = self.network.lanes_on(v.lane_index.from, v.lane_index.to);
                 if (v.lane_index.id as usize) < n {
@@ -870,30 +1160,9 @@ impl World {
                     0
                 }
             });
-            LaneIndex::new(r.from, r.to, id)
-        };
-        let mut k = 0;
-        let mut li = head(&route[0]);
-        while route.len() - k > 1 {
-            let len = match self.network.lane_number(li) {
-                Some(g) => self.network.lanes()[g].length,
-                None => break,
-            };
-            if s <= len {
-                break;
-            }
-            s -= len;
-            k += 1;
-            li = head(&route[k]);
+            *o = self.network.lane_number(LaneIndex::new(r.from, r.to, id));
         }
-        match self.network.lane_number(li) {
-            Some(g) => {
-                let lane = &self.network.lanes()[g];
-                (lane.position(s, 0.0), lane.heading_at(s))
-            }
-            // A route through a lane id the next road lacks: highway-env raises; keep still.
-            None => (v.position, v.heading),
-        }
+        (out, route.len())
     }
 
     /// `RegulatedRoad.enforce_road_rules`: release the vehicles that yielded, then make the
@@ -918,12 +1187,37 @@ impl World {
         }
         let mut cache = std::mem::take(self.cache.0.get_mut());
         cache.predictions.clear();
+        cache.prediction_boxes.clear();
         for i in 0..n {
             let p = self.predict(i);
+            let mut b = [
+                f64::INFINITY,
+                f64::INFINITY,
+                f64::NEG_INFINITY,
+                f64::NEG_INFINITY,
+            ];
+            for (q, _) in &p {
+                b = [
+                    b[0].min(q[0]),
+                    b[1].min(q[1]),
+                    b[2].max(q[0]),
+                    b[3].max(q[1]),
+                ];
+            }
             cache.predictions.push(p);
+            cache.prediction_boxes.push(b);
         }
         for i in 0..n - 1 {
             for j in i + 1..n {
+                // Predicted paths whose boxes lie farther apart than the conflict distance
+                // (with a margin far above rounding) never come close at any sample.
+                let (a, b) = (&cache.prediction_boxes[i], &cache.prediction_boxes[j]);
+                let gx = (a[0] - b[2]).max(b[0] - a[2]);
+                let gy = (a[1] - b[3]).max(b[1] - a[3]);
+                let reach = self.vehicles[i].length * (1.0 + 1e-9) + 1e-9;
+                if gx > reach || gy > reach {
+                    continue;
+                }
                 if !conflict_possible(
                     &self.vehicles[i],
                     &self.vehicles[j],
@@ -977,7 +1271,9 @@ fn conflict_possible(
 ) -> bool {
     for (&(a, ha), &(b, hb)) in p1.iter().zip(p2) {
         let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
-        if (dx * dx + dy * dy).sqrt() > v1.length {
+        let d2 = dx * dx + dy * dy;
+        // Far beyond rounding, the square decides without the root.
+        if d2 > v1.length * v1.length * (1.0 + 1e-9) || d2.sqrt() > v1.length {
             continue;
         }
         let r1 = (a, 1.5 * v1.length, 0.9 * v1.width, ha);
