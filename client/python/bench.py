@@ -1,7 +1,7 @@
 """Python client throughput beside the Rust client, against one env-server, in one run.
 
     cargo build --release -p hardline-server -p hardline-client
-    target/py-venv/bin/python client/python/bench.py [--seconds 2] [--runs 3]
+    target/py-venv/bin/python client/python/bench.py [--seconds 2] [--runs 3] [--same-core CPU]
 
 Starts target/release/env-server on free ports, measures the Python client (single env: steps/s
 and p50/p99 of `step`; vector env: env-steps/s at 16 and 64 instances), then runs
@@ -9,6 +9,7 @@ target/release/env-bench against the same server, and prints both tables.
 """
 
 import argparse
+import os
 import pathlib
 import subprocess
 import time
@@ -54,7 +55,13 @@ def main():
     p = argparse.ArgumentParser()
     p.add_argument("--seconds", type=float, default=2.0)
     p.add_argument("--runs", type=int, default=3)
+    p.add_argument("--same-core", type=int, metavar="CPU", default=None,
+                   help="run this process, the env-server and env-bench on one CPU (Linux)")
     args = p.parse_args()
+    if args.same_core is not None:
+        # Children inherit the mask. On a small VM a round trip between two vCPUs pays for
+        # waking a halted vCPU; on one CPU the hand-off is a local context switch.
+        os.sched_setaffinity(0, {args.same_core})
     release = ROOT / "target" / "release"
     server = subprocess.Popen([release / "env-server", "--grpc-addr", "127.0.0.1:0", "--http-addr", "127.0.0.1:0"],
                               stdout=subprocess.PIPE, text=True)
