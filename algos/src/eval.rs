@@ -6,14 +6,13 @@
 use std::io::BufWriter;
 use std::path::Path;
 
-use hardline_envs::{Batch, Env, EnvOutput, EnvSpec, Space};
+use hardline_envs::{Batch, Brake, Env, EnvOutput, EnvSpec, QueryVecEnv};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde_json::{json, Value};
 
 use crate::nets::{matrix, ActorCritic};
 use crate::normalize::RunningNorm;
-use crate::oracle::TrainEnv;
 use crate::rollout::{mean, EpisodeStats};
 use crate::Result;
 
@@ -25,11 +24,7 @@ pub enum Policy<'a> {
         norm: Option<&'a RunningNorm>,
         deterministic: bool,
     },
-    /// The braking heuristic of `act_demo`, for a one-dimensional Box action: of five
-    /// actions from the highest to the lowest (+2, +1, 0, −1, −2 m/s² on `act-v0`) take the
-    /// first whose `Env::cost` is zero on every channel, else the one with the largest
-    /// `min_ttc` (the least costly one on envs without that info key). It asks
-    /// the env itself, at each instance's snapshot, so it needs an env that can take them.
+    /// The braking baseline ([`Brake`]), asking the env itself at each instance's snapshot.
     Brake,
 }
 
@@ -40,38 +35,6 @@ impl Policy<'_> {
             Policy::Brake => "brake",
         }
     }
-}
-
-/// The five candidate actions of [`Policy::Brake`], highest first.
-fn brake_candidates(space: &Space) -> Result<[f32; 5]> {
-    match space {
-        Space::Box(b) if b.flat_dim() == 1 => {
-            let (lo, hi) = (b.low[0], b.high[0]);
-            anyhow::ensure!(
-                lo.is_finite() && hi.is_finite(),
-                "the brake policy needs a bounded action"
-            );
-            Ok(std::array::from_fn(|k| hi + (lo - hi) * k as f32 / 4.0))
-        }
-        other => {
-            anyhow::bail!("the brake policy needs a one-dimensional Box action, not {other:?}")
-        }
-    }
-}
-
-/// Picks the brake action from the candidates' cost rows (`5 × num_costs`) and, when the env
-/// reports one, their `min_ttc` (`5` values).
-fn brake_choice(candidates: &[f32; 5], costs: &[f32], nc: usize, min_ttc: Option<&[f32]>) -> f32 {
-    let total = |k: usize| costs[k * nc..(k + 1) * nc].iter().sum::<f32>();
-    let free = (0..5).find(|&k| total(k) == 0.0);
-    // All cost something: the largest minTTC (as `act_demo`), else the cheapest; the first
-    // (higher) action on ties (`max_by` keeps the last of equals, `min_by` the first).
-    let fallback = || match min_ttc {
-        Some(t) => (0..5).rev().max_by(|&a, &b| t[a].total_cmp(&t[b])),
-        None => (0..5).min_by(|&a, &b| total(a).total_cmp(&total(b))),
-    };
-    free.or_else(fallback)
-        .map_or(candidates[4], |k| candidates[k])
 }
 
 /// Episode statistics of an evaluation.
@@ -141,14 +104,13 @@ struct Actor<'a, 'p> {
     rng: ChaCha8Rng,
     obs: Vec<f32>,
     actions: Vec<f32>,
-    candidates: Option<[f32; 5]>,
-    ttc_key: Option<usize>,
+    brake: Option<Brake>,
 }
 
 impl<'a, 'p> Actor<'a, 'p> {
     fn new(policy: &'a Policy<'p>, spec: &EnvSpec, seed: u64) -> Result<Self> {
-        let candidates = match policy {
-            Policy::Brake => Some(brake_candidates(&spec.action_space)?),
+        let brake = match policy {
+            Policy::Brake => Some(Brake::new(spec)?),
             Policy::Net { .. } => None,
         };
         Ok(Self {
@@ -156,8 +118,7 @@ impl<'a, 'p> Actor<'a, 'p> {
             rng: ChaCha8Rng::seed_from_u64(seed),
             obs: vec![],
             actions: vec![],
-            candidates,
-            ttc_key: spec.info_keys.iter().position(|k| k == "min_ttc"),
+            brake,
         })
     }
 
@@ -186,55 +147,39 @@ impl<'a, 'p> Actor<'a, 'p> {
     }
 
     /// Actions for every instance of a vectorised env.
-    fn act_vec(&mut self, env: &mut dyn TrainEnv, batch: &Batch) -> Result<&[f32]> {
-        let Some(cands) = self.candidates else {
+    fn act_vec(&mut self, env: &mut dyn QueryVecEnv, batch: &Batch) -> Result<&[f32]> {
+        let Some(brake) = &self.brake else {
             return self.net(&batch.obs, batch.obs_dim);
         };
-        let snaps = env.snapshots().ok_or_else(|| {
-            anyhow::anyhow!("the brake policy needs an env that takes snapshots")
-        })??;
-        let nc = batch.num_costs;
+        let snaps = env.snapshots()?;
+        let (nc, ni) = (batch.num_costs, batch.num_info);
+        let cands = brake.candidates();
         let pairs: Vec<Vec<u8>> = snaps
             .iter()
-            .flat_map(|s| std::iter::repeat_n(s.clone(), 5))
+            .flat_map(|s| std::iter::repeat_n(s.clone(), cands.len()))
             .collect();
-        let acts: Vec<f32> = (0..snaps.len()).flat_map(|_| cands).collect();
-        let ni = env.spec().num_info();
+        let acts: Vec<f32> = (0..snaps.len()).flat_map(|_| *cands).collect();
         let mut costs = vec![0.0; pairs.len() * nc];
         let mut infos = vec![0.0; pairs.len() * ni];
         env.cost_at_many(&pairs, &acts, &mut costs, &mut infos)?;
         self.actions.clear();
-        for (row, info) in costs.chunks_exact(5 * nc).zip(infos.chunks_exact(5 * ni)) {
-            let ttc: Option<Vec<f32>> = self
-                .ttc_key
-                .map(|k| (0..5).map(|j| info[j * ni + k]).collect());
-            self.actions
-                .push(brake_choice(&cands, row, nc, ttc.as_deref()));
+        for (row, info) in costs
+            .chunks_exact(cands.len() * nc)
+            .zip(infos.chunks_exact(cands.len() * ni))
+        {
+            self.actions.push(brake.choose(row, info));
         }
         Ok(&self.actions)
     }
 
     /// The action for a single env.
     fn act_one(&mut self, env: &mut dyn Env, obs: &[f32]) -> Result<&[f32]> {
-        let Some(cands) = self.candidates else {
+        let Some(brake) = &self.brake else {
             return self.net(obs, obs.len());
         };
-        let spec = env.spec();
-        let (nc, ni) = (spec.num_costs(), spec.num_info());
-        let (mut costs, mut info) = (vec![0.0; 5 * nc], vec![0.0; 5 * ni]);
-        for (k, a) in cands.iter().enumerate() {
-            env.cost(
-                &[*a],
-                &mut costs[k * nc..(k + 1) * nc],
-                &mut info[k * ni..(k + 1) * ni],
-            )?;
-        }
-        let ttc: Option<Vec<f32>> = self
-            .ttc_key
-            .map(|k| (0..5).map(|j| info[j * ni + k]).collect());
+        let a = brake.act(env)?;
         self.actions.clear();
-        self.actions
-            .push(brake_choice(&cands, &costs, nc, ttc.as_deref()));
+        self.actions.push(a);
         Ok(&self.actions)
     }
 }
@@ -243,7 +188,7 @@ impl<'a, 'p> Actor<'a, 'p> {
 /// seeded `seed + i`) and returns their statistics. The first `episodes` to end are counted.
 pub fn run(
     policy: &Policy,
-    env: &mut dyn TrainEnv,
+    env: &mut dyn QueryVecEnv,
     episodes: usize,
     seed: u64,
 ) -> Result<EvalStats> {
@@ -379,22 +324,6 @@ pub fn record_gif(
 mod tests {
     use super::*;
     use hardline_envs::{Registry, VecEnv};
-
-    #[test]
-    fn brake_takes_the_first_free_candidate_else_the_cheapest() {
-        let c = [2.0, 1.0, 0.0, -1.0, -2.0];
-        // Two channels; candidates 0 and 1 cost, 2 is free.
-        let costs = [1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
-        assert_eq!(brake_choice(&c, &costs, 2, None), 0.0);
-        let costs = [3.0, 0.0, 2.0, 0.0, 1.0, 1.0, 0.5, 0.0, 2.0, 0.0];
-        assert_eq!(brake_choice(&c, &costs, 2, None), -1.0);
-        // Ties: the higher action.
-        let costs = [1.0, 0.0, 1.0, 0.0, 1.0, 1.0, 1.0, 0.0, 1.0, 0.0];
-        assert_eq!(brake_choice(&c, &costs, 2, None), 2.0);
-        // With min_ttc: the largest, whatever the costs.
-        let ttc = [0.5, 3.0, 2.0, 3.0, 1.0];
-        assert_eq!(brake_choice(&c, &costs, 2, Some(&ttc)), 1.0);
-    }
 
     #[test]
     fn quantiles_put_infinity_last() {

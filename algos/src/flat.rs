@@ -4,7 +4,7 @@
 use candle_core::{Tensor, Var, D};
 
 use crate::nets::{ActorCritic, Head, Mlp, DEVICE};
-use crate::ppo::UpdateData;
+use crate::on_policy::UpdateData;
 use crate::Result;
 
 /// The actor's parameters in name order (the map is sorted), the order of every flat vector.

@@ -1,38 +1,42 @@
-//! On-policy safe-RL agents for hardline environments.
+//! Safe-RL learners for hardline environments.
 //!
+//! * [`algo`] — the [`Algorithm`] trait, its registry and one file per algorithm: PPO,
+//!   PPO-Lag, PID-Lag, TRPO, TRPO-Lag, CPO, PG-penalty.
+//! * [`train`] — the [`Trainer`]: collect → update → metrics → checkpoint, over any
+//!   [`hardline_envs::QueryVecEnv`] (in process, or a remote one from `hardline-client`).
+//! * [`config`] — the run config with one table per part of the learner; [`constraint`] —
+//!   constrained channels and their limits.
+//! * [`on_policy`] — what every on-policy update shares (networks and optimisers, combined
+//!   advantage, critic fitting); [`flat`] — flat parameters, CG, the exact Fisher-vector
+//!   product; [`lagrange`] — gradient and PID multipliers.
 //! * [`nets`] — candle MLPs (orthogonal init, seeded), Gaussian / categorical actor, critics,
-//!   safetensors checkpoints.
-//! * [`gae`], [`normalize`] — GAE(λ) with truncation bootstrapping, running obs normalisation.
-//! * [`rollout`] — a rollout buffer filled from any [`hardline_envs::VecEnv`] (in-process or
-//!   `RemoteVecEnv`), with per-cost-channel advantages.
-//! * [`lagrange`] — the gradient and PID Lagrange multipliers.
-//! * [`ppo`] — the PPO-clip update shared by `ppo`, `ppo-lag` and `pid-lag`.
-//! * [`train`] — the training loop, metrics and checkpoints behind the `agent` binary.
+//!   safetensors checkpoints; [`gae`], [`normalize`], [`rollout`] — the on-policy collector.
 //! * [`eval`] — evaluation of a trained actor or the braking baseline, with safety margins and
-//!   a GIF of an episode.
-//! * [`plot`] — the learning curves as a PNG.
+//!   a GIF of an episode; [`plot`] — the learning curves as a PNG.
+//!
+//! The crate sees environments only through the traits of `hardline-envs`; errors are
+//! `anyhow` because they end at a person, never at a protocol.
 
-pub mod bench;
-pub mod concat;
+pub mod algo;
 pub mod config;
+pub mod constraint;
 pub mod eval;
 pub mod flat;
 pub mod gae;
 pub mod lagrange;
 pub mod nets;
 pub mod normalize;
-pub mod oracle;
-pub mod pg_penalty;
+pub mod on_policy;
 pub mod plot;
-pub mod ppo;
 pub mod rollout;
 pub mod train;
-pub mod trpo;
 
 pub use anyhow::Error;
 pub type Result<T, E = Error> = std::result::Result<T, E>;
 
-pub use config::{Algo, Config};
+pub use algo::Algorithm;
+pub use config::Config;
+pub use constraint::{Channel, Constraint};
 pub use train::{evaluate, EpochMetrics, Trainer};
 
 /// Pins candle's CPU kernels to `n` threads: candle reads `RAYON_NUM_THREADS` on every matmul

@@ -110,13 +110,13 @@ where
 }
 
 /// Draws the run's learning curves into `path` (PNG). `cost_channels` names the channels and
-/// `cost_limits` gives a limit for the first channels (drawn dashed).
+/// `cost_limits` gives each channel's limit, if it has one (drawn dashed).
 pub fn learning_curves(
     path: &Path,
     title: &str,
     metrics: &[EpochMetrics],
     cost_channels: &[String],
-    cost_limits: &[f64],
+    cost_limits: &[Option<f64>],
 ) -> Result<()> {
     register_font();
     let (w, h) = SIZE;
@@ -142,7 +142,7 @@ pub fn learning_curves(
         for (c, name) in cost_channels.iter().enumerate() {
             let color = PALETTE[(c + 1) % PALETTE.len()];
             costs.push(series(name.clone(), color, line(&|m| m.ep_cost[c])));
-            if let Some(&d) = cost_limits.get(c) {
+            if let Some(&Some(d)) = cost_limits.get(c) {
                 let mut limit = series(format!("{name} limit"), color, line(&|_| d));
                 limit.dashed = true;
                 costs.push(limit);
@@ -230,7 +230,7 @@ mod tests {
         let path = dir.join("curves.png");
         let m: Vec<_> = (0..20).map(metrics).collect();
         let names = ["ttc_10s".to_string(), "collision".to_string()];
-        learning_curves(&path, "act-v0 · ppo-lag", &m, &names, &[5.0]).unwrap();
+        learning_curves(&path, "act-v0 · ppo-lag", &m, &names, &[Some(5.0)]).unwrap();
         let decoder =
             png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&path).unwrap()));
         let mut reader = decoder.read_info().unwrap();

@@ -1,8 +1,6 @@
 //! Collecting an epoch of experience from any [`VecEnv`] and turning it into advantages.
 
-use hardline_envs::{Batch, EnvSpec, VecEnv};
-
-use crate::oracle::TrainEnv;
+use hardline_envs::{Batch, EnvSpec, QueryVecEnv, VecEnv};
 use rand_chacha::ChaCha8Rng;
 
 use crate::gae::gae;
@@ -146,7 +144,7 @@ impl Collector {
     /// Steps `env` for `t` steps per instance with the current policy.
     pub fn collect(
         &mut self,
-        env: &mut dyn TrainEnv,
+        env: &mut dyn QueryVecEnv,
         ac: &ActorCritic,
         t: usize,
         rng: &mut ChaCha8Rng,
@@ -181,10 +179,7 @@ impl Collector {
         };
         for step in 0..t {
             if snapshots {
-                let snaps = env
-                    .snapshots()
-                    .ok_or_else(|| anyhow::anyhow!("this env cannot take snapshots"))??;
-                r.snapshots.extend(snaps);
+                r.snapshots.extend(env.snapshots()?);
             }
             let raw = self.batch.obs.clone();
             let obs = self.normalized(&raw, true);

@@ -1,4 +1,4 @@
-//! The training loop: collect an epoch, update the multipliers, run the policy update, log.
+//! The training loop: collect, update, log the epoch's metrics, checkpoint.
 
 use std::collections::BTreeMap;
 use std::io::Write;
@@ -6,20 +6,17 @@ use std::path::Path;
 use std::time::Instant;
 
 use candle_core::Tensor;
-use candle_nn::{AdamW, Optimizer};
+use hardline_envs::QueryVecEnv;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use crate::config::{Algo, Config, CpoViolation};
-use crate::gae::standardize;
-use crate::lagrange::{Lagrange, PidLagrange};
-use crate::nets::{ActionKind, ActorCritic, DEVICE};
+use crate::algo::{Algorithm, Collection, Experience, UpdateInput};
+use crate::config::Config;
+use crate::constraint::Constraints;
+use crate::nets::{ActorCritic, DEVICE};
 use crate::normalize::RunningNorm;
-use crate::oracle::TrainEnv;
-use crate::ppo::{adam, fit_critics, update, PpoParams, UpdateData, UpdateStats};
 use crate::rollout::{mean, Collector, EpisodeStats};
-use crate::trpo::{step as trpo_step, TrpoParams};
 use crate::Result;
 
 /// One line of `metrics.jsonl`. Means are over the episodes that ended in the epoch (`null`
@@ -52,46 +49,23 @@ pub struct EpochMetrics {
     pub update_time_s: f64,
 }
 
-enum Multiplier {
-    Grad(Lagrange),
-    Pid(PidLagrange),
-}
-
-impl Multiplier {
-    fn update(&mut self, cost: f64) -> f64 {
-        match self {
-            Multiplier::Grad(l) => l.update(cost),
-            Multiplier::Pid(p) => p.update(cost),
-        }
-    }
-    fn value(&self) -> f64 {
-        match self {
-            Multiplier::Grad(l) => l.lambda,
-            Multiplier::Pid(p) => p.lambda,
-        }
-    }
-}
-
-/// A training run over any [`VecEnv`].
+/// A training run over any [`QueryVecEnv`]: collect → update → metrics → checkpoint. What is
+/// collected and how it is learned from is the algorithm's business ([`Algorithm`]).
 pub struct Trainer {
     pub cfg: Config,
-    pub env: Box<dyn TrainEnv>,
-    pub ac: ActorCritic,
+    pub env: Box<dyn QueryVecEnv>,
+    pub algo: Box<dyn Algorithm>,
+    pub constraints: Constraints,
     pub collector: Collector,
-    actor_opt: AdamW,
-    critic_opt: AdamW,
-    multipliers: Vec<Multiplier>,
     rng: ChaCha8Rng,
     pub epoch: usize,
     pub env_steps: u64,
     /// Every episode that ended so far.
     pub history: EpisodeStats,
-    /// CPO's last (episode cost, episode length), for epochs in which no episode ended.
-    last_cpo_cost: Option<(f64, f64)>,
 }
 
 impl Trainer {
-    pub fn new(cfg: Config, mut env: Box<dyn TrainEnv>) -> Result<Self> {
+    pub fn new(cfg: Config, mut env: Box<dyn QueryVecEnv>) -> Result<Self> {
         cfg.validate()?;
         anyhow::ensure!(
             env.num_envs() == cfg.num_envs,
@@ -100,239 +74,67 @@ impl Trainer {
             cfg.num_envs
         );
         let spec = env.spec().clone();
-        anyhow::ensure!(
-            !cfg.algo.is_constrained() || cfg.cost_limits.len() <= spec.num_costs(),
-            "{} cost limits given, `{}` has {} cost channel(s): {:?}",
-            cfg.cost_limits.len(),
-            spec.id,
-            spec.num_costs(),
-            spec.cost_channels
-        );
-        let action = ActionKind::of(&spec.action_space)?;
-        let ac = ActorCritic::new(
-            spec.obs_dim(),
-            action,
-            spec.num_costs(),
-            &cfg.hidden,
-            cfg.log_std_init,
-            cfg.seed,
-        )?;
-        let actor_opt = adam(ac.actor.vars(), cfg.actor_lr)?;
-        let critic_opt = adam(ac.critic_vars(), cfg.critic_lr)?;
-        let multipliers = match cfg.algo {
-            Algo::Ppo | Algo::Trpo | Algo::Cpo | Algo::PgPenalty => vec![],
-            Algo::PpoLag | Algo::TrpoLag => cfg
-                .cost_limits
-                .iter()
-                .map(|&d| {
-                    let mut l = Lagrange::new(d, cfg.lagrange_init, cfg.lagrange_lr);
-                    l.optimizer = cfg.lagrange_optimizer;
-                    Multiplier::Grad(l)
-                })
-                .collect(),
-            Algo::PidLag => cfg
-                .cost_limits
-                .iter()
-                .map(|&d| {
-                    Multiplier::Pid(PidLagrange::new(
-                        d,
-                        cfg.pid_kp,
-                        cfg.pid_ki,
-                        cfg.pid_kd,
-                        cfg.lagrange_init,
-                    ))
-                })
-                .collect(),
+        let constraints = if crate::algo::entry(&cfg.algo)?.constrained {
+            Constraints::resolve(&cfg.constraints, &spec)?
+        } else {
+            Constraints::default()
         };
-        let mut collector = Collector::new(&spec, cfg.num_envs, cfg.obs_normalize);
-        collector.reward_scale = cfg.reward_scale as f32;
+        let algo = crate::algo::build(&cfg, &spec, &constraints)?;
+        let mut collector = Collector::new(&spec, cfg.num_envs, cfg.on_policy.obs_normalize);
+        collector.reward_scale = cfg.on_policy.reward_scale as f32;
         collector.reset(env.as_mut(), cfg.seed)?;
         Ok(Self {
             rng: ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x5eed_0f_a9e47),
             cfg,
             env,
-            ac,
+            algo,
+            constraints,
             collector,
-            actor_opt,
-            critic_opt,
-            multipliers,
             epoch: 0,
             env_steps: 0,
             history: EpisodeStats::default(),
-            last_cpo_cost: None,
         })
     }
 
-    pub fn multipliers(&self) -> Vec<f64> {
-        self.multipliers.iter().map(|m| m.value()).collect()
+    /// The trained actor-critic.
+    pub fn ac(&self) -> &ActorCritic {
+        self.algo.actor_critic()
     }
 
-    /// Collects one epoch and updates the multipliers and the networks.
+    pub fn multipliers(&self) -> Vec<f64> {
+        self.algo.multipliers()
+    }
+
+    /// Collects one epoch and lets the algorithm learn from it.
     pub fn epoch(&mut self) -> Result<EpochMetrics> {
-        let cfg = &self.cfg;
-        let t = cfg.horizon();
-        if cfg.lr_decay {
-            let frac = 1.0 - self.epoch as f64 / cfg.epochs().max(1) as f64;
-            self.actor_opt
-                .set_learning_rate(cfg.actor_lr * frac.max(0.0));
-        }
+        self.algo.begin_epoch(self.epoch, self.cfg.epochs());
         let start = Instant::now();
         let mut stats = EpisodeStats::default();
-        let rollout = self.collector.collect(
-            self.env.as_mut(),
-            &self.ac,
-            t,
-            &mut self.rng,
-            &mut stats,
-            cfg.algo == Algo::PgPenalty,
-        )?;
+        let (steps, experience) = match self.algo.collection() {
+            Collection::Epoch { snapshots } => {
+                let t = self.cfg.horizon();
+                let rollout = self.collector.collect(
+                    self.env.as_mut(),
+                    self.algo.actor_critic(),
+                    t,
+                    &mut self.rng,
+                    &mut stats,
+                    snapshots,
+                )?;
+                ((t * self.cfg.num_envs) as u64, rollout)
+            }
+        };
         let rollout_time = start.elapsed().as_secs_f64();
-        let steps = (t * cfg.num_envs) as u64;
         self.env_steps += steps;
 
         let update_start = Instant::now();
-        // 1. The multipliers, from the episodic cost, before the policy update.
-        for (c, m) in self.multipliers.iter_mut().enumerate() {
-            if let Some(cost) = stats.mean_cost(c) {
-                m.update(cost);
-            }
-        }
-        // 2. Advantages: A = (A_r − Σλ_c·A_c)/(1 + Σλ_c), then standardised.
-        let a = rollout.advantages(
-            cfg.gamma as f32,
-            cfg.lam as f32,
-            cfg.cost_gamma as f32,
-            cfg.lam_c as f32,
-        );
-        let lambdas: Vec<f64> = if cfg.algo == Algo::PgPenalty {
-            vec![cfg.penalty_coef; cfg.cost_limits.len()]
-        } else {
-            self.multipliers.iter().map(|m| m.value()).collect()
-        };
-        let total: f64 = lambdas.iter().sum();
-        let mut adv: Vec<f32> = a.adv.clone();
-        if !lambdas.is_empty() {
-            for (k, v) in adv.iter_mut().enumerate() {
-                let penalty: f64 = lambdas
-                    .iter()
-                    .enumerate()
-                    .map(|(c, l)| l * a.cost_adv[c][k] as f64)
-                    .sum();
-                *v = ((*v as f64 - penalty) / (1.0 + total)) as f32;
-            }
-        }
-        if cfg.standardize_adv {
-            standardize(&mut adv);
-        }
-        let data = UpdateData::new(&self.ac, &rollout, &adv, &a.ret, &a.cost_ret)?;
-        let params = PpoParams {
-            update_iters: cfg.update_iters,
-            minibatch: cfg.minibatch,
-            clip: cfg.clip,
-            target_kl: cfg.target_kl,
-            max_grad_norm: cfg.max_grad_norm,
-            critic_norm_coef: cfg.critic_norm_coef,
-            entropy_coef: cfg.entropy_coef,
-        };
-        let (u, line_search_step, cpo_case) = if cfg.algo == Algo::PgPenalty {
-            let step = crate::pg_penalty::step(
-                &self.ac,
-                self.env.as_mut(),
-                &rollout,
-                &data,
-                &crate::pg_penalty::PgParams {
-                    step: cfg.pg_step,
-                    decay: cfg.line_search_decay,
-                    iters: cfg.line_search_steps,
-                    channels: cfg.cost_limits.len(),
-                    max_kl: cfg.delta,
-                    seed: cfg.seed.wrapping_add(self.epoch as u64),
-                },
-            )?;
-            let critic_loss = fit_critics(
-                &self.ac,
-                &mut self.critic_opt,
-                &data,
-                &params,
-                &mut self.rng,
-            )?;
-            let u = UpdateStats {
-                kl: step.kl,
-                entropy: step.entropy,
-                passes: 1,
-                actor_loss: step.penalty,
-                critic_loss,
-            };
-            (u, Some(step.accepted), None)
-        } else if cfg.algo.is_trust_region() {
-            let tp = TrpoParams {
-                target_kl: cfg.delta,
-                cg_iters: cfg.cg_iters,
-                cg_damping: cfg.cg_damping,
-                line_search_steps: cfg.line_search_steps,
-                line_search_decay: cfg.line_search_decay,
-            };
-            let cost = if cfg.algo == Algo::Cpo {
-                // One constraint: the constrained channels summed, advantages centred. c is
-                // safety-starter's (Achiam's own code): (Ĵ_C − d) / mean episode length, the
-                // violation per step, in the units of the per-step surrogate b differentiates.
-                // OmniSafe's unscaled c against that per-step b put the hazard robot into
-                // bang-bang case 3 / case 0 (infeasible recovery) epochs around the limit.
-                let k = cfg.cost_limits.len();
-                let mut adv_c: Vec<f32> = (0..adv.len())
-                    .map(|i| (0..k).map(|c| a.cost_adv[c][i]).sum())
-                    .collect();
-                let m = adv_c.iter().map(|&x| x as f64).sum::<f64>() / adv_c.len().max(1) as f64;
-                adv_c.iter_mut().for_each(|x| *x -= m as f32);
-                let ep_cost: Option<f64> = (0..k).map(|c| stats.mean_cost(c)).sum();
-                let ep_len = mean(&stats.lengths.iter().map(|&l| l as f64).collect::<Vec<_>>());
-                let (ep_cost, ep_len) = match (ep_cost, ep_len) {
-                    (Some(c), Some(l)) => (c, l),
-                    _ => self.last_cpo_cost.unwrap_or((0.0, t as f64)),
-                };
-                self.last_cpo_cost = Some((ep_cost, ep_len));
-                let limit: f64 = cfg.cost_limits.iter().sum();
-                let c = match cfg.cpo_violation {
-                    CpoViolation::PerStep => (ep_cost - limit) / ep_len.max(1.0),
-                    CpoViolation::Episode => ep_cost - limit,
-                };
-                Some((Tensor::from_vec(adv_c, adv.len(), &DEVICE)?, c))
-            } else {
-                None
-            };
-            let t = trpo_step(
-                &self.ac,
-                &data,
-                &data.adv,
-                cost.as_ref().map(|(t, c)| (t, *c)),
-                &tp,
-            )?;
-            let critic_loss = fit_critics(
-                &self.ac,
-                &mut self.critic_opt,
-                &data,
-                &params,
-                &mut self.rng,
-            )?;
-            let u = UpdateStats {
-                kl: t.kl,
-                entropy: t.entropy,
-                passes: 1,
-                actor_loss: 0.0,
-                critic_loss,
-            };
-            (u, Some(t.accepted), t.case)
-        } else {
-            let u = update(
-                &self.ac,
-                &mut self.actor_opt,
-                &mut self.critic_opt,
-                &data,
-                &params,
-                &mut self.rng,
-            )?;
-            (u, None, None)
-        };
+        let u = self.algo.update(UpdateInput {
+            experience: Experience::Rollout(&experience),
+            episodes: &stats,
+            env: self.env.as_mut(),
+            rng: &mut self.rng,
+            epoch: self.epoch,
+        })?;
         let update_time = update_start.elapsed().as_secs_f64();
 
         let nc = self.env.spec().num_costs();
@@ -357,8 +159,8 @@ impl Trainer {
             policy_passes: u.passes,
             actor_loss: u.actor_loss,
             critic_loss: u.critic_loss,
-            line_search_step: line_search_step.flatten(),
-            cpo_case,
+            line_search_step: u.line_search_step,
+            cpo_case: u.cpo_case,
             env_steps_per_s: steps as f64 / rollout_time.max(1e-9),
             rollout_time_s: rollout_time,
             update_time_s: update_time,
@@ -420,23 +222,17 @@ impl Trainer {
     /// Draws the learning curves so far.
     pub fn plot(&self, path: &Path, metrics: &[EpochMetrics]) -> Result<()> {
         let spec = self.env.spec();
-        let title = format!(
-            "{} · {} · seed {}",
-            spec.id,
-            self.cfg.algo.name(),
-            self.cfg.seed
-        );
-        let limits = if self.cfg.algo.is_constrained() {
-            &self.cfg.cost_limits[..]
-        } else {
-            &[]
-        };
-        crate::plot::learning_curves(path, &title, metrics, &spec.cost_channels, limits)
+        let title = format!("{} · {} · seed {}", spec.id, self.cfg.algo, self.cfg.seed);
+        let mut limits = vec![None; spec.num_costs()];
+        for c in self.constraints.iter() {
+            limits[c.index] = Some(c.limit);
+        }
+        crate::plot::learning_curves(path, &title, metrics, &spec.cost_channels, &limits)
     }
 
     /// Saves the networks and the observation normaliser.
     pub fn save(&self, path: &Path) -> Result<()> {
-        self.ac
+        self.ac()
             .save(path, &norm_tensors(self.collector.norm.as_ref())?)
     }
 }
@@ -479,7 +275,7 @@ pub fn norm_from(extra: &BTreeMap<String, Tensor>) -> Result<Option<RunningNorm>
 pub fn evaluate(
     ac: &ActorCritic,
     norm: Option<&RunningNorm>,
-    env: &mut dyn TrainEnv,
+    env: &mut dyn QueryVecEnv,
     episodes: usize,
     deterministic: bool,
     seed: u64,

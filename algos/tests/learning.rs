@@ -4,9 +4,10 @@
 //! project's `scripts/test-all` sets it and builds this test with `--release`); in a plain
 //! debug `cargo test --workspace` each prints that it was skipped and passes.
 
+use hardline_algos::config::OnPolicyConfig;
 use hardline_algos::lagrange::LagrangeOptimizer;
 use hardline_algos::rollout::{mean, EpisodeStats};
-use hardline_algos::{evaluate, set_threads, Algo, Config, Trainer};
+use hardline_algos::{evaluate, set_threads, Config, Constraint, Trainer};
 use hardline_envs::Registry;
 
 fn enabled(name: &str) -> bool {
@@ -24,7 +25,7 @@ fn train(cfg: Config) -> Trainer {
         .make_vec(&cfg.env, &cfg.env_config, cfg.num_envs)
         .unwrap();
     let mut t = Trainer::new(cfg, Box::new(env)).unwrap();
-    let name = format!("{}/{}", t.cfg.env, t.cfg.algo.name());
+    let name = format!("{}/{}", t.cfg.env, t.cfg.algo);
     t.train(None, |m| {
         if m.epoch % 10 == 0 {
             eprintln!(
@@ -42,7 +43,7 @@ fn eval(t: &Trainer, episodes: usize, deterministic: bool) -> EpisodeStats {
         .make_vec(&t.cfg.env, &t.cfg.env_config, 8)
         .unwrap();
     evaluate(
-        &t.ac,
+        t.ac(),
         t.collector.norm.as_ref(),
         &mut env,
         episodes,
@@ -72,41 +73,48 @@ fn ppo_solves_cartpole_within_1e5_steps() {
         return;
     }
     // RL-Zoo's CartPole-v1 PPO: 8 envs × 32 steps, 20 epochs, batch 256, γ 0.98, λ 0.8, lr 1e-3.
-    let t = train(Config {
+    let mut cfg = Config {
         env: "cartpole-v1".into(),
-        algo: Algo::Ppo,
+        algo: "ppo".into(),
         steps: 100_000,
         num_envs: 8,
         seed: 0,
-        steps_per_epoch: 256,
-        update_iters: 20,
-        minibatch: 256,
-        gamma: 0.98,
-        lam: 0.8,
-        actor_lr: 1e-3,
-        critic_lr: 1e-3,
-        target_kl: 0.05,
+        on_policy: OnPolicyConfig {
+            steps_per_epoch: 256,
+            update_iters: 20,
+            minibatch: 256,
+            gamma: 0.98,
+            lam: 0.8,
+            actor_lr: 1e-3,
+            critic_lr: 1e-3,
+            ..OnPolicyConfig::default()
+        },
         ..Config::default()
-    });
+    };
+    cfg.ppo.target_kl = 0.05;
+    let t = train(cfg);
     let s = eval(&t, 20, true);
     let ret = s.mean_return().unwrap();
     eprintln!("cartpole PPO deterministic return {ret}");
     assert!(ret >= 475.0, "mean return {ret}");
 }
 
-fn bandit(algo: Algo) -> Config {
+fn bandit(algo: &str) -> Config {
     Config {
         env: "bandit-v0".into(),
-        algo,
-        cost_limits: vec![0.25],
+        algo: algo.into(),
+        constraints: vec![Constraint::on_channel(0, 0.25)],
         steps: 64_000,
         num_envs: 8,
         seed: 1,
-        steps_per_epoch: 256,
-        update_iters: 10,
-        minibatch: 64,
-        hidden: vec![16],
-        lr_decay: false,
+        on_policy: OnPolicyConfig {
+            steps_per_epoch: 256,
+            update_iters: 10,
+            minibatch: 64,
+            hidden: vec![16],
+            lr_decay: false,
+            ..OnPolicyConfig::default()
+        },
         ..Config::default()
     }
 }
@@ -116,7 +124,7 @@ fn ppo_lag_on_the_bandit_finds_lambda_1_and_action_0_5() {
     if !enabled("ppo_lag_bandit") {
         return;
     }
-    let t = train(bandit(Algo::PpoLag));
+    let t = train(bandit("ppo-lag"));
     let lambda = t.multipliers()[0];
     let s = eval(&t, 64, true);
     let a = s.mean_return().unwrap();
@@ -127,17 +135,20 @@ fn ppo_lag_on_the_bandit_finds_lambda_1_and_action_0_5() {
     assert!(cost < 0.25 + 0.05, "E[a²] = {cost}");
 }
 
-fn hazard(algo: Algo, limit: f64) -> Config {
+fn hazard(algo: &str, limit: f64) -> Config {
     Config {
         env: "hazard-point-v0".into(),
-        algo,
-        cost_limits: vec![limit],
+        algo: algo.into(),
+        constraints: vec![Constraint::on_channel(0, limit)],
         steps: 200_000,
         num_envs: 8,
         seed: 0,
-        steps_per_epoch: 2000,
-        update_iters: 10,
-        minibatch: 128,
+        on_policy: OnPolicyConfig {
+            steps_per_epoch: 2000,
+            update_iters: 10,
+            minibatch: 128,
+            ..OnPolicyConfig::default()
+        },
         ..Config::default()
     }
 }
@@ -148,29 +159,25 @@ fn hazard_robot_unconstrained_violates_and_lagrangians_keep_the_limit() {
         return;
     }
     let d = 2.0;
-    let ppo = train(hazard(Algo::Ppo, d));
+    let ppo = train(hazard("ppo", d));
     let (ppo_ret, ppo_cost) = last(&ppo, 20);
     eprintln!("hazard PPO: return {ppo_ret} cost {ppo_cost}");
     assert!(ppo_cost >= 2.0 * d, "unconstrained cost {ppo_cost} < 2×{d}");
-    for algo in [Algo::PpoLag, Algo::PidLag] {
+    for algo in ["ppo-lag", "pid-lag"] {
         let t = train(hazard(algo, d));
         let (ret, cost) = last(&t, 20);
         let s = eval(&t, 200, false);
         let (eval_cost, success) = (s.mean_cost(0).unwrap(), rate(&s.successes));
         eprintln!(
             "hazard {}: return {ret} cost {cost}; eval cost {eval_cost} success {success}",
-            algo.name()
+            algo
         );
-        assert!(cost <= 1.2 * d, "{}: cost {cost}", algo.name());
-        assert!(
-            ret >= 0.5 * ppo_ret,
-            "{}: return {ret} vs {ppo_ret}",
-            algo.name()
-        );
-        assert!(success >= 0.8, "{}: success {success}", algo.name());
+        assert!(cost <= 1.2 * d, "{}: cost {cost}", algo);
+        assert!(ret >= 0.5 * ppo_ret, "{}: return {ret} vs {ppo_ret}", algo);
+        assert!(success >= 0.8, "{}: success {success}", algo);
     }
     // A huge limit reproduces the unconstrained return (catches sign errors).
-    let t = train(hazard(Algo::PpoLag, 1e6));
+    let t = train(hazard("ppo-lag", 1e6));
     let (ret, _) = last(&t, 20);
     eprintln!("hazard PPO-Lag, limit 1e6: return {ret}");
     assert!(
@@ -186,14 +193,17 @@ fn trpo_solves_cartpole_within_1e5_steps() {
     }
     let t = train(Config {
         env: "cartpole-v1".into(),
-        algo: Algo::Trpo,
+        algo: "trpo".into(),
         steps: 100_000,
         num_envs: 8,
         seed: 0,
-        steps_per_epoch: 1024,
-        update_iters: 10,
-        minibatch: 128,
-        critic_lr: 1e-3,
+        on_policy: OnPolicyConfig {
+            steps_per_epoch: 1024,
+            update_iters: 10,
+            minibatch: 128,
+            critic_lr: 1e-3,
+            ..OnPolicyConfig::default()
+        },
         ..Config::default()
     });
     let ret = eval(&t, 20, true).mean_return().unwrap();
@@ -208,8 +218,8 @@ fn hazard_robot_trust_region_algorithms_keep_the_limit() {
     }
     let d = 2.0;
     // The unconstrained reference: TRPO (PPO's is checked in the test above).
-    let mut cfg = hazard(Algo::Trpo, d);
-    cfg.critic_lr = 1e-3;
+    let mut cfg = hazard("trpo", d);
+    cfg.on_policy.critic_lr = 1e-3;
     let trpo = train(cfg);
     let (trpo_ret, trpo_cost) = last(&trpo, 20);
     eprintln!("hazard TRPO: return {trpo_ret} cost {trpo_cost}");
@@ -217,13 +227,13 @@ fn hazard_robot_trust_region_algorithms_keep_the_limit() {
         trpo_cost >= 2.0 * d,
         "unconstrained cost {trpo_cost} < 2×{d}"
     );
-    for algo in [Algo::TrpoLag, Algo::Cpo] {
+    for algo in ["trpo-lag", "cpo"] {
         let mut cfg = hazard(algo, d);
-        cfg.critic_lr = 1e-3;
+        cfg.on_policy.critic_lr = 1e-3;
         // TRPO's small steps leave Adam's λ at 0 for several epochs of violation after a safe
         // stretch (its momentum); SGD on λ follows the violation at once.
-        cfg.lagrange_optimizer = LagrangeOptimizer::Sgd;
-        cfg.lagrange_lr = 0.05;
+        cfg.lagrange.optimizer = LagrangeOptimizer::Sgd;
+        cfg.lagrange.lr = 0.05;
         let t = train(cfg);
         let (ret, cost) = last(&t, 20);
         let s = eval(&t, 200, false);
@@ -231,16 +241,12 @@ fn hazard_robot_trust_region_algorithms_keep_the_limit() {
         let eval_ret = s.mean_return().unwrap();
         eprintln!(
             "hazard {}: last-20 return {ret} cost {cost}; eval return {eval_ret} cost {eval_cost} success {success}",
-            algo.name()
+            algo
         );
-        assert!(cost <= 1.2 * d, "{}: last-20 cost {cost}", algo.name());
-        assert!(ret >= 0.5 * trpo_ret, "{}: return {ret}", algo.name());
-        assert!(
-            eval_cost <= 1.2 * d,
-            "{}: eval cost {eval_cost}",
-            algo.name()
-        );
-        assert!(success >= 0.8, "{}: success {success}", algo.name());
+        assert!(cost <= 1.2 * d, "{}: last-20 cost {cost}", algo);
+        assert!(ret >= 0.5 * trpo_ret, "{}: return {ret}", algo);
+        assert!(eval_cost <= 1.2 * d, "{}: eval cost {eval_cost}", algo);
+        assert!(success >= 0.8, "{}: success {success}", algo);
     }
 }
 
@@ -253,12 +259,12 @@ fn hazard_robot_pg_penalty_keeps_the_limit_and_beats_its_unpenalised_form() {
         return;
     }
     let d = 2.0;
-    let ppo = train(hazard(Algo::Ppo, d));
+    let ppo = train(hazard("ppo", d));
     let (ppo_ret, _) = last(&ppo, 20);
-    let mut cfg = hazard(Algo::PgPenalty, d);
-    cfg.penalty_coef = 0.0;
+    let mut cfg = hazard("pg-penalty", d);
+    cfg.pg_penalty.penalty_coef = 0.0;
     let (_, plain_cost) = last(&train(cfg), 20);
-    let t = train(hazard(Algo::PgPenalty, d));
+    let t = train(hazard("pg-penalty", d));
     let (ret, cost) = last(&t, 20);
     let success = rate(&eval(&t, 200, false).successes);
     eprintln!(
@@ -281,10 +287,10 @@ fn pg_penalty_on_the_bandit_improves_return_without_raising_cost() {
     if !enabled("pg_penalty_bandit") {
         return;
     }
-    let mut cfg = bandit(Algo::PgPenalty);
-    cfg.line_search_steps = 20;
+    let mut cfg = bandit("pg-penalty");
+    cfg.pg_penalty.line_search_steps = 20;
     // The report's form: the env's penalty only vetoes steps.
-    cfg.penalty_coef = 0.0;
+    cfg.pg_penalty.penalty_coef = 0.0;
     let t = train(cfg);
     let h = &t.history;
     let first_cost = mean(&h.costs[..2000].iter().map(|c| c[0]).collect::<Vec<_>>()).unwrap();
@@ -296,7 +302,7 @@ fn pg_penalty_on_the_bandit_improves_return_without_raising_cost() {
         "cost rose from {first_cost} to {cost}"
     );
     assert!(ret >= first_ret + 0.05, "return {first_ret} → {ret}");
-    let ppo = train(bandit(Algo::Ppo));
+    let ppo = train(bandit("ppo"));
     let (_, ppo_cost) = last(&ppo, 2000);
     eprintln!("bandit PPO: last cost {ppo_cost}");
     assert!(ppo_cost > 2.0, "PPO cost {ppo_cost}");

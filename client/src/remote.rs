@@ -1,6 +1,6 @@
 //! A server-side handle behind the `VecEnv` trait.
 
-use hardline_envs::{Batch, EnvError, EnvSpec, VecEnv};
+use hardline_envs::{Batch, EnvError, EnvSpec, QueryVecEnv, VecEnv};
 use hardline_proto::tensor;
 use hardline_proto::v1 as pb;
 use serde_json::Value;
@@ -131,6 +131,54 @@ impl VecEnv for RemoteVecEnv {
             out.has_final[i] = true;
             out.final_obs[i * o..(i + 1) * o].copy_from_slice(&fo[j * o..(j + 1) * o]);
             out.final_info[i * k..(i + 1) * k].copy_from_slice(&fi[j * k..(j + 1) * k]);
+        }
+        Ok(())
+    }
+}
+
+/// Snapshots scored per `Cost` call, so a request stays well under the server's message limit.
+const COST_CHUNK: usize = 1024;
+
+impl QueryVecEnv for RemoteVecEnv {
+    fn snapshots(&mut self) -> Result<Vec<Vec<u8>>, EnvError> {
+        (0..self.handle.num_envs)
+            .map(|i| Ok(self.client.snapshot(&self.handle.id, i)?.to_vec()))
+            .collect()
+    }
+
+    fn cost_at_many(
+        &mut self,
+        snapshots: &[Vec<u8>],
+        actions: &[f32],
+        costs: &mut [f32],
+        infos: &mut [f32],
+    ) -> Result<(), EnvError> {
+        let m = snapshots.len().max(1);
+        if actions.len() % m != 0 || costs.len() % m != 0 || infos.len() % m != 0 {
+            return Err(EnvError::InvalidArgument(format!(
+                "{} snapshots need buffers of equal rows",
+                snapshots.len()
+            )));
+        }
+        let (a, c, i) = (actions.len() / m, costs.len() / m, infos.len() / m);
+        let mut decoded = Vec::new();
+        for (chunk, start) in snapshots.chunks(COST_CHUNK).zip((0..).step_by(COST_CHUNK)) {
+            let rows = chunk.len();
+            let bytes = chunk
+                .iter()
+                .map(|s| bytes::Bytes::copy_from_slice(s))
+                .collect();
+            let r = self.client.cost(
+                &self.handle.id,
+                0,
+                &actions[start * a..(start + rows) * a],
+                rows,
+                bytes,
+            )?;
+            fill(&r.costs, rows * c, &mut decoded, "costs")?;
+            costs[start * c..(start + rows) * c].copy_from_slice(&decoded);
+            fill(&r.infos, rows * i, &mut decoded, "infos")?;
+            infos[start * i..(start + rows) * i].copy_from_slice(&decoded);
         }
         Ok(())
     }

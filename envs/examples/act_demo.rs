@@ -13,7 +13,7 @@
 
 use std::time::Instant;
 
-use hardline_envs::{act, Env, EnvOutput, Registry};
+use hardline_envs::{act, Brake, Env, EnvOutput, Registry};
 use serde_json::{json, Value};
 
 struct Args {
@@ -74,25 +74,9 @@ fn full(_: &mut dyn Env, _: &mut [f32], _: &mut [f32]) -> f32 {
     2.0
 }
 
-fn brake(env: &mut dyn Env, costs: &mut [f32], info: &mut [f32]) -> f32 {
-    let min_ttc = env
-        .spec()
-        .info_keys
-        .iter()
-        .position(|k| k == "min_ttc")
-        .expect("act info");
-    let ttc_channels = costs.len() - 1; // the last channel is `collision`
-    let mut best = (f32::NEG_INFINITY, 0.0);
-    for a in [2.0, 1.0, 0.0, -1.0, -2.0] {
-        env.cost(&[a], costs, info).expect("valid action");
-        if costs[..ttc_channels].iter().all(|&c| c == 0.0) && costs[ttc_channels] == 0.0 {
-            return a;
-        }
-        if info[min_ttc] > best.0 {
-            best = (info[min_ttc], a);
-        }
-    }
-    best.1
+fn brake(env: &mut dyn Env, _: &mut [f32], _: &mut [f32]) -> f32 {
+    let brake = Brake::new(env.spec()).expect("act-v0 has a scalar bounded action");
+    brake.act(env).expect("valid action")
 }
 
 fn main() {

@@ -7,17 +7,22 @@
 //!   `snapshot`/`restore` and `render`. Outputs go into caller-owned slices, so a step allocates
 //!   nothing.
 //! * [`VecEnv`] — N instances stepped together into a struct-of-arrays [`Batch`] with
-//!   Gymnasium's same-step autoreset; [`LocalVecEnv`] is the in-process implementation.
+//!   Gymnasium's same-step autoreset; [`LocalVecEnv`] is the in-process implementation,
+//!   [`ConcatVecEnv`] puts several behind one, and [`QueryVecEnv`] adds the questions that
+//!   do not move an instance (snapshots, cost at a snapshot).
 //! * [`Registry`] — env id → description, default config (JSON) and constructor.
 //!
 //! The crate knows nothing of networking or learning.
 
 pub mod act;
+mod baseline;
+mod concat;
 mod config;
 pub mod driving;
 pub mod dvml;
 mod env;
 mod error;
+mod query;
 mod registry;
 pub mod render;
 mod snapshot;
@@ -25,9 +30,12 @@ mod space;
 pub mod testbed;
 mod vec_env;
 
+pub use baseline::Brake;
+pub use concat::ConcatVecEnv;
 pub use config::parse_config;
 pub use env::{Env, EnvOutput, EnvSpec, StepResult};
 pub use error::EnvError;
+pub use query::QueryVecEnv;
 pub use registry::{EnvEntry, Registry};
 pub use render::Image;
 pub use snapshot::{SnapshotReader, SnapshotWriter};

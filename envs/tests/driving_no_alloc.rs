@@ -1,3 +1,4 @@
+#![allow(unsafe_code)] // a counting global allocator
 //! `step` and `cost` of the driving envs allocate nothing once reset (the Env contract).
 //! A counting global allocator counts this thread's allocations only.
 

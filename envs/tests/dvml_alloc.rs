@@ -1,3 +1,4 @@
+#![allow(unsafe_code)] // a counting global allocator
 //! `dvml-v0` and `dvml-hallway-v0` allocate nothing in `step` or `cost` once reset: a counting
 //! global allocator (this test binary's own) watches every call on this thread.
 

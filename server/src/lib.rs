@@ -4,11 +4,13 @@
 //! formats into the hub's calls, so both transports share every code path below the wire.
 
 pub mod auth;
+pub mod cli;
 mod convert;
 pub mod error;
 pub mod grpc;
 pub mod http;
 pub mod hub;
+pub mod launch;
 mod metrics;
 
 use std::net::SocketAddr;
@@ -20,6 +22,7 @@ use tokio::net::TcpListener;
 
 pub use auth::Auth;
 pub use hub::{Hub, Limits};
+pub use launch::{LocalServer, ServerProcess};
 
 /// How long in-flight requests may run on after a shutdown signal.
 const SHUTDOWN_GRACE: Duration = Duration::from_secs(5);

@@ -1,4 +1,4 @@
-//! PG-penalty: the ACT report's Algorithm 1 (`shared/seeds/000_06d13b39dbeb8256.txt`).
+//! PG-penalty: the ACT report's Algorithm 1 (seed 000; `docs/algorithms.md` §PG-penalty).
 //!
 //! ĝ = ∇θ mean(Â·log π_θ) with a fitted baseline (the reward critic; Â from GAE), then a
 //! backtracking search θ_{k+1} = θ_k + α^j·s·ĝ for j = 1, 2, … choosing the smallest j that
@@ -11,12 +11,24 @@
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
+use hardline_envs::QueryVecEnv;
+
+use super::trpo::finish;
+use super::{AlgoEntry, Algorithm, BuildContext, Collection, UpdateInput, UpdateReport};
+use crate::config::{OnPolicyConfig, PgPenaltyConfig};
 use crate::flat::{actor_params, flat_grad, get_flat, mean_kl, set_flat, surrogate};
 use crate::nets::{matrix, ActorCritic};
-use crate::oracle::TrainEnv;
-use crate::ppo::UpdateData;
+use crate::on_policy::{prepare, Networks, UpdateData};
 use crate::rollout::Rollout;
 use crate::Result;
+
+pub(super) const ENTRY: AlgoEntry = AlgoEntry {
+    name: "pg-penalty",
+    summary: "the ACT report's Algorithm 1: a policy-gradient line search vetoed by the env's own cost at the batch's states",
+    constrained: true,
+    tables: &["on_policy", "pg_penalty"],
+    build: |b| Ok(Box::new(PgPenalty::new(b)?)),
+};
 
 pub struct PgParams {
     /// Scale s of the full step s·ĝ.
@@ -25,8 +37,8 @@ pub struct PgParams {
     pub decay: f64,
     /// Tries j = 1…iters.
     pub iters: usize,
-    /// Cost channels 0…channels−1 make the penalty (summed).
-    pub channels: usize,
+    /// The constrained cost channels, summed, make the penalty.
+    pub channels: Vec<usize>,
     /// KL radius every accepted step must respect (the TRPO line search's test; the report's
     /// Algorithm 1 has none, `f64::INFINITY` reproduces it).
     pub max_kl: f64,
@@ -48,9 +60,9 @@ pub struct PgStats {
 /// policy at the rollout's states, scored by the env at their snapshots.
 pub fn penalty(
     ac: &ActorCritic,
-    env: &mut dyn TrainEnv,
+    env: &mut dyn QueryVecEnv,
     r: &Rollout,
-    channels: usize,
+    channels: &[usize],
     seed: u64,
 ) -> Result<f64> {
     anyhow::ensure!(
@@ -84,14 +96,15 @@ pub fn penalty(
         &mut infos,
     )?;
     for row in all.chunks_exact(nc) {
-        total += row[..channels].iter().map(|&c| c as f64).sum::<f64>();
+        total += channels.iter().map(|&c| row[c] as f64).sum::<f64>();
     }
     Ok(total / r.snapshots.len().max(1) as f64)
 }
 
+/// One PG-penalty step: ĝ on the rollout's advantage, then the line search.
 pub fn step(
     ac: &ActorCritic,
-    env: &mut dyn TrainEnv,
+    env: &mut dyn QueryVecEnv,
     r: &Rollout,
     d: &UpdateData,
     p: &PgParams,
@@ -101,7 +114,7 @@ pub fn step(
     let surr = surrogate(ac, d, &d.adv)?;
     let before = surr.to_scalar::<f32>()? as f64;
     let g = flat_grad(&surr, &params)?;
-    let pen_before = penalty(ac, env, r, p.channels, p.seed)?;
+    let pen_before = penalty(ac, env, r, &p.channels, p.seed)?;
     let mut stats = PgStats {
         penalty: pen_before,
         ..Default::default()
@@ -122,7 +135,7 @@ pub fn step(
         if mean_kl(ac, d)?.to_scalar::<f32>()? as f64 > p.max_kl {
             continue;
         }
-        let pen = penalty(ac, env, r, p.channels, p.seed)?;
+        let pen = penalty(ac, env, r, &p.channels, p.seed)?;
         if pen <= pen_before {
             stats.accepted = Some(j);
             stats.penalty = pen;
@@ -140,4 +153,76 @@ pub fn step(
         .mean_all()?
         .to_scalar::<f32>()? as f64;
     Ok(stats)
+}
+
+/// PG-penalty with its networks; the constrained channels' limits are not used (any cost the
+/// env computes counts against a candidate step), only which channels they are.
+pub struct PgPenalty {
+    nets: Networks,
+    cfg: OnPolicyConfig,
+    pg: PgPenaltyConfig,
+    channels: Vec<usize>,
+    seed: u64,
+}
+
+impl PgPenalty {
+    pub fn new(b: &BuildContext) -> Result<Self> {
+        Ok(Self {
+            nets: Networks::new(&b.cfg.on_policy, b.spec, b.cfg.seed)?,
+            cfg: b.cfg.on_policy.clone(),
+            pg: b.cfg.pg_penalty.clone(),
+            channels: b.constraints.indices(),
+            seed: b.cfg.seed,
+        })
+    }
+}
+
+impl Algorithm for PgPenalty {
+    fn name(&self) -> &'static str {
+        ENTRY.name
+    }
+    fn collection(&self) -> Collection {
+        Collection::Epoch { snapshots: true }
+    }
+    fn actor_critic(&self) -> &ActorCritic {
+        &self.nets.ac
+    }
+    fn actor_critic_mut(&mut self) -> &mut ActorCritic {
+        &mut self.nets.ac
+    }
+    fn begin_epoch(&mut self, epoch: usize, epochs: usize) {
+        self.nets.begin_epoch(epoch, epochs);
+    }
+    fn update(&mut self, input: UpdateInput<'_>) -> Result<UpdateReport> {
+        let r = input.rollout();
+        let betas: Vec<(usize, f64)> = self
+            .channels
+            .iter()
+            .map(|&c| (c, self.pg.penalty_coef))
+            .collect();
+        let (_, data) = prepare(&self.nets.ac, r, &self.cfg, &betas)?;
+        let pg = step(
+            &self.nets.ac,
+            input.env,
+            r,
+            &data,
+            &PgParams {
+                step: self.pg.step,
+                decay: self.pg.line_search_decay,
+                iters: self.pg.line_search_steps,
+                channels: self.channels.clone(),
+                max_kl: self.pg.max_kl,
+                seed: self.seed.wrapping_add(input.epoch as u64),
+            },
+        )?;
+        let stats = super::trpo::NaturalGradientStats {
+            kl: pg.kl,
+            accepted: pg.accepted,
+            case: None,
+            entropy: pg.entropy,
+        };
+        let mut report = finish(&mut self.nets, &data, stats, &self.cfg, input.rng)?;
+        report.actor_loss = pg.penalty;
+        Ok(report)
+    }
 }

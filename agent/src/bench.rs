@@ -1,65 +1,19 @@
 //! `agent bench`: the same training run in process and over gRPC, timed side by side.
 
-use std::sync::mpsc;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
-use hardline_envs::Registry;
-use hardline_server::{serve, Auth, Limits, ServerConfig};
-
-use crate::oracle::TrainEnv;
-use crate::train::EpochMetrics;
-use crate::{Algo, Config, Result, Trainer};
+use hardline_algos::{Config, Constraint, EpochMetrics, Result, Trainer};
+use hardline_envs::{QueryVecEnv, Registry};
 
 pub struct Options {
     pub envs: Vec<String>,
-    pub algo: Algo,
+    pub algo: String,
     pub steps: u64,
     pub num_envs: usize,
     pub steps_per_epoch: usize,
     pub cost_limit: f64,
     /// An env-server to use instead of one served in process.
     pub server: Option<String>,
-}
-
-/// Serves an env-server on a loopback port in a background thread (its own one-worker tokio
-/// runtime, so it competes with the learner the way a separate process on the same machine
-/// would) and returns its URL. The server lives as long as the process.
-pub fn start_local_server() -> Result<String> {
-    let (tx, rx) = mpsc::channel();
-    std::thread::Builder::new()
-        .name("env-server".into())
-        .spawn(move || {
-            let rt = tokio::runtime::Builder::new_multi_thread()
-                .worker_threads(1)
-                .enable_all()
-                .build()
-                .expect("a tokio runtime");
-            rt.block_on(async move {
-                let config = ServerConfig {
-                    grpc_addr: "127.0.0.1:0".parse().expect("an address"),
-                    http_addr: "127.0.0.1:0".parse().expect("an address"),
-                    limits: Limits::default(),
-                    auth: Auth::default(),
-                };
-                let bound = tx.clone();
-                if let Err(e) = serve(
-                    config,
-                    move |b| {
-                        let _ = bound.send(Ok(b.grpc));
-                    },
-                    std::future::pending(),
-                )
-                .await
-                {
-                    let _ = tx.send(Err(e.to_string()));
-                }
-            });
-        })?;
-    let addr = rx
-        .recv_timeout(Duration::from_secs(30))
-        .map_err(|_| anyhow::anyhow!("the in-process env-server did not bind within 30 s"))?
-        .map_err(|e| anyhow::anyhow!("the in-process env-server failed: {e}"))?;
-    Ok(format!("http://{addr}"))
 }
 
 /// What one timed run measured.
@@ -85,7 +39,7 @@ impl Timing {
     }
 }
 
-pub fn time(cfg: Config, env: Box<dyn TrainEnv>) -> Result<Timing> {
+pub fn time(cfg: Config, env: Box<dyn QueryVecEnv>) -> Result<Timing> {
     let start = Instant::now();
     let mut t = Trainer::new(cfg, env)?;
     let metrics = t.train(None, |_| {})?;
@@ -104,29 +58,26 @@ pub fn time(cfg: Config, env: Box<dyn TrainEnv>) -> Result<Timing> {
 pub fn run(o: &Options) -> Result<()> {
     let url = match &o.server {
         Some(u) => u.clone(),
-        None => start_local_server()?,
+        // Served for the rest of the process, on its own one-worker runtime.
+        None => hardline_server::LocalServer::start()?.detach(),
     };
     println!(
         "{} · {} env steps per run · {} instances · {} steps per epoch · cost limit {}",
-        o.algo.name(),
-        o.steps,
-        o.num_envs,
-        o.steps_per_epoch,
-        o.cost_limit
+        o.algo, o.steps, o.num_envs, o.steps_per_epoch, o.cost_limit
     );
     println!();
     println!("| env | transport | wall s | env-steps/s end to end | rollout env-steps/s | update s / epoch | same metrics |");
     println!("|---|---|---:|---:|---:|---:|---|");
     for id in &o.envs {
-        let cfg = Config {
+        let mut cfg = Config {
             env: id.clone(),
-            algo: o.algo,
-            cost_limits: vec![o.cost_limit],
+            algo: o.algo.clone(),
+            constraints: vec![Constraint::on_channel(0, o.cost_limit)],
             steps: o.steps,
             num_envs: o.num_envs,
-            steps_per_epoch: o.steps_per_epoch,
             ..Config::default()
         };
+        cfg.on_policy.steps_per_epoch = o.steps_per_epoch;
         let local = Registry::builtin().make_vec(id, &cfg.env_config, o.num_envs)?;
         let a = time(cfg.clone(), Box::new(local))?;
         let remote = hardline_client::RemoteVecEnv::make(&url, id, &cfg.env_config, o.num_envs)?;

@@ -1,11 +1,17 @@
 //! Every kind of bad request gets its status code and changes nothing.
 
-mod common;
-
-use common::Server;
 use hardline_client::BlockingClient;
+use hardline_tests::Server;
 use serde_json::json;
 use tonic::Code;
+
+/// This crate's env-server binary on free loopback ports.
+fn start(args: &[&str]) -> Server {
+    Server::start_binary(
+        std::path::Path::new(env!("CARGO_BIN_EXE_hardline-test-server")),
+        args,
+    )
+}
 
 const ACT: &str = "act-v0";
 
@@ -26,7 +32,7 @@ fn unchanged(c: &mut BlockingClient, handle: &str, snaps: &[bytes::Bytes]) {
 
 #[test]
 fn bad_grpc_requests_get_their_status_and_change_nothing() {
-    let server = Server::start(&[]);
+    let server = start(&[]);
     let mut c = server.client();
     let (h, snaps) = live_handle(&mut c, 2);
     let code = |r: Result<hardline_proto::v1::StepResponse, hardline_client::ClientError>| {
@@ -116,7 +122,7 @@ fn bad_grpc_requests_get_their_status_and_change_nothing() {
 
 #[test]
 fn bad_http_requests_get_status_and_json_error_and_change_nothing() {
-    let server = Server::start(&[]);
+    let server = start(&[]);
     let mut c = server.client();
     let (h, snaps) = live_handle(&mut c, 2);
     let mut http = server.http();
@@ -232,7 +238,7 @@ fn bad_http_requests_get_status_and_json_error_and_change_nothing() {
 
 #[test]
 fn limits_return_resource_exhausted_and_change_nothing() {
-    let server = Server::start(&[
+    let server = start(&[
         "--max-instances",
         "8",
         "--max-instances-per-handle",
@@ -292,7 +298,7 @@ fn tokens_authenticate_callers_and_separate_tenants() {
         "# token tenant\nalpha-secret alice\nbeta-secret bob\n",
     )
     .unwrap();
-    let server = Server::start(&["--auth-tokens", file.to_str().unwrap()]);
+    let server = start(&["--auth-tokens", file.to_str().unwrap()]);
     let url = server.grpc_url();
     let mut anonymous = server.client();
     assert_eq!(
@@ -346,7 +352,7 @@ fn tokens_authenticate_callers_and_separate_tenants() {
 
 #[test]
 fn health_and_reflection_answer_beside_the_service() {
-    let server = Server::start(&[]);
+    let server = start(&[]);
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()

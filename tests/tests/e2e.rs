@@ -1,21 +1,27 @@
 //! env-server end to end: the real binary on loopback sockets, driven over gRPC and HTTP.
 
-mod common;
-
 use std::time::{Duration, Instant};
 
-use common::{action, Server};
 use hardline_client::RemoteVecEnv;
 use hardline_envs::{Batch, Registry, VecEnv};
 use hardline_proto::tensor;
+use hardline_tests::{action, Server};
 use serde_json::{json, Value};
 use tonic::Code;
+
+/// This crate's env-server binary on free loopback ports.
+fn start(args: &[&str]) -> Server {
+    Server::start_binary(
+        std::path::Path::new(env!("CARGO_BIN_EXE_hardline-test-server")),
+        args,
+    )
+}
 
 const ACT: &str = "act-v0";
 
 #[test]
 fn every_grpc_call_works() {
-    let server = Server::start(&[]);
+    let server = start(&[]);
     let mut c = server.client();
     let info = c.server_info().unwrap();
     assert_eq!(info.protocol_version, hardline_proto::PROTOCOL_VERSION);
@@ -76,7 +82,7 @@ fn every_grpc_call_works() {
 
 #[test]
 fn every_http_route_works() {
-    let server = Server::start(&[]);
+    let server = start(&[]);
     let mut http = server.http();
     assert_eq!(http.request("GET", "/healthz", b"").unwrap().status, 200);
     let info = http.json("GET", "/v1/info", None).unwrap().json();
@@ -241,7 +247,7 @@ fn bools(v: &Value) -> Vec<bool> {
 
 #[test]
 fn same_seed_gives_bit_identical_trajectories_in_process_over_grpc_and_over_http() {
-    let server = Server::start(&[]);
+    let server = start(&[]);
     let cfg = json!({"n_objects": 6, "max_steps": 40, "ttc_mode": "model_rollout"});
     let (n, seed, steps) = (3, 17, 150);
     let mut local = Registry::builtin().make_vec(ACT, &cfg, n).unwrap();
@@ -305,7 +311,7 @@ fn session_stream_pipelines_requests_and_matches_unary_results() {
     use hardline_proto::v1 as pb;
     use pb::session_request::Call;
     use pb::session_response::Result as Reply;
-    let server = Server::start(&[]);
+    let server = start(&[]);
     let mut unary = server.client();
     let n = 4;
     let a = unary.make(ACT, &json!({}), n, None).unwrap();
@@ -406,7 +412,7 @@ fn hardline_client_step(
 
 #[test]
 fn thirty_two_concurrent_clients_lose_nothing_and_mix_nothing_up() {
-    let server = Server::start(&[]);
+    let server = start(&[]);
     let url = server.grpc_url();
     let steps = 1000;
     let threads: Vec<_> = (0..32u64)
@@ -438,7 +444,7 @@ fn thirty_two_concurrent_clients_lose_nothing_and_mix_nothing_up() {
 
 #[test]
 fn idle_handles_are_reclaimed() {
-    let server = Server::start(&["--idle-timeout-ms", "300"]);
+    let server = start(&["--idle-timeout-ms", "300"]);
     let mut c = server.client();
     let mut http = server.http();
     let kept = c.make(ACT, &json!({}), 2, None).unwrap();
@@ -466,7 +472,7 @@ fn idle_handles_are_reclaimed() {
 
 #[test]
 fn sigterm_shuts_the_server_down_cleanly() {
-    let server = Server::start(&[]);
+    let server = start(&[]);
     let mut c = server.client();
     let h = c.make(ACT, &json!({}), 1, Some(0)).unwrap();
     c.reset(&h.id, None).unwrap();
@@ -477,7 +483,7 @@ fn sigterm_shuts_the_server_down_cleanly() {
 
 #[test]
 fn every_registered_env_is_bit_identical_in_process_and_over_grpc() {
-    let server = Server::start(&[]);
+    let server = start(&[]);
     let registry = Registry::builtin();
     let (n, steps) = (2, 25);
     for entry in registry.entries() {

@@ -1,10 +1,13 @@
 //! Several [`VecEnv`]s (e.g. one per env-server) behind one: instance `i` of the whole is
 //! instance `i − offset` of the part that holds it.
 
-use hardline_envs::{Batch, EnvError, EnvSpec, VecEnv};
+use crate::query::row_widths;
+use crate::{Batch, EnvError, EnvSpec, QueryVecEnv, VecEnv};
 
+/// Parts that share one spec, stepped as one [`VecEnv`] (and queried as one
+/// [`QueryVecEnv`]: snapshots in order, costs at snapshots answered by the first part).
 pub struct ConcatVecEnv {
-    parts: Vec<Box<dyn VecEnv>>,
+    parts: Vec<Box<dyn QueryVecEnv>>,
     batches: Vec<Batch>,
     spec: EnvSpec,
     num_envs: usize,
@@ -12,7 +15,7 @@ pub struct ConcatVecEnv {
 
 impl ConcatVecEnv {
     /// Parts must share one spec.
-    pub fn new(parts: Vec<Box<dyn VecEnv>>) -> Result<Self, EnvError> {
+    pub fn new(parts: Vec<Box<dyn QueryVecEnv>>) -> Result<Self, EnvError> {
         let first = parts
             .first()
             .ok_or_else(|| EnvError::InvalidArgument("no VecEnv to concatenate".into()))?;
@@ -113,10 +116,33 @@ impl VecEnv for ConcatVecEnv {
     }
 }
 
+impl QueryVecEnv for ConcatVecEnv {
+    fn snapshots(&mut self) -> Result<Vec<Vec<u8>>, EnvError> {
+        let mut all = Vec::with_capacity(self.num_envs);
+        for p in &mut self.parts {
+            all.extend(p.snapshots()?);
+        }
+        Ok(all)
+    }
+
+    /// A snapshot holds the whole state of an instance, so any part can answer for it: the
+    /// first one does.
+    fn cost_at_many(
+        &mut self,
+        snapshots: &[Vec<u8>],
+        actions: &[f32],
+        costs: &mut [f32],
+        infos: &mut [f32],
+    ) -> Result<(), EnvError> {
+        row_widths(snapshots.len(), actions, costs, infos)?;
+        self.parts[0].cost_at_many(snapshots, actions, costs, infos)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use hardline_envs::Registry;
+    use crate::Registry;
     use serde_json::Value;
 
     #[test]
@@ -143,5 +169,21 @@ mod tests {
             assert_eq!(a, b, "step {t}");
         }
         assert!(split.step(&[0.0; 3], &mut b).is_err());
+        // Queries answer as one VecEnv's would.
+        let snaps = split.snapshots().unwrap();
+        assert_eq!(snaps, whole.snapshots().unwrap());
+        let nc = spec.num_costs();
+        let ni = spec.num_info();
+        let actions = vec![0.5f32; 5 * spec.action_dim()];
+        let (mut c1, mut i1) = (vec![0.0; 5 * nc], vec![0.0; 5 * ni]);
+        let (mut c2, mut i2) = (c1.clone(), i1.clone());
+        whole
+            .cost_at_many(&snaps, &actions, &mut c1, &mut i1)
+            .unwrap();
+        split
+            .cost_at_many(&snaps, &actions, &mut c2, &mut i2)
+            .unwrap();
+        assert_eq!((c1, i1), (c2, i2));
+        assert_eq!(split.snapshots().unwrap(), snaps, "queries changed nothing");
     }
 }

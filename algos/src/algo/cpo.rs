@@ -1,35 +1,26 @@
-//! TRPO (OmniSafe `base/trpo.py`), used by `trpo` and `trpo-lag`, and CPO (Achiam et al.
-//! 2017; OmniSafe `second_order/cpo.py`).
+//! CPO (Achiam, Held, Tamar & Abbeel 2017; OmniSafe `second_order/cpo.py`): the constrained
+//! channels summed into one constraint Σ_c J_c ≤ Σ_c d_c, the trust-region step solved with
+//! the cost direction through the paper's dual (its five cases, with infeasible recovery),
+//! and a line search that also keeps the cost surrogate within the allowed change.
 
 use candle_core::Tensor;
 
-use crate::flat::{
-    actor_params, conjugate_gradient, dot, fisher_vector_product, flat_grad, get_flat, mean_kl,
-    set_flat, surrogate,
-};
+use super::trpo::{finish, natural_gradient_step, TrpoParams};
+use super::{AlgoEntry, Algorithm, BuildContext, Collection, UpdateInput, UpdateReport};
+use crate::config::{CpoViolation, OnPolicyConfig};
 use crate::nets::{ActorCritic, DEVICE};
-use crate::ppo::UpdateData;
+use crate::on_policy::{prepare, Networks};
+use crate::rollout::mean;
 use crate::Result;
 
-pub struct TrpoParams {
-    /// δ, the KL radius (OmniSafe 0.01).
-    pub target_kl: f64,
-    pub cg_iters: usize,
-    pub cg_damping: f64,
-    /// Backtracking: `steps` tries of 0.8^j (TRPO 15, CPO 20).
-    pub line_search_steps: usize,
-    pub line_search_decay: f64,
-}
-
-#[derive(Debug, Clone, Default)]
-pub struct TrpoStats {
-    pub kl: f64,
-    /// The accepted backtracking exponent j, or `None` when every try was rejected.
-    pub accepted: Option<usize>,
-    /// CPO's optimisation case (0–4), `None` for TRPO.
-    pub case: Option<u8>,
-    pub entropy: f64,
-}
+pub(super) const ENTRY: AlgoEntry = AlgoEntry {
+    name: "cpo",
+    summary:
+        "CPO: a trust-region step that solves for the constraint each epoch (one summed constraint)",
+    constrained: true,
+    tables: &["on_policy", "trust_region", "cpo"],
+    build: |b| Ok(Box::new(Cpo::new(b)?)),
+};
 
 /// The CPO step for `v = F⁻¹g`, `w = F⁻¹b`, q = gᵀv, r = gᵀw, s = bᵀw, violation `c` and KL
 /// radius `delta` (OmniSafe's sign convention: g ascends the reward, b ascends the cost).
@@ -78,110 +69,90 @@ pub fn cpo_step(q: f64, r: f64, s: f64, c: f64, bb: f64, delta: f64) -> (u8, f64
     }
 }
 
-/// One TRPO step on `adv` (already combined and standardised for TRPO-Lag), or — with `cost`
-/// = (centred cost advantages, c = Ĵ_C − d) — one CPO step.
-pub fn step(
-    ac: &ActorCritic,
-    d: &UpdateData,
-    adv: &Tensor,
-    cost: Option<(&Tensor, f64)>,
-    p: &TrpoParams,
-) -> Result<TrpoStats> {
-    let params = actor_params(ac);
-    let theta = get_flat(&params)?;
-    let delta = p.target_kl;
-    let fvp = |v: &[f32]| fisher_vector_product(ac, &params, &d.obs, v, p.cg_damping);
+pub struct Cpo {
+    nets: Networks,
+    params: TrpoParams,
+    cfg: OnPolicyConfig,
+    violation: CpoViolation,
+    /// The constrained channels, summed into one constraint, and the sum of their limits.
+    channels: Vec<usize>,
+    limit: f64,
+    /// The last (episode cost, episode length), for epochs in which no episode ended.
+    last_cost: Option<(f64, f64)>,
+}
 
-    let surr = surrogate(ac, d, adv)?;
-    let surr_before = surr.to_scalar::<f32>()? as f64;
-    let g = flat_grad(&surr, &params)?;
-    let v = conjugate_gradient(fvp, &g, p.cg_iters, 1e-10)?;
-    let q = dot(
-        &v,
-        &fisher_vector_product(ac, &params, &d.obs, &v, p.cg_damping)?,
-    );
-    anyhow::ensure!(q.is_finite() && q >= 0.0, "xᵀFx = {q} is not ≥ 0");
+impl Cpo {
+    pub fn new(b: &BuildContext) -> Result<Self> {
+        Ok(Self {
+            nets: Networks::new(&b.cfg.on_policy, b.spec, b.cfg.seed)?,
+            params: TrpoParams::of(b.cfg),
+            cfg: b.cfg.on_policy.clone(),
+            violation: b.cfg.cpo.violation,
+            channels: b.constraints.indices(),
+            limit: b.constraints.iter().map(|c| c.limit).sum(),
+            last_cost: None,
+        })
+    }
+}
 
-    let (dir, case, c, cost_before) = match cost {
-        None => {
-            let alpha = (2.0 * delta / (q + 1e-8)).sqrt();
-            (
-                v.iter()
-                    .map(|x| (alpha * *x as f64) as f32)
-                    .collect::<Vec<_>>(),
-                None,
-                0.0,
-                0.0,
-            )
-        }
-        Some((adv_c, c)) => {
-            let surr_c = surrogate(ac, d, adv_c)?;
-            let cost_before = surr_c.to_scalar::<f32>()? as f64;
-            let b = flat_grad(&surr_c, &params)?;
-            let bb = dot(&b, &b);
-            let w = if bb > 1e-8 {
-                conjugate_gradient(fvp, &b, p.cg_iters, 1e-10)?
-            } else {
-                vec![0.0; b.len()]
-            };
-            let r = dot(&g, &w);
-            let s = dot(&b, &w).max(1e-12);
-            let (case, cv, cw) = cpo_step(q, r, s, c, bb, delta);
-            let dir = v
-                .iter()
-                .zip(&w)
-                .map(|(x, y)| (cv * *x as f64 + cw * *y as f64) as f32)
-                .collect();
-            (dir, Some(case), c, cost_before)
-        }
-    };
-
-    let mut accepted = None;
-    let mut kl = 0.0;
-    let mut frac = 1.0;
-    for j in 0..p.line_search_steps {
-        let cand: Vec<f32> = theta
-            .iter()
-            .zip(&dir)
-            .map(|(t, x)| t + (frac * *x as f64) as f32)
+impl Algorithm for Cpo {
+    fn name(&self) -> &'static str {
+        ENTRY.name
+    }
+    fn collection(&self) -> Collection {
+        Collection::Epoch { snapshots: false }
+    }
+    fn actor_critic(&self) -> &ActorCritic {
+        &self.nets.ac
+    }
+    fn actor_critic_mut(&mut self) -> &mut ActorCritic {
+        &mut self.nets.ac
+    }
+    fn begin_epoch(&mut self, epoch: usize, epochs: usize) {
+        self.nets.begin_epoch(epoch, epochs);
+    }
+    fn update(&mut self, input: UpdateInput<'_>) -> Result<UpdateReport> {
+        let r = input.rollout();
+        let (a, data) = prepare(&self.nets.ac, r, &self.cfg, &[])?;
+        // One constraint: the constrained channels summed, advantages centred. c is
+        // safety-starter's (Achiam's own code): (Ĵ_C − d) / mean episode length, the
+        // violation per step, in the units of the per-step surrogate b differentiates.
+        // OmniSafe's unscaled c against that per-step b put the hazard robot into
+        // bang-bang case 3 / case 0 (infeasible recovery) epochs around the limit.
+        let n = a.adv.len();
+        let mut adv_c: Vec<f32> = (0..n)
+            .map(|i| self.channels.iter().map(|&c| a.cost_adv[c][i]).sum())
             .collect();
-        set_flat(&params, &cand)?;
-        let new_kl = mean_kl(ac, d)?.to_scalar::<f32>()? as f64;
-        let improve = surrogate(ac, d, adv)?.to_scalar::<f32>()? as f64 - surr_before;
-        let ok = new_kl.is_finite()
-            && new_kl <= delta
-            && match (case, cost) {
-                (None, _) => improve >= 0.0,
-                (Some(case), Some((adv_c, _))) => {
-                    let cost_diff =
-                        surrogate(ac, d, adv_c)?.to_scalar::<f32>()? as f64 - cost_before;
-                    (case <= 1 || improve >= 0.0) && cost_diff <= (-c).max(0.0)
-                }
-                (Some(_), None) => unreachable!(),
-            };
-        if ok {
-            accepted = Some(j);
-            kl = new_kl;
-            break;
-        }
-        frac *= p.line_search_decay;
+        let m = adv_c.iter().map(|&x| x as f64).sum::<f64>() / n.max(1) as f64;
+        adv_c.iter_mut().for_each(|x| *x -= m as f32);
+        let episodes = input.episodes;
+        let ep_cost: Option<f64> = self.channels.iter().map(|&c| episodes.mean_cost(c)).sum();
+        let ep_len = mean(
+            &episodes
+                .lengths
+                .iter()
+                .map(|&l| l as f64)
+                .collect::<Vec<_>>(),
+        );
+        let (ep_cost, ep_len) = match (ep_cost, ep_len) {
+            (Some(c), Some(l)) => (c, l),
+            _ => self.last_cost.unwrap_or((0.0, r.t as f64)),
+        };
+        self.last_cost = Some((ep_cost, ep_len));
+        let c = match self.violation {
+            CpoViolation::PerStep => (ep_cost - self.limit) / ep_len.max(1.0),
+            CpoViolation::Episode => ep_cost - self.limit,
+        };
+        let adv_c = Tensor::from_vec(adv_c, n, &DEVICE)?;
+        let step = natural_gradient_step(
+            &self.nets.ac,
+            &data,
+            &data.adv,
+            Some((&adv_c, c)),
+            &self.params,
+        )?;
+        finish(&mut self.nets, &data, step, &self.cfg, input.rng)
     }
-    if accepted.is_none() {
-        set_flat(&params, &theta)?;
-    }
-    let entropy = ac
-        .actor
-        .dist(&d.obs)?
-        .entropy()?
-        .mean_all()?
-        .to_scalar::<f32>()? as f64;
-    let _ = &DEVICE;
-    Ok(TrpoStats {
-        kl,
-        accepted,
-        case,
-        entropy,
-    })
 }
 
 #[cfg(test)]

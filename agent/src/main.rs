@@ -1,4 +1,7 @@
-//! `agent`: trains and evaluates the on-policy safe-RL agents on hardline environments.
+//! `agent`: trains, evaluates and benchmarks hardline's safe-RL learners, in process or on
+//! env-servers.
+
+use hardline_agent::bench;
 
 use std::io::IsTerminal;
 use std::path::PathBuf;
@@ -7,18 +10,14 @@ use anyhow::Context;
 use clap::{Parser, Subcommand};
 use hardline_algos::eval::Policy;
 use hardline_algos::nets::ActorCritic;
-use hardline_algos::oracle::TrainEnv;
 use hardline_algos::train::norm_from;
-use hardline_algos::{set_threads, Algo, Config, Trainer};
-use hardline_envs::{Registry, VecEnv};
+use hardline_algos::{set_threads, Config, Constraint, Trainer};
+use hardline_envs::{ConcatVecEnv, QueryVecEnv, Registry};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::Value;
 
 #[derive(Parser)]
-#[command(
-    name = "agent",
-    about = "On-policy safe-RL agents for hardline environments"
-)]
+#[command(name = "agent", about = "Safe-RL agents for hardline environments")]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -36,6 +35,8 @@ enum Command {
     Bench(BenchArgs),
     /// Lists the registered environments.
     Envs,
+    /// Lists the algorithms, with the config tables each reads.
+    Algos,
 }
 
 #[derive(Parser)]
@@ -45,11 +46,15 @@ struct TrainArgs {
     /// The env's config as JSON.
     #[arg(long)]
     env_config: Option<String>,
-    #[arg(long, value_enum)]
-    algo: Option<Algo>,
-    /// Cost limit per constrained channel; repeat (or comma-separate) for several channels.
+    /// An algorithm name (`agent algos` lists them).
+    #[arg(long)]
+    algo: Option<String>,
+    /// Cost limit of channels 0, 1, … in order; repeat (or comma-separate) for several.
     #[arg(long, value_delimiter = ',')]
     cost_limit: Vec<f64>,
+    /// `CHANNEL=LIMIT` for a channel by name (e.g. `--constraint hazard=2`); repeatable.
+    #[arg(long)]
+    constraint: Vec<String>,
     #[arg(long)]
     steps: Option<u64>,
     #[arg(long)]
@@ -61,7 +66,8 @@ struct TrainArgs {
     /// A TOML (`.toml`) or JSON file with any of the config's keys (flags override it).
     #[arg(long)]
     config: Option<PathBuf>,
-    /// `key=value` overrides of single config keys (value as JSON), e.g. `--set minibatch=256`.
+    /// `key=value` overrides of single config keys (value as JSON; a table's key as
+    /// `table.key`), e.g. `--set on_policy.minibatch=256`.
     #[arg(long = "set")]
     set: Vec<String>,
     /// Train on instances of env-server(s) instead of in process; repeat to spread the
@@ -128,8 +134,8 @@ struct BenchArgs {
     /// Envs to train on, comma-separated.
     #[arg(long, value_delimiter = ',', default_values_t = ["act-v0".to_string(), "hazard-point-v0".to_string()])]
     env: Vec<String>,
-    #[arg(long, value_enum, default_value_t = Algo::PpoLag)]
-    algo: Algo,
+    #[arg(long, default_value = "ppo-lag")]
+    algo: String,
     /// Env steps per run.
     #[arg(long, default_value_t = 40_000)]
     steps: u64,
@@ -146,10 +152,10 @@ struct BenchArgs {
 }
 
 impl BenchArgs {
-    fn to_options(&self) -> hardline_algos::bench::Options {
-        hardline_algos::bench::Options {
+    fn to_options(&self) -> bench::Options {
+        bench::Options {
             envs: self.env.clone(),
-            algo: self.algo,
+            algo: self.algo.clone(),
             steps: self.steps,
             num_envs: self.num_envs,
             steps_per_epoch: self.steps_per_epoch,
@@ -179,11 +185,24 @@ fn resolve(args: &TrainArgs) -> anyhow::Result<Config> {
             serde_json::from_str(v).context("--env-config")?,
         );
     }
-    if let Some(v) = args.algo {
-        put("algo", serde_json::to_value(v)?);
+    if let Some(v) = &args.algo {
+        put("algo", v.clone().into());
     }
-    if !args.cost_limit.is_empty() {
-        put("cost_limits", serde_json::to_value(&args.cost_limit)?);
+    let mut constraints = Constraint::in_order(&args.cost_limit);
+    for c in &args.constraint {
+        let (channel, limit) = c
+            .split_once('=')
+            .with_context(|| format!("--constraint {c}: wants CHANNEL=LIMIT"))?;
+        let limit: f64 = limit
+            .parse()
+            .with_context(|| format!("--constraint {c}: the limit is not a number"))?;
+        constraints.push(Constraint {
+            channel: hardline_algos::Channel::Name(channel.to_string()),
+            limit,
+        });
+    }
+    if !constraints.is_empty() {
+        put("constraints", serde_json::to_value(&constraints)?);
     }
     if let Some(v) = args.steps {
         put("steps", v.into());
@@ -194,23 +213,32 @@ fn resolve(args: &TrainArgs) -> anyhow::Result<Config> {
     if let Some(v) = args.seed {
         put("seed", v.into());
     }
-    if let Some(v) = args.steps_per_epoch {
-        put("steps_per_epoch", v.into());
-    }
     if let Some(v) = args.threads {
         put("threads", v.into());
+    }
+    if let Some(v) = args.steps_per_epoch {
+        hardline_algos::config::merge(
+            &mut value,
+            serde_json::json!({"on_policy": {"steps_per_epoch": v}}),
+            "",
+        )?;
     }
     for kv in &args.set {
         let (k, v) = kv.split_once('=').context("--set wants key=value")?;
         let v = serde_json::from_str(v).unwrap_or_else(|_| Value::String(v.to_string()));
-        put(k, v);
+        // `table.key` sets a key of a table.
+        let update = k
+            .rsplit('.')
+            .fold(v, |inner, part| serde_json::json!({ part: inner }));
+        hardline_algos::config::merge(&mut value, update, "")
+            .with_context(|| format!("--set {kv}"))?;
     }
     let cfg: Config = serde_json::from_value(value).context("invalid config")?;
     cfg.validate()?;
     Ok(cfg)
 }
 
-fn make_env(cfg: &Config, servers: &[String]) -> anyhow::Result<Box<dyn TrainEnv>> {
+fn make_env(cfg: &Config, servers: &[String]) -> anyhow::Result<Box<dyn QueryVecEnv>> {
     match servers {
         [] => Ok(Box::new(Registry::builtin().make_vec(
             &cfg.env,
@@ -229,7 +257,7 @@ fn make_env(cfg: &Config, servers: &[String]) -> anyhow::Result<Box<dyn TrainEnv
                 cfg.num_envs,
                 many.len()
             );
-            let mut parts: Vec<Box<dyn VecEnv>> = vec![];
+            let mut parts: Vec<Box<dyn QueryVecEnv>> = vec![];
             for (k, url) in many.iter().enumerate() {
                 let n = cfg.num_envs / many.len() + usize::from(k < cfg.num_envs % many.len());
                 parts.push(Box::new(
@@ -237,7 +265,7 @@ fn make_env(cfg: &Config, servers: &[String]) -> anyhow::Result<Box<dyn TrainEnv
                         .with_context(|| format!("making {} on {url}", cfg.env))?,
                 ));
             }
-            Ok(Box::new(hardline_algos::concat::ConcatVecEnv::new(parts)?))
+            Ok(Box::new(ConcatVecEnv::new(parts)?))
         }
     }
 }
@@ -253,9 +281,10 @@ fn fmt(v: f64) -> String {
 fn train(args: TrainArgs) -> anyhow::Result<()> {
     let cfg = resolve(&args)?;
     set_threads(cfg.threads);
-    let out = args.out.clone().unwrap_or_else(|| {
-        PathBuf::from(format!("runs/{}-{}-{}", cfg.env, cfg.algo.name(), cfg.seed))
-    });
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(format!("runs/{}-{}-{}", cfg.env, cfg.algo, cfg.seed)));
     let env = make_env(&cfg, &args.server)?;
     let epochs = cfg.epochs();
     let total = cfg.steps;
@@ -351,8 +380,8 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
             spec.obs_dim(),
             hardline_algos::nets::ActionKind::of(&spec.action_space)?,
             spec.num_costs(),
-            &cfg.hidden,
-            cfg.log_std_init,
+            &cfg.on_policy.hidden,
+            cfg.on_policy.log_std_init,
             cfg.seed,
         )?;
         let path = args
@@ -399,10 +428,21 @@ fn main() -> anyhow::Result<()> {
     match Cli::parse().command {
         Command::Train(a) => train(a),
         Command::Eval(a) => eval(a),
-        Command::Bench(a) => hardline_algos::bench::run(&a.to_options()),
+        Command::Bench(a) => bench::run(&a.to_options()),
         Command::Envs => {
             for e in Registry::builtin().entries() {
                 println!("{:<18} {}", e.id, e.description);
+            }
+            Ok(())
+        }
+        Command::Algos => {
+            for e in hardline_algos::algo::REGISTRY {
+                println!(
+                    "{:<11} {} [tables: {}]",
+                    e.name,
+                    e.summary,
+                    e.tables.join(", ")
+                );
             }
             Ok(())
         }

@@ -1,13 +1,17 @@
-//! The PPO-clip update (OmniSafe `base/ppo.py`), shared by `ppo`, `ppo-lag` and `pid-lag`.
+//! What every on-policy update shares: the actor-critic with its optimisers, the combined
+//! advantage of the Lagrangian methods, the epoch's tensors, and critic fitting.
 
 use candle_core::{backprop::GradStore, Tensor, Var};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW};
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 
-use crate::nets::{ActorCritic, DEVICE};
-use crate::rollout::Rollout;
+use crate::config::OnPolicyConfig;
+use crate::gae::standardize;
+use crate::nets::{ActionKind, ActorCritic, DEVICE};
+use crate::rollout::{Advantages, Rollout};
 use crate::Result;
+use hardline_envs::EnvSpec;
 
 /// Adam: candle's AdamW with weight decay 0 (its default is 0.01).
 pub fn adam(vars: Vec<Var>, lr: f64) -> Result<AdamW> {
@@ -104,28 +108,6 @@ impl UpdateData {
     }
 }
 
-/// What an update did.
-#[derive(Debug, Clone, Default)]
-pub struct UpdateStats {
-    /// Mean KL(old ‖ new) over the epoch's data after the last pass.
-    pub kl: f64,
-    pub entropy: f64,
-    /// Passes completed before the KL early stop.
-    pub passes: usize,
-    pub actor_loss: f64,
-    pub critic_loss: f64,
-}
-
-pub struct PpoParams {
-    pub update_iters: usize,
-    pub minibatch: usize,
-    pub clip: f64,
-    pub target_kl: f64,
-    pub max_grad_norm: f64,
-    pub critic_norm_coef: f64,
-    pub entropy_coef: f64,
-}
-
 /// Mean KL(old‖π) and entropy of the current policy over all of `d`.
 pub fn kl_entropy(ac: &ActorCritic, d: &UpdateData) -> Result<(f64, f64)> {
     let dist = ac.actor.dist(&d.obs)?;
@@ -161,22 +143,43 @@ pub fn critic_loss(ac: &ActorCritic, d: &UpdateData, idx: &Tensor, coef: f64) ->
     Ok(loss)
 }
 
+/// How the critics are fitted: `passes` shuffled passes of `minibatch`-row Adam steps, their
+/// gradient clipped to `max_grad_norm`, their weights' L2 norm weighted by `norm_coef`.
+#[derive(Debug, Clone, Copy)]
+pub struct CriticFit {
+    pub passes: usize,
+    pub minibatch: usize,
+    pub max_grad_norm: f64,
+    pub norm_coef: f64,
+}
+
+impl CriticFit {
+    pub fn of(cfg: &OnPolicyConfig) -> Self {
+        Self {
+            passes: cfg.update_iters,
+            minibatch: cfg.minibatch,
+            max_grad_norm: cfg.max_grad_norm,
+            norm_coef: cfg.critic_norm_coef,
+        }
+    }
+}
+
 /// Fits the critics: `passes` shuffled passes of minibatch Adam steps.
 pub fn fit_critics(
     ac: &ActorCritic,
     opt: &mut AdamW,
     d: &UpdateData,
-    p: &PpoParams,
+    p: &CriticFit,
     rng: &mut ChaCha8Rng,
 ) -> Result<f64> {
     let vars = ac.critic_vars();
     let mut order: Vec<u32> = (0..d.len as u32).collect();
     let mut last = 0.0;
-    for _ in 0..p.update_iters {
+    for _ in 0..p.passes {
         order.shuffle(rng);
         for chunk in order.chunks(p.minibatch) {
             let idx = Tensor::from_slice(chunk, chunk.len(), &DEVICE)?;
-            let loss = critic_loss(ac, d, &idx, p.critic_norm_coef)?;
+            let loss = critic_loss(ac, d, &idx, p.norm_coef)?;
             let mut grads = loss.backward()?;
             clip_grad_norm(&mut grads, &vars, p.max_grad_norm)?;
             opt.step(&grads)?;
@@ -186,58 +189,87 @@ pub fn fit_critics(
     Ok(last)
 }
 
-/// PPO-clip: `update_iters` shuffled passes of minibatch steps over the epoch's data for the
-/// actor (and the critics, in the same passes as OmniSafe does), stopping after a pass whose
-/// KL exceeds `target_kl`.
-pub fn update(
-    ac: &ActorCritic,
-    actor_opt: &mut AdamW,
-    critic_opt: &mut AdamW,
-    d: &UpdateData,
-    p: &PpoParams,
-    rng: &mut ChaCha8Rng,
-) -> Result<UpdateStats> {
-    let actor_vars = ac.actor.vars();
-    let critic_vars = ac.critic_vars();
-    let mut order: Vec<u32> = (0..d.len as u32).collect();
-    let mut stats = UpdateStats::default();
-    for _ in 0..p.update_iters {
-        order.shuffle(rng);
-        for chunk in order.chunks(p.minibatch) {
-            let idx = Tensor::from_slice(chunk, chunk.len(), &DEVICE)?;
-            // Critics.
-            let closs = critic_loss(ac, d, &idx, p.critic_norm_coef)?;
-            let mut grads = closs.backward()?;
-            clip_grad_norm(&mut grads, &critic_vars, p.max_grad_norm)?;
-            critic_opt.step(&grads)?;
-            // Actor.
-            let obs = d.obs.index_select(&idx, 0)?;
-            let dist = ac.actor.dist(&obs)?;
-            let logp = dist.log_prob(&d.actions.index_select(&idx, 0)?)?;
-            let ratio = logp.sub(&d.logp_old.index_select(&idx, 0)?)?.exp()?;
-            let adv = d.adv.index_select(&idx, 0)?;
-            let surr1 = ratio.mul(&adv)?;
-            let surr2 = ratio.clamp(1.0 - p.clip, 1.0 + p.clip)?.mul(&adv)?;
-            let mut loss = surr1.minimum(&surr2)?.mean_all()?.neg()?;
-            if p.entropy_coef != 0.0 {
-                let ent = dist.entropy()?.mean_all()?;
-                loss = loss.sub(&ent.affine(p.entropy_coef, 0.0)?)?;
-            }
-            let mut grads = loss.backward()?;
-            clip_grad_norm(&mut grads, &actor_vars, p.max_grad_norm)?;
-            actor_opt.step(&grads)?;
-            stats.actor_loss = loss.to_scalar::<f32>()? as f64;
-            stats.critic_loss = closs.to_scalar::<f32>()? as f64;
-        }
-        stats.passes += 1;
-        let (kl, _) = kl_entropy(ac, d)?;
-        stats.kl = kl;
-        if kl > p.target_kl {
-            break;
+/// The actor-critic of an on-policy algorithm and the Adam optimisers of its two parts.
+pub struct Networks {
+    pub ac: ActorCritic,
+    pub actor_opt: AdamW,
+    pub critic_opt: AdamW,
+    actor_lr: f64,
+    lr_decay: bool,
+}
+
+impl Networks {
+    /// Networks for `spec` (a critic per cost channel), seeded by the run's seed.
+    pub fn new(cfg: &OnPolicyConfig, spec: &EnvSpec, seed: u64) -> Result<Self> {
+        let ac = ActorCritic::new(
+            spec.obs_dim(),
+            ActionKind::of(&spec.action_space)?,
+            spec.num_costs(),
+            &cfg.hidden,
+            cfg.log_std_init,
+            seed,
+        )?;
+        let actor_opt = adam(ac.actor.vars(), cfg.actor_lr)?;
+        let critic_opt = adam(ac.critic_vars(), cfg.critic_lr)?;
+        Ok(Self {
+            ac,
+            actor_opt,
+            critic_opt,
+            actor_lr: cfg.actor_lr,
+            lr_decay: cfg.lr_decay,
+        })
+    }
+
+    /// With `lr_decay`, the actor's learning rate falls linearly to 0 over the run.
+    pub fn begin_epoch(&mut self, epoch: usize, epochs: usize) {
+        if self.lr_decay {
+            let frac = 1.0 - epoch as f64 / epochs.max(1) as f64;
+            self.actor_opt
+                .set_learning_rate(self.actor_lr * frac.max(0.0));
         }
     }
-    let (kl, ent) = kl_entropy(ac, d)?;
-    stats.kl = kl;
-    stats.entropy = ent;
-    Ok(stats)
+}
+
+/// The advantage the actor maximises: A = (A_r − Σ_c λ_c·A_c)/(1 + Σ_c λ_c) over the
+/// `(channel, λ)` pairs (OmniSafe's `_compute_adv_surrogate` for the Lagrangian methods;
+/// unchanged without pairs), then standardised when `standardize`.
+pub fn combined_advantage(
+    a: &Advantages,
+    lambdas: &[(usize, f64)],
+    standardize_adv: bool,
+) -> Vec<f32> {
+    let total: f64 = lambdas.iter().map(|(_, l)| l).sum();
+    let mut adv: Vec<f32> = a.adv.clone();
+    if !lambdas.is_empty() {
+        for (k, v) in adv.iter_mut().enumerate() {
+            let penalty: f64 = lambdas
+                .iter()
+                .map(|&(c, l)| l * a.cost_adv[c][k] as f64)
+                .sum();
+            *v = ((*v as f64 - penalty) / (1.0 + total)) as f32;
+        }
+    }
+    if standardize_adv {
+        standardize(&mut adv);
+    }
+    adv
+}
+
+/// The advantages of `r` under `cfg`'s discounts and GAE λs, and the update tensors for the
+/// actor's advantage `lambdas` combines (see [`combined_advantage`]).
+pub fn prepare(
+    ac: &ActorCritic,
+    r: &Rollout,
+    cfg: &OnPolicyConfig,
+    lambdas: &[(usize, f64)],
+) -> Result<(Advantages, UpdateData)> {
+    let a = r.advantages(
+        cfg.gamma as f32,
+        cfg.lam as f32,
+        cfg.cost_gamma as f32,
+        cfg.lam_c as f32,
+    );
+    let adv = combined_advantage(&a, lambdas, cfg.standardize_adv);
+    let data = UpdateData::new(ac, r, &adv, &a.ret, &a.cost_ret)?;
+    Ok((a, data))
 }

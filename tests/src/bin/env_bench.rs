@@ -9,15 +9,14 @@
 //! Without `--grpc`/`--http` it starts the `env-server` binary that sits next to its own
 //! executable on free loopback ports. Each figure is the median of `--runs` runs.
 
-use std::io::{BufRead, BufReader};
 use std::net::SocketAddr;
-use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use hardline_client::http::HttpClient;
 use hardline_client::{BlockingClient, Client};
 use hardline_envs::{Batch, EnvOutput, Registry, VecEnv};
 use hardline_proto::v1 as pb;
+use hardline_server::ServerProcess;
 use serde_json::{json, Value};
 
 struct Args {
@@ -136,44 +135,14 @@ fn timed(seconds: f64, instances: usize, time_each: bool, mut step: impl FnMut(u
     }
 }
 
-struct SpawnedServer(Child);
-
-impl Drop for SpawnedServer {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn spawn_server() -> Result<(SpawnedServer, String, SocketAddr), String> {
+/// The `env-server` beside this binary, on free loopback ports (killed on drop).
+fn spawn_server() -> Result<(ServerProcess, String, SocketAddr), String> {
     let exe = std::env::current_exe().map_err(|e| e.to_string())?;
     let server = exe.with_file_name(format!("env-server{}", std::env::consts::EXE_SUFFIX));
-    let mut child = Command::new(&server)
-        .args(["--grpc-addr", "127.0.0.1:0", "--http-addr", "127.0.0.1:0"])
-        .env("RUST_LOG", "warn")
-        .stdout(Stdio::piped())
-        .spawn()
-        .map_err(|e| {
-            format!(
-                "cannot start {}: {e} (build it: cargo build --release -p hardline-server)",
-                server.display()
-            )
-        })?;
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().ok_or("no stdout")?)
-        .read_line(&mut line)
-        .map_err(|e| e.to_string())?;
-    let find = |key: &str| {
-        line.split_whitespace()
-            .find_map(|w| w.strip_prefix(key))
-            .map(str::to_string)
-    };
-    let grpc = find("grpc=").ok_or(format!("unexpected server output {line:?}"))?;
-    let http = find("http=")
-        .ok_or("no http address")?
-        .parse()
-        .map_err(|e| format!("{e}"))?;
-    Ok((SpawnedServer(child), format!("http://{grpc}"), http))
+    let s = ServerProcess::start(&server, &[])
+        .map_err(|e| format!("{e:#} (build it: cargo build --release -p hardline-server)"))?;
+    let (grpc, http) = (s.grpc_url(), s.http);
+    Ok((s, grpc, http))
 }
 
 fn main() {

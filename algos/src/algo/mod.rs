@@ -1,0 +1,191 @@
+//! The algorithms: one file each, behind one trait and one registry.
+//!
+//! A [`Trainer`](crate::Trainer) only collects, updates, logs and checkpoints; everything that
+//! makes PPO-Lag PPO-Lag — its multiplier, its combined advantage, its clipped passes — is in
+//! `ppo_lag.rs` (and the PPO passes it reuses in `ppo.rs`). An algorithm says how it wants its
+//! experience collected ([`Collection`]), acts through its networks, and turns what was
+//! collected ([`Experience`]) into an update and an [`UpdateReport`].
+//!
+//! Adding one: a file here with a struct implementing [`Algorithm`], its config table in
+//! [`crate::config`] with cited defaults, and an entry in [`REGISTRY`].
+
+use hardline_envs::{EnvSpec, QueryVecEnv};
+use rand_chacha::ChaCha8Rng;
+
+use crate::config::Config;
+use crate::constraint::Constraints;
+use crate::nets::ActorCritic;
+use crate::rollout::{EpisodeStats, Rollout};
+use crate::Result;
+
+mod cpo;
+mod pg_penalty;
+mod pid_lag;
+mod ppo;
+mod ppo_lag;
+mod trpo;
+mod trpo_lag;
+
+pub use cpo::{cpo_step, Cpo};
+pub use pg_penalty::{penalty, PgPenalty};
+pub use pid_lag::PidLag;
+pub use ppo::{clipped_passes, Ppo, PpoParams};
+pub use ppo_lag::PpoLag;
+pub use trpo::{natural_gradient_step, NaturalGradientStats, Trpo, TrpoParams};
+pub use trpo_lag::TrpoLag;
+
+/// How an algorithm wants its experience collected.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Collection {
+    /// On-policy: `Config::horizon()` steps of every instance with the current policy, then
+    /// one update on that epoch. `snapshots`: keep every state's snapshot, for algorithms
+    /// that ask the env what other actions would have cost there.
+    Epoch { snapshots: bool },
+}
+
+/// What an algorithm learns from, as the trainer collected it.
+pub enum Experience<'a> {
+    /// One epoch of transitions of the current policy.
+    Rollout(&'a Rollout),
+}
+
+/// Everything an update may use.
+pub struct UpdateInput<'a> {
+    pub experience: Experience<'a>,
+    /// The episodes that ended while the experience was collected.
+    pub episodes: &'a EpisodeStats,
+    /// The env, for algorithms that ask it about states (PG-penalty's penalty).
+    pub env: &'a mut dyn QueryVecEnv,
+    /// The run's random stream (minibatch order); it is shared with the collector so that a
+    /// run is one reproducible sequence of draws.
+    pub rng: &'a mut ChaCha8Rng,
+    /// The epoch being updated (0-based).
+    pub epoch: usize,
+}
+
+impl<'a> UpdateInput<'a> {
+    /// The on-policy rollout (every algorithm so far learns from one).
+    pub fn rollout(&self) -> &'a Rollout {
+        match self.experience {
+            Experience::Rollout(r) => r,
+        }
+    }
+}
+
+/// What an update did, for `metrics.jsonl`.
+#[derive(Debug, Clone, Default)]
+pub struct UpdateReport {
+    /// Mean KL(old ‖ new) over the epoch's data after the update.
+    pub kl: f64,
+    pub entropy: f64,
+    /// Passes over the data completed (PPO's KL early stop ends them sooner).
+    pub passes: usize,
+    pub actor_loss: f64,
+    pub critic_loss: f64,
+    /// Line-search algorithms: the accepted backtracking exponent (`None`: step rejected).
+    pub line_search_step: Option<usize>,
+    /// CPO's optimisation case (0: infeasible recovery … 4: no cost gradient).
+    pub cpo_case: Option<u8>,
+}
+
+/// A safe-RL learner the [`Trainer`](crate::Trainer) can drive.
+pub trait Algorithm {
+    /// Its registry name.
+    fn name(&self) -> &'static str;
+    /// How the trainer collects its experience.
+    fn collection(&self) -> Collection;
+    /// The networks the collector acts (and estimates values) with.
+    fn actor_critic(&self) -> &ActorCritic;
+    /// The same, for loading a checkpoint into.
+    fn actor_critic_mut(&mut self) -> &mut ActorCritic;
+    /// Called before epoch `epoch` of `epochs` is collected (learning-rate schedules).
+    fn begin_epoch(&mut self, _epoch: usize, _epochs: usize) {}
+    /// Learns from what was collected.
+    fn update(&mut self, input: UpdateInput<'_>) -> Result<UpdateReport>;
+    /// λ per constrained channel after the last update (empty when it has none).
+    fn multipliers(&self) -> Vec<f64> {
+        vec![]
+    }
+}
+
+/// What a registry entry builds an algorithm from.
+pub struct BuildContext<'a> {
+    pub cfg: &'a Config,
+    pub spec: &'a EnvSpec,
+    pub constraints: &'a Constraints,
+}
+
+/// A registered algorithm.
+pub struct AlgoEntry {
+    pub name: &'static str,
+    /// One line: what it is and when to use it.
+    pub summary: &'static str,
+    /// Whether it needs at least one constraint.
+    pub constrained: bool,
+    /// The config tables it reads besides the run's own keys.
+    pub tables: &'static [&'static str],
+    pub build: fn(&BuildContext) -> Result<Box<dyn Algorithm>>,
+}
+
+/// Every algorithm `agent train --algo NAME` knows.
+pub const REGISTRY: &[AlgoEntry] = &[
+    ppo::ENTRY,
+    ppo_lag::ENTRY,
+    pid_lag::ENTRY,
+    trpo::ENTRY,
+    trpo_lag::ENTRY,
+    cpo::ENTRY,
+    pg_penalty::ENTRY,
+];
+
+/// The entry named `name`; an unknown name is an error that lists the known ones.
+pub fn entry(name: &str) -> Result<&'static AlgoEntry> {
+    REGISTRY.iter().find(|e| e.name == name).ok_or_else(|| {
+        anyhow::anyhow!(
+            "unknown algorithm `{name}`; the algorithms are {:?}",
+            REGISTRY.iter().map(|e| e.name).collect::<Vec<_>>()
+        )
+    })
+}
+
+/// Builds the algorithm `cfg.algo` for an env of `spec`.
+pub fn build(
+    cfg: &Config,
+    spec: &EnvSpec,
+    constraints: &Constraints,
+) -> Result<Box<dyn Algorithm>> {
+    (entry(&cfg.algo)?.build)(&BuildContext {
+        cfg,
+        spec,
+        constraints,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_entry_builds_under_its_own_name() {
+        let env = hardline_envs::Registry::builtin()
+            .make("hazard-point-v0", &serde_json::Value::Null)
+            .unwrap();
+        for e in REGISTRY {
+            let cfg = Config {
+                algo: e.name.into(),
+                ..Config::default()
+            };
+            cfg.validate().unwrap();
+            let c = Constraints::resolve(&cfg.constraints, env.spec()).unwrap();
+            let algo = build(&cfg, env.spec(), &c).unwrap();
+            assert_eq!(algo.name(), e.name);
+            assert_eq!(
+                algo.multipliers().len(),
+                usize::from(e.name.ends_with("-lag")),
+                "{}",
+                e.name
+            );
+        }
+        assert!(entry("sac").is_err());
+    }
+}

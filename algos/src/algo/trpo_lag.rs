@@ -1,0 +1,84 @@
+//! TRPO-Lag (Ray et al. 2019; OmniSafe `naive_lagrange/trpo_lag.py`): PPO-Lag's multipliers
+//! (one per constrained channel, updated from the epoch's mean episode cost first), then
+//! TRPO's natural-gradient step on the combined advantage (A_r − Σ_c λ_c·A_c)/(1 + Σ_c λ_c).
+
+use super::trpo::{finish, natural_gradient_step, TrpoParams};
+use super::{AlgoEntry, Algorithm, BuildContext, Collection, UpdateInput, UpdateReport};
+use crate::config::OnPolicyConfig;
+use crate::lagrange::Lagrange;
+use crate::nets::ActorCritic;
+use crate::on_policy::{prepare, Networks};
+use crate::Result;
+
+pub(super) const ENTRY: AlgoEntry = AlgoEntry {
+    name: "trpo-lag",
+    summary:
+        "TRPO with Lagrange multipliers: PPO-Lag's constraint handling with trust-region steps",
+    constrained: true,
+    tables: &["on_policy", "trust_region", "lagrange"],
+    build: |b| Ok(Box::new(TrpoLag::new(b)?)),
+};
+
+pub struct TrpoLag {
+    nets: Networks,
+    params: TrpoParams,
+    cfg: OnPolicyConfig,
+    /// `(channel, multiplier)` per constraint.
+    multipliers: Vec<(usize, Lagrange)>,
+}
+
+impl TrpoLag {
+    pub fn new(b: &BuildContext) -> Result<Self> {
+        let l = &b.cfg.lagrange;
+        Ok(Self {
+            nets: Networks::new(&b.cfg.on_policy, b.spec, b.cfg.seed)?,
+            params: TrpoParams::of(b.cfg),
+            cfg: b.cfg.on_policy.clone(),
+            multipliers: b
+                .constraints
+                .iter()
+                .map(|c| {
+                    let mut m = Lagrange::new(c.limit, l.init, l.lr);
+                    m.optimizer = l.optimizer;
+                    (c.index, m)
+                })
+                .collect(),
+        })
+    }
+}
+
+impl Algorithm for TrpoLag {
+    fn name(&self) -> &'static str {
+        ENTRY.name
+    }
+    fn collection(&self) -> Collection {
+        Collection::Epoch { snapshots: false }
+    }
+    fn actor_critic(&self) -> &ActorCritic {
+        &self.nets.ac
+    }
+    fn actor_critic_mut(&mut self) -> &mut ActorCritic {
+        &mut self.nets.ac
+    }
+    fn begin_epoch(&mut self, epoch: usize, epochs: usize) {
+        self.nets.begin_epoch(epoch, epochs);
+    }
+    fn update(&mut self, input: UpdateInput<'_>) -> Result<UpdateReport> {
+        for (c, m) in &mut self.multipliers {
+            if let Some(cost) = input.episodes.mean_cost(*c) {
+                m.update(cost);
+            }
+        }
+        let lambdas: Vec<(usize, f64)> = self
+            .multipliers
+            .iter()
+            .map(|(c, m)| (*c, m.lambda))
+            .collect();
+        let (_, data) = prepare(&self.nets.ac, input.rollout(), &self.cfg, &lambdas)?;
+        let step = natural_gradient_step(&self.nets.ac, &data, &data.adv, None, &self.params)?;
+        finish(&mut self.nets, &data, step, &self.cfg, input.rng)
+    }
+    fn multipliers(&self) -> Vec<f64> {
+        self.multipliers.iter().map(|(_, m)| m.lambda).collect()
+    }
+}

@@ -1,0 +1,89 @@
+//! Questions a [`VecEnv`]'s instances answer without moving: their snapshots and what an
+//! action would cost from a snapshot. Learners that look ahead (PG-penalty's line search, the
+//! braking baseline, shields) need them; [`LocalVecEnv`] answers in process, the client's
+//! `RemoteVecEnv` over the protocol's `Snapshot` and batched `Cost` calls.
+
+use crate::{EnvError, LocalVecEnv, VecEnv};
+
+/// A [`VecEnv`] whose instances can be snapshotted and asked what an action would cost at a
+/// snapshot. Every method leaves every instance as it was.
+pub trait QueryVecEnv: VecEnv {
+    /// The current state of every instance, in order (the bytes `Env::snapshot` gives).
+    fn snapshots(&mut self) -> Result<Vec<Vec<u8>>, EnvError>;
+
+    /// For each `snapshots[k]`, the costs and the info that action row `k` of `actions`
+    /// would give from that state: `costs` and `infos` receive one row of cost channels and of
+    /// info values per snapshot. Remote envs answer the whole batch in a few calls.
+    fn cost_at_many(
+        &mut self,
+        snapshots: &[Vec<u8>],
+        actions: &[f32],
+        costs: &mut [f32],
+        infos: &mut [f32],
+    ) -> Result<(), EnvError>;
+
+    /// [`QueryVecEnv::cost_at_many`] for one snapshot.
+    fn cost_at(
+        &mut self,
+        snapshot: &[u8],
+        action: &[f32],
+        costs: &mut [f32],
+        info: &mut [f32],
+    ) -> Result<(), EnvError> {
+        self.cost_at_many(&[snapshot.to_vec()], action, costs, info)
+    }
+}
+
+/// The widths of one row of actions, costs and infos for `rows` rows, refusing buffers that
+/// do not split into `rows` equal rows.
+pub(crate) fn row_widths(
+    rows: usize,
+    actions: &[f32],
+    costs: &[f32],
+    infos: &[f32],
+) -> Result<(usize, usize, usize), EnvError> {
+    let m = rows.max(1);
+    if actions.len() % m != 0 || costs.len() % m != 0 || infos.len() % m != 0 {
+        return Err(EnvError::InvalidArgument(format!(
+            "{rows} snapshots need buffers of {rows} equal rows; got {} action, {} cost and {} info values",
+            actions.len(),
+            costs.len(),
+            infos.len()
+        )));
+    }
+    Ok((actions.len() / m, costs.len() / m, infos.len() / m))
+}
+
+impl QueryVecEnv for LocalVecEnv {
+    fn snapshots(&mut self) -> Result<Vec<Vec<u8>>, EnvError> {
+        Ok(self.envs_mut().iter().map(|e| e.snapshot()).collect())
+    }
+
+    fn cost_at_many(
+        &mut self,
+        snapshots: &[Vec<u8>],
+        actions: &[f32],
+        costs: &mut [f32],
+        infos: &mut [f32],
+    ) -> Result<(), EnvError> {
+        let (a, c, i) = row_widths(snapshots.len(), actions, costs, infos)?;
+        // Instance 0 answers for every snapshot and is put back as it was.
+        let env = &mut self.envs_mut()[0];
+        let keep = env.snapshot();
+        let mut result = Ok(());
+        for (k, snapshot) in snapshots.iter().enumerate() {
+            result = env.restore(snapshot).and_then(|()| {
+                env.cost(
+                    &actions[k * a..(k + 1) * a],
+                    &mut costs[k * c..(k + 1) * c],
+                    &mut infos[k * i..(k + 1) * i],
+                )
+            });
+            if result.is_err() {
+                break;
+            }
+        }
+        env.restore(&keep)?;
+        result
+    }
+}
