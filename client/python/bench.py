@@ -1,6 +1,6 @@
 """Python client throughput beside the Rust client, against one env-server, in one run.
 
-    cargo build --release -p hardline-server -p hardline-client
+    cargo build --release -p hardline-server -p hardline-tests
     target/py-venv/bin/python client/python/bench.py [--seconds 2] [--runs 3] [--same-core CPU]
 
 Starts target/release/env-server on free ports, measures the Python client (single env: steps/s
