@@ -77,7 +77,7 @@ struct TrainArgs {
     /// Threads of candle's CPU kernels.
     #[arg(long)]
     threads: Option<usize>,
-    /// Run folder; default runs/<env>-<algo>-<seed>.
+    /// Run folder; default runs/ENV-ALGO-SEED.
     #[arg(long)]
     out: Option<PathBuf>,
 }

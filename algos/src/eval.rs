@@ -1,5 +1,5 @@
 //! Evaluation: a policy (the trained actor or a baseline heuristic) run for a number of
-//! episodes on any [`VecEnv`], summarised as return, cost, success and collision rates, the
+//! episodes on any [`QueryVecEnv`], summarised as return, cost, success and collision rates, the
 //! share of steps that violate each cost channel, and the closest calls (`min_ttc`,
 //! `min_distance`); and one episode recorded as a GIF.
 
@@ -249,8 +249,8 @@ pub fn run(
                 if dist_key.is_some() {
                     out.min_distance.push(closest[i].1);
                 }
-                for c in 0..nc {
-                    out.violating_steps[c] += violations[i][c];
+                for (total, v) in out.violating_steps.iter_mut().zip(&violations[i]) {
+                    *total += v;
                 }
                 out.steps += len[i] as u64;
             }

@@ -36,9 +36,11 @@ pub fn orthogonal(rows: usize, cols: usize, gain: f64, rng: &mut ChaCha8Rng) -> 
     for i in 0..k {
         for _ in 0..2 {
             for j in 0..i {
-                let dot: f64 = (0..n).map(|t| v[i][t] * v[j][t]).sum();
-                for t in 0..n {
-                    v[i][t] -= dot * v[j][t];
+                let (done, rest) = v.split_at_mut(i);
+                let (vi, vj) = (&mut rest[0], &done[j]);
+                let dot: f64 = vi.iter().zip(vj).map(|(a, b)| a * b).sum();
+                for (a, b) in vi.iter_mut().zip(vj) {
+                    *a -= dot * b;
                 }
             }
         }

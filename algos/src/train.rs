@@ -84,7 +84,7 @@ impl Trainer {
         collector.reward_scale = cfg.on_policy.reward_scale as f32;
         collector.reset(env.as_mut(), cfg.seed)?;
         Ok(Self {
-            rng: ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x5eed_0f_a9e47),
+            rng: ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x05ee_d0fa_9e47),
             cfg,
             env,
             algo,

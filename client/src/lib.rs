@@ -3,7 +3,7 @@
 //! * [`Client`] — async, one method per call of the hardline.v1 protocol, plus [`Session`] for
 //!   pipelined requests on one stream.
 //! * [`BlockingClient`] — the same calls for synchronous code (owns a small runtime).
-//! * [`RemoteVecEnv`] — a handle on the server behind the same [`VecEnv`] trait in-process
+//! * [`RemoteVecEnv`] — a handle on the server behind the same [`VecEnv`](hardline_envs::VecEnv) trait in-process
 //!   envs implement, so training code cannot tell them apart.
 //! * [`http`] — a minimal HTTP/1.1 JSON client for probes, tests and benchmarks.
 

@@ -1,7 +1,8 @@
 //! The hardline.v1 protocol: messages and the `EnvService` client and server, generated from
 //! `proto/hardline/v1/env.proto` (read that file for what every field means).
 
-#[allow(clippy::all)]
+// Generated from the .proto, whose comments are prose, not rustdoc markup.
+#[allow(clippy::all, rustdoc::invalid_html_tags, rustdoc::bare_urls, rustdoc::broken_intra_doc_links)]
 pub mod v1 {
     tonic::include_proto!("hardline.v1");
 

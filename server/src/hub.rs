@@ -408,7 +408,7 @@ impl Hub {
             )));
         }
         let index = check_index(r.index, h.num_envs)?;
-        let entry = self.registry.get(&h.env_id)?.clone();
+        let entry = *self.registry.get(&h.env_id)?;
         let config = h.config.clone();
         self.with_state(&h, move |s| {
             let mut costs = vec![0.0; m * c];

@@ -129,7 +129,8 @@ pub fn step(
             .collect();
         set_flat(&params, &cand)?;
         let improve = surrogate(ac, d, &d.adv)?.to_scalar::<f32>()? as f64 - before;
-        if !(improve >= 0.0) {
+        // NaN counts as no improvement.
+        if improve.is_nan() || improve < 0.0 {
             continue;
         }
         if mean_kl(ac, d)?.to_scalar::<f32>()? as f64 > p.max_kl {
