@@ -3,7 +3,7 @@ use thiserror::Error;
 /// Every way a caller's request to an environment can be refused.
 ///
 /// A method that returns an error has changed no state. Each variant maps onto one status of the
-/// wire protocol (see `DESIGN.md`), so the server never has to parse messages.
+/// wire protocol (see `proto/hardline/v1/env.proto`), so the server never has to parse messages.
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum EnvError {
     /// The config names an unknown key or gives a bad value. `key` is the path of the offending

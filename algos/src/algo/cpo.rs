@@ -2,6 +2,8 @@
 //! channels summed into one constraint Σ_c J_c ≤ Σ_c d_c, the trust-region step solved with
 //! the cost direction through the paper's dual (its five cases, with infeasible recovery),
 //! and a line search that also keeps the cost surrogate within the allowed change.
+//!
+//! The update rule and defaults, with their sources: `docs/algorithms.md` §CPO.
 
 use candle_core::Tensor;
 

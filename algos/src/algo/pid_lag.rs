@@ -2,6 +2,8 @@
 //! each multiplier set by a PID controller on the episode cost's violation instead of a
 //! gradient step, which damps the oscillation of λ around the limit. The policy update is
 //! PPO's clipped passes on (A_r − Σ_c λ_c·A_c)/(1 + Σ_c λ_c).
+//!
+//! The update rule and defaults, with their sources: `docs/algorithms.md` §PID-Lag.
 
 use super::ppo::{clipped_passes, PpoParams};
 use super::{AlgoEntry, Algorithm, BuildContext, Collection, UpdateInput, UpdateReport};

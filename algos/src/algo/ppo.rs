@@ -2,6 +2,8 @@
 //! of minibatch steps on the clipped surrogate, critics fitted in the same passes, stopped
 //! after a pass whose KL exceeds `target_kl`. `ppo-lag` and `pid-lag` run the same passes on
 //! their combined advantage.
+//!
+//! The update rule and defaults, with their sources: `docs/algorithms.md` §PPO.
 
 use candle_core::Tensor;
 use candle_nn::{AdamW, Optimizer};

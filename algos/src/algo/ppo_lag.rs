@@ -2,6 +2,8 @@
 //! λ_c per constrained channel, updated from the epoch's mean episode cost before the policy
 //! update (gradient descent on −λ_c·(Ĵ_C − d_c), Adam by default), then PPO's clipped passes
 //! on the combined advantage (A_r − Σ_c λ_c·A_c)/(1 + Σ_c λ_c).
+//!
+//! The update rule and defaults, with their sources: `docs/algorithms.md` §PPO-Lag.
 
 use super::ppo::{clipped_passes, PpoParams};
 use super::{AlgoEntry, Algorithm, BuildContext, Collection, UpdateInput, UpdateReport};

@@ -3,6 +3,8 @@
 //! backtracking line search that keeps KL ≤ δ and the surrogate improving; the critics are
 //! fitted with minibatch Adam afterwards. `trpo-lag` takes the same step on its combined
 //! advantage; `cpo` adds its cost direction to the same step ([`natural_gradient_step`]).
+//!
+//! The update rule and defaults, with their sources: `docs/algorithms.md` §TRPO.
 
 use candle_core::Tensor;
 

@@ -1,6 +1,8 @@
 //! TRPO-Lag (Ray et al. 2019; OmniSafe `naive_lagrange/trpo_lag.py`): PPO-Lag's multipliers
 //! (one per constrained channel, updated from the epoch's mean episode cost first), then
 //! TRPO's natural-gradient step on the combined advantage (A_r − Σ_c λ_c·A_c)/(1 + Σ_c λ_c).
+//!
+//! The update rule and defaults, with their sources: `docs/algorithms.md` §TRPO-Lag.
 
 use super::trpo::{finish, natural_gradient_step, TrpoParams};
 use super::{AlgoEntry, Algorithm, BuildContext, Collection, UpdateInput, UpdateReport};

@@ -2,7 +2,7 @@
 //!
 //! With relative position d = p_obj − p_ego, relative velocity w = v_obj − v_ego and combined
 //! radius R, contact is |d + w·t| = R, i.e. a·t² + b·t + c = 0 with a = |w|², b = 2·d·w,
-//! c = |d|² − R² (`dvml-and-act-domain.md` §2.2).
+//! c = |d|² − R² (`docs/dvml-and-act-domain.md` §2.2).
 
 /// The corrected definition: 0 when the discs already touch or overlap, ∞ when they never meet.
 pub fn ttc(d: (f64, f64), w: (f64, f64), radius: f64) -> f64 {

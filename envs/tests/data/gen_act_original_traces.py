@@ -6,7 +6,7 @@ The original is `gym-act/gym_act/envs/act_env.py` of PhilippeW83440/CS234_Projec
 repository: pass its path on the command line. It runs unmodified with Python 3.11, numpy 1.23.5
 and gym 0.9.1 (installed with --no-deps, plus requests and six, which gym imports at load time)
 and opencv-python-headless (imported at module level, used only for rendering); see
-`shared/reference/act-original-semantics.md` section 10.
+`docs/act-original.md` section 10.
 
     python gen_act_original_traces.py /path/to/act_env.py [envs/tests/data/act_original_traces.json]
     python gen_act_original_traces.py /path/to/act_env.py /tmp/big.json --sampled 100
