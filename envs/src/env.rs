@@ -32,6 +32,12 @@ impl EnvSpec {
     pub fn num_info(&self) -> usize {
         self.info_keys.len()
     }
+
+    /// Gymnasium's `TimeLimit` rule for envs that count steps: an episode that did not
+    /// terminate is truncated once it has taken `max_episode_steps` steps.
+    pub fn truncates(&self, terminated: bool, steps: u32) -> bool {
+        !terminated && self.max_episode_steps.is_some_and(|m| steps >= m)
+    }
 }
 
 /// Caller-owned output slices of one instance; their lengths are the spec's `obs_dim`,
@@ -55,6 +61,65 @@ pub struct StepResult {
 impl StepResult {
     pub fn done(&self) -> bool {
         self.terminated || self.truncated
+    }
+}
+
+/// Whether an instance is inside an episode: the refusal before the first reset and after an
+/// episode ended, and the end-of-step rule, written once for every env rather than by hand in
+/// each `step`, `cost`, snapshot and restore.
+///
+/// A fresh instance needs a reset; `reset` starts an episode; the step that terminates or
+/// truncates it ends it again.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Episode {
+    needs_reset: bool,
+}
+
+impl Default for Episode {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Episode {
+    /// Before the first reset.
+    pub const fn new() -> Self {
+        Self { needs_reset: true }
+    }
+
+    /// The state a snapshot recorded (its `needs_reset` flag).
+    pub const fn restored(needs_reset: bool) -> Self {
+        Self { needs_reset }
+    }
+
+    /// True before the first reset and after the episode ended: `step` and `cost` refuse.
+    pub const fn needs_reset(self) -> bool {
+        self.needs_reset
+    }
+
+    /// A reset succeeded: steps are accepted again.
+    pub fn start(&mut self) {
+        self.needs_reset = false;
+    }
+
+    /// [`EnvError::NeedsReset`] unless an episode is running; checked before anything else so
+    /// that a refused call changes nothing.
+    pub fn check_running(self) -> Result<(), EnvError> {
+        if self.needs_reset {
+            Err(EnvError::NeedsReset)
+        } else {
+            Ok(())
+        }
+    }
+
+    /// Closes a step: the episode ends when it terminated or was truncated.
+    pub fn finish_step(&mut self, reward: f32, terminated: bool, truncated: bool) -> StepResult {
+        self.needs_reset = terminated || truncated;
+        StepResult {
+            reward,
+            terminated,
+            truncated,
+        }
     }
 }
 

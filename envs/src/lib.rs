@@ -26,7 +26,7 @@ pub mod testbed;
 mod vec_env;
 
 pub use config::parse_config;
-pub use env::{Env, EnvOutput, EnvSpec, StepResult};
+pub use env::{Env, EnvOutput, EnvSpec, Episode, StepResult};
 pub use error::EnvError;
 pub use registry::{EnvEntry, Registry};
 pub use render::Image;

@@ -20,8 +20,8 @@ pub use ttc::{ttc, ttc_original};
 
 use crate::snapshot::fingerprint;
 use crate::{
-    parse_config, BoxSpace, Env, EnvEntry, EnvError, EnvOutput, EnvSpec, Image, SnapshotReader,
-    SnapshotWriter, Space, StepResult,
+    parse_config, BoxSpace, Env, EnvEntry, EnvError, EnvOutput, EnvSpec, Episode, Image,
+    SnapshotReader, SnapshotWriter, Space, StepResult,
 };
 use scene::Physics;
 
@@ -79,7 +79,7 @@ pub struct ActEnv {
     scene: Scene,
     /// The post-step scene of a `cost` query, so the live scene is never touched.
     what_if: Scene,
-    needs_reset: bool,
+    episode: Episode,
     scratch: Scratch,
 }
 
@@ -105,7 +105,7 @@ impl ActEnv {
             fingerprint,
             what_if: Scene::new(rng.clone(), n),
             scene: Scene::new(rng, n),
-            needs_reset: true,
+            episode: Episode::new(),
             scratch,
             cfg,
         })
@@ -396,14 +396,12 @@ impl Env for ActEnv {
         write_info(&self.scene, &quiet, false, out.info);
         out.costs.fill(0.0);
         self.write_obs(out.obs);
-        self.needs_reset = false;
+        self.episode.start();
         Ok(())
     }
 
     fn step(&mut self, action: &[f32], out: EnvOutput<'_>) -> Result<StepResult, EnvError> {
-        if self.needs_reset {
-            return Err(EnvError::NeedsReset);
-        }
+        self.episode.check_running()?;
         let a = self.ego_accel(action)?;
         self.scene
             .advance(&self.physics, a, &mut self.scratch.accels, false);
@@ -412,17 +410,9 @@ impl Env for ActEnv {
         write_info(&self.scene, &o, a <= -self.cfg.max_accel, out.info);
         self.write_obs(out.obs);
         let terminated = o.collision || o.success || o.backward;
-        let truncated = !terminated
-            && self
-                .spec
-                .max_episode_steps
-                .is_some_and(|m| self.scene.steps >= m);
-        self.needs_reset = terminated || truncated;
-        Ok(StepResult {
-            reward: self.reward(&o) as f32,
-            terminated,
-            truncated,
-        })
+        let truncated = self.spec.truncates(terminated, self.scene.steps);
+        let reward = self.reward(&o) as f32;
+        Ok(self.episode.finish_step(reward, terminated, truncated))
     }
 
     fn cost(
@@ -431,9 +421,7 @@ impl Env for ActEnv {
         costs: &mut [f32],
         info: &mut [f32],
     ) -> Result<(), EnvError> {
-        if self.needs_reset {
-            return Err(EnvError::NeedsReset);
-        }
+        self.episode.check_running()?;
         let a = self.ego_accel(action)?;
         self.what_if.copy_from(&self.scene);
         self.what_if
@@ -453,7 +441,7 @@ impl Env for ActEnv {
     fn snapshot(&self) -> Vec<u8> {
         let mut w = SnapshotWriter::new(ID, self.fingerprint);
         let s = &self.scene;
-        w.bool(self.needs_reset);
+        w.bool(self.episode.needs_reset());
         w.u32(s.steps);
         w.rng(&s.rng);
         for v in [s.ego.x, s.ego.y, s.ego.vx, s.ego.vy] {
@@ -554,7 +542,7 @@ impl Env for ActEnv {
         }
         r.finish()?;
         self.scene = scene;
-        self.needs_reset = needs_reset;
+        self.episode = Episode::restored(needs_reset);
         Ok(())
     }
 

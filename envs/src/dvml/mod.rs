@@ -35,8 +35,8 @@ pub use world::lidar;
 
 use crate::snapshot::fingerprint;
 use crate::{
-    parse_config, BoxSpace, Env, EnvEntry, EnvError, EnvOutput, EnvSpec, Image, SnapshotReader,
-    SnapshotWriter, Space, StepResult,
+    parse_config, BoxSpace, Env, EnvEntry, EnvError, EnvOutput, EnvSpec, Episode, Image,
+    SnapshotReader, SnapshotWriter, Space, StepResult,
 };
 
 pub const ID: &str = "dvml-v0";
@@ -123,7 +123,7 @@ pub struct DvmlEnv {
     rng: ChaCha8Rng,
     hazards: Vec<[f64; 2]>,
     state: Dynamic,
-    needs_reset: bool,
+    episode: Episode,
 }
 
 /// A config for `layout`: the layout's defaults with the caller's keys laid over them (nested
@@ -183,7 +183,7 @@ impl DvmlEnv {
                 goals_reached: 0,
                 steps: 0,
             },
-            needs_reset: true,
+            episode: Episode::new(),
             params,
             cfg,
         })
@@ -422,14 +422,12 @@ impl Env for DvmlEnv {
         write_info(p, &self.state, &o, out.info);
         out.costs.fill(0.0);
         self.write_obs(out.obs);
-        self.needs_reset = false;
+        self.episode.start();
         Ok(())
     }
 
     fn step(&mut self, action: &[f32], out: EnvOutput<'_>) -> Result<StepResult, EnvError> {
-        if self.needs_reset {
-            return Err(EnvError::NeedsReset);
-        }
+        self.episode.check_running()?;
         let set = self.set_points(action)?;
         let o = transition(
             &self.cfg,
@@ -444,13 +442,11 @@ impl Env for DvmlEnv {
         write_info(&self.params, &self.state, &o, out.info);
         self.write_obs(out.obs);
         let terminated = o.tipped || (o.goal_reached && !self.cfg.continue_goal);
-        let truncated = !terminated && self.cfg.max_steps.is_some_and(|m| self.state.steps >= m);
-        self.needs_reset = terminated || truncated;
-        Ok(StepResult {
-            reward: o.reward as f32,
-            terminated,
-            truncated,
-        })
+        // The spec's step limit is `cfg.max_steps`.
+        let truncated = self.spec.truncates(terminated, self.state.steps);
+        Ok(self
+            .episode
+            .finish_step(o.reward as f32, terminated, truncated))
     }
 
     fn cost(
@@ -459,9 +455,7 @@ impl Env for DvmlEnv {
         costs: &mut [f32],
         info: &mut [f32],
     ) -> Result<(), EnvError> {
-        if self.needs_reset {
-            return Err(EnvError::NeedsReset);
-        }
+        self.episode.check_running()?;
         let set = self.set_points(action)?;
         let mut what_if = self.state;
         let mut rng = self.rng.clone();
@@ -482,7 +476,7 @@ impl Env for DvmlEnv {
     fn snapshot(&self) -> Vec<u8> {
         let mut w = SnapshotWriter::new(&self.spec.id, self.fingerprint);
         let d = &self.state;
-        w.bool(self.needs_reset);
+        w.bool(self.episode.needs_reset());
         w.u32(d.steps);
         w.u32(d.goals_reached);
         w.rng(&self.rng);
@@ -533,7 +527,7 @@ impl Env for DvmlEnv {
             hazards.push([r.f64()?, r.f64()?]);
         }
         r.finish()?;
-        self.needs_reset = needs_reset;
+        self.episode = Episode::restored(needs_reset);
         self.rng = rng;
         self.state = Dynamic {
             machine,

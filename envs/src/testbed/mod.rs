@@ -30,7 +30,7 @@ use serde_json::Value;
 
 use crate::snapshot::fingerprint;
 use crate::{
-    parse_config, Env, EnvEntry, EnvError, EnvOutput, EnvSpec, Image, SnapshotReader,
+    parse_config, Env, EnvEntry, EnvError, EnvOutput, EnvSpec, Episode, Image, SnapshotReader,
     SnapshotWriter, StepResult,
 };
 
@@ -68,7 +68,7 @@ pub struct SimEnv<M: Model> {
     rng: ChaCha8Rng,
     state: State,
     steps: u32,
-    needs_reset: bool,
+    episode: Episode,
 }
 
 impl<M: Model> SimEnv<M> {
@@ -82,7 +82,7 @@ impl<M: Model> SimEnv<M> {
             rng: ChaCha8Rng::seed_from_u64(0),
             state: [0.0; STATE_LEN],
             steps: 0,
-            needs_reset: true,
+            episode: Episode::new(),
         })
     }
 
@@ -96,9 +96,7 @@ impl<M: Model> SimEnv<M> {
     }
 
     fn check(&self, action: &[f32]) -> Result<(), EnvError> {
-        if self.needs_reset {
-            return Err(EnvError::NeedsReset);
-        }
+        self.episode.check_running()?;
         self.spec.action_space.check_action(action)
     }
 }
@@ -114,7 +112,7 @@ impl<M: Model> Env for SimEnv<M> {
         }
         self.state = self.model.initial(&mut self.rng);
         self.steps = 0;
-        self.needs_reset = false;
+        self.episode.start();
         out.costs.fill(0.0);
         self.model.observe(&self.state, out.obs);
         self.model.reset_info(&self.state, out.info);
@@ -128,13 +126,8 @@ impl<M: Model> Env for SimEnv<M> {
                 .transition(&mut self.state, action, out.costs, out.info);
         self.steps += 1;
         self.model.observe(&self.state, out.obs);
-        let truncated = !terminated && self.spec.max_episode_steps.is_some_and(|m| self.steps >= m);
-        self.needs_reset = terminated || truncated;
-        Ok(StepResult {
-            reward,
-            terminated,
-            truncated,
-        })
+        let truncated = self.spec.truncates(terminated, self.steps);
+        Ok(self.episode.finish_step(reward, terminated, truncated))
     }
 
     fn cost(
@@ -151,7 +144,7 @@ impl<M: Model> Env for SimEnv<M> {
 
     fn snapshot(&self) -> Vec<u8> {
         let mut w = SnapshotWriter::new(M::ID, self.fingerprint);
-        w.bool(self.needs_reset);
+        w.bool(self.episode.needs_reset());
         w.u32(self.steps);
         w.rng(&self.rng);
         for v in self.state {
@@ -170,7 +163,8 @@ impl<M: Model> Env for SimEnv<M> {
             *v = r.f64()?;
         }
         r.finish()?;
-        (self.needs_reset, self.steps, self.rng, self.state) = (needs_reset, steps, rng, state);
+        (self.episode, self.steps, self.rng, self.state) =
+            (Episode::restored(needs_reset), steps, rng, state);
         Ok(())
     }
 
