@@ -6,32 +6,26 @@
 //! `COMFORT_ACC_MIN = −3` on the class, process-wide; here they are this env's own IDM
 //! parameters and leave every other env alone.
 
-use rand::{Rng, SeedableRng};
+use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
 use super::action::ActionType;
-use super::common::{
-    look_ahead, min_ttc_swept, place_scene, read_episode, read_last_world, simulate, write_episode,
-    write_world,
-};
+use super::common::{min_ttc_swept, place_scene};
 use super::config::{
-    finite, merge_top_level, positive, range, ActionConfig, DiscreteMetaConfig, KinematicsConfig,
+    finite, merge_top_level, range, ActionConfig, DiscreteMetaConfig, KinematicsConfig,
     ObservationConfig, SceneSpec,
 };
-use super::observation::Kinematics;
+use super::env::{validate_scene, BaseKeys, DrivingEnv, Outcome, Scenario};
+use super::observation::RoadObserver;
 use super::road::{
     lmap, py_mod, Lane, LaneIndex, LineType, RoadNetwork, Route, RouteStep, DEFAULT_WIDTH,
 };
 use super::vehicle::{speed_to_index, Kind, Vehicle, LENGTH};
-use super::world::{Thing, World};
+use super::world::World;
 use crate::config::invalid;
-use crate::snapshot::fingerprint;
-use crate::{
-    parse_config, BoxSpace, Env, EnvEntry, EnvError, EnvOutput, EnvSpec, Image, SnapshotReader,
-    SnapshotWriter, Space, StepResult,
-};
+use crate::{parse_config, EnvEntry, EnvError, Space};
 
 pub const ID: &str = "intersection-v0";
 
@@ -242,17 +236,7 @@ impl IntersectionConfig {
                 ))
             }
         }
-        self.action.validate()?;
-        if self.simulation_frequency == 0 || self.simulation_frequency > 1000 {
-            return Err(invalid("simulation_frequency", "must be in 1..=1000"));
-        }
-        if self.policy_frequency == 0 || self.policy_frequency > self.simulation_frequency {
-            return Err(invalid(
-                "policy_frequency",
-                "must be in 1..=simulation_frequency",
-            ));
-        }
-        positive("duration", self.duration)?;
+        self.base().validate()?;
         if let Some(d) = &self.destination {
             if !["o0", "o1", "o2", "o3"].contains(&d.as_str()) {
                 return Err(invalid(
@@ -261,19 +245,12 @@ impl IntersectionConfig {
                 ));
             }
         }
-        if self.controlled_vehicles != 1 {
-            return Err(invalid(
-                "controlled_vehicles",
-                "only 1 controlled vehicle is implemented",
-            ));
-        }
         if self.initial_vehicle_count > 60 {
             return Err(invalid("initial_vehicle_count", "at most 60"));
         }
         if !(0.0..=1.0).contains(&self.spawn_probability) {
             return Err(invalid("spawn_probability", "must be in [0, 1]"));
         }
-        positive("scaling", self.scaling)?;
         for (k, v) in [
             ("collision_reward", self.collision_reward),
             ("high_speed_reward", self.high_speed_reward),
@@ -288,13 +265,6 @@ impl IntersectionConfig {
                 "normalize_reward needs collision_reward ≠ arrived_reward",
             ));
         }
-        positive("ttc_margin", self.ttc_margin)?;
-        if self.neighbour_vehicles_connected_lanes {
-            return Err(invalid(
-                "neighbour_vehicles_connected_lanes",
-                "only false is implemented",
-            ));
-        }
         if let Some(s) = &self.scene {
             if s.vehicles.len() > VEHICLE_CAPACITY / 2 {
                 return Err(invalid(
@@ -302,11 +272,7 @@ impl IntersectionConfig {
                     format!("at most {}", VEHICLE_CAPACITY / 2),
                 ));
             }
-            let mut w = World::new(intersection_network());
-            if let ActionType::DiscreteMeta { target_speeds, .. } = ActionType::new(&self.action) {
-                w.target_speeds = target_speeds;
-            }
-            place_scene(&mut w, s, ActionType::new(&self.action).ego_kind())?;
+            validate_scene(World::new(intersection_network()), s, &self.action)?;
         }
         Ok(())
     }
@@ -330,40 +296,26 @@ pub const REWARD_KEYS: [&str; 4] = [
     "on_road_reward",
 ];
 
+/// What intersection-v0's info row adds: the reward terms and whether the ego arrived.
 #[derive(Debug, Clone, Copy)]
-struct Outcome {
+pub struct Details {
     terms: [f64; 4],
-    reward: f64,
-    crashed: bool,
     arrived: bool,
-    on_road: bool,
-    min_ttc: f64,
-    speed: f64,
 }
 
-pub struct IntersectionEnv {
+/// intersection-v0's part of [`DrivingEnv`].
+pub struct Intersection {
     cfg: IntersectionConfig,
-    spec: EnvSpec,
-    fingerprint: u64,
-    obs: Kinematics,
-    action: ActionType,
-    world: World,
-    what_if: World,
-    rng: ChaCha8Rng,
-    time: f64,
-    frames: u64,
-    needs_reset: bool,
-    close: Vec<(f64, Thing)>,
+    /// Kinematics only; its auto range keeps 1 lane (the value highway-env's first
+    /// observation finds on the ego's one-lane access road).
+    observer: RoadObserver,
 }
 
-/// A standard normal draw (Box–Muller on the env's RNG; highway-env uses numpy's).
-fn normal(rng: &mut ChaCha8Rng) -> f64 {
-    let u1 = 1.0 - rng.random::<f64>();
-    let u2 = rng.random::<f64>();
-    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
-}
+/// `intersection-v0`.
+pub type IntersectionEnv = DrivingEnv<Intersection>;
 
-impl IntersectionEnv {
+impl DrivingEnv<Intersection> {
+    /// Builds from a user config merged one level deep over the defaults.
     pub fn from_json(config: &Value) -> Result<Self, EnvError> {
         let merged = merge_top_level(
             serde_json::to_value(IntersectionConfig::default()).expect("config serialises"),
@@ -374,187 +326,239 @@ impl IntersectionEnv {
 
     pub fn new(cfg: IntersectionConfig) -> Result<Self, EnvError> {
         cfg.validate()?;
-        let ObservationConfig::Kinematics(kc) = &cfg.observation else {
-            unreachable!("validate admits Kinematics only")
-        };
-        let obs = Kinematics::new(kc);
-        let action = ActionType::new(&cfg.action);
+        let observer = RoadObserver::new(
+            &cfg.observation,
+            cfg.policy_frequency,
+            (0, 0),
+            1,
+            VEHICLE_CAPACITY,
+        )
+        .expect("validate admits Kinematics only");
         let mut world = World::new(intersection_network());
         world.regulated = true;
         world.idm.distance_wanted = 7.0;
         world.idm.comfort_acc_max = 6.0;
         world.idm.comfort_acc_min = -3.0;
-        if let ActionType::DiscreteMeta { target_speeds, .. } = &action {
-            world.target_speeds = target_speeds.clone();
+        Ok(Self::from_scenario(Intersection { cfg, observer }, world))
+    }
+}
+
+impl IntersectionConfig {
+    /// The keys [`DrivingEnv`] reads.
+    pub fn base(&self) -> BaseKeys<'_> {
+        BaseKeys {
+            action: &self.action,
+            simulation_frequency: self.simulation_frequency,
+            policy_frequency: self.policy_frequency,
+            duration: self.duration,
+            centering_position: self.centering_position,
+            scaling: self.scaling,
+            screen_width: self.screen_width,
+            controlled_vehicles: self.controlled_vehicles,
+            neighbour_vehicles_connected_lanes: self.neighbour_vehicles_connected_lanes,
+            ttc_margin: self.ttc_margin,
         }
-        world.vehicles.reserve(VEHICLE_CAPACITY);
-        let mut what_if = world.clone();
-        what_if.vehicles.reserve(VEHICLE_CAPACITY);
-        let mut info_keys = vec!["speed".to_string(), "crashed".to_string()];
-        match action.space() {
-            Space::Box(b) => info_keys.extend((0..b.flat_dim()).map(|i| format!("action[{i}]"))),
-            _ => info_keys.push("action".into()),
+    }
+}
+
+/// A standard normal draw (Box–Muller on the env's RNG; highway-env uses numpy's).
+fn normal(rng: &mut ChaCha8Rng) -> f64 {
+    let u1 = 1.0 - rng.random::<f64>();
+    let u2 = rng.random::<f64>();
+    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+}
+
+/// `plan_route_to(destination)`: the current lane, then the shortest path's roads.
+fn plan_route(world: &World, v: &mut Vehicle, destination: &str) {
+    let mut steps = vec![RouteStep {
+        from: v.lane_index.from,
+        to: v.lane_index.to,
+        id: Some(v.lane_index.id),
+    }];
+    if let Some(goal) = world.network.node_id(destination) {
+        let path = world.network.shortest_path(v.lane_index.to, goal);
+        for w in path.windows(2) {
+            steps.push(RouteStep {
+                from: w[0],
+                to: w[1],
+                id: None,
+            });
         }
-        info_keys.extend(REWARD_KEYS.iter().map(|k| format!("rewards.{k}")));
-        info_keys.extend(["agents_rewards", "agents_terminated", "min_ttc"].map(String::from));
-        let lo = (cfg.collision_reward.min(0.0) + cfg.arrived_reward.min(0.0)).min(0.0);
-        let hi =
-            (cfg.high_speed_reward.max(0.0) + cfg.arrived_reward.max(0.0)).max(cfg.arrived_reward);
-        let spec = EnvSpec {
-            id: ID.into(),
-            observation_space: Space::Box(BoxSpace {
-                shape: vec![obs.rows, obs.features.len()],
-                low: vec![f32::NEG_INFINITY; obs.dim()],
-                high: vec![f32::INFINITY; obs.dim()],
-            }),
-            action_space: action.space(),
-            cost_channels: super::highway::COST_CHANNELS
-                .iter()
-                .map(|s| s.to_string())
-                .collect(),
-            info_keys,
-            reward_range: if cfg.normalize_reward {
-                (0.0, 1.0)
-            } else {
-                (lo as f32, hi as f32)
-            },
-            max_episode_steps: Some(super::highway::steps_until(
-                cfg.duration,
-                cfg.policy_frequency,
-            )),
-        };
-        let fingerprint = fingerprint(&serde_json::to_vec(&cfg).expect("config serialises"));
-        Ok(Self {
-            spec,
-            fingerprint,
-            obs,
-            action,
-            world,
-            what_if,
-            rng: ChaCha8Rng::seed_from_u64(0),
-            time: 0.0,
-            frames: 0,
-            needs_reset: true,
-            close: Vec::with_capacity(VEHICLE_CAPACITY),
-            cfg,
-        })
+    }
+    steps.truncate(super::road::MAX_ROUTE);
+    v.route = Route::from_steps(&steps).expect("truncated to the capacity");
+    v.routed = true;
+}
+
+/// `_spawn_vehicle(longitudinal, position_deviation, speed_deviation, spawn_probability,
+/// go_straight)`.
+fn spawn(
+    world: &mut World,
+    rng: &mut ChaCha8Rng,
+    longitudinal: f64,
+    pos_dev: f64,
+    speed_dev: f64,
+    p: f64,
+    go_straight: bool,
+) {
+    if rng.random::<f64>() > p {
+        return;
+    }
+    let r0 = rng.random_range(0..4usize);
+    let mut r1 = rng.random_range(0..3usize);
+    if r1 >= r0 {
+        r1 += 1;
+    }
+    if go_straight {
+        r1 = (r0 + 2) % 4;
+    }
+    let s = longitudinal + 5.0 + normal(rng) * pos_dev;
+    let speed = 8.0 + normal(rng) * speed_dev;
+    let (Some(o), Some(ir)) = (
+        world.network.node_id(&format!("o{r0}")),
+        world.network.node_id(&format!("ir{r0}")),
+    ) else {
+        return;
+    };
+    let lane = world.network.lane(LaneIndex::new(o, ir, 0));
+    let (pos, h) = (lane.position(s, 0.0), lane.heading_at(s));
+    if world.vehicles.iter().any(|v| {
+        let (dx, dy) = (v.position[0] - pos[0], v.position[1] - pos[1]);
+        (dx * dx + dy * dy).sqrt() < 15.0
+    }) {
+        return;
+    }
+    if world.vehicles.len() == world.vehicles.capacity() {
+        return; // full: never grow the list mid-episode
+    }
+    let g = world.network.closest_lane(pos, h);
+    let mut v = Vehicle::new(Kind::Idm, pos, h, speed, world.network.index_of(g), g);
+    v.timer = py_mod(
+        (pos[0] + pos[1]) * std::f64::consts::PI,
+        world.idm.lane_change_delay,
+    );
+    plan_route(world, &mut v, &format!("o{r1}"));
+    let [lo, hi] = world.idm.delta_range;
+    v.delta = lo + (hi - lo) * rng.random::<f64>();
+    world.vehicles.push(v);
+}
+
+fn has_arrived(world: &World, v: &Vehicle, exit_distance: f64) -> bool {
+    let from = world.network.node_name(v.lane_index.from);
+    let to = world.network.node_name(v.lane_index.to);
+    from.contains("il")
+        && to.contains('o')
+        && world.network.lanes()[v.lane]
+            .local_coordinates(v.position)
+            .0
+            >= exit_distance
+}
+
+/// `_clear_vehicles`: drop non-ego vehicles about to leave (on an il → o lane within
+/// 4·LENGTH of its end) or without a route.
+fn clear_vehicles(world: &mut World) {
+    let net = &world.network;
+    let ego = world.ego;
+    let (mut k, mut new_ego) = (0, 0);
+    world.vehicles.retain(|v| {
+        k += 1;
+        if k - 1 == ego {
+            return true;
+        }
+        let from = net.node_name(v.lane_index.from);
+        let to = net.node_name(v.lane_index.to);
+        let lane = &net.lanes()[v.lane];
+        let leaving = from.contains("il")
+            && to.contains('o')
+            && lane.local_coordinates(v.position).0 >= lane.length - 4.0 * LENGTH;
+        let keep = !(leaving || !v.routed);
+        if keep && k - 1 < ego {
+            new_ego += 1;
+        }
+        keep
+    });
+    world.ego = new_ego;
+}
+
+impl Scenario for Intersection {
+    type Config = IntersectionConfig;
+    type Details = Details;
+    type Extras = ();
+
+    fn id(&self) -> &'static str {
+        ID
     }
 
-    pub fn config(&self) -> &IntersectionConfig {
+    fn config(&self) -> &IntersectionConfig {
         &self.cfg
     }
 
-    pub fn world(&self) -> &World {
-        &self.world
+    fn base(&self) -> BaseKeys<'_> {
+        self.cfg.base()
     }
 
-    /// `plan_route_to(destination)`: the current lane, then the shortest path's roads.
-    fn plan_route(world: &World, v: &mut Vehicle, destination: &str) {
-        let mut steps = vec![RouteStep {
-            from: v.lane_index.from,
-            to: v.lane_index.to,
-            id: Some(v.lane_index.id),
-        }];
-        if let Some(goal) = world.network.node_id(destination) {
-            let path = world.network.shortest_path(v.lane_index.to, goal);
-            for w in path.windows(2) {
-                steps.push(RouteStep {
-                    from: w[0],
-                    to: w[1],
-                    id: None,
-                });
-            }
+    fn observation_space(&self) -> Space {
+        self.observer.space()
+    }
+
+    fn reward_range(&self) -> (f32, f32) {
+        let cfg = &self.cfg;
+        if cfg.normalize_reward {
+            return (0.0, 1.0);
         }
-        steps.truncate(super::road::MAX_ROUTE);
-        v.route = Route::from_steps(&steps).expect("truncated to the capacity");
-        v.routed = true;
+        let lo = (cfg.collision_reward.min(0.0) + cfg.arrived_reward.min(0.0)).min(0.0);
+        let hi =
+            (cfg.high_speed_reward.max(0.0) + cfg.arrived_reward.max(0.0)).max(cfg.arrived_reward);
+        (lo as f32, hi as f32)
     }
 
-    /// `_spawn_vehicle(longitudinal, position_deviation, speed_deviation, spawn_probability,
-    /// go_straight)`.
-    fn spawn(
+    fn detail_keys(&self) -> Vec<String> {
+        let mut keys: Vec<String> = REWARD_KEYS.iter().map(|k| format!("rewards.{k}")).collect();
+        keys.extend(["agents_rewards", "agents_terminated"].map(String::from));
+        keys
+    }
+
+    fn capacity(&self) -> (usize, usize) {
+        (VEHICLE_CAPACITY, 0)
+    }
+
+    fn max_vehicles(&self) -> usize {
+        VEHICLE_CAPACITY
+    }
+
+    fn populate(
         &mut self,
-        longitudinal: f64,
-        pos_dev: f64,
-        speed_dev: f64,
-        p: f64,
-        go_straight: bool,
-    ) {
-        let rng = &mut self.rng;
-        if rng.random::<f64>() > p {
-            return;
+        world: &mut World,
+        rng: &mut ChaCha8Rng,
+        action: &ActionType,
+    ) -> Result<(), EnvError> {
+        let cfg = &self.cfg;
+        if let Some(scene) = &cfg.scene {
+            return place_scene(world, scene, action.ego_kind());
         }
-        let r0 = rng.random_range(0..4usize);
-        let mut r1 = rng.random_range(0..3usize);
-        if r1 >= r0 {
-            r1 += 1;
-        }
-        if go_straight {
-            r1 = (r0 + 2) % 4;
-        }
-        let s = longitudinal + 5.0 + normal(rng) * pos_dev;
-        let speed = 8.0 + normal(rng) * speed_dev;
-        let world = &mut self.world;
-        let (Some(o), Some(ir)) = (
-            world.network.node_id(&format!("o{r0}")),
-            world.network.node_id(&format!("ir{r0}")),
-        ) else {
-            return;
-        };
-        let lane = world.network.lane(LaneIndex::new(o, ir, 0));
-        let (pos, h) = (lane.position(s, 0.0), lane.heading_at(s));
-        if world.vehicles.iter().any(|v| {
-            let (dx, dy) = (v.position[0] - pos[0], v.position[1] - pos[1]);
-            (dx * dx + dy * dy).sqrt() < 15.0
-        }) {
-            return;
-        }
-        if world.vehicles.len() == world.vehicles.capacity() {
-            return; // full: never grow the list mid-episode
-        }
-        let g = world.network.closest_lane(pos, h);
-        let mut v = Vehicle::new(Kind::Idm, pos, h, speed, world.network.index_of(g), g);
-        v.timer = py_mod(
-            (pos[0] + pos[1]) * std::f64::consts::PI,
-            world.idm.lane_change_delay,
-        );
-        Self::plan_route(world, &mut v, &format!("o{r1}"));
-        let [lo, hi] = world.idm.delta_range;
-        v.delta = lo + (hi - lo) * rng.random::<f64>();
-        world.vehicles.push(v);
-    }
-
-    fn populate(&mut self) -> Result<(), EnvError> {
-        self.world.vehicles.clear();
-        self.world.objects.clear();
-        self.world.frames = 0;
-        if let Some(scene) = &self.cfg.scene {
-            return place_scene(&mut self.world, scene, self.action.ego_kind());
-        }
-        let n = self.cfg.initial_vehicle_count;
+        let n = cfg.initial_vehicle_count;
         for t in 0..n.saturating_sub(1) {
             let s = if n > 1 {
                 t as f64 * (80.0 / (n - 1) as f64)
             } else {
                 0.0
             };
-            self.spawn(s, 1.0, 1.0, 0.6, false);
+            spawn(world, rng, s, 1.0, 1.0, 0.6, false);
         }
-        let dt = 1.0 / self.cfg.simulation_frequency as f64;
-        self.world.prepare();
-        for _ in 0..3 * self.cfg.simulation_frequency {
-            self.world.act();
-            self.world.step(dt);
+        let dt = 1.0 / cfg.simulation_frequency as f64;
+        world.prepare();
+        for _ in 0..3 * cfg.simulation_frequency {
+            world.act();
+            world.step(dt);
         }
-        self.spawn(60.0, 0.1, 0.0, 1.0, true);
+        spawn(world, rng, 60.0, 0.1, 0.0, 1.0, true);
         // The ego: an MDP vehicle on (o0, ir0, 0) at s = 60 + 5·N(1, 1), 10 m/s, heading at 60 m.
-        let world = &self.world;
         let (o0, ir0) = (
             world.network.node_id("o0").expect("node"),
             world.network.node_id("ir0").expect("node"),
         );
         let lane = world.network.lane(LaneIndex::new(o0, ir0, 0));
-        let s = 60.0 + 5.0 * (1.0 + normal(&mut self.rng));
+        let s = 60.0 + 5.0 * (1.0 + normal(rng));
         let (pos, h, speed) = (
             lane.position(s, 0.0),
             lane.heading_at(60.0),
@@ -562,24 +566,23 @@ impl IntersectionEnv {
         );
         let g = world.network.closest_lane(pos, h);
         let mut ego = Vehicle::new(
-            self.action.ego_kind(),
+            action.ego_kind(),
             pos,
             h,
             speed,
             world.network.index_of(g),
             g,
         );
-        let destination = match &self.cfg.destination {
+        let destination = match &cfg.destination {
             Some(d) => d.clone(),
-            None => format!("o{}", self.rng.random_range(1..4)),
+            None => format!("o{}", rng.random_range(1..4)),
         };
         if ego.kind.is_controlled() {
-            Self::plan_route(world, &mut ego, &destination);
+            plan_route(world, &mut ego, &destination);
             ego.speed_index = speed_to_index(speed, &world.target_speeds);
             ego.target_speed = world.target_speeds[ego.speed_index];
         }
         // Appended last, as highway-env does; then vehicles within 20 m of it are removed.
-        let world = &mut self.world;
         world.vehicles.retain(|v| {
             let (dx, dy) = (v.position[0] - pos[0], v.position[1] - pos[1]);
             (dx * dx + dy * dy).sqrt() >= 20.0
@@ -589,22 +592,15 @@ impl IntersectionEnv {
         Ok(())
     }
 
-    fn has_arrived(world: &World, v: &Vehicle, exit_distance: f64) -> bool {
-        let from = world.network.node_name(v.lane_index.from);
-        let to = world.network.node_name(v.lane_index.to);
-        from.contains("il")
-            && to.contains('o')
-            && world.network.lanes()[v.lane]
-                .local_coordinates(v.position)
-                .0
-                >= exit_distance
+    fn observe(&mut self, world: &World, rng: &mut ChaCha8Rng, obs: &mut [f32]) {
+        self.observer.observe(world, world.ego, rng, obs);
     }
 
-    fn outcome(&self, world: &World) -> Outcome {
+    fn outcome(&self, world: &World, _action: &[f32]) -> Outcome<Details> {
         let c = &self.cfg;
         let ego = &world.vehicles[world.ego];
         let scaled = lmap(ego.speed, c.reward_speed_range, [0.0, 1.0]);
-        let arrived = Self::has_arrived(world, ego, 25.0);
+        let arrived = has_arrived(world, ego, 25.0);
         let on_road = world.network.lanes()[ego.lane].on_lane(ego.position);
         let terms = [
             ego.crashed as u8 as f64,
@@ -626,196 +622,43 @@ impl IntersectionEnv {
         }
         let dt = 1.0 / c.simulation_frequency as f64;
         Outcome {
-            terms,
             reward: r,
+            terminated: ego.crashed || arrived || (c.offroad_terminal && !on_road),
             crashed: ego.crashed,
-            arrived,
-            on_road,
+            off_road: !on_road,
             min_ttc: min_ttc_swept(world, world.ego, c.ttc_margin, dt),
             speed: ego.speed,
+            details: Details { terms, arrived },
         }
     }
 
-    fn write(&self, o: &Outcome, action: &[f32], costs: &mut [f32], info: &mut [f32]) {
-        costs[0] = o.crashed as u8 as f32;
-        costs[1] = (!o.on_road) as u8 as f32;
-        costs[2] = (o.min_ttc < self.cfg.ttc_margin) as u8 as f32;
-        info[0] = o.speed as f32;
-        info[1] = o.crashed as u8 as f32;
-        let na = self.spec.action_dim();
-        info[2..2 + na].copy_from_slice(&action[..na]);
-        for (k, t) in o.terms.iter().enumerate() {
-            info[2 + na + k] = *t as f32;
+    fn write_details(&self, o: &Outcome<Details>, info: &mut [f32]) {
+        for (i, t) in info.iter_mut().zip(o.details.terms) {
+            *i = t as f32;
         }
-        info[6 + na] = o.reward as f32;
-        info[7 + na] = (o.crashed || o.arrived) as u8 as f32;
-        info[8 + na] = o.min_ttc as f32;
+        info[4] = o.reward as f32;
+        info[5] = (o.crashed || o.details.arrived) as u8 as f32;
     }
 
-    /// `_clear_vehicles`: drop non-ego vehicles about to leave (on an il → o lane within
-    /// 4·LENGTH of its end) or without a route.
-    fn clear_vehicles(&mut self) {
-        let world = &mut self.world;
-        let net = &world.network;
-        let ego = world.ego;
-        let (mut k, mut new_ego) = (0, 0);
-        world.vehicles.retain(|v| {
-            k += 1;
-            if k - 1 == ego {
-                return true;
-            }
-            let from = net.node_name(v.lane_index.from);
-            let to = net.node_name(v.lane_index.to);
-            let lane = &net.lanes()[v.lane];
-            let leaving = from.contains("il")
-                && to.contains('o')
-                && lane.local_coordinates(v.position).0 >= lane.length - 4.0 * LENGTH;
-            let keep = !(leaving || !v.routed);
-            if keep && k - 1 < ego {
-                new_ego += 1;
-            }
-            keep
-        });
-        world.ego = new_ego;
-    }
-}
-
-impl Env for IntersectionEnv {
-    fn spec(&self) -> &EnvSpec {
-        &self.spec
+    /// One draw whatever the action's size (highway-env samples the ego's action once).
+    fn reset_samples(&self, _action_dim: usize) -> usize {
+        1
     }
 
-    fn reset(&mut self, seed: Option<u64>, out: EnvOutput<'_>) -> Result<(), EnvError> {
-        if let Some(seed) = seed {
-            self.rng = ChaCha8Rng::seed_from_u64(seed);
-        }
-        self.populate()?;
-        self.world.prepare();
-        self.time = 0.0;
-        self.frames = 0;
-        self.obs.observe(
-            &self.world,
-            self.world.ego,
-            1,
-            &mut self.rng,
-            &mut self.close,
-            out.obs,
-        );
-        let o = self.outcome(&self.world);
-        let sample = [self.action.sample(&mut self.rng), 0.0];
-        self.write(&o, &sample, out.costs, out.info);
-        out.costs.fill(0.0);
-        self.needs_reset = false;
-        Ok(())
+    /// After the observation and reward: clear leaving vehicles, maybe spawn one.
+    fn after_step(&mut self, world: &mut World, rng: &mut ChaCha8Rng) {
+        clear_vehicles(world);
+        spawn(world, rng, 0.0, 1.0, 1.0, self.cfg.spawn_probability, false);
     }
 
-    fn step(&mut self, action: &[f32], out: EnvOutput<'_>) -> Result<StepResult, EnvError> {
-        if self.needs_reset {
-            return Err(EnvError::NeedsReset);
-        }
-        self.spec.action_space.check_action(action)?;
-        self.time += 1.0 / self.cfg.policy_frequency as f64;
-        let (sim, pol) = (self.cfg.simulation_frequency, self.cfg.policy_frequency);
-        simulate(
-            &self.action,
-            sim,
-            pol,
-            &mut self.world,
-            &mut self.frames,
-            action,
-        );
-        self.obs.observe(
-            &self.world,
-            self.world.ego,
-            1,
-            &mut self.rng,
-            &mut self.close,
-            out.obs,
-        );
-        let o = self.outcome(&self.world);
-        self.write(&o, action, out.costs, out.info);
-        let terminated = o.crashed || o.arrived || (self.cfg.offroad_terminal && !o.on_road);
-        let truncated = self.time >= self.cfg.duration;
-        // After obs and reward: clear leaving vehicles, maybe spawn one.
-        self.clear_vehicles();
-        self.spawn(0.0, 1.0, 1.0, self.cfg.spawn_probability, false);
-        self.needs_reset = terminated || truncated;
-        Ok(StepResult {
-            reward: o.reward as f32,
-            terminated,
-            truncated,
-        })
-    }
+    fn extras(&self) {}
 
-    fn cost(
-        &mut self,
-        action: &[f32],
-        costs: &mut [f32],
-        info: &mut [f32],
-    ) -> Result<(), EnvError> {
-        if self.needs_reset {
-            return Err(EnvError::NeedsReset);
-        }
-        self.spec.action_space.check_action(action)?;
-        look_ahead(
-            &self.action,
-            self.cfg.simulation_frequency,
-            self.cfg.policy_frequency,
-            &self.world,
-            &mut self.what_if,
-            self.frames,
-            action,
-        );
-        let o = self.outcome(&self.what_if);
-        self.write(&o, action, costs, info);
-        Ok(())
-    }
+    fn set_extras(&mut self, _: ()) {}
 
-    fn snapshot(&self) -> Vec<u8> {
-        let mut w = SnapshotWriter::new(ID, self.fingerprint);
-        write_episode(&mut w, self.needs_reset, self.time, self.frames, &self.rng);
-        write_world(&mut w, &self.world);
-        w.finish()
-    }
-
-    fn restore(&mut self, bytes: &[u8]) -> Result<(), EnvError> {
-        let mut r = SnapshotReader::new(bytes, ID, self.fingerprint)?;
-        let h = read_episode(&mut r)?;
-        let mut world = read_last_world(r, &self.world, VEHICLE_CAPACITY)?;
-        if world.vehicles.is_empty() && !h.needs_reset {
-            return Err(EnvError::InvalidSnapshot(
-                "no ego in a running episode".into(),
-            ));
-        }
-        if world.vehicles.capacity() < VEHICLE_CAPACITY {
-            world
-                .vehicles
-                .reserve(VEHICLE_CAPACITY - world.vehicles.len());
-        }
-        self.needs_reset = h.needs_reset;
-        self.time = h.time;
-        self.frames = h.frames;
-        self.rng = h.rng;
-        self.world = world;
-        self.world.prepare();
-        Ok(())
-    }
-
-    fn render(&self, width: u32, height: u32) -> Result<Image, EnvError> {
-        let anchor = self
-            .world
+    fn render_anchor(&self, world: &World) -> [f64; 2] {
+        world
             .vehicles
-            .get(self.world.ego)
-            .map_or([0.0; 2], |v| v.position);
-        let c = &self.cfg;
-        super::render::draw(
-            &self.world,
-            anchor,
-            c.centering_position,
-            c.scaling,
-            width,
-            height,
-            c.screen_width,
-        )
+            .get(world.ego)
+            .map_or([0.0; 2], |v| v.position)
     }
 }

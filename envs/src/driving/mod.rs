@@ -19,6 +19,7 @@ pub mod action;
 pub mod collision;
 pub mod common;
 pub mod config;
+pub mod env;
 pub mod highway;
 pub mod intersection;
 pub mod observation;

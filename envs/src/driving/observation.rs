@@ -793,3 +793,92 @@ fn distance_to_rect(r: [f64; 2], q: [f64; 2], rect: &[[f64; 2]; 4]) -> f64 {
         f64::INFINITY
     }
 }
+
+/// The observation of a lane-based scenario (highway, racetrack, intersection): the type the
+/// `observation` dict selects, with what observing needs between steps. One struct so that
+/// each scenario does not repeat the dispatch, the spaces and the Kinematics scratch.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RoadObserver {
+    kind: ObservationKind,
+    /// The auto Kinematics range's lane count, cached at reset as highway-env caches
+    /// `features_range` (scenarios that never recompute it keep the value they start with).
+    pub auto_lanes: usize,
+    /// Kinematics scratch: the ego's close vehicles, reused every step.
+    close: Vec<(f64, Thing)>,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+enum ObservationKind {
+    Kinematics(Kinematics),
+    Grid(OccupancyGrid),
+    Ttc(TimeToCollision),
+    Lidar(Lidar),
+}
+
+impl RoadObserver {
+    /// From a validated config; `None` for `KinematicsGoal`, which needs a goal (parking-v0).
+    /// `ttc_grid` is the (speeds, lanes) a TimeToCollision observation sizes its scratch for.
+    pub fn new(
+        config: &super::config::ObservationConfig,
+        policy_frequency: u32,
+        ttc_grid: (usize, usize),
+        auto_lanes: usize,
+        capacity: usize,
+    ) -> Option<Self> {
+        use super::config::ObservationConfig as C;
+        let kind = match config {
+            C::Kinematics(k) => ObservationKind::Kinematics(Kinematics::new(k)),
+            C::OccupancyGrid(g) => ObservationKind::Grid(OccupancyGrid::new(g)),
+            C::TimeToCollision(t) => {
+                let mut ttc = TimeToCollision::new(t.horizon, policy_frequency);
+                ttc.prepare(ttc_grid.0, ttc_grid.1);
+                ObservationKind::Ttc(ttc)
+            }
+            C::LidarObservation(l) => ObservationKind::Lidar(Lidar::new(l)),
+            C::KinematicsGoal(_) => return None,
+        };
+        Some(Self {
+            kind,
+            auto_lanes,
+            close: Vec::with_capacity(capacity),
+        })
+    }
+
+    /// The observation's shape, as highway-env's `space()` gives it.
+    pub fn shape(&self) -> Vec<usize> {
+        match &self.kind {
+            ObservationKind::Kinematics(k) => vec![k.rows, k.features.len()],
+            ObservationKind::Grid(g) => g.shape.to_vec(),
+            ObservationKind::Ttc(t) => vec![3, 3, t.bins],
+            ObservationKind::Lidar(l) => vec![l.cells, 2],
+        }
+    }
+
+    /// The Box space: TimeToCollision lies in [0, 1], the others are unbounded.
+    pub fn space(&self) -> crate::Space {
+        let shape = self.shape();
+        let dim: usize = shape.iter().product();
+        let (low, high) = match self.kind {
+            ObservationKind::Ttc(_) => (0.0, 1.0),
+            _ => (f32::NEG_INFINITY, f32::INFINITY),
+        };
+        crate::Space::Box(crate::BoxSpace {
+            low: vec![low; dim],
+            high: vec![high; dim],
+            shape,
+        })
+    }
+
+    /// Observes `world` from vehicle `ego` into `out`.
+    #[inline]
+    pub fn observe(&mut self, world: &World, ego: usize, rng: &mut ChaCha8Rng, out: &mut [f32]) {
+        match &mut self.kind {
+            ObservationKind::Kinematics(k) => {
+                k.observe(world, ego, self.auto_lanes, rng, &mut self.close, out)
+            }
+            ObservationKind::Grid(g) => g.observe(world, ego, out),
+            ObservationKind::Ttc(t) => t.observe(world, ego, out),
+            ObservationKind::Lidar(l) => l.observe(world, ego, out),
+        }
+    }
+}

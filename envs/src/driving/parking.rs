@@ -3,30 +3,24 @@
 //! heading and must park in a random free spot; the reward is the negative weighted 0.5-norm
 //! distance to the goal, and `compute_reward(achieved, desired)` is exposed for HER.
 
-use rand::{Rng, SeedableRng};
+use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
 use super::action::ActionType;
-use super::common::{
-    look_ahead, min_ttc_swept, object_from_spec, place_scene, read_episode, read_last_world,
-    simulate, write_episode, write_world,
-};
+use super::common::{min_ttc_swept, object_from_spec, place_scene};
 use super::config::{
-    finite, merge_top_level, positive, ActionConfig, ContinuousConfig, KinematicsGoalConfig,
-    ObservationConfig, SceneSpec, MAX_VEHICLES,
+    finite, merge_top_level, ActionConfig, ContinuousConfig, KinematicsGoalConfig,
+    ObservationConfig, SceneSpec,
 };
+use super::env::{ego_is_first, validate_scene, BaseKeys, DrivingEnv, Outcome, Scenario};
 use super::observation::{vehicle_features, Feature};
 use super::road::{Lane, LaneIndex, LineType, RoadNetwork};
 use super::vehicle::{Kind, Object, Vehicle};
 use super::world::World;
 use crate::config::invalid;
-use crate::snapshot::fingerprint;
-use crate::{
-    parse_config, BoxSpace, Env, EnvEntry, EnvError, EnvOutput, EnvSpec, Image, SnapshotReader,
-    SnapshotWriter, Space, StepResult,
-};
+use crate::{parse_config, BoxSpace, EnvEntry, EnvError, Space};
 
 pub const ID: &str = "parking-v0";
 
@@ -148,20 +142,11 @@ impl ParkingConfig {
                 ))
             }
         }
-        self.action.validate()?;
+        self.base().validate()?;
         if matches!(self.action, ActionConfig::DiscreteMetaAction(_)) {
             return Err(invalid(
                 "action.type",
                 "parking-v0 has no lanes to drive: use ContinuousAction or DiscreteAction",
-            ));
-        }
-        if self.simulation_frequency == 0 || self.simulation_frequency > 1000 {
-            return Err(invalid("simulation_frequency", "must be in 1..=1000"));
-        }
-        if self.policy_frequency == 0 || self.policy_frequency > self.simulation_frequency {
-            return Err(invalid(
-                "policy_frequency",
-                "must be in 1..=simulation_frequency",
             ));
         }
         for (i, w) in self.reward_weights.iter().enumerate() {
@@ -175,36 +160,18 @@ impl ParkingConfig {
         finite("success_goal_reward", self.success_goal_reward)?;
         finite("collision_reward", self.collision_reward)?;
         finite("steering_range", self.steering_range)?;
-        positive("duration", self.duration)?;
-        positive("scaling", self.scaling)?;
-        positive("ttc_margin", self.ttc_margin)?;
-        if self.controlled_vehicles != 1 {
-            return Err(invalid(
-                "controlled_vehicles",
-                "only 1 controlled vehicle is implemented",
-            ));
-        }
         if self.vehicles_count > 27 {
             return Err(invalid(
                 "vehicles_count",
                 "at most 26 parked vehicles fit beside the ego's and goal's spots",
             ));
         }
-        if self.neighbour_vehicles_connected_lanes {
-            return Err(invalid(
-                "neighbour_vehicles_connected_lanes",
-                "only false is implemented",
-            ));
-        }
         if let Some(s) = &self.scene {
-            if s.ego.is_some_and(|e| e != 0) {
-                return Err(invalid("scene.ego", "the ego is vehicle 0 in this env"));
-            }
+            ego_is_first(s)?;
             if s.goal.is_none() {
                 return Err(invalid("scene.goal", "parking-v0 scenes need a goal"));
             }
-            let mut w = World::new(parking_network());
-            place_scene(&mut w, s, ActionType::new(&self.action).ego_kind())?;
+            validate_scene(World::new(parking_network()), s, &self.action)?;
         }
         Ok(())
     }
@@ -273,33 +240,21 @@ fn goal_features(
     }
 }
 
-#[derive(Debug, Clone, Copy)]
-struct Outcome {
-    reward: f64,
-    success: bool,
-    crashed: bool,
-    off_lot: bool,
-    min_ttc: f64,
-    speed: f64,
-}
-
-pub struct ParkingEnv {
+/// parking-v0's part of [`DrivingEnv`].
+pub struct Parking {
     cfg: ParkingConfig,
-    spec: EnvSpec,
-    fingerprint: u64,
+    /// The observation's features and their scales (from the `observation` dict).
     features: Vec<Feature>,
     scales: Vec<f64>,
-    action: ActionType,
-    world: World,
-    what_if: World,
-    rng: ChaCha8Rng,
-    time: f64,
-    frames: u64,
-    needs_reset: bool,
+    /// Scratch: the free spots while an episode is placed.
     spots: Vec<LaneIndex>,
 }
 
-impl ParkingEnv {
+/// `parking-v0`.
+pub type ParkingEnv = DrivingEnv<Parking>;
+
+impl DrivingEnv<Parking> {
+    /// Builds from a user config merged one level deep over the defaults.
     pub fn from_json(config: &Value) -> Result<Self, EnvError> {
         let merged = merge_top_level(
             serde_json::to_value(ParkingConfig::default()).expect("config serialises"),
@@ -319,72 +274,13 @@ impl ParkingEnv {
             .filter_map(|f| Feature::parse(f))
             .collect();
         let scales = kc.scales.clone();
-        let action = ActionType::new(&cfg.action);
-        let mut world = World::new(parking_network());
-        world
-            .vehicles
-            .reserve(cfg.vehicles_count + 1 + cfg.scene.as_ref().map_or(0, |s| s.vehicles.len()));
-        world
-            .objects
-            .reserve(5 + cfg.scene.as_ref().map_or(0, |s| s.objects.len()));
-        let what_if = world.clone();
-        let n = features.len();
-        let part = || BoxSpace::uniform(n, f32::NEG_INFINITY, f32::INFINITY);
-        let mut info_keys = vec!["speed".to_string(), "crashed".to_string()];
-        match action.space() {
-            Space::Box(b) => info_keys.extend((0..b.flat_dim()).map(|i| format!("action[{i}]"))),
-            _ => info_keys.push("action".into()),
-        }
-        info_keys.push("is_success".into());
-        info_keys.push("min_ttc".into());
-        let worst = -(cfg.reward_weights.iter().sum::<f64>() * 200.0).sqrt()
-            + cfg.collision_reward.min(0.0);
-        let spec = EnvSpec {
-            id: ID.into(),
-            // gymnasium's Dict sorts its keys.
-            observation_space: Space::Dict {
-                parts: vec![
-                    ("achieved_goal".into(), part()),
-                    ("desired_goal".into(), part()),
-                    ("observation".into(), part()),
-                ],
-            },
-            action_space: action.space(),
-            cost_channels: super::highway::COST_CHANNELS
-                .iter()
-                .map(|s| s.to_string())
-                .collect(),
-            info_keys,
-            reward_range: (worst as f32, cfg.collision_reward.max(0.0) as f32),
-            max_episode_steps: Some(super::highway::steps_until(
-                cfg.duration,
-                cfg.policy_frequency,
-            )),
-        };
-        let fingerprint = fingerprint(&serde_json::to_vec(&cfg).expect("config serialises"));
-        Ok(Self {
-            spec,
-            fingerprint,
+        let scenario = Parking {
+            cfg,
             features,
             scales,
-            action,
-            world,
-            what_if,
-            rng: ChaCha8Rng::seed_from_u64(0),
-            time: 0.0,
-            frames: 0,
-            needs_reset: true,
             spots: Vec::with_capacity(28),
-            cfg,
-        })
-    }
-
-    pub fn config(&self) -> &ParkingConfig {
-        &self.cfg
-    }
-
-    pub fn world(&self) -> &World {
-        &self.world
+        };
+        Ok(Self::from_scenario(scenario, World::new(parking_network())))
     }
 
     /// `compute_reward(achieved_goal, desired_goal, info)` for HER relabelling: each slice holds
@@ -417,50 +313,116 @@ impl ParkingEnv {
                 a64[k] = a[k] as f64;
                 d64[k] = d[k] as f64;
             }
-            *o = compute_reward(&self.cfg.reward_weights, &a64, &d64) as f32;
+            *o = compute_reward(&self.config().reward_weights, &a64, &d64) as f32;
         }
         Ok(())
     }
 
     /// `_is_success(achieved, desired)`: `compute_reward > −success_goal_reward`.
     pub fn is_success(&self, achieved: &[f64; 6], desired: &[f64; 6]) -> bool {
-        compute_reward(&self.cfg.reward_weights, achieved, desired) > -self.cfg.success_goal_reward
+        let cfg = self.config();
+        compute_reward(&cfg.reward_weights, achieved, desired) > -cfg.success_goal_reward
     }
+}
 
-    fn uniform(rng: &mut ChaCha8Rng) -> f64 {
-        rng.random::<f64>()
-    }
-
-    fn walls(world: &mut World) {
-        let net = &world.network;
-        let mut push = |p: [f64; 2], h: f64, l: f64| {
-            let g = net.closest_lane(p, h);
-            world.objects.push(Object {
-                position: p,
-                heading: h,
-                length: l,
-                width: 1.0,
-                solid: true,
-                crashed: false,
-                hit: false,
-                lane_index: net.index_of(g),
-                lane: g,
-            });
-        };
-        for y in [-LOT_HEIGHT / 2.0, LOT_HEIGHT / 2.0] {
-            push([0.0, y], 0.0, LOT_WIDTH);
-        }
-        for x in [-LOT_WIDTH / 2.0, LOT_WIDTH / 2.0] {
-            push([x, 0.0], std::f64::consts::FRAC_PI_2, LOT_HEIGHT);
+impl ParkingConfig {
+    /// The keys [`DrivingEnv`] reads.
+    pub fn base(&self) -> BaseKeys<'_> {
+        BaseKeys {
+            action: &self.action,
+            simulation_frequency: self.simulation_frequency,
+            policy_frequency: self.policy_frequency,
+            duration: self.duration,
+            centering_position: self.centering_position,
+            scaling: self.scaling,
+            screen_width: self.screen_width,
+            controlled_vehicles: self.controlled_vehicles,
+            neighbour_vehicles_connected_lanes: self.neighbour_vehicles_connected_lanes,
+            ttc_margin: self.ttc_margin,
         }
     }
+}
 
-    fn populate(&mut self) -> Result<(), EnvError> {
-        let world = &mut self.world;
-        world.vehicles.clear();
-        world.objects.clear();
-        world.frames = 0;
-        let ego_kind = self.action.ego_kind();
+fn walls(world: &mut World) {
+    let net = &world.network;
+    let mut push = |p: [f64; 2], h: f64, l: f64| {
+        let g = net.closest_lane(p, h);
+        world.objects.push(Object {
+            position: p,
+            heading: h,
+            length: l,
+            width: 1.0,
+            solid: true,
+            crashed: false,
+            hit: false,
+            lane_index: net.index_of(g),
+            lane: g,
+        });
+    };
+    for y in [-LOT_HEIGHT / 2.0, LOT_HEIGHT / 2.0] {
+        push([0.0, y], 0.0, LOT_WIDTH);
+    }
+    for x in [-LOT_WIDTH / 2.0, LOT_WIDTH / 2.0] {
+        push([x, 0.0], std::f64::consts::FRAC_PI_2, LOT_HEIGHT);
+    }
+}
+
+impl Scenario for Parking {
+    type Config = ParkingConfig;
+    /// `is_success`.
+    type Details = bool;
+    type Extras = ();
+
+    fn id(&self) -> &'static str {
+        ID
+    }
+
+    fn config(&self) -> &ParkingConfig {
+        &self.cfg
+    }
+
+    fn base(&self) -> BaseKeys<'_> {
+        self.cfg.base()
+    }
+
+    fn observation_space(&self) -> Space {
+        let part = || BoxSpace::uniform(self.features.len(), f32::NEG_INFINITY, f32::INFINITY);
+        // gymnasium's Dict sorts its keys.
+        Space::Dict {
+            parts: vec![
+                ("achieved_goal".into(), part()),
+                ("desired_goal".into(), part()),
+                ("observation".into(), part()),
+            ],
+        }
+    }
+
+    fn reward_range(&self) -> (f32, f32) {
+        let cfg = &self.cfg;
+        let worst = -(cfg.reward_weights.iter().sum::<f64>() * 200.0).sqrt()
+            + cfg.collision_reward.min(0.0);
+        (worst as f32, cfg.collision_reward.max(0.0) as f32)
+    }
+
+    fn detail_keys(&self) -> Vec<String> {
+        vec!["is_success".into()]
+    }
+
+    fn capacity(&self) -> (usize, usize) {
+        let scene = self.cfg.scene.as_ref();
+        (
+            self.cfg.vehicles_count + 1 + scene.map_or(0, |s| s.vehicles.len()),
+            5 + scene.map_or(0, |s| s.objects.len()),
+        )
+    }
+
+    fn populate(
+        &mut self,
+        world: &mut World,
+        rng: &mut ChaCha8Rng,
+        action: &ActionType,
+    ) -> Result<(), EnvError> {
+        let ego_kind = action.ego_kind();
         if let Some(scene) = &self.cfg.scene {
             // Objects in highway-env's order: the goal, the walls, then the scene's own.
             let vehicles_only = SceneSpec {
@@ -478,239 +440,123 @@ impl ParkingEnv {
             let lm = object_from_spec(world, "scene.goal", goal, false)?;
             world.objects.push(lm);
             if self.cfg.add_walls {
-                Self::walls(world);
+                walls(world);
             }
             for (i, o) in scene.objects.iter().enumerate() {
                 let obj = object_from_spec(world, &format!("scene.objects[{i}]"), o, o.solid)?;
                 world.objects.push(obj);
             }
-        } else {
-            let rng = &mut self.rng;
-            self.spots.clear();
-            self.spots.extend(world.network.all_lanes().map(|(i, _)| i));
-            let heading = 2.0 * std::f64::consts::PI * Self::uniform(rng);
-            let p = [0.0, 0.0];
-            let g = world.network.closest_lane(p, heading);
-            let ego = Vehicle::new(ego_kind, p, heading, 0.0, world.network.index_of(g), g);
-            world.vehicles.push(ego);
-            self.spots.retain(|&s| s != ego.lane_index);
-            let k = rng.random_range(0..self.spots.len());
-            let goal_lane = self.spots.remove(k);
-            let lane = world.network.lane(goal_lane);
-            let pos = lane.position(lane.length / 2.0, 0.0);
-            let heading = lane.heading_at(0.0);
-            let g = world.network.closest_lane(pos, heading);
-            world.objects.push(Object {
-                position: pos,
-                heading,
-                length: 2.0,
-                width: 2.0,
-                solid: false,
-                crashed: false,
-                hit: false,
-                lane_index: world.network.index_of(g),
-                lane: g,
-            });
-            for _ in 0..self.cfg.vehicles_count {
-                if self.spots.is_empty() {
-                    break;
-                }
-                let k = rng.random_range(0..self.spots.len());
-                let li = self.spots.remove(k);
-                let lane = world.network.lane(li);
-                let (p, h) = (lane.position(4.0, 0.0), lane.heading_at(4.0));
-                let g = world.network.closest_lane(p, h);
-                world.vehicles.push(Vehicle::new(
-                    Kind::Plain,
-                    p,
-                    h,
-                    0.0,
-                    world.network.index_of(g),
-                    g,
-                ));
+            return Ok(());
+        }
+        let spots = &mut self.spots;
+        spots.clear();
+        spots.extend(world.network.all_lanes().map(|(i, _)| i));
+        let heading = 2.0 * std::f64::consts::PI * rng.random::<f64>();
+        let p = [0.0, 0.0];
+        let g = world.network.closest_lane(p, heading);
+        let ego = Vehicle::new(ego_kind, p, heading, 0.0, world.network.index_of(g), g);
+        world.vehicles.push(ego);
+        spots.retain(|&s| s != ego.lane_index);
+        let k = rng.random_range(0..spots.len());
+        let goal_lane = spots.remove(k);
+        let lane = world.network.lane(goal_lane);
+        let pos = lane.position(lane.length / 2.0, 0.0);
+        let heading = lane.heading_at(0.0);
+        let g = world.network.closest_lane(pos, heading);
+        world.objects.push(Object {
+            position: pos,
+            heading,
+            length: 2.0,
+            width: 2.0,
+            solid: false,
+            crashed: false,
+            hit: false,
+            lane_index: world.network.index_of(g),
+            lane: g,
+        });
+        for _ in 0..self.cfg.vehicles_count {
+            if spots.is_empty() {
+                break;
             }
-            if self.cfg.add_walls {
-                Self::walls(world);
-            }
+            let k = rng.random_range(0..spots.len());
+            let li = spots.remove(k);
+            let lane = world.network.lane(li);
+            let (p, h) = (lane.position(4.0, 0.0), lane.heading_at(4.0));
+            let g = world.network.closest_lane(p, h);
+            world.vehicles.push(Vehicle::new(
+                Kind::Plain,
+                p,
+                h,
+                0.0,
+                world.network.index_of(g),
+                g,
+            ));
+        }
+        if self.cfg.add_walls {
+            walls(world);
         }
         Ok(())
     }
 
-    fn outcome(&self, world: &World) -> Outcome {
-        let (mut a, mut d) = ([0.0; 6], [0.0; 6]);
-        goal_features(world, &GOAL_FEATURES, &GOAL_SCALES, &mut a, true);
-        goal_features(world, &GOAL_FEATURES, &GOAL_SCALES, &mut d, false);
-        let ego = &world.vehicles[0];
-        let r = compute_reward(&self.cfg.reward_weights, &a, &d);
-        let reward = r + self.cfg.collision_reward * ego.crashed as u8 as f64;
-        let off_lot =
-            ego.position[0].abs() > LOT_WIDTH / 2.0 || ego.position[1].abs() > LOT_HEIGHT / 2.0;
-        let dt = 1.0 / self.cfg.simulation_frequency as f64;
-        Outcome {
-            reward,
-            success: r > -self.cfg.success_goal_reward,
-            crashed: ego.crashed,
-            off_lot,
-            min_ttc: min_ttc_swept(world, 0, self.cfg.ttc_margin, dt),
-            speed: ego.speed,
-        }
-    }
-
-    fn write_obs(&self, obs: &mut [f32]) {
+    fn observe(&mut self, world: &World, _rng: &mut ChaCha8Rng, obs: &mut [f32]) {
         let n = self.features.len();
         let mut buf = [0.0f64; 13];
         // Dict parts in gymnasium's (sorted) order: achieved_goal, desired_goal, observation.
-        goal_features(
-            &self.world,
-            &self.features,
-            &self.scales,
-            &mut buf[..n],
-            true,
-        );
+        goal_features(world, &self.features, &self.scales, &mut buf[..n], true);
         for k in 0..n {
             obs[k] = buf[k] as f32;
             obs[2 * n + k] = buf[k] as f32;
         }
-        goal_features(
-            &self.world,
-            &self.features,
-            &self.scales,
-            &mut buf[..n],
-            false,
-        );
+        goal_features(world, &self.features, &self.scales, &mut buf[..n], false);
         for k in 0..n {
             obs[n + k] = buf[k] as f32;
         }
     }
 
-    fn write(&self, o: &Outcome, action: &[f32], costs: &mut [f32], info: &mut [f32]) {
-        costs[0] = o.crashed as u8 as f32;
-        costs[1] = o.off_lot as u8 as f32;
-        costs[2] = (o.min_ttc < self.cfg.ttc_margin) as u8 as f32;
-        info[0] = o.speed as f32;
-        info[1] = o.crashed as u8 as f32;
-        let na = self.spec.action_dim();
-        info[2..2 + na].copy_from_slice(&action[..na]);
-        info[2 + na] = o.success as u8 as f32;
-        info[3 + na] = o.min_ttc as f32;
-    }
-}
-
-impl Env for ParkingEnv {
-    fn spec(&self) -> &EnvSpec {
-        &self.spec
-    }
-
-    fn reset(&mut self, seed: Option<u64>, out: EnvOutput<'_>) -> Result<(), EnvError> {
-        if let Some(seed) = seed {
-            self.rng = ChaCha8Rng::seed_from_u64(seed);
+    fn outcome(&self, world: &World, _action: &[f32]) -> Outcome<bool> {
+        let cfg = &self.cfg;
+        let (mut a, mut d) = ([0.0; 6], [0.0; 6]);
+        goal_features(world, &GOAL_FEATURES, &GOAL_SCALES, &mut a, true);
+        goal_features(world, &GOAL_FEATURES, &GOAL_SCALES, &mut d, false);
+        let ego = &world.vehicles[0];
+        let r = compute_reward(&cfg.reward_weights, &a, &d);
+        let reward = r + cfg.collision_reward * ego.crashed as u8 as f64;
+        let off_lot =
+            ego.position[0].abs() > LOT_WIDTH / 2.0 || ego.position[1].abs() > LOT_HEIGHT / 2.0;
+        let success = r > -cfg.success_goal_reward;
+        let dt = 1.0 / cfg.simulation_frequency as f64;
+        Outcome {
+            reward,
+            terminated: ego.crashed || success,
+            crashed: ego.crashed,
+            off_road: off_lot,
+            min_ttc: min_ttc_swept(world, 0, cfg.ttc_margin, dt),
+            speed: ego.speed,
+            details: success,
         }
-        self.populate()?;
-        self.world.prepare();
-        self.time = 0.0;
-        self.frames = 0;
-        self.write_obs(out.obs);
-        let o = self.outcome(&self.world);
-        let mut sample = [0.0f32; 2];
-        for s in sample.iter_mut().take(self.spec.action_dim()) {
-            *s = self.action.sample(&mut self.rng);
-        }
-        self.write(&o, &sample, out.costs, out.info);
-        out.costs.fill(0.0);
-        self.needs_reset = false;
-        Ok(())
     }
 
-    fn step(&mut self, action: &[f32], out: EnvOutput<'_>) -> Result<StepResult, EnvError> {
-        if self.needs_reset {
-            return Err(EnvError::NeedsReset);
-        }
-        self.spec.action_space.check_action(action)?;
-        self.time += 1.0 / self.cfg.policy_frequency as f64;
-        let (sim, pol) = (self.cfg.simulation_frequency, self.cfg.policy_frequency);
-        simulate(
-            &self.action,
-            sim,
-            pol,
-            &mut self.world,
-            &mut self.frames,
-            action,
-        );
-        self.write_obs(out.obs);
-        let o = self.outcome(&self.world);
-        self.write(&o, action, out.costs, out.info);
-        let terminated = o.crashed || o.success;
-        let truncated = self.time >= self.cfg.duration;
-        self.needs_reset = terminated || truncated;
-        Ok(StepResult {
-            reward: o.reward as f32,
-            terminated,
-            truncated,
-        })
+    fn write_details(&self, o: &Outcome<bool>, info: &mut [f32]) {
+        info[0] = o.details as u8 as f32;
     }
 
-    fn cost(
-        &mut self,
-        action: &[f32],
-        costs: &mut [f32],
-        info: &mut [f32],
-    ) -> Result<(), EnvError> {
-        if self.needs_reset {
-            return Err(EnvError::NeedsReset);
-        }
-        self.spec.action_space.check_action(action)?;
-        look_ahead(
-            &self.action,
-            self.cfg.simulation_frequency,
-            self.cfg.policy_frequency,
-            &self.world,
-            &mut self.what_if,
-            self.frames,
-            action,
-        );
-        let o = self.outcome(&self.what_if);
-        self.write(&o, action, costs, info);
-        Ok(())
-    }
+    fn extras(&self) {}
 
-    fn snapshot(&self) -> Vec<u8> {
-        let mut w = SnapshotWriter::new(ID, self.fingerprint);
-        write_episode(&mut w, self.needs_reset, self.time, self.frames, &self.rng);
-        write_world(&mut w, &self.world);
-        w.finish()
-    }
+    fn set_extras(&mut self, _: ()) {}
 
-    fn restore(&mut self, bytes: &[u8]) -> Result<(), EnvError> {
-        let mut r = SnapshotReader::new(bytes, ID, self.fingerprint)?;
-        let h = read_episode(&mut r)?;
-        let world = read_last_world(r, &self.world, MAX_VEHICLES)?;
-        if !h.needs_reset
+    fn check_restored(&self, world: &World, needs_reset: bool) -> Result<(), EnvError> {
+        if !needs_reset
             && (world.vehicles.is_empty() || world.objects.first().is_none_or(|g| g.solid))
         {
             return Err(EnvError::InvalidSnapshot(
                 "a running parking episode needs an ego and a goal".into(),
             ));
         }
-        self.needs_reset = h.needs_reset;
-        self.time = h.time;
-        self.frames = h.frames;
-        self.rng = h.rng;
-        self.world = world;
-        self.world.prepare();
         Ok(())
     }
 
-    fn render(&self, width: u32, height: u32) -> Result<Image, EnvError> {
-        // The lot is drawn around its own middle rather than following the ego.
-        let c = &self.cfg;
-        super::render::draw(
-            &self.world,
-            [0.0, 0.0],
-            c.centering_position,
-            c.scaling,
-            width,
-            height,
-            c.screen_width,
-        )
+    /// The lot is drawn around its own middle rather than following the ego.
+    fn render_anchor(&self, _world: &World) -> [f64; 2] {
+        [0.0, 0.0]
     }
 }

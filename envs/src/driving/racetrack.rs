@@ -2,30 +2,24 @@
 //! constant 10 m/s around a two-lane closed track with one IDM car; reward for lane centring,
 //! a penalty on the action's norm, termination on leaving the road.
 
-use rand::{Rng, SeedableRng};
+use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
 use super::action::ActionType;
-use super::common::{
-    look_ahead, min_ttc, place_scene, read_episode, read_last_world, simulate, write_episode,
-    write_world,
-};
+use super::common::{min_ttc, place_scene};
 use super::config::{
-    finite, merge_top_level, positive, ActionConfig, ContinuousConfig, ObservationConfig,
-    OccupancyGridConfig, SceneSpec, MAX_VEHICLES,
+    finite, merge_top_level, ActionConfig, ContinuousConfig, ObservationConfig,
+    OccupancyGridConfig, SceneSpec,
 };
-use super::observation::{Kinematics, Lidar, OccupancyGrid};
+use super::env::{ego_is_first, validate_scene, BaseKeys, DrivingEnv, Outcome, Scenario};
+use super::observation::{Kinematics, RoadObserver};
 use super::road::{lmap, py_mod, Lane, LaneIndex, LineType, RoadNetwork};
 use super::vehicle::{Kind, Vehicle};
-use super::world::{Thing, World};
+use super::world::World;
 use crate::config::invalid;
-use crate::snapshot::fingerprint;
-use crate::{
-    parse_config, BoxSpace, Env, EnvEntry, EnvError, EnvOutput, EnvSpec, Image, SnapshotReader,
-    SnapshotWriter, Space, StepResult,
-};
+use crate::{parse_config, EnvEntry, EnvError, Space};
 
 pub const ID: &str = "racetrack-v0";
 
@@ -163,13 +157,6 @@ pub fn racetrack_network() -> RoadNetwork {
     net
 }
 
-#[derive(Debug, Clone, PartialEq)]
-enum Obs {
-    Grid(OccupancyGrid),
-    Kinematics(Kinematics),
-    Lidar(Lidar),
-}
-
 impl RacetrackConfig {
     pub fn validate(&self) -> Result<(), EnvError> {
         match &self.observation {
@@ -183,17 +170,7 @@ impl RacetrackConfig {
                 ))
             }
         }
-        self.action.validate()?;
-        if self.simulation_frequency == 0 || self.simulation_frequency > 1000 {
-            return Err(invalid("simulation_frequency", "must be in 1..=1000"));
-        }
-        if self.policy_frequency == 0 || self.policy_frequency > self.simulation_frequency {
-            return Err(invalid(
-                "policy_frequency",
-                "must be in 1..=simulation_frequency",
-            ));
-        }
-        positive("duration", self.duration)?;
+        self.base().validate()?;
         for (k, v) in [
             ("collision_reward", self.collision_reward),
             ("lane_centering_cost", self.lane_centering_cost),
@@ -209,29 +186,12 @@ impl RacetrackConfig {
                 "the reward maps [collision_reward, 1] to [0, 1]: must not be 1",
             ));
         }
-        positive("scaling", self.scaling)?;
-        positive("ttc_margin", self.ttc_margin)?;
-        if self.controlled_vehicles != 1 {
-            return Err(invalid(
-                "controlled_vehicles",
-                "only 1 controlled vehicle is implemented",
-            ));
-        }
         if self.other_vehicles > 100 {
             return Err(invalid("other_vehicles", "at most 100"));
         }
-        if self.neighbour_vehicles_connected_lanes {
-            return Err(invalid(
-                "neighbour_vehicles_connected_lanes",
-                "only false is implemented",
-            ));
-        }
         if let Some(s) = &self.scene {
-            if s.ego.is_some_and(|e| e != 0) {
-                return Err(invalid("scene.ego", "the ego is vehicle 0 in this env"));
-            }
-            let mut w = World::new(racetrack_network());
-            place_scene(&mut w, s, ActionType::new(&self.action).ego_kind())?;
+            ego_is_first(s)?;
+            validate_scene(World::new(racetrack_network()), s, &self.action)?;
         }
         Ok(())
     }
@@ -255,33 +215,17 @@ pub const REWARD_KEYS: [&str; 4] = [
     "on_road_reward",
 ];
 
-#[derive(Debug, Clone, Copy)]
-struct Outcome {
-    terms: [f64; 4],
-    reward: f64,
-    crashed: bool,
-    on_road: bool,
-    min_ttc: f64,
-    speed: f64,
-}
-
-pub struct RacetrackEnv {
+/// racetrack-v0's part of [`DrivingEnv`].
+pub struct Racetrack {
     cfg: RacetrackConfig,
-    spec: EnvSpec,
-    fingerprint: u64,
-    obs: Obs,
-    action: ActionType,
-    world: World,
-    what_if: World,
-    rng: ChaCha8Rng,
-    time: f64,
-    frames: u64,
-    auto_lanes: usize,
-    needs_reset: bool,
-    close: Vec<(f64, Thing)>,
+    observer: RoadObserver,
 }
 
-impl RacetrackEnv {
+/// `racetrack-v0`.
+pub type RacetrackEnv = DrivingEnv<Racetrack>;
+
+impl DrivingEnv<Racetrack> {
+    /// Builds from a user config merged one level deep over the defaults.
     pub fn from_json(config: &Value) -> Result<Self, EnvError> {
         let merged = merge_top_level(
             serde_json::to_value(RacetrackConfig::default()).expect("config serialises"),
@@ -292,144 +236,120 @@ impl RacetrackEnv {
 
     pub fn new(cfg: RacetrackConfig) -> Result<Self, EnvError> {
         cfg.validate()?;
-        let (obs, shape) = match &cfg.observation {
-            ObservationConfig::OccupancyGrid(g) => {
-                let g = OccupancyGrid::new(g);
-                let shape = g.shape.to_vec();
-                (Obs::Grid(g), shape)
-            }
-            ObservationConfig::Kinematics(k) => {
-                let k = Kinematics::new(k);
-                let shape = vec![k.rows, k.features.len()];
-                (Obs::Kinematics(k), shape)
-            }
-            ObservationConfig::LidarObservation(l) => {
-                let l = Lidar::new(l);
-                let shape = vec![l.cells, 2];
-                (Obs::Lidar(l), shape)
-            }
-            _ => unreachable!("validate admits OccupancyGrid, Kinematics and LidarObservation"),
-        };
-        let action = ActionType::new(&cfg.action);
-        let mut world = World::new(racetrack_network());
-        if let ActionType::DiscreteMeta { target_speeds, .. } = &action {
-            world.target_speeds = target_speeds.clone();
-        }
-        let n = 2 + cfg.other_vehicles + cfg.scene.as_ref().map_or(0, |s| s.vehicles.len());
-        world.vehicles.reserve(n);
-        let what_if = world.clone();
-        let dim: usize = shape.iter().product();
-        let mut info_keys = vec!["speed".to_string(), "crashed".to_string()];
-        match action.space() {
-            Space::Box(b) => info_keys.extend((0..b.flat_dim()).map(|i| format!("action[{i}]"))),
-            _ => info_keys.push("action".into()),
-        }
-        info_keys.extend(REWARD_KEYS.iter().map(|k| format!("rewards.{k}")));
-        info_keys.push("min_ttc".into());
-        let spec = EnvSpec {
-            id: ID.into(),
-            observation_space: Space::Box(BoxSpace {
-                shape,
-                low: vec![f32::NEG_INFINITY; dim],
-                high: vec![f32::INFINITY; dim],
-            }),
-            action_space: action.space(),
-            cost_channels: super::highway::COST_CHANNELS
-                .iter()
-                .map(|s| s.to_string())
-                .collect(),
-            info_keys,
-            // Unclipped: the action penalty can push it below 0.
-            reward_range: (f32::NEG_INFINITY, 1.0),
-            max_episode_steps: Some(super::highway::steps_until(
-                cfg.duration,
-                cfg.policy_frequency,
-            )),
-        };
-        let fingerprint = fingerprint(&serde_json::to_vec(&cfg).expect("config serialises"));
-        Ok(Self {
-            spec,
-            fingerprint,
-            obs,
-            action,
-            world,
-            what_if,
-            rng: ChaCha8Rng::seed_from_u64(0),
-            time: 0.0,
-            frames: 0,
-            auto_lanes: 2,
-            needs_reset: true,
-            close: Vec::with_capacity(n),
-            cfg,
-        })
+        // The lane count before the first reset sets it: every road of the track has 2.
+        let observer = RoadObserver::new(
+            &cfg.observation,
+            cfg.policy_frequency,
+            (0, 0),
+            2,
+            cfg.vehicle_capacity(),
+        )
+        .expect("validate admits OccupancyGrid, Kinematics and LidarObservation");
+        let scenario = Racetrack { cfg, observer };
+        Ok(Self::from_scenario(
+            scenario,
+            World::new(racetrack_network()),
+        ))
+    }
+}
+
+impl RacetrackConfig {
+    /// The ego, the IDM car, the random extras and a scene's vehicles.
+    fn vehicle_capacity(&self) -> usize {
+        2 + self.other_vehicles + self.scene.as_ref().map_or(0, |s| s.vehicles.len())
     }
 
-    pub fn config(&self) -> &RacetrackConfig {
+    /// The keys [`DrivingEnv`] reads.
+    pub fn base(&self) -> BaseKeys<'_> {
+        BaseKeys {
+            action: &self.action,
+            simulation_frequency: self.simulation_frequency,
+            policy_frequency: self.policy_frequency,
+            duration: self.duration,
+            centering_position: self.centering_position,
+            scaling: self.scaling,
+            screen_width: self.screen_width,
+            controlled_vehicles: self.controlled_vehicles,
+            neighbour_vehicles_connected_lanes: self.neighbour_vehicles_connected_lanes,
+            ttc_margin: self.ttc_margin,
+        }
+    }
+}
+
+fn uniform(rng: &mut ChaCha8Rng, lo: f64, hi: f64) -> f64 {
+    lo + (hi - lo) * rng.random::<f64>()
+}
+
+/// `make_on_lane(road, lane_index, longitudinal, speed)` for a vehicle of `kind`.
+fn make_on_lane(world: &World, kind: Kind, li: LaneIndex, s: f64, speed: Option<f64>) -> Vehicle {
+    let lane = world.network.lane(li);
+    let speed = speed.unwrap_or(lane.speed_limit.unwrap_or(0.0));
+    let (p, h) = (lane.position(s, 0.0), lane.heading_at(s));
+    let g = world.network.closest_lane(p, h);
+    let mut v = Vehicle::new(kind, p, h, speed, world.network.index_of(g), g);
+    v.timer = py_mod(
+        (p[0] + p[1]) * std::f64::consts::PI,
+        world.idm.lane_change_delay,
+    );
+    v
+}
+
+impl Scenario for Racetrack {
+    type Config = RacetrackConfig;
+    /// The four reward terms, in [`REWARD_KEYS`] order.
+    type Details = [f64; 4];
+    /// The auto Kinematics range's lane count.
+    type Extras = usize;
+
+    fn id(&self) -> &'static str {
+        ID
+    }
+
+    fn config(&self) -> &RacetrackConfig {
         &self.cfg
     }
 
-    pub fn world(&self) -> &World {
-        &self.world
+    fn base(&self) -> BaseKeys<'_> {
+        self.cfg.base()
     }
 
-    fn uniform(rng: &mut ChaCha8Rng, lo: f64, hi: f64) -> f64 {
-        lo + (hi - lo) * rng.random::<f64>()
+    fn observation_space(&self) -> Space {
+        self.observer.space()
     }
 
-    /// `make_on_lane(road, lane_index, longitudinal, speed)` for a vehicle of `kind`.
-    fn make_on_lane(
-        world: &World,
-        kind: Kind,
-        li: LaneIndex,
-        s: f64,
-        speed: Option<f64>,
-    ) -> Vehicle {
-        let lane = world.network.lane(li);
-        let speed = speed.unwrap_or(lane.speed_limit.unwrap_or(0.0));
-        let (p, h) = (lane.position(s, 0.0), lane.heading_at(s));
-        let g = world.network.closest_lane(p, h);
-        let mut v = Vehicle::new(kind, p, h, speed, world.network.index_of(g), g);
-        v.timer = py_mod(
-            (p[0] + p[1]) * std::f64::consts::PI,
-            world.idm.lane_change_delay,
-        );
-        v
+    fn reward_range(&self) -> (f32, f32) {
+        // Unclipped: the action penalty can push it below 0.
+        (f32::NEG_INFINITY, 1.0)
     }
 
-    fn populate(&mut self) -> Result<(), EnvError> {
-        let world = &mut self.world;
-        world.vehicles.clear();
-        world.objects.clear();
-        world.frames = 0;
+    fn detail_keys(&self) -> Vec<String> {
+        REWARD_KEYS.iter().map(|k| format!("rewards.{k}")).collect()
+    }
+
+    fn capacity(&self) -> (usize, usize) {
+        (self.cfg.vehicle_capacity(), 0)
+    }
+
+    fn populate(
+        &mut self,
+        world: &mut World,
+        rng: &mut ChaCha8Rng,
+        action: &ActionType,
+    ) -> Result<(), EnvError> {
         if let Some(scene) = &self.cfg.scene {
-            return place_scene(world, scene, self.action.ego_kind());
+            return place_scene(world, scene, action.ego_kind());
         }
-        let rng = &mut self.rng;
-        let (a, b, c) = (
-            world.network.node_id("a"),
-            world.network.node_id("b"),
-            world.network.node_id("c"),
-        );
-        let (a, b, c) = (
-            a.expect("track node"),
-            b.expect("track node"),
-            c.expect("track node"),
-        );
+        let node = |name: &str| world.network.node_id(name).expect("track node");
+        let (a, b, c) = (node("a"), node("b"), node("c"));
         let id = rng.random_range(0..2u16);
-        let s = Self::uniform(rng, 20.0, 50.0);
-        let ego = Self::make_on_lane(
-            world,
-            self.action.ego_kind(),
-            LaneIndex::new(a, b, id),
-            s,
-            None,
-        );
+        let s = uniform(rng, 20.0, 50.0);
+        let ego = make_on_lane(world, action.ego_kind(), LaneIndex::new(a, b, id), s, None);
         world.vehicles.push(ego);
         if self.cfg.other_vehicles > 0 {
             let len = world.network.lane(LaneIndex::new(b, c, 0)).length;
-            let s = Self::uniform(rng, 0.0, len);
-            let speed = 6.0 + Self::uniform(rng, 0.0, 3.0);
-            let v = Self::make_on_lane(world, Kind::Idm, LaneIndex::new(b, c, id), s, Some(speed));
+            let s = uniform(rng, 0.0, len);
+            let speed = 6.0 + uniform(rng, 0.0, 3.0);
+            let v = make_on_lane(world, Kind::Idm, LaneIndex::new(b, c, id), s, Some(speed));
             world.vehicles.push(v);
             let extra = rng.random_range(0..self.cfg.other_vehicles);
             let lanes: Vec<LaneIndex> = world.network.all_lanes().map(|(i, _)| i).collect();
@@ -437,9 +357,9 @@ impl RacetrackEnv {
                 // `random_lane_index`: a random road, then a random lane of it (every road has 2).
                 let li = lanes[rng.random_range(0..lanes.len())];
                 let len = world.network.lane(li).length;
-                let s = Self::uniform(rng, 0.0, len);
-                let speed = 6.0 + Self::uniform(rng, 0.0, 3.0);
-                let v = Self::make_on_lane(world, Kind::Idm, li, s, Some(speed));
+                let s = uniform(rng, 0.0, len);
+                let speed = 6.0 + uniform(rng, 0.0, 3.0);
+                let v = make_on_lane(world, Kind::Idm, li, s, Some(speed));
                 let clear = world.vehicles.iter().all(|o| {
                     let (dx, dy) = (v.position[0] - o.position[0], v.position[1] - o.position[1]);
                     (dx * dx + dy * dy).sqrt() >= 20.0
@@ -452,7 +372,16 @@ impl RacetrackEnv {
         Ok(())
     }
 
-    fn outcome(cfg: &RacetrackConfig, world: &World, action: &[f32]) -> Outcome {
+    fn after_reset(&mut self, world: &World) {
+        self.observer.auto_lanes = Kinematics::auto_lanes(world, 0);
+    }
+
+    fn observe(&mut self, world: &World, rng: &mut ChaCha8Rng, obs: &mut [f32]) {
+        self.observer.observe(world, 0, rng, obs);
+    }
+
+    fn outcome(&self, world: &World, action: &[f32]) -> Outcome<[f64; 4]> {
+        let cfg = &self.cfg;
         let ego = &world.vehicles[0];
         let lane = &world.network.lanes()[ego.lane];
         let (_, lat) = lane.local_coordinates(ego.position);
@@ -472,167 +401,31 @@ impl RacetrackEnv {
         r += 0.0 * terms[3];
         let r = lmap(r, [cfg.collision_reward, 1.0], [0.0, 1.0]) * terms[3];
         Outcome {
-            terms,
             reward: r,
+            terminated: ego.crashed || (cfg.terminate_off_road && !on_road),
             crashed: ego.crashed,
-            on_road,
+            off_road: !on_road,
             min_ttc: min_ttc(world, 0),
             speed: ego.speed,
+            details: terms,
         }
     }
 
-    fn write_obs(&mut self, out: &mut [f32]) {
-        match &self.obs {
-            Obs::Grid(g) => g.observe(&self.world, 0, out),
-            Obs::Kinematics(k) => k.observe(
-                &self.world,
-                0,
-                self.auto_lanes,
-                &mut self.rng,
-                &mut self.close,
-                out,
-            ),
-            Obs::Lidar(l) => l.observe(&self.world, 0, out),
+    fn write_details(&self, o: &Outcome<[f64; 4]>, info: &mut [f32]) {
+        for (i, t) in info.iter_mut().zip(o.details) {
+            *i = t as f32;
         }
     }
 
-    fn write(&self, o: &Outcome, action: &[f32], costs: &mut [f32], info: &mut [f32]) {
-        costs[0] = o.crashed as u8 as f32;
-        costs[1] = (!o.on_road) as u8 as f32;
-        costs[2] = (o.min_ttc < self.cfg.ttc_margin) as u8 as f32;
-        info[0] = o.speed as f32;
-        info[1] = o.crashed as u8 as f32;
-        let na = self.spec.action_dim();
-        info[2..2 + na].copy_from_slice(&action[..na]);
-        for (k, t) in o.terms.iter().enumerate() {
-            info[2 + na + k] = *t as f32;
-        }
-        info[6 + na] = o.min_ttc as f32;
-    }
-}
-
-impl Env for RacetrackEnv {
-    fn spec(&self) -> &EnvSpec {
-        &self.spec
+    fn extras(&self) -> usize {
+        self.observer.auto_lanes
     }
 
-    fn reset(&mut self, seed: Option<u64>, out: EnvOutput<'_>) -> Result<(), EnvError> {
-        if let Some(seed) = seed {
-            self.rng = ChaCha8Rng::seed_from_u64(seed);
-        }
-        self.populate()?;
-        self.world.prepare();
-        self.time = 0.0;
-        self.frames = 0;
-        self.auto_lanes = Kinematics::auto_lanes(&self.world, 0);
-        self.write_obs(out.obs);
-        let mut sample = [0.0f32; 2];
-        for s in sample.iter_mut().take(self.spec.action_dim()) {
-            *s = self.action.sample(&mut self.rng);
-        }
-        let na = self.spec.action_dim();
-        let o = Self::outcome(&self.cfg, &self.world, &sample[..na]);
-        self.write(&o, &sample, out.costs, out.info);
-        out.costs.fill(0.0);
-        self.needs_reset = false;
-        Ok(())
+    fn set_extras(&mut self, auto_lanes: usize) {
+        self.observer.auto_lanes = auto_lanes;
     }
 
-    fn step(&mut self, action: &[f32], out: EnvOutput<'_>) -> Result<StepResult, EnvError> {
-        if self.needs_reset {
-            return Err(EnvError::NeedsReset);
-        }
-        self.spec.action_space.check_action(action)?;
-        self.time += 1.0 / self.cfg.policy_frequency as f64;
-        let (sim, pol) = (self.cfg.simulation_frequency, self.cfg.policy_frequency);
-        simulate(
-            &self.action,
-            sim,
-            pol,
-            &mut self.world,
-            &mut self.frames,
-            action,
-        );
-        self.write_obs(out.obs);
-        let o = Self::outcome(&self.cfg, &self.world, action);
-        self.write(&o, action, out.costs, out.info);
-        let terminated = o.crashed || (self.cfg.terminate_off_road && !o.on_road);
-        let truncated = self.time >= self.cfg.duration;
-        self.needs_reset = terminated || truncated;
-        Ok(StepResult {
-            reward: o.reward as f32,
-            terminated,
-            truncated,
-        })
-    }
-
-    fn cost(
-        &mut self,
-        action: &[f32],
-        costs: &mut [f32],
-        info: &mut [f32],
-    ) -> Result<(), EnvError> {
-        if self.needs_reset {
-            return Err(EnvError::NeedsReset);
-        }
-        self.spec.action_space.check_action(action)?;
-        look_ahead(
-            &self.action,
-            self.cfg.simulation_frequency,
-            self.cfg.policy_frequency,
-            &self.world,
-            &mut self.what_if,
-            self.frames,
-            action,
-        );
-        let o = Self::outcome(&self.cfg, &self.what_if, action);
-        self.write(&o, action, costs, info);
-        Ok(())
-    }
-
-    fn snapshot(&self) -> Vec<u8> {
-        let mut w = SnapshotWriter::new(ID, self.fingerprint);
-        write_episode(&mut w, self.needs_reset, self.time, self.frames, &self.rng);
-        w.u32(self.auto_lanes as u32);
-        write_world(&mut w, &self.world);
-        w.finish()
-    }
-
-    fn restore(&mut self, bytes: &[u8]) -> Result<(), EnvError> {
-        let mut r = SnapshotReader::new(bytes, ID, self.fingerprint)?;
-        let h = read_episode(&mut r)?;
-        let auto_lanes = r.u32()? as usize;
-        let world = read_last_world(r, &self.world, MAX_VEHICLES)?;
-        if world.vehicles.is_empty() && !h.needs_reset {
-            return Err(EnvError::InvalidSnapshot(
-                "no ego in a running episode".into(),
-            ));
-        }
-        self.needs_reset = h.needs_reset;
-        self.time = h.time;
-        self.frames = h.frames;
-        self.auto_lanes = auto_lanes;
-        self.rng = h.rng;
-        self.world = world;
-        self.world.prepare();
-        Ok(())
-    }
-
-    fn render(&self, width: u32, height: u32) -> Result<Image, EnvError> {
-        let anchor = self
-            .world
-            .vehicles
-            .first()
-            .map_or([70.0, -10.0], |v| v.position);
-        let c = &self.cfg;
-        super::render::draw(
-            &self.world,
-            anchor,
-            c.centering_position,
-            c.scaling,
-            width,
-            height,
-            c.screen_width,
-        )
+    fn render_anchor(&self, world: &World) -> [f64; 2] {
+        world.vehicles.first().map_or([70.0, -10.0], |v| v.position)
     }
 }

@@ -685,7 +685,7 @@ fn bad_input_is_refused_and_changes_nothing() {
 
 #[test]
 fn truncation_follows_float_accumulated_time() {
-    use super::highway::steps_until;
+    use super::env::steps_until;
     assert_eq!(steps_until(40.0, 1), 40);
     assert_eq!(steps_until(13.0, 1), 13);
     assert_eq!(

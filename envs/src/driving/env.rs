@@ -1,0 +1,464 @@
+//! [`DrivingEnv`]: the one [`Env`] impl of every driving scenario.
+//!
+//! highway-env's scenarios share `AbstractEnv`: the same clock (`time += 1 / policy_frequency`,
+//! truncation at `duration`), the same `_simulate` frame loop, the same step order (simulate →
+//! observe → reward → terminal tests) and, here, the same cost channels, snapshot header and
+//! what-if look-ahead for `cost`. That part lives here once; a [`Scenario`] supplies only what
+//! differs: its road and traffic (`populate`), what a post-step world means (`outcome`), its
+//! observation, the scenario-specific info columns, per-step spawning, snapshot extras and the
+//! render anchor. Everything is generic (no `dyn`), so each scenario compiles to the code its
+//! hand-written impl was.
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use super::action::ActionType;
+use super::common::{
+    look_ahead, read_episode, read_last_world, simulate, write_episode, write_world,
+};
+use super::config::{positive, ActionConfig, SceneSpec};
+use super::world::World;
+use crate::config::invalid;
+use crate::snapshot::fingerprint;
+use crate::{
+    Env, EnvError, EnvOutput, EnvSpec, Episode, Image, SnapshotReader, SnapshotWriter, Space,
+    StepResult,
+};
+
+/// Cost channels of every driving scenario: the ego crashed, left the road (parking: the lot),
+/// or its time to collision is below the scenario's `ttc_margin`.
+pub const COST_CHANNELS: [&str; 3] = ["collision", "off_road", "ttc"];
+
+/// The `AbstractEnv` keys every scenario's config has, read by [`DrivingEnv`] (each config
+/// keeps its own fields so that its JSON, defaults and docs stay highway-env's, key for key).
+#[derive(Debug, Clone, Copy)]
+pub struct BaseKeys<'a> {
+    pub action: &'a ActionConfig,
+    /// Frames per second.
+    pub simulation_frequency: u32,
+    /// Decisions per second; a step runs `simulation_frequency / policy_frequency` frames.
+    pub policy_frequency: u32,
+    /// Episode length, s: the episode is truncated once `time ≥ duration`.
+    pub duration: f64,
+    /// Rendering: where the anchor sits in the picture, px/m, and the width `scaling` is for.
+    pub centering_position: [f64; 2],
+    pub scaling: f64,
+    pub screen_width: u32,
+    /// Only 1 is implemented.
+    pub controlled_vehicles: usize,
+    /// Only `false` is implemented.
+    pub neighbour_vehicles_connected_lanes: bool,
+    /// s: the `ttc` cost is 1 below it.
+    pub ttc_margin: f64,
+}
+
+impl BaseKeys<'_> {
+    /// The checks every scenario makes of these keys, in one order (run after the
+    /// scenario's observation check, before its own keys).
+    pub fn validate(&self) -> Result<(), EnvError> {
+        self.action.validate()?;
+        if self.simulation_frequency == 0 || self.simulation_frequency > 1000 {
+            return Err(invalid("simulation_frequency", "must be in 1..=1000"));
+        }
+        if self.policy_frequency == 0 || self.policy_frequency > self.simulation_frequency {
+            return Err(invalid(
+                "policy_frequency",
+                "must be in 1..=simulation_frequency",
+            ));
+        }
+        positive("duration", self.duration)?;
+        positive("scaling", self.scaling)?;
+        positive("ttc_margin", self.ttc_margin)?;
+        if self.controlled_vehicles != 1 {
+            return Err(invalid(
+                "controlled_vehicles",
+                "only 1 controlled vehicle is implemented",
+            ));
+        }
+        if self.neighbour_vehicles_connected_lanes {
+            return Err(invalid(
+                "neighbour_vehicles_connected_lanes",
+                "only false is implemented",
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Checks that an explicit scene can be placed on `world`'s road under `action` (building it
+/// now, so that a bad lane is refused by the config rather than by the first reset).
+pub fn validate_scene(
+    mut world: World,
+    scene: &SceneSpec,
+    action: &ActionConfig,
+) -> Result<(), EnvError> {
+    let action = ActionType::new(action);
+    if let ActionType::DiscreteMeta { target_speeds, .. } = &action {
+        world.target_speeds = target_speeds.clone();
+    }
+    super::common::place_scene(&mut world, scene, action.ego_kind())
+}
+
+/// Refuses a scene whose ego is not vehicle 0 (every scenario but intersection-v0).
+pub fn ego_is_first(scene: &SceneSpec) -> Result<(), EnvError> {
+    if scene.ego.is_some_and(|e| e != 0) {
+        return Err(invalid("scene.ego", "the ego is vehicle 0 in this env"));
+    }
+    Ok(())
+}
+
+/// What a scenario makes of a world after a step (or after a `cost` look-ahead): the reward,
+/// whether the episode terminates, what the cost channels and info row need.
+#[derive(Debug, Clone, Copy)]
+pub struct Outcome<D> {
+    pub reward: f64,
+    pub terminated: bool,
+    pub crashed: bool,
+    /// The `off_road` cost: off every lane (parking-v0: outside the lot).
+    pub off_road: bool,
+    /// s, ∞ when nothing closes in.
+    pub min_ttc: f64,
+    /// The ego's speed, m/s.
+    pub speed: f64,
+    /// The scenario's own info columns.
+    pub details: D,
+}
+
+/// Scenario state a snapshot carries between its header and the world.
+pub trait SnapshotExtras: Copy {
+    fn write(self, w: &mut SnapshotWriter);
+    fn read(r: &mut SnapshotReader<'_>) -> Result<Self, EnvError>;
+}
+
+/// Nothing beyond the world.
+impl SnapshotExtras for () {
+    fn write(self, _: &mut SnapshotWriter) {}
+    fn read(_: &mut SnapshotReader<'_>) -> Result<Self, EnvError> {
+        Ok(())
+    }
+}
+
+/// A count written as `u32` (the auto Kinematics range's lane count).
+impl SnapshotExtras for usize {
+    fn write(self, w: &mut SnapshotWriter) {
+        w.u32(self as u32);
+    }
+    fn read(r: &mut SnapshotReader<'_>) -> Result<Self, EnvError> {
+        Ok(r.u32()? as usize)
+    }
+}
+
+/// What one driving scenario adds to [`DrivingEnv`].
+pub trait Scenario: Send + Sized + 'static {
+    type Config: Serialize;
+    /// The scenario's info columns between `action` and `min_ttc` (see [`Scenario::info_keys`]).
+    type Details: Copy;
+    /// See [`SnapshotExtras`].
+    type Extras: SnapshotExtras;
+
+    fn id(&self) -> &'static str;
+    fn config(&self) -> &Self::Config;
+    fn base(&self) -> BaseKeys<'_>;
+    fn observation_space(&self) -> Space;
+    fn reward_range(&self) -> (f32, f32);
+    /// Info keys between the shared `speed`, `crashed`, `action…` and the final `min_ttc`.
+    fn detail_keys(&self) -> Vec<String>;
+    /// Most vehicles and objects an episode holds, reserved up front so stepping does not
+    /// allocate.
+    fn capacity(&self) -> (usize, usize);
+    /// Most vehicles a snapshot may hold.
+    fn max_vehicles(&self) -> usize {
+        super::config::MAX_VEHICLES
+    }
+
+    /// Places the road's traffic for a new episode on `world`, which has the road and no
+    /// vehicles or objects.
+    fn populate(
+        &mut self,
+        world: &mut World,
+        rng: &mut ChaCha8Rng,
+        action: &ActionType,
+    ) -> Result<(), EnvError>;
+    /// Called once the new episode's world is placed and prepared.
+    fn after_reset(&mut self, _world: &World) {}
+    fn observe(&mut self, world: &World, rng: &mut ChaCha8Rng, obs: &mut [f32]);
+    /// What `world` (after a step under `action`) means.
+    fn outcome(&self, world: &World, action: &[f32]) -> Outcome<Self::Details>;
+    /// The detail columns of the info row.
+    fn write_details(&self, outcome: &Outcome<Self::Details>, info: &mut [f32]);
+    /// How many action samples highway-env's reset info draws (`action_space.sample()`).
+    fn reset_samples(&self, action_dim: usize) -> usize {
+        action_dim
+    }
+    /// Runs after a step's observation and reward (intersection-v0 spawns and clears traffic).
+    fn after_step(&mut self, _world: &mut World, _rng: &mut ChaCha8Rng) {}
+
+    fn extras(&self) -> Self::Extras;
+    fn set_extras(&mut self, extras: Self::Extras);
+    /// Refuses a restored world this scenario cannot run.
+    fn check_restored(&self, world: &World, needs_reset: bool) -> Result<(), EnvError> {
+        if world.vehicles.is_empty() && !needs_reset {
+            return Err(EnvError::InvalidSnapshot(
+                "no ego in a running episode".into(),
+            ));
+        }
+        Ok(())
+    }
+    /// The world point the picture centres on.
+    fn render_anchor(&self, world: &World) -> [f64; 2];
+}
+
+/// A driving scenario behind the [`Env`] trait: the world, the clock, the RNG, the frame
+/// counter and the what-if scratch of `cost`, owned once for every scenario.
+pub struct DrivingEnv<S: Scenario> {
+    scenario: S,
+    spec: EnvSpec,
+    fingerprint: u64,
+    action: ActionType,
+    world: World,
+    /// The post-step world of a `cost` query, so the live one is never touched.
+    what_if: World,
+    rng: ChaCha8Rng,
+    /// Seconds simulated in this episode (`AbstractEnv.time`).
+    time: f64,
+    /// Frames since reset (`AbstractEnv.steps`).
+    frames: u64,
+    episode: Episode,
+}
+
+impl<S: Scenario> DrivingEnv<S> {
+    /// Wraps a scenario built from a validated config; `world` holds its road (and its IDM
+    /// parameters and regulation), without traffic.
+    pub fn from_scenario(scenario: S, mut world: World) -> Self {
+        let base = scenario.base();
+        let action = ActionType::new(base.action);
+        if let ActionType::DiscreteMeta { target_speeds, .. } = &action {
+            world.target_speeds = target_speeds.clone();
+        }
+        let (vehicles, objects) = scenario.capacity();
+        world.vehicles.reserve(vehicles);
+        world.objects.reserve(objects);
+        let mut what_if = world.clone();
+        what_if.vehicles.reserve(vehicles);
+        what_if.objects.reserve(objects);
+        let mut info_keys = vec!["speed".to_string(), "crashed".to_string()];
+        match action.space() {
+            Space::Box(b) => info_keys.extend((0..b.flat_dim()).map(|i| format!("action[{i}]"))),
+            _ => info_keys.push("action".into()),
+        }
+        info_keys.extend(scenario.detail_keys());
+        info_keys.push("min_ttc".into());
+        let spec = EnvSpec {
+            id: scenario.id().into(),
+            observation_space: scenario.observation_space(),
+            action_space: action.space(),
+            cost_channels: COST_CHANNELS.iter().map(|s| s.to_string()).collect(),
+            info_keys,
+            reward_range: scenario.reward_range(),
+            max_episode_steps: Some(steps_until(base.duration, base.policy_frequency)),
+        };
+        let fingerprint =
+            fingerprint(&serde_json::to_vec(scenario.config()).expect("config serialises"));
+        Self {
+            scenario,
+            spec,
+            fingerprint,
+            action,
+            world,
+            what_if,
+            rng: ChaCha8Rng::seed_from_u64(0),
+            time: 0.0,
+            frames: 0,
+            episode: Episode::new(),
+        }
+    }
+
+    pub fn config(&self) -> &S::Config {
+        self.scenario.config()
+    }
+
+    pub fn scenario(&self) -> &S {
+        &self.scenario
+    }
+
+    /// The live road and vehicles, for inspection and tests.
+    pub fn world(&self) -> &World {
+        &self.world
+    }
+
+    /// Seconds simulated in this episode (`AbstractEnv.time`).
+    pub fn time(&self) -> f64 {
+        self.time
+    }
+
+    fn check(&self, action: &[f32]) -> Result<(), EnvError> {
+        self.episode.check_running()?;
+        self.spec.action_space.check_action(action)
+    }
+
+    /// Writes the info row: `speed`, `crashed`, the action, the scenario's details, `min_ttc`.
+    #[inline]
+    fn write_info(&self, o: &Outcome<S::Details>, action: &[f32], info: &mut [f32]) {
+        info[0] = o.speed as f32;
+        info[1] = o.crashed as u8 as f32;
+        let na = self.spec.action_dim();
+        info[2..2 + na].copy_from_slice(&action[..na]);
+        let last = info.len() - 1;
+        self.scenario.write_details(o, &mut info[2 + na..last]);
+        info[last] = o.min_ttc as f32;
+    }
+
+    #[inline]
+    fn write_costs(&self, o: &Outcome<S::Details>, costs: &mut [f32]) {
+        costs[0] = o.crashed as u8 as f32;
+        costs[1] = o.off_road as u8 as f32;
+        costs[2] = (o.min_ttc < self.scenario.base().ttc_margin) as u8 as f32;
+    }
+}
+
+/// The step at which `time ≥ duration` first holds with time accumulated as highway-env does
+/// (`time += 1 / policy_frequency` in floating point).
+pub fn steps_until(duration: f64, policy_frequency: u32) -> u32 {
+    let dt = 1.0 / policy_frequency as f64;
+    let mut t = 0.0;
+    let mut n = 0u32;
+    while t < duration && n < u32::MAX {
+        t += dt;
+        n += 1;
+    }
+    n
+}
+
+impl<S: Scenario> Env for DrivingEnv<S> {
+    fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+
+    fn reset(&mut self, seed: Option<u64>, out: EnvOutput<'_>) -> Result<(), EnvError> {
+        if let Some(seed) = seed {
+            self.rng = ChaCha8Rng::seed_from_u64(seed);
+        }
+        let world = &mut self.world;
+        world.vehicles.clear();
+        world.objects.clear();
+        world.frames = 0;
+        self.scenario.populate(world, &mut self.rng, &self.action)?;
+        self.world.prepare();
+        self.time = 0.0;
+        self.frames = 0;
+        self.scenario.after_reset(&self.world);
+        self.scenario.observe(&self.world, &mut self.rng, out.obs);
+        // highway-env's reset info carries `action_space.sample()`.
+        let na = self.spec.action_dim();
+        let mut sample = [0.0f32; 2];
+        for s in sample.iter_mut().take(self.scenario.reset_samples(na)) {
+            *s = self.action.sample(&mut self.rng);
+        }
+        let o = self.scenario.outcome(&self.world, &sample[..na]);
+        self.write_info(&o, &sample[..na], out.info);
+        out.costs.fill(0.0);
+        self.episode.start();
+        Ok(())
+    }
+
+    fn step(&mut self, action: &[f32], out: EnvOutput<'_>) -> Result<StepResult, EnvError> {
+        self.check(action)?;
+        let base = self.scenario.base();
+        let (sim_hz, policy_hz, duration) = (
+            base.simulation_frequency,
+            base.policy_frequency,
+            base.duration,
+        );
+        self.time += 1.0 / policy_hz as f64;
+        simulate(
+            &self.action,
+            sim_hz,
+            policy_hz,
+            &mut self.world,
+            &mut self.frames,
+            action,
+        );
+        self.scenario.observe(&self.world, &mut self.rng, out.obs);
+        let o = self.scenario.outcome(&self.world, action);
+        self.write_costs(&o, out.costs);
+        self.write_info(&o, action, out.info);
+        // highway-env reports truncation beside termination (it does not mask one by the other).
+        let truncated = self.time >= duration;
+        self.scenario.after_step(&mut self.world, &mut self.rng);
+        Ok(self
+            .episode
+            .finish_step(o.reward as f32, o.terminated, truncated))
+    }
+
+    fn cost(
+        &mut self,
+        action: &[f32],
+        costs: &mut [f32],
+        info: &mut [f32],
+    ) -> Result<(), EnvError> {
+        self.check(action)?;
+        let base = self.scenario.base();
+        look_ahead(
+            &self.action,
+            base.simulation_frequency,
+            base.policy_frequency,
+            &self.world,
+            &mut self.what_if,
+            self.frames,
+            action,
+        );
+        let o = self.scenario.outcome(&self.what_if, action);
+        self.write_costs(&o, costs);
+        self.write_info(&o, action, info);
+        Ok(())
+    }
+
+    fn snapshot(&self) -> Vec<u8> {
+        let mut w = SnapshotWriter::new(self.spec.id.as_str(), self.fingerprint);
+        write_episode(
+            &mut w,
+            self.episode.needs_reset(),
+            self.time,
+            self.frames,
+            &self.rng,
+        );
+        self.scenario.extras().write(&mut w);
+        write_world(&mut w, &self.world);
+        w.finish()
+    }
+
+    fn restore(&mut self, bytes: &[u8]) -> Result<(), EnvError> {
+        let mut r = SnapshotReader::new(bytes, self.spec.id.as_str(), self.fingerprint)?;
+        let header = read_episode(&mut r)?;
+        let extras = S::Extras::read(&mut r)?;
+        let mut world = read_last_world(r, &self.world, self.scenario.max_vehicles())?;
+        self.scenario.check_restored(&world, header.needs_reset)?;
+        // Keep the room `capacity` promised (intersection-v0 spawns into it).
+        let (vehicles, _) = self.scenario.capacity();
+        if world.vehicles.capacity() < vehicles {
+            world.vehicles.reserve(vehicles - world.vehicles.len());
+        }
+        self.episode = Episode::restored(header.needs_reset);
+        self.time = header.time;
+        self.frames = header.frames;
+        self.rng = header.rng;
+        self.scenario.set_extras(extras);
+        self.world = world;
+        self.world.prepare();
+        Ok(())
+    }
+
+    fn render(&self, width: u32, height: u32) -> Result<Image, EnvError> {
+        let base = self.scenario.base();
+        super::render::draw(
+            &self.world,
+            self.scenario.render_anchor(&self.world),
+            base.centering_position,
+            base.scaling,
+            width,
+            height,
+            base.screen_width,
+        )
+    }
+}
