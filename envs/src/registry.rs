@@ -33,19 +33,11 @@ impl Registry {
     /// Every environment this crate provides.
     pub fn builtin() -> Self {
         Self {
-            entries: [
-                act::entry(),
-                dvml::entry(),
-                dvml::hallway_entry(),
-                driving::highway::entry(),
-                driving::highway::fast_entry(),
-                driving::racetrack::entry(),
-                driving::intersection::entry(),
-                driving::parking::entry(),
-            ]
-            .into_iter()
-            .chain(testbed::entries())
-            .collect(),
+            entries: [act::entry(), dvml::entry(), dvml::hallway_entry()]
+                .into_iter()
+                .chain(driving::entries())
+                .chain(testbed::entries())
+                .collect(),
         }
     }
 

@@ -92,9 +92,8 @@ impl Canvas {
         }
         let i = 4 * (py as usize * self.image.width as usize + px as usize);
         let a = color[3] as u32;
-        for c in 0..3 {
-            let dst = self.image.rgba[i + c] as u32;
-            self.image.rgba[i + c] = ((color[c] as u32 * a + dst * (255 - a)) / 255) as u8;
+        for (dst, &src) in self.image.rgba[i..i + 3].iter_mut().zip(&color[..3]) {
+            *dst = ((src as u32 * a + *dst as u32 * (255 - a)) / 255) as u8;
         }
         self.image.rgba[i + 3] = 255;
     }

@@ -283,8 +283,8 @@ impl Scene {
         accels: &mut [f64],
         ego_stops_at_zero: bool,
     ) {
-        for i in 0..self.cars.len() {
-            accels[i] = driver_accel(
+        for (i, accel) in accels.iter_mut().enumerate().take(self.cars.len()) {
+            *accel = driver_accel(
                 p,
                 &mut self.drivers[i],
                 i,

@@ -5,7 +5,7 @@ use rand_chacha::ChaCha8Rng;
 
 use super::config::ActionConfig;
 use super::vehicle::{Kind, Vehicle, DEFAULT_TARGET_SPEEDS};
-use super::world::{Meta, World};
+use super::world::{MetaAction, World};
 use crate::{BoxSpace, Space};
 
 /// `ContinuousAction.ACCELERATION_RANGE`, m/s².
@@ -14,17 +14,22 @@ pub const ACCELERATION_RANGE: [f64; 2] = [-5.0, 5.0];
 pub const STEERING_RANGE: [f64; 2] = [-std::f64::consts::FRAC_PI_4, std::f64::consts::FRAC_PI_4];
 
 /// `ACTIONS_ALL`: 0 LANE_LEFT, 1 IDLE, 2 LANE_RIGHT, 3 FASTER, 4 SLOWER.
-pub const ACTIONS_ALL: [Meta; 5] = [
-    Meta::LaneLeft,
-    Meta::Idle,
-    Meta::LaneRight,
-    Meta::Faster,
-    Meta::Slower,
+pub const ACTIONS_ALL: [MetaAction; 5] = [
+    MetaAction::LaneLeft,
+    MetaAction::Idle,
+    MetaAction::LaneRight,
+    MetaAction::Faster,
+    MetaAction::Slower,
 ];
 /// `ACTIONS_LONGI`: 0 SLOWER, 1 IDLE, 2 FASTER.
-pub const ACTIONS_LONGI: [Meta; 3] = [Meta::Slower, Meta::Idle, Meta::Faster];
+pub const ACTIONS_LONGI: [MetaAction; 3] =
+    [MetaAction::Slower, MetaAction::Idle, MetaAction::Faster];
 /// `ACTIONS_LAT`: 0 LANE_LEFT, 1 IDLE, 2 LANE_RIGHT.
-pub const ACTIONS_LAT: [Meta; 3] = [Meta::LaneLeft, Meta::Idle, Meta::LaneRight];
+pub const ACTIONS_LAT: [MetaAction; 3] = [
+    MetaAction::LaneLeft,
+    MetaAction::Idle,
+    MetaAction::LaneRight,
+];
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct Continuous {
@@ -39,7 +44,7 @@ pub struct Continuous {
 #[derive(Debug, Clone, PartialEq)]
 pub enum ActionType {
     DiscreteMeta {
-        actions: Vec<Meta>,
+        actions: Vec<MetaAction>,
         target_speeds: Vec<f64>,
     },
     Continuous(Continuous),

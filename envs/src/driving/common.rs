@@ -5,7 +5,7 @@ use super::collision::{polygon_cs, polygons_intersect};
 use super::config::{finite, LaneSpec, ObjectSpec, SceneSpec, VehicleSpec};
 use super::road::{LaneIndex, Route, RouteStep, MAX_ROUTE};
 use super::vehicle::{speed_to_index, Kind, Object, Vehicle};
-use super::world::{Thing, World};
+use super::world::{RoadEntity, World};
 use crate::config::invalid;
 use crate::{EnvError, SnapshotReader, SnapshotWriter};
 use rand_chacha::ChaCha8Rng;
@@ -215,11 +215,11 @@ pub fn min_ttc(world: &World, ego: usize) -> f64 {
         for (t, ahead) in [(front, true), (rear, false)] {
             let Some(t) = t else { continue };
             let (p, speed, heading, length) = match t {
-                Thing::Vehicle(j) => {
+                RoadEntity::Vehicle(j) => {
                     let o = &world.vehicles[j];
                     (o.position, o.speed, o.heading, o.length)
                 }
-                Thing::Object(j) => {
+                RoadEntity::Object(j) => {
                     let o = &world.objects[j];
                     (o.position, 0.0, o.heading, o.length)
                 }

@@ -471,7 +471,7 @@ fn clear_vehicles(world: &mut World) {
         let leaving = from.contains("il")
             && to.contains('o')
             && lane.local_coordinates(v.position).0 >= lane.length - 4.0 * LENGTH;
-        let keep = !(leaving || !v.routed);
+        let keep = !leaving && v.routed;
         if keep && k - 1 < ego {
             new_ego += 1;
         }

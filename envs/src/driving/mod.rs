@@ -15,20 +15,58 @@
 //! Randomness: highway-env draws from numpy's PCG64; each instance here owns a `ChaCha8Rng`,
 //! so random scenes match in distribution, and pinned scenes (`scene` config) match step by step.
 
-pub mod action;
-pub mod collision;
-pub mod common;
-pub mod config;
-pub mod env;
-pub mod highway;
-pub mod intersection;
-pub mod observation;
-pub mod parking;
-pub mod racetrack;
+mod action;
+mod collision;
+mod common;
+mod config;
+mod env;
+mod highway;
+mod intersection;
+mod observation;
+mod parking;
+mod racetrack;
 mod render;
-pub mod road;
-pub mod vehicle;
-pub mod world;
+mod road;
+mod vehicle;
+mod world;
+
+pub use config::{
+    ActionConfig, ContinuousConfig, DiscreteConfig, DiscreteMetaConfig, KinematicsConfig,
+    KinematicsGoalConfig, LaneSpec, LidarConfig, ObjectSpec, ObservationConfig,
+    OccupancyGridConfig, RouteSpec, SceneSpec, TtcObservationConfig, VehicleSpec,
+    KINEMATICS_FEATURES, MAX_ROWS, MAX_VEHICLES,
+};
+pub use env::{
+    steps_until, BaseKeys, DrivingEnv, Outcome, Scenario, SnapshotExtras, COST_CHANNELS,
+};
+pub use highway::{
+    Highway, HighwayConfig, HighwayEnv, FAST_ID as HIGHWAY_FAST_ID, ID as HIGHWAY_ID,
+};
+pub use intersection::{
+    intersection_network, Intersection, IntersectionConfig, IntersectionEnv, ID as INTERSECTION_ID,
+};
+pub use parking::{
+    compute_reward, parking_network, Parking, ParkingConfig, ParkingEnv, ID as PARKING_ID,
+};
+pub use racetrack::{
+    racetrack_network, Racetrack, RacetrackConfig, RacetrackEnv, ID as RACETRACK_ID,
+};
+pub use road::{Lane, LaneIndex, RoadNetwork};
+pub use vehicle::{Kind, Object, Vehicle};
+pub use world::{MetaAction, MotionState, RoadEntity, World};
+
+use crate::EnvEntry;
+
+/// The registry entries of the five driving ids.
+pub fn entries() -> [EnvEntry; 5] {
+    [
+        highway::entry(),
+        highway::fast_entry(),
+        racetrack::entry(),
+        intersection::entry(),
+        parking::entry(),
+    ]
+}
 
 #[cfg(test)]
 mod tests;

@@ -6,7 +6,7 @@ use rand_chacha::ChaCha8Rng;
 use super::config::KinematicsConfig;
 use super::road::DEFAULT_WIDTH;
 use super::vehicle::{Vehicle, MAX_SPEED};
-use super::world::{Thing, World};
+use super::world::{RoadEntity, World};
 
 /// `Env.PERCEPTION_DISTANCE = 5 · Vehicle.MAX_SPEED`.
 pub const PERCEPTION_DISTANCE: f64 = 5.0 * MAX_SPEED;
@@ -98,10 +98,10 @@ fn destination_direction(world: &World, v: &Vehicle) -> (f64, f64) {
     }
 }
 
-fn thing_features(world: &World, t: Thing, intentions: bool) -> [f64; 13] {
+fn thing_features(world: &World, t: RoadEntity, intentions: bool) -> [f64; 13] {
     match t {
-        Thing::Vehicle(i) => vehicle_features(world, &world.vehicles[i], intentions),
-        Thing::Object(i) => {
+        RoadEntity::Vehicle(i) => vehicle_features(world, &world.vehicles[i], intentions),
+        RoadEntity::Object(i) => {
             // `RoadObject.to_dict`: no velocity, no intentions, no lane offsets.
             let o = &world.objects[i];
             let (c, s) = (o.heading.cos(), o.heading.sin());
@@ -167,10 +167,6 @@ impl Kinematics {
         }
     }
 
-    pub fn dim(&self) -> usize {
-        self.rows * self.features.len()
-    }
-
     /// The auto range's lane count: the lanes of the ego's road at the first observation of an
     /// episode (highway-env caches `features_range` then).
     pub fn auto_lanes(world: &World, ego: usize) -> usize {
@@ -199,7 +195,7 @@ impl Kinematics {
         ego: usize,
         auto_lanes: usize,
         rng: &mut ChaCha8Rng,
-        close: &mut Vec<(f64, Thing)>,
+        close: &mut Vec<(f64, RoadEntity)>,
         out: &mut [f32],
     ) {
         let nf = self.features.len();
@@ -311,6 +307,7 @@ impl OccupancyGrid {
         }
     }
 
+    #[cfg(test)]
     pub fn dim(&self) -> usize {
         self.shape.iter().product()
     }
@@ -547,10 +544,6 @@ impl TimeToCollision {
         }
     }
 
-    pub fn dim(&self) -> usize {
-        9 * self.bins
-    }
-
     /// Sizes the scratch grid for a speed grid and lane count (call before stepping).
     pub fn prepare(&mut self, speeds: usize, lanes: usize) {
         let n = speeds * lanes * self.bins;
@@ -644,10 +637,6 @@ impl Lidar {
             normalize: c.normalize,
             angle: 2.0 * std::f64::consts::PI / c.cells as f64,
         }
-    }
-
-    pub fn dim(&self) -> usize {
-        2 * self.cells
     }
 
     fn to_angle(&self, p: [f64; 2], o: [f64; 2]) -> f64 {
@@ -777,9 +766,12 @@ fn distance_to_rect(r: [f64; 2], q: [f64; 2], rect: &[[f64; 2]; 4]) -> f64 {
     let (br, dr) = ([b[0] - r[0], b[1] - r[1]], [d[0] - r[0], d[1] - r[1]]);
     let mut i1 = [dot(ar, u) / rqu, dot(br, u) / rqu];
     let mut i2 = [dot(ar, v) / rqv, dot(dr, v) / rqv];
+    // `if not rqu >= 0` in highway-env: a NaN (degenerate ray) reverses too.
+    #[allow(clippy::neg_cmp_op_on_partial_ord)]
     if !(rqu >= 0.0) {
         i1.reverse();
     }
+    #[allow(clippy::neg_cmp_op_on_partial_ord)]
     if !(rqv >= 0.0) {
         i2.reverse();
     }
@@ -804,9 +796,12 @@ pub struct RoadObserver {
     /// `features_range` (scenarios that never recompute it keep the value they start with).
     pub auto_lanes: usize,
     /// Kinematics scratch: the ego's close vehicles, reused every step.
-    close: Vec<(f64, Thing)>,
+    close: Vec<(f64, RoadEntity)>,
 }
 
+// One per instance and never moved on the hot path: boxing the grid would only add an
+// indirection to every step.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, PartialEq)]
 enum ObservationKind {
     Kinematics(Kinematics),

@@ -6,7 +6,7 @@ use serde_json::{json, Value};
 use super::highway::{HighwayEnv, FAST_ID, ID};
 use super::road::{LaneIndex, RoadNetwork};
 use super::vehicle::{Kind, Vehicle};
-use super::world::{Kin, Meta, World};
+use super::world::{MetaAction, MotionState, World};
 use crate::{Env, EnvError, EnvOutput, Registry};
 
 struct Buffers {
@@ -247,24 +247,30 @@ fn idm_acceleration_free_road_and_following() {
     let w = straight_world(2);
     let mut ego = car(&w, Kind::Idm, 0.0, 0, 20.0);
     ego.target_speed = 30.0;
-    let free = w.idm_acceleration(4.0, Some(Kin::of(&ego)), None);
+    let free = w.idm_acceleration(4.0, Some(MotionState::of(&ego)), None);
     assert!((free - 3.0 * (1.0 - (20.0f64 / 30.0).powi(4))).abs() < 1e-12);
     let front = car(&w, Kind::Idm, 30.0, 0, 15.0);
-    let a = w.idm_acceleration(4.0, Some(Kin::of(&ego)), Some(Kin::of(&front)));
+    let a = w.idm_acceleration(
+        4.0,
+        Some(MotionState::of(&ego)),
+        Some(MotionState::of(&front)),
+    );
     // d* = 10 + 20·1.5 + 20·5 / (2·√15), centre to centre; a = free − 3·(d*/30)².
     let d_star = 10.0 + 30.0 + 100.0 / (2.0 * 15f64.sqrt());
     assert!((a - (free - 3.0 * (d_star / 30.0).powi(2))).abs() < 1e-12);
     // The target speed is clipped to the lane's speed limit (30): a target of 40 drives at 30.
     ego.target_speed = 40.0;
-    assert!((w.idm_acceleration(4.0, Some(Kin::of(&ego)), None) - free).abs() < 1e-12);
+    assert!((w.idm_acceleration(4.0, Some(MotionState::of(&ego)), None) - free).abs() < 1e-12);
     // A plain vehicle has no target speed: getattr(..., 0) → v0 = not_zero(0) = 0.01.
     let plain = car(&w, Kind::Plain, 0.0, 0, 1.0);
     assert!(
-        (w.idm_acceleration(4.0, Some(Kin::of(&plain)), None) - 3.0 * (1.0 - 100f64.powi(4))).abs()
+        (w.idm_acceleration(4.0, Some(MotionState::of(&plain)), None)
+            - 3.0 * (1.0 - 100f64.powi(4)))
+        .abs()
             < 1e-3
     );
     // The caller's δ is used.
-    let a35 = w.idm_acceleration(3.5, Some(Kin::of(&ego)), None);
+    let a35 = w.idm_acceleration(3.5, Some(MotionState::of(&ego)), None);
     assert!((a35 - 3.0 * (1.0 - (20.0f64 / 30.0).powf(3.5))).abs() < 1e-12);
 }
 
@@ -330,20 +336,20 @@ fn steering_and_speed_controllers_match_their_formulas() {
     );
     let mut m = car(&w, Kind::Mdp, 0.0, 0, 22.0);
     m.target_speed = 25.0;
-    w.controlled_act(&mut m, Some(Meta::Faster));
+    w.controlled_act(&mut m, Some(MetaAction::Faster));
     // speed_to_index(22) = round(0.2·2) = 0 → +1 → 25 m/s; acceleration 1/0.6 · (25 − 22).
     assert_eq!((m.speed_index, m.target_speed), (1, 25.0));
     assert!((m.acceleration - (25.0 - 22.0) / 0.6).abs() < 1e-12);
     let mut m = car(&w, Kind::Mdp, 0.0, 0, 22.5);
-    w.controlled_act(&mut m, Some(Meta::Slower));
+    w.controlled_act(&mut m, Some(MetaAction::Slower));
     assert_eq!(
         m.speed_index, 0,
         "22.5 rounds half-to-even to index 0, minus one clips to 0"
     );
     let mut m = car(&w, Kind::Mdp, 0.0, 0, 25.0);
-    w.controlled_act(&mut m, Some(Meta::LaneLeft));
+    w.controlled_act(&mut m, Some(MetaAction::LaneLeft));
     assert_eq!(m.target_lane_index.id, 0, "no lane left of lane 0");
-    w.controlled_act(&mut m, Some(Meta::LaneRight));
+    w.controlled_act(&mut m, Some(MetaAction::LaneRight));
     assert_eq!(m.target_lane_index.id, 1);
 }
 
@@ -479,12 +485,15 @@ fn ttc_cost_sees_a_closing_car_ahead() {
 // ---------------------------------------------------------------------------------------------
 // The Env contract.
 
+/// One step of a run: obs, reward, costs, info, terminated, truncated.
+type Transition = (Vec<f32>, f32, Vec<f32>, Vec<f32>, bool, bool);
+
 fn run(
     env: &mut dyn Env,
     seed: Option<u64>,
     policy: impl Fn(usize) -> Vec<f32>,
     max: usize,
-) -> Vec<(Vec<f32>, f32, Vec<f32>, Vec<f32>, bool, bool)> {
+) -> Vec<Transition> {
     let mut b = Buffers::new(env);
     env.reset(seed, b.out()).unwrap();
     let mut out = vec![(

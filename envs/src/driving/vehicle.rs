@@ -188,7 +188,7 @@ impl Vehicle {
         }
         if self.crashed {
             self.steering = 0.0;
-            self.acceleration = -1.0 * self.speed;
+            self.acceleration = -self.speed;
         }
         if self.speed > self.max_speed {
             self.acceleration = self.acceleration.min(1.0 * (self.max_speed - self.speed));

@@ -352,11 +352,12 @@ pub fn modes(m: &[f64; 3], k: &[[f64; 3]; 3]) -> [f64; 3] {
             let c = 1.0 / (t * t + 1.0).sqrt();
             let s = t * c;
             // A ← Jᵀ A J with the rotation J in the (p, q) plane.
-            for kk in 0..3 {
-                let (akp, akq) = (a[kk][p], a[kk][q]);
-                a[kk][p] = c * akp - s * akq;
-                a[kk][q] = s * akp + c * akq;
+            for row in a.iter_mut() {
+                let (akp, akq) = (row[p], row[q]);
+                row[p] = c * akp - s * akq;
+                row[q] = s * akp + c * akq;
             }
+            #[allow(clippy::needless_range_loop)] // rows p and q of one matrix, borrowed together
             for kk in 0..3 {
                 let (apk, aqk) = (a[p][kk], a[q][kk]);
                 a[p][kk] = c * apk - s * aqk;
@@ -542,12 +543,12 @@ fn add(s: &[f64; N], k: &[f64; N], h: f64) -> [f64; N] {
 fn node_accels(p: &Params, s: &[f64; N]) -> [[f64; 2]; 3] {
     let mut out = [[0.0; 2]; 3];
     for axis in 0..2 {
-        for i in 0..3 {
+        for (i, node) in out.iter_mut().enumerate() {
             let mut f = 0.0;
             for j in 0..3 {
                 f -= p.k[i][j] * s[U + 3 * axis + j] + p.c[i][j] * s[UD + 3 * axis + j];
             }
-            out[i][axis] = f * p.inv_node_mass[i];
+            node[axis] = f * p.inv_node_mass[i];
         }
     }
     out
