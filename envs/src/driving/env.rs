@@ -86,6 +86,35 @@ impl BaseKeys<'_> {
     }
 }
 
+/// A scenario's config: the [`BaseKeys`] [`DrivingEnv`] reads from it.
+pub trait ScenarioConfig: Serialize {
+    fn base(&self) -> BaseKeys<'_>;
+}
+
+/// Implements [`ScenarioConfig`] for a config struct whose `AbstractEnv` fields carry their
+/// highway-env names (every scenario's does).
+macro_rules! impl_scenario_config {
+    ($config:ty) => {
+        impl $crate::driving::env::ScenarioConfig for $config {
+            fn base(&self) -> $crate::driving::env::BaseKeys<'_> {
+                $crate::driving::env::BaseKeys {
+                    action: &self.action,
+                    simulation_frequency: self.simulation_frequency,
+                    policy_frequency: self.policy_frequency,
+                    duration: self.duration,
+                    centering_position: self.centering_position,
+                    scaling: self.scaling,
+                    screen_width: self.screen_width,
+                    controlled_vehicles: self.controlled_vehicles,
+                    neighbour_vehicles_connected_lanes: self.neighbour_vehicles_connected_lanes,
+                    ttc_margin: self.ttc_margin,
+                }
+            }
+        }
+    };
+}
+pub(crate) use impl_scenario_config;
+
 /// Checks that an explicit scene can be placed on `world`'s road under `action` (building it
 /// now, so that a bad lane is refused by the config rather than by the first reset).
 pub fn validate_scene(
@@ -125,6 +154,30 @@ pub struct Outcome<D> {
     pub details: D,
 }
 
+/// A scenario's info columns between the action and `min_ttc`, in its
+/// [`Scenario::detail_keys`] order.
+pub trait InfoColumns: Copy {
+    fn write(&self, info: &mut [f32]);
+}
+
+/// Reward terms, one column each.
+impl<const N: usize> InfoColumns for [f64; N] {
+    #[inline]
+    fn write(&self, info: &mut [f32]) {
+        for (i, t) in info.iter_mut().zip(self) {
+            *i = *t as f32;
+        }
+    }
+}
+
+/// One 0/1 column.
+impl InfoColumns for bool {
+    #[inline]
+    fn write(&self, info: &mut [f32]) {
+        info[0] = *self as u8 as f32;
+    }
+}
+
 /// Scenario state a snapshot carries between its header and the world.
 pub trait SnapshotExtras: Copy {
     fn write(self, w: &mut SnapshotWriter);
@@ -151,15 +204,17 @@ impl SnapshotExtras for usize {
 
 /// What one driving scenario adds to [`DrivingEnv`].
 pub trait Scenario: Send + Sized + 'static {
-    type Config: Serialize;
-    /// The scenario's info columns between `action` and `min_ttc` (see [`Scenario::info_keys`]).
-    type Details: Copy;
+    type Config: ScenarioConfig;
+    /// The scenario's info columns between `action` and `min_ttc`.
+    type Details: InfoColumns;
     /// See [`SnapshotExtras`].
     type Extras: SnapshotExtras;
 
     fn id(&self) -> &'static str;
     fn config(&self) -> &Self::Config;
-    fn base(&self) -> BaseKeys<'_>;
+    fn base(&self) -> BaseKeys<'_> {
+        self.config().base()
+    }
     fn observation_space(&self) -> Space;
     fn reward_range(&self) -> (f32, f32);
     /// Info keys between the shared `speed`, `crashed`, `action…` and the final `min_ttc`.
@@ -185,8 +240,6 @@ pub trait Scenario: Send + Sized + 'static {
     fn observe(&mut self, world: &World, rng: &mut ChaCha8Rng, obs: &mut [f32]);
     /// What `world` (after a step under `action`) means.
     fn outcome(&self, world: &World, action: &[f32]) -> Outcome<Self::Details>;
-    /// The detail columns of the info row.
-    fn write_details(&self, outcome: &Outcome<Self::Details>, info: &mut [f32]);
     /// How many action samples highway-env's reset info draws (`action_space.sample()`).
     fn reset_samples(&self, action_dim: usize) -> usize {
         action_dim
@@ -305,7 +358,7 @@ impl<S: Scenario> DrivingEnv<S> {
         let na = self.spec.action_dim();
         info[2..2 + na].copy_from_slice(&action[..na]);
         let last = info.len() - 1;
-        self.scenario.write_details(o, &mut info[2 + na..last]);
+        o.details.write(&mut info[2 + na..last]);
         info[last] = o.min_ttc as f32;
     }
 

@@ -12,7 +12,10 @@ use super::common::{min_ttc, place_scene};
 use super::config::{
     merge_top_level, positive, range, ActionConfig, ObservationConfig, SceneSpec, MAX_VEHICLES,
 };
-use super::env::{ego_is_first, validate_scene, BaseKeys, DrivingEnv, Outcome, Scenario};
+use super::env::{
+    ego_is_first, impl_scenario_config, validate_scene, DrivingEnv, Outcome, Scenario,
+    ScenarioConfig,
+};
 use super::observation::{Kinematics, RoadObserver};
 use super::road::{lmap, py_mod, LaneIndex, RoadNetwork};
 use super::vehicle::{speed_to_index, Kind, Vehicle};
@@ -91,6 +94,8 @@ pub struct HighwayConfig {
     /// hardline: an explicit initial scene instead of random placement (vehicle 0 is the ego).
     pub scene: Option<SceneSpec>,
 }
+
+impl_scenario_config!(HighwayConfig);
 
 impl Default for HighwayConfig {
     fn default() -> Self {
@@ -223,22 +228,6 @@ impl HighwayConfig {
             validate_scene(World::new(road), s, &self.action)?;
         }
         Ok(())
-    }
-
-    /// The keys [`DrivingEnv`] reads.
-    pub fn base(&self) -> BaseKeys<'_> {
-        BaseKeys {
-            action: &self.action,
-            simulation_frequency: self.simulation_frequency,
-            policy_frequency: self.policy_frequency,
-            duration: self.duration,
-            centering_position: self.centering_position,
-            scaling: self.scaling,
-            screen_width: self.screen_width,
-            controlled_vehicles: self.controlled_vehicles,
-            neighbour_vehicles_connected_lanes: self.neighbour_vehicles_connected_lanes,
-            ttc_margin: self.ttc_margin,
-        }
     }
 }
 
@@ -381,10 +370,6 @@ impl Scenario for Highway {
         &self.cfg
     }
 
-    fn base(&self) -> BaseKeys<'_> {
-        self.cfg.base()
-    }
-
     fn observation_space(&self) -> Space {
         self.observer.space()
     }
@@ -504,12 +489,6 @@ impl Scenario for Highway {
             min_ttc: min_ttc(world, 0),
             speed: ego.speed,
             details: terms,
-        }
-    }
-
-    fn write_details(&self, o: &Outcome<[f64; 4]>, info: &mut [f32]) {
-        for (i, t) in info.iter_mut().zip(o.details) {
-            *i = t as f32;
         }
     }
 

@@ -17,7 +17,10 @@ use super::config::{
     finite, merge_top_level, range, ActionConfig, DiscreteMetaConfig, KinematicsConfig,
     ObservationConfig, SceneSpec,
 };
-use super::env::{validate_scene, BaseKeys, DrivingEnv, Outcome, Scenario};
+use super::env::{
+    impl_scenario_config, validate_scene, DrivingEnv, InfoColumns, Outcome, Scenario,
+    ScenarioConfig,
+};
 use super::observation::RoadObserver;
 use super::road::{
     lmap, py_mod, Lane, LaneIndex, LineType, RoadNetwork, Route, RouteStep, DEFAULT_WIDTH,
@@ -90,6 +93,8 @@ pub struct IntersectionConfig {
     /// sets the regulation phase, 45 after a random reset).
     pub scene: Option<SceneSpec>,
 }
+
+impl_scenario_config!(IntersectionConfig);
 
 impl Default for IntersectionConfig {
     fn default() -> Self {
@@ -296,11 +301,22 @@ pub const REWARD_KEYS: [&str; 4] = [
     "on_road_reward",
 ];
 
-/// What intersection-v0's info row adds: the reward terms and whether the ego arrived.
+/// What intersection-v0's info row adds: the reward terms, then highway-env's multi-agent
+/// `agents_rewards` and `agents_terminated` of its one agent.
 #[derive(Debug, Clone, Copy)]
 pub struct Details {
     terms: [f64; 4],
-    arrived: bool,
+    agents_reward: f64,
+    /// Crashed or arrived.
+    agents_terminated: bool,
+}
+
+impl InfoColumns for Details {
+    fn write(&self, info: &mut [f32]) {
+        self.terms.write(&mut info[..4]);
+        info[4] = self.agents_reward as f32;
+        info[5] = self.agents_terminated as u8 as f32;
+    }
 }
 
 /// intersection-v0's part of [`DrivingEnv`].
@@ -340,24 +356,6 @@ impl DrivingEnv<Intersection> {
         world.idm.comfort_acc_max = 6.0;
         world.idm.comfort_acc_min = -3.0;
         Ok(Self::from_scenario(Intersection { cfg, observer }, world))
-    }
-}
-
-impl IntersectionConfig {
-    /// The keys [`DrivingEnv`] reads.
-    pub fn base(&self) -> BaseKeys<'_> {
-        BaseKeys {
-            action: &self.action,
-            simulation_frequency: self.simulation_frequency,
-            policy_frequency: self.policy_frequency,
-            duration: self.duration,
-            centering_position: self.centering_position,
-            scaling: self.scaling,
-            screen_width: self.screen_width,
-            controlled_vehicles: self.controlled_vehicles,
-            neighbour_vehicles_connected_lanes: self.neighbour_vehicles_connected_lanes,
-            ttc_margin: self.ttc_margin,
-        }
     }
 }
 
@@ -493,10 +491,6 @@ impl Scenario for Intersection {
         &self.cfg
     }
 
-    fn base(&self) -> BaseKeys<'_> {
-        self.cfg.base()
-    }
-
     fn observation_space(&self) -> Space {
         self.observer.space()
     }
@@ -628,16 +622,12 @@ impl Scenario for Intersection {
             off_road: !on_road,
             min_ttc: min_ttc_swept(world, world.ego, c.ttc_margin, dt),
             speed: ego.speed,
-            details: Details { terms, arrived },
+            details: Details {
+                terms,
+                agents_reward: r,
+                agents_terminated: ego.crashed || arrived,
+            },
         }
-    }
-
-    fn write_details(&self, o: &Outcome<Details>, info: &mut [f32]) {
-        for (i, t) in info.iter_mut().zip(o.details.terms) {
-            *i = t as f32;
-        }
-        info[4] = o.reward as f32;
-        info[5] = (o.crashed || o.details.arrived) as u8 as f32;
     }
 
     /// One draw whatever the action's size (highway-env samples the ego's action once).

@@ -14,7 +14,10 @@ use super::config::{
     finite, merge_top_level, ActionConfig, ContinuousConfig, KinematicsGoalConfig,
     ObservationConfig, SceneSpec,
 };
-use super::env::{ego_is_first, validate_scene, BaseKeys, DrivingEnv, Outcome, Scenario};
+use super::env::{
+    ego_is_first, impl_scenario_config, validate_scene, DrivingEnv, Outcome, Scenario,
+    ScenarioConfig,
+};
 use super::observation::{vehicle_features, Feature};
 use super::road::{Lane, LaneIndex, LineType, RoadNetwork};
 use super::vehicle::{Kind, Object, Vehicle};
@@ -77,6 +80,8 @@ pub struct ParkingConfig {
     /// hardline: an explicit initial scene (ego, parked vehicles, extra objects, goal).
     pub scene: Option<SceneSpec>,
 }
+
+impl_scenario_config!(ParkingConfig);
 
 impl Default for ParkingConfig {
     fn default() -> Self {
@@ -325,24 +330,6 @@ impl DrivingEnv<Parking> {
     }
 }
 
-impl ParkingConfig {
-    /// The keys [`DrivingEnv`] reads.
-    pub fn base(&self) -> BaseKeys<'_> {
-        BaseKeys {
-            action: &self.action,
-            simulation_frequency: self.simulation_frequency,
-            policy_frequency: self.policy_frequency,
-            duration: self.duration,
-            centering_position: self.centering_position,
-            scaling: self.scaling,
-            screen_width: self.screen_width,
-            controlled_vehicles: self.controlled_vehicles,
-            neighbour_vehicles_connected_lanes: self.neighbour_vehicles_connected_lanes,
-            ttc_margin: self.ttc_margin,
-        }
-    }
-}
-
 fn walls(world: &mut World) {
     let net = &world.network;
     let mut push = |p: [f64; 2], h: f64, l: f64| {
@@ -379,10 +366,6 @@ impl Scenario for Parking {
 
     fn config(&self) -> &ParkingConfig {
         &self.cfg
-    }
-
-    fn base(&self) -> BaseKeys<'_> {
-        self.cfg.base()
     }
 
     fn observation_space(&self) -> Space {
@@ -534,10 +517,6 @@ impl Scenario for Parking {
             speed: ego.speed,
             details: success,
         }
-    }
-
-    fn write_details(&self, o: &Outcome<bool>, info: &mut [f32]) {
-        info[0] = o.details as u8 as f32;
     }
 
     fn extras(&self) {}

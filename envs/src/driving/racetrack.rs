@@ -13,7 +13,10 @@ use super::config::{
     finite, merge_top_level, ActionConfig, ContinuousConfig, ObservationConfig,
     OccupancyGridConfig, SceneSpec,
 };
-use super::env::{ego_is_first, validate_scene, BaseKeys, DrivingEnv, Outcome, Scenario};
+use super::env::{
+    ego_is_first, impl_scenario_config, validate_scene, DrivingEnv, Outcome, Scenario,
+    ScenarioConfig,
+};
 use super::observation::{Kinematics, RoadObserver};
 use super::road::{lmap, py_mod, Lane, LaneIndex, LineType, RoadNetwork};
 use super::vehicle::{Kind, Vehicle};
@@ -75,6 +78,8 @@ pub struct RacetrackConfig {
     /// hardline: an explicit initial scene (vehicle 0 is the ego).
     pub scene: Option<SceneSpec>,
 }
+
+impl_scenario_config!(RacetrackConfig);
 
 impl Default for RacetrackConfig {
     fn default() -> Self {
@@ -258,22 +263,6 @@ impl RacetrackConfig {
     fn vehicle_capacity(&self) -> usize {
         2 + self.other_vehicles + self.scene.as_ref().map_or(0, |s| s.vehicles.len())
     }
-
-    /// The keys [`DrivingEnv`] reads.
-    pub fn base(&self) -> BaseKeys<'_> {
-        BaseKeys {
-            action: &self.action,
-            simulation_frequency: self.simulation_frequency,
-            policy_frequency: self.policy_frequency,
-            duration: self.duration,
-            centering_position: self.centering_position,
-            scaling: self.scaling,
-            screen_width: self.screen_width,
-            controlled_vehicles: self.controlled_vehicles,
-            neighbour_vehicles_connected_lanes: self.neighbour_vehicles_connected_lanes,
-            ttc_margin: self.ttc_margin,
-        }
-    }
 }
 
 fn uniform(rng: &mut ChaCha8Rng, lo: f64, hi: f64) -> f64 {
@@ -307,10 +296,6 @@ impl Scenario for Racetrack {
 
     fn config(&self) -> &RacetrackConfig {
         &self.cfg
-    }
-
-    fn base(&self) -> BaseKeys<'_> {
-        self.cfg.base()
     }
 
     fn observation_space(&self) -> Space {
@@ -408,12 +393,6 @@ impl Scenario for Racetrack {
             min_ttc: min_ttc(world, 0),
             speed: ego.speed,
             details: terms,
-        }
-    }
-
-    fn write_details(&self, o: &Outcome<[f64; 4]>, info: &mut [f32]) {
-        for (i, t) in info.iter_mut().zip(o.details) {
-            *i = t as f32;
         }
     }
 

@@ -71,13 +71,7 @@ impl World {
     /// `step` without the sweep (the plain double loop), to test their equality.
     #[cfg(test)]
     pub(crate) fn step_unswept(&mut self, dt: f64) {
-        let net = &self.network;
-        for v in self.vehicles.iter_mut() {
-            v.integrate(dt);
-            let g = net.closest_lane_hinted(v.position, v.heading, Some(v.lane));
-            v.lane = g;
-            v.lane_index = net.index_of(g);
-        }
+        self.integrate_all(dt);
         let n = self.vehicles.len();
         for i in 0..n {
             for j in i + 1..n {

@@ -72,6 +72,17 @@ pub(super) struct Decision {
 }
 
 impl Decision {
+    /// What `v` does now, before its act changes any of it.
+    pub(super) fn unchanged(v: &Vehicle) -> Self {
+        Self {
+            target_lane_index: v.target_lane_index,
+            route: v.route,
+            timer: v.timer,
+            steering: v.steering,
+            acceleration: v.acceleration,
+        }
+    }
+
     pub(super) fn apply(&self, v: &mut Vehicle) {
         v.target_lane_index = self.target_lane_index;
         v.route = self.route;
@@ -196,13 +207,7 @@ impl World {
         if v.crashed {
             return None;
         }
-        let mut d = Decision {
-            target_lane_index: v.target_lane_index,
-            route: v.route,
-            timer: v.timer,
-            steering: v.steering,
-            acceleration: v.acceleration,
-        };
+        let mut d = Decision::unchanged(v);
         let net = &self.network;
         let lanes = net.lanes();
         let target_number =

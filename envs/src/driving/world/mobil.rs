@@ -96,13 +96,7 @@ impl World {
         };
         let gc = net.lane_number(cand).expect("lane index from this network");
         let s = net.lanes()[gc].local_coordinates(v.position).0;
-        let d = Decision {
-            target_lane_index: v.target_lane_index,
-            route: v.route,
-            timer: v.timer,
-            steering: v.steering,
-            acceleration: v.acceleration,
-        };
+        let d = Decision::unchanged(v);
         self.mobil_at(i, v, &d, cand, gc, s, &mut m)
     }
 

@@ -148,6 +148,13 @@ impl World {
             }
             self.frames -= 1;
         }
+        self.integrate_all(dt);
+        self.collide_all(dt);
+        self.frames += 1;
+    }
+
+    /// Moves every vehicle by `dt` and updates its lane (`Vehicle.step` → `on_state_update`).
+    pub(super) fn integrate_all(&mut self, dt: f64) {
         let net = &self.network;
         for v in self.vehicles.iter_mut() {
             v.integrate(dt);
@@ -155,7 +162,5 @@ impl World {
             v.lane = g;
             v.lane_index = net.index_of(g);
         }
-        self.collide_all(dt);
-        self.frames += 1;
     }
 }
