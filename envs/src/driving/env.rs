@@ -142,7 +142,9 @@ pub fn ego_is_first(scene: &SceneSpec) -> Result<(), EnvError> {
 #[derive(Debug, Clone, Copy)]
 pub struct Outcome<D> {
     pub reward: f64,
+    /// A terminal state of the MDP (crash, arrival, success, off-road where it ends the run).
     pub terminated: bool,
+    /// The ego crashed (the `collision` cost and the `crashed` info key).
     pub crashed: bool,
     /// The `off_road` cost: off every lane (parking-v0: outside the lot).
     pub off_road: bool,
@@ -157,6 +159,7 @@ pub struct Outcome<D> {
 /// A scenario's info columns between the action and `min_ttc`, in its
 /// [`Scenario::detail_keys`] order.
 pub trait InfoColumns: Copy {
+    /// Writes the columns into `info`, which is exactly as long as the detail keys.
     fn write(&self, info: &mut [f32]);
 }
 
@@ -181,6 +184,8 @@ impl InfoColumns for bool {
 /// Scenario state a snapshot carries between its header and the world.
 pub trait SnapshotExtras: Copy {
     fn write(self, w: &mut SnapshotWriter);
+    /// Reads what [`SnapshotExtras::write`] wrote; nothing is applied until the whole
+    /// snapshot has been read.
     fn read(r: &mut SnapshotReader<'_>) -> Result<Self, EnvError>;
 }
 
@@ -202,20 +207,27 @@ impl SnapshotExtras for usize {
     }
 }
 
-/// What one driving scenario adds to [`DrivingEnv`].
+/// What one driving scenario adds to [`DrivingEnv`]: the hooks where highway-env's
+/// scenario classes override `AbstractEnv`. Hooks run in this order: `populate`, `after_reset`,
+/// `observe` and `outcome` at reset; `observe`, `outcome`, `after_step` after each step's
+/// frames; `outcome` on the what-if world in `cost`.
 pub trait Scenario: Send + Sized + 'static {
+    /// The scenario's config (highway-env's `default_config()` keys plus hardline's).
     type Config: ScenarioConfig;
     /// The scenario's info columns between `action` and `min_ttc`.
     type Details: InfoColumns;
     /// See [`SnapshotExtras`].
     type Extras: SnapshotExtras;
 
+    /// The registry id (`highway-v0`, …).
     fn id(&self) -> &'static str;
     fn config(&self) -> &Self::Config;
+    /// The config keys [`DrivingEnv`] reads.
     fn base(&self) -> BaseKeys<'_> {
         self.config().base()
     }
     fn observation_space(&self) -> Space;
+    /// The smallest and largest reward of one step.
     fn reward_range(&self) -> (f32, f32);
     /// Info keys between the shared `speed`, `crashed`, `action…` and the final `min_ttc`.
     fn detail_keys(&self) -> Vec<String>;
@@ -237,6 +249,7 @@ pub trait Scenario: Send + Sized + 'static {
     ) -> Result<(), EnvError>;
     /// Called once the new episode's world is placed and prepared.
     fn after_reset(&mut self, _world: &World) {}
+    /// Writes the observation of `world` (the RNG is for shuffled Kinematics rows).
     fn observe(&mut self, world: &World, rng: &mut ChaCha8Rng, obs: &mut [f32]);
     /// What `world` (after a step under `action`) means.
     fn outcome(&self, world: &World, action: &[f32]) -> Outcome<Self::Details>;
@@ -247,7 +260,9 @@ pub trait Scenario: Send + Sized + 'static {
     /// Runs after a step's observation and reward (intersection-v0 spawns and clears traffic).
     fn after_step(&mut self, _world: &mut World, _rng: &mut ChaCha8Rng) {}
 
+    /// The state a snapshot carries beyond the world (see [`SnapshotExtras`]).
     fn extras(&self) -> Self::Extras;
+    /// Takes back what [`Scenario::extras`] gave, on a successful restore.
     fn set_extras(&mut self, extras: Self::Extras);
     /// Refuses a restored world this scenario cannot run.
     fn check_restored(&self, world: &World, needs_reset: bool) -> Result<(), EnvError> {
@@ -327,10 +342,12 @@ impl<S: Scenario> DrivingEnv<S> {
         }
     }
 
+    /// The validated config this instance was built from.
     pub fn config(&self) -> &S::Config {
         self.scenario.config()
     }
 
+    /// The scenario's own part (its observation state, scratch).
     pub fn scenario(&self) -> &S {
         &self.scenario
     }

@@ -285,6 +285,7 @@ impl DrivingEnv<Highway> {
         Self::new(parse_config(&merged)?, fast)
     }
 
+    /// Builds from a config (validated here).
     pub fn new(cfg: HighwayConfig, fast: bool) -> Result<Self, EnvError> {
         cfg.validate()?;
         let observer = RoadObserver::new(
@@ -353,7 +354,7 @@ fn create_random(
 
 impl Scenario for Highway {
     type Config = HighwayConfig;
-    /// The four reward terms, in [`REWARD_KEYS`] order.
+    /// The four reward terms, in `REWARD_KEYS` order.
     type Details = [f64; 4];
     /// The auto Kinematics range's lane count.
     type Extras = usize;

@@ -340,6 +340,7 @@ impl DrivingEnv<Intersection> {
         Self::new(parse_config(&merged)?)
     }
 
+    /// Builds from a config (validated here).
     pub fn new(cfg: IntersectionConfig) -> Result<Self, EnvError> {
         cfg.validate()?;
         let observer = RoadObserver::new(

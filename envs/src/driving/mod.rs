@@ -1,16 +1,29 @@
 //! Driving scenarios that behave like highway-env 1.12.1 (Farama-Foundation/HighwayEnv), as
 //! specified in `shared/reference/highway-env.md`, stepping orders of magnitude faster.
 //!
-//! * [`road`] — lanes (straight, circular, sine) and the lane graph.
-//! * [`vehicle`] — vehicle state, the kinematic bicycle step, default parameters.
-//! * [`world`] — the road with its traffic: neighbour search, controllers, IDM + MOBIL,
-//!   collisions (via [`collision`]), one simulation frame.
-//! * [`observation`], [`action`] — highway-env's observation and action types.
-//! * [`config`] — the `observation`/`action` dicts and explicit scenes.
-//! * [`highway`] — `highway-v0` and `highway-fast-v0`.
-//! * [`intersection`] — `intersection-v0` (RegulatedRoad priorities, per-step spawning).
-//! * [`racetrack`] — `racetrack-v0` (OccupancyGrid, steering only).
-//! * [`parking`] — `parking-v0` (goal-conditioned, Dict observation, `compute_reward` for HER).
+//! Every scenario is one [`DrivingEnv`] over a [`Scenario`] (as the test envs are one
+//! `SimEnv` over a `Model`): `env.rs` owns the world, clock, RNG, frames, what-if scratch, the
+//! cost channels and the snapshot header once, and each scenario file adds only what differs
+//! from highway-env's `AbstractEnv`:
+//!
+//! * `highway.rs` — `highway-v0` and `highway-fast-v0`.
+//! * `racetrack.rs` — `racetrack-v0` (OccupancyGrid, steering only).
+//! * `intersection.rs` — `intersection-v0` (RegulatedRoad priorities, per-step spawning).
+//! * `parking.rs` — `parking-v0` (goal-conditioned, Dict observation, `compute_reward` for HER).
+//!
+//! Underneath them:
+//!
+//! * `world/` — the road with its traffic ([`World`]), split by concern: `neighbours`,
+//!   `control` (controlled / MDP vehicles), `idm`, `mobil`, `collide`, `regulation`.
+//! * `road.rs` — lanes (straight, circular, sine) and the lane graph; `vehicle.rs` — vehicle
+//!   state, the kinematic bicycle step, default parameters; `collision.rs` — SAT.
+//! * `observation.rs`, `action.rs` — highway-env's observation and action types.
+//! * `config.rs` — the `observation` / `action` dicts and explicit scenes; `common.rs` —
+//!   explicit scenes, the frame loop, TTC costs, world snapshots; `render.rs`.
+//!
+//! The modules are private: what callers may rely on is the `pub use` list below (the envs,
+//! their configs, the scenario trait and the world types tests and tools inspect), so the
+//! internals can keep changing without breaking anyone.
 //!
 //! Randomness: highway-env draws from numpy's PCG64; each instance here owns a `ChaCha8Rng`,
 //! so random scenes match in distribution, and pinned scenes (`scene` config) match step by step.
@@ -30,6 +43,7 @@ mod road;
 mod vehicle;
 mod world;
 
+pub use action::ActionType;
 pub use config::{
     ActionConfig, ContinuousConfig, DiscreteConfig, DiscreteMetaConfig, KinematicsConfig,
     KinematicsGoalConfig, LaneSpec, LidarConfig, ObjectSpec, ObservationConfig,

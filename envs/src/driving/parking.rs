@@ -268,6 +268,7 @@ impl DrivingEnv<Parking> {
         Self::new(parse_config(&merged)?)
     }
 
+    /// Builds from a config (validated here).
     pub fn new(cfg: ParkingConfig) -> Result<Self, EnvError> {
         cfg.validate()?;
         let ObservationConfig::KinematicsGoal(kc) = &cfg.observation else {

@@ -239,6 +239,7 @@ impl DrivingEnv<Racetrack> {
         Self::new(parse_config(&merged)?)
     }
 
+    /// Builds from a config (validated here).
     pub fn new(cfg: RacetrackConfig) -> Result<Self, EnvError> {
         cfg.validate()?;
         // The lane count before the first reset sets it: every road of the track has 2.
@@ -285,7 +286,7 @@ fn make_on_lane(world: &World, kind: Kind, li: LaneIndex, s: f64, speed: Option<
 
 impl Scenario for Racetrack {
     type Config = RacetrackConfig;
-    /// The four reward terms, in [`REWARD_KEYS`] order.
+    /// The four reward terms, in `REWARD_KEYS` order.
     type Details = [f64; 4];
     /// The auto Kinematics range's lane count.
     type Extras = usize;
