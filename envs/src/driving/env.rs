@@ -163,6 +163,12 @@ pub trait InfoColumns: Copy {
     fn write(&self, info: &mut [f32]);
 }
 
+/// The info keys of reward terms: `rewards.<term>`, as highway-env's `info["rewards"]` dict
+/// flattens.
+pub fn reward_keys(terms: &[&str]) -> Vec<String> {
+    terms.iter().map(|k| format!("rewards.{k}")).collect()
+}
+
 /// Reward terms, one column each.
 impl<const N: usize> InfoColumns for [f64; N] {
     #[inline]

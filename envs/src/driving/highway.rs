@@ -13,7 +13,7 @@ use super::config::{
     merge_top_level, positive, range, ActionConfig, ObservationConfig, SceneSpec, MAX_VEHICLES,
 };
 use super::env::{
-    ego_is_first, impl_scenario_config, validate_scene, DrivingEnv, Outcome, Scenario,
+    ego_is_first, impl_scenario_config, reward_keys, validate_scene, DrivingEnv, Outcome, Scenario,
     ScenarioConfig,
 };
 use super::observation::{Kinematics, RoadObserver};
@@ -390,7 +390,7 @@ impl Scenario for Highway {
     }
 
     fn detail_keys(&self) -> Vec<String> {
-        REWARD_KEYS.iter().map(|k| format!("rewards.{k}")).collect()
+        reward_keys(&REWARD_KEYS)
     }
 
     fn capacity(&self) -> (usize, usize) {

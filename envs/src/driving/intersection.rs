@@ -18,7 +18,7 @@ use super::config::{
     ObservationConfig, SceneSpec,
 };
 use super::env::{
-    impl_scenario_config, validate_scene, DrivingEnv, InfoColumns, Outcome, Scenario,
+    impl_scenario_config, reward_keys, validate_scene, DrivingEnv, InfoColumns, Outcome, Scenario,
     ScenarioConfig,
 };
 use super::observation::RoadObserver;
@@ -508,7 +508,7 @@ impl Scenario for Intersection {
     }
 
     fn detail_keys(&self) -> Vec<String> {
-        let mut keys: Vec<String> = REWARD_KEYS.iter().map(|k| format!("rewards.{k}")).collect();
+        let mut keys = reward_keys(&REWARD_KEYS);
         keys.extend(["agents_rewards", "agents_terminated"].map(String::from));
         keys
     }

@@ -14,7 +14,7 @@ use super::config::{
     OccupancyGridConfig, SceneSpec,
 };
 use super::env::{
-    ego_is_first, impl_scenario_config, validate_scene, DrivingEnv, Outcome, Scenario,
+    ego_is_first, impl_scenario_config, reward_keys, validate_scene, DrivingEnv, Outcome, Scenario,
     ScenarioConfig,
 };
 use super::observation::{Kinematics, RoadObserver};
@@ -309,7 +309,7 @@ impl Scenario for Racetrack {
     }
 
     fn detail_keys(&self) -> Vec<String> {
-        REWARD_KEYS.iter().map(|k| format!("rewards.{k}")).collect()
+        reward_keys(&REWARD_KEYS)
     }
 
     fn capacity(&self) -> (usize, usize) {

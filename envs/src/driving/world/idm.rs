@@ -243,14 +243,7 @@ impl World {
             if v.lane_index != d.target_lane_index {
                 self.abort_lane_change(i, v, &mut d);
             } else if self.idm.lane_change_delay < d.timer {
-                let mut m = Mobil {
-                    me,
-                    free_me,
-                    own,
-                    own_front,
-                    a_own,
-                    old: None,
-                };
+                let mut m = Mobil::new(me, free_me, own, own_front, a_own);
                 self.change_lane_policy(i, v, &mut d, &mut m);
             }
             if d.target_lane_index != before {

@@ -20,6 +20,26 @@ pub(super) struct Mobil {
     pub(super) old: Option<(f64, f64)>,
 }
 
+impl Mobil {
+    /// The own-lane terms; the old follower's are computed on first use.
+    pub(super) fn new(
+        me: MotionOnLane,
+        free_me: Option<f64>,
+        own: LaneNeighbours,
+        own_front: Option<MotionOnLane>,
+        a_own: f64,
+    ) -> Self {
+        Self {
+            me,
+            free_me,
+            own,
+            own_front,
+            a_own,
+            old: None,
+        }
+    }
+}
+
 impl World {
     /// `change_lane_policy` while a lane change is under way: abort it when another
     /// controlled vehicle heads for the same lane from a lane of its own, too close ahead.
@@ -86,14 +106,7 @@ impl World {
         let own = self.near(Some(i), g_own, me.s);
         let own_front = self.at(g_own, own.front);
         let a_own = self.idm_at(free_me, Some(&me), own_front.as_ref());
-        let mut m = Mobil {
-            me,
-            free_me,
-            own,
-            own_front,
-            a_own,
-            old: None,
-        };
+        let mut m = Mobil::new(me, free_me, own, own_front, a_own);
         let gc = net.lane_number(cand).expect("lane index from this network");
         let s = net.lanes()[gc].local_coordinates(v.position).0;
         let d = Decision::unchanged(v);
