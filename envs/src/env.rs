@@ -137,6 +137,11 @@ impl Episode {
 pub trait Env: Send {
     fn spec(&self) -> &EnvSpec;
 
+    /// True when `step` and `cost` would refuse with [`EnvError::NeedsReset`]: before the
+    /// first reset, after the episode ended, or after restoring such a state. Cheap, so that
+    /// a batch can ask every instance before it moves any.
+    fn needs_reset(&self) -> bool;
+
     /// Starts an episode and writes its first observation and info; costs are zeroed.
     fn reset(&mut self, seed: Option<u64>, out: EnvOutput<'_>) -> Result<(), EnvError>;
 

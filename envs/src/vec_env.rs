@@ -101,7 +101,8 @@ pub trait VecEnv {
     /// Resets every instance; `Some(seed)` seeds instance `i` with [`instance_seed`]`(seed, i)`.
     fn reset(&mut self, seed: Option<u64>, out: &mut Batch) -> Result<(), EnvError>;
     /// Steps every instance with its row of `actions` (`num_envs × action_dim`, row-major).
-    /// Every action is checked before any instance moves, so an error changes nothing.
+    /// Every action and every instance's readiness is checked before any instance moves, so
+    /// an error changes nothing.
     fn step(&mut self, actions: &[f32], out: &mut Batch) -> Result<(), EnvError>;
 }
 
@@ -182,6 +183,11 @@ impl VecEnv for LocalVecEnv {
                 .check_action(row)
                 .map_err(|e| EnvError::InvalidAction(format!("instance {i}: {e}")))?;
         }
+        // Same-step autoreset keeps every instance running, but one can be restored to a
+        // state that needs a reset: refuse before instance 0 moves, not when reaching it.
+        if self.envs.iter().any(|e| e.needs_reset()) {
+            return Err(EnvError::NeedsReset);
+        }
         let (o, k) = (out.obs_dim, out.num_info);
         for (i, (env, action)) in self
             .envs
@@ -212,5 +218,44 @@ impl VecEnv for LocalVecEnv {
             }
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::Registry;
+    use serde_json::Value;
+
+    fn vec_env(id: &str, n: usize) -> LocalVecEnv {
+        let registry = Registry::builtin();
+        let envs = (0..n)
+            .map(|_| registry.make(id, &Value::Null).unwrap())
+            .collect();
+        LocalVecEnv::new(envs).unwrap()
+    }
+
+    /// Issue #14: an instance restored to a state that needs a reset must make the whole step
+    /// refuse before any instance moves (the protocol promises a refused call changes nothing).
+    #[test]
+    fn a_step_refused_for_one_instance_moves_none() {
+        for id in ["cartpole-v1", "highway-fast-v0", "act-v0"] {
+            let mut v = vec_env(id, 2);
+            let unstarted = v.envs_mut()[1].snapshot();
+            let mut batch = Batch::new(v.spec(), 2);
+            v.reset(Some(7), &mut batch).unwrap();
+            v.envs_mut()[1].restore(&unstarted).unwrap();
+            let before = v.envs_mut()[0].snapshot();
+            let actions = vec![0.0; 2 * v.spec().action_dim()];
+            assert!(
+                matches!(v.step(&actions, &mut batch), Err(EnvError::NeedsReset)),
+                "{id}: the step is refused"
+            );
+            assert_eq!(
+                v.envs_mut()[0].snapshot(),
+                before,
+                "{id}: instance 0 did not move"
+            );
+        }
     }
 }

@@ -376,6 +376,10 @@ impl Env for DvmlEnv {
         &self.spec
     }
 
+    fn needs_reset(&self) -> bool {
+        self.episode.needs_reset()
+    }
+
     fn reset(&mut self, seed: Option<u64>, out: EnvOutput<'_>) -> Result<(), EnvError> {
         if let Some(seed) = seed {
             self.rng = ChaCha8Rng::seed_from_u64(seed);
