@@ -32,6 +32,12 @@ impl EnvSpec {
     pub fn num_info(&self) -> usize {
         self.info_keys.len()
     }
+
+    /// Gymnasium's `TimeLimit` rule for envs that count steps: an episode that did not
+    /// terminate is truncated once it has taken `max_episode_steps` steps.
+    pub fn truncates(&self, terminated: bool, steps: u32) -> bool {
+        !terminated && self.max_episode_steps.is_some_and(|m| steps >= m)
+    }
 }
 
 /// Caller-owned output slices of one instance; their lengths are the spec's `obs_dim`,
@@ -58,6 +64,65 @@ impl StepResult {
     }
 }
 
+/// Whether an instance is inside an episode: the refusal before the first reset and after an
+/// episode ended, and the end-of-step rule, written once for every env rather than by hand in
+/// each `step`, `cost`, snapshot and restore.
+///
+/// A fresh instance needs a reset; `reset` starts an episode; the step that terminates or
+/// truncates it ends it again.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Episode {
+    needs_reset: bool,
+}
+
+impl Default for Episode {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Episode {
+    /// Before the first reset.
+    pub const fn new() -> Self {
+        Self { needs_reset: true }
+    }
+
+    /// The state a snapshot recorded (its `needs_reset` flag).
+    pub const fn restored(needs_reset: bool) -> Self {
+        Self { needs_reset }
+    }
+
+    /// True before the first reset and after the episode ended: `step` and `cost` refuse.
+    pub const fn needs_reset(self) -> bool {
+        self.needs_reset
+    }
+
+    /// A reset succeeded: steps are accepted again.
+    pub fn start(&mut self) {
+        self.needs_reset = false;
+    }
+
+    /// [`EnvError::NeedsReset`] unless an episode is running; checked before anything else so
+    /// that a refused call changes nothing.
+    pub fn check_running(self) -> Result<(), EnvError> {
+        if self.needs_reset {
+            Err(EnvError::NeedsReset)
+        } else {
+            Ok(())
+        }
+    }
+
+    /// Closes a step: the episode ends when it terminated or was truncated.
+    pub fn finish_step(&mut self, reward: f32, terminated: bool, truncated: bool) -> StepResult {
+        self.needs_reset = terminated || truncated;
+        StepResult {
+            reward,
+            terminated,
+            truncated,
+        }
+    }
+}
+
 /// One environment instance.
 ///
 /// Contract shared by every implementation:
@@ -71,6 +136,11 @@ impl StepResult {
 /// * Nothing allocates in `step` or `cost` once the instance has been reset.
 pub trait Env: Send {
     fn spec(&self) -> &EnvSpec;
+
+    /// True when `step` and `cost` would refuse with [`EnvError::NeedsReset`]: before the
+    /// first reset, after the episode ended, or after restoring such a state. Cheap, so that
+    /// a batch can ask every instance before it moves any.
+    fn needs_reset(&self) -> bool;
 
     /// Starts an episode and writes its first observation and info; costs are zeroed.
     fn reset(&mut self, seed: Option<u64>, out: EnvOutput<'_>) -> Result<(), EnvError>;

@@ -33,7 +33,7 @@ mod vec_env;
 pub use baseline::Brake;
 pub use concat::ConcatVecEnv;
 pub use config::parse_config;
-pub use env::{Env, EnvOutput, EnvSpec, StepResult};
+pub use env::{Env, EnvOutput, EnvSpec, Episode, StepResult};
 pub use error::EnvError;
 pub use query::QueryVecEnv;
 pub use registry::{EnvEntry, Registry};
