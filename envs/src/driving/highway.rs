@@ -31,7 +31,7 @@ pub const IDM_VEHICLE: &str = "highway_env.vehicle.behavior.IDMVehicle";
 
 /// highway-v0's config: highway-env's `HighwayEnv.default_config()` merged over
 /// `AbstractEnv.default_config()`, every key under its highway-env name (defaults from
-/// highway-env 1.12.1, `shared/reference/highway-env.md` §2 and §7.1), plus two hardline keys
+/// highway-env 1.12.1, `docs/highway-env.md` §2 and §7.1), plus two hardline keys
 /// at the end. highway-fast-v0 overrides five of them (see [`HighwayConfig::fast`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]

@@ -36,7 +36,7 @@ pub const ID: &str = "intersection-v0";
 const VEHICLE_CAPACITY: usize = 128;
 
 /// intersection-v0's config: `IntersectionEnv.default_config()` over
-/// `AbstractEnv.default_config()` (highway-env 1.12.1; `shared/reference/highway-env.md`
+/// `AbstractEnv.default_config()` (highway-env 1.12.1; `docs/highway-env.md`
 /// §7.3), plus hardline keys at the end.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]

@@ -1,5 +1,5 @@
 //! Driving scenarios that behave like highway-env 1.12.1 (Farama-Foundation/HighwayEnv), as
-//! specified in `shared/reference/highway-env.md`, stepping orders of magnitude faster.
+//! specified in `docs/highway-env.md`, stepping orders of magnitude faster.
 //!
 //! Every scenario is one [`DrivingEnv`] over a [`Scenario`] (as the test envs are one
 //! `SimEnv` over a `Model`): `env.rs` owns the world, clock, RNG, frames, what-if scratch, the

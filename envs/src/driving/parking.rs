@@ -32,7 +32,7 @@ const LOT_WIDTH: f64 = 70.0;
 const LOT_HEIGHT: f64 = 42.0;
 
 /// parking-v0's config: `ParkingEnv.default_config()` over `AbstractEnv.default_config()`
-/// (highway-env 1.12.1; `shared/reference/highway-env.md` §7.4), plus hardline keys at the end.
+/// (highway-env 1.12.1; `docs/highway-env.md` §7.4), plus hardline keys at the end.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ParkingConfig {

@@ -27,7 +27,7 @@ use crate::{parse_config, EnvEntry, EnvError, Space};
 pub const ID: &str = "racetrack-v0";
 
 /// racetrack-v0's config: `RacetrackEnv.default_config()` over `AbstractEnv.default_config()`
-/// (highway-env 1.12.1; `shared/reference/highway-env.md` §7.2), plus hardline keys at the end.
+/// (highway-env 1.12.1; `docs/highway-env.md` §7.2), plus hardline keys at the end.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RacetrackConfig {
