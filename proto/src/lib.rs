@@ -2,7 +2,12 @@
 //! `proto/hardline/v1/env.proto` (read that file for what every field means).
 
 // Generated from the .proto, whose comments are prose, not rustdoc markup.
-#[allow(clippy::all, rustdoc::invalid_html_tags, rustdoc::bare_urls, rustdoc::broken_intra_doc_links)]
+#[allow(
+    clippy::all,
+    rustdoc::invalid_html_tags,
+    rustdoc::bare_urls,
+    rustdoc::broken_intra_doc_links
+)]
 pub mod v1 {
     tonic::include_proto!("hardline.v1");
 
