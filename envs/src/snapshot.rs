@@ -143,6 +143,12 @@ impl<'a> SnapshotReader<'a> {
     }
 }
 
+/// The envelope of every restored state value the envs do not bound more tightly (positions,
+/// velocities, angles, integrators): `[−1e15, 1e15]`. No episode reaches it in practice (at
+/// 1 m/s² a car needs 30 million years to reach 1e15 m/s), and inside it every product of two
+/// state values stays finite, so a picture or a step of a restored state is well defined.
+pub const STATE_ENVELOPE: std::ops::RangeInclusive<f64> = -1e15..=1e15;
+
 fn bad(message: impl Into<String>) -> EnvError {
     EnvError::InvalidSnapshot(message.into())
 }

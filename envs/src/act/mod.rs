@@ -12,13 +12,14 @@ use rand_chacha::ChaCha8Rng;
 use serde_json::Value;
 
 pub use config::{
-    ActConfig, BasicRanges, CarSpec, Coordinates, CostKind, DriverMix, DriverSpec, IdmRanges,
-    Scenario, TtcMode,
+    ranges, ActConfig, BasicRanges, CarSpec, Coordinates, CostKind, DriverMix, DriverSpec,
+    IdmRanges, Scenario, TtcMode,
 };
 pub use scene::{idm_accel, Body, Car, Driver, Idm, Scene, EGO_X};
 pub use ttc::{ttc, ttc_original};
 
-use crate::snapshot::fingerprint;
+use crate::config::check_restored;
+use crate::snapshot::{fingerprint, STATE_ENVELOPE};
 use crate::{
     parse_config, BoxSpace, Env, EnvEntry, EnvError, EnvOutput, EnvSpec, Image, SnapshotReader,
     SnapshotWriter, Space, StepResult,
@@ -370,6 +371,85 @@ impl ActEnv {
     }
 }
 
+/// The checks of a restored scene: every float finite, kinematics inside
+/// [`STATE_ENVELOPE`], headings unit vectors, drivers' parameters in the config's valid ranges
+/// (see [`ranges`]) and their clocks short of their next switch, the step count within the
+/// step limit. Edited bytes cannot bring in a state the env could never reach.
+fn check_restored_scene(cfg: &ActConfig, scene: &Scene, needs_reset: bool) -> Result<(), EnvError> {
+    if let (Some(m), false) = (cfg.max_steps, cfg.act_compat) {
+        let most = if needs_reset { m } else { m - 1 };
+        check_restored("steps", scene.steps, 0..=most)?;
+    }
+    let e = &scene.ego;
+    for (name, v) in [
+        ("ego.x", e.x),
+        ("ego.y", e.y),
+        ("ego.vx", e.vx),
+        ("ego.vy", e.vy),
+    ] {
+        check_restored(name, v, STATE_ENVELOPE)?;
+    }
+    for (i, (car, driver)) in scene.cars.iter().zip(&scene.drivers).enumerate() {
+        let b = &car.body;
+        for (name, v) in [("x", b.x), ("y", b.y), ("vx", b.vx), ("vy", b.vy)] {
+            check_restored(format!("cars[{i}].{name}"), v, STATE_ENVELOPE)?;
+        }
+        let (hx, hy) = car.heading;
+        check_restored(
+            format!("cars[{i}].heading"),
+            hx * hx + hy * hy,
+            1.0 - 1e-9..=1.0 + 1e-9,
+        )?;
+        let spec = match *driver {
+            Driver::Cv => DriverSpec::Cv,
+            Driver::Basic {
+                stationarity,
+                accel,
+                clock,
+                ticks,
+                ..
+            } => {
+                restored_driver(i, &DriverSpec::Basic { stationarity })?;
+                check_restored(format!("cars[{i}].driver.accel"), accel, -1.0..=1.0)?;
+                if accel.fract() != 0.0 {
+                    return Err(EnvError::InvalidSnapshot(format!(
+                        "`cars[{i}].driver.accel` must be −1, 0 or 1, got {accel}"
+                    )));
+                }
+                check_restored(format!("cars[{i}].driver.clock"), clock, 0.0..=stationarity)?;
+                let switch = (stationarity / cfg.dt).round().max(1.0);
+                check_restored(
+                    format!("cars[{i}].driver.ticks"),
+                    ticks as f64,
+                    0.0..=switch,
+                )?;
+                DriverSpec::Basic { stationarity }
+            }
+            Driver::Idm(p) => DriverSpec::Idm {
+                v0: p.v0,
+                time_headway: p.time_headway,
+                min_gap: p.min_gap,
+                max_accel: p.max_accel,
+                comfort_decel: p.comfort_decel,
+                delta: p.delta,
+            },
+        };
+        restored_driver(i, &spec)?;
+    }
+    Ok(())
+}
+
+/// A restored driver's parameters: the ranges of a scenario's driver.
+fn restored_driver(i: usize, spec: &DriverSpec) -> Result<(), EnvError> {
+    spec.validate(&|p| format!("cars[{i}].driver.{p}"))
+        .map_err(|e| match e {
+            EnvError::InvalidConfig { key, message } => {
+                EnvError::InvalidSnapshot(format!("`{key}` {message}"))
+            }
+            other => other,
+        })
+}
+
 impl Env for ActEnv {
     fn spec(&self) -> &EnvSpec {
         &self.spec
@@ -553,6 +633,7 @@ impl Env for ActEnv {
             scene.drivers.push(driver);
         }
         r.finish()?;
+        check_restored_scene(&self.cfg, &scene, needs_reset)?;
         self.scene = scene;
         self.needs_reset = needs_reset;
         Ok(())

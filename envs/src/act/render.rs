@@ -34,10 +34,16 @@ pub fn draw(
         top,
         ASPHALT,
     );
-    let mut y = -20.0;
-    while y < top {
-        c.line((EGO_X, y), (EGO_X, y + 4.0), 1.5, MARKING);
-        y += 10.0;
+    // A 4 m dash every 10 m; dashes closer than a pixel are drawn as the solid line they
+    // look like, so the count is bounded by the picture's height whatever `goal_y` is.
+    let dashes = ((top + 20.0) / 10.0).ceil().max(0.0);
+    if dashes <= height as f64 {
+        for k in 0..dashes as u32 {
+            let y = -20.0 + 10.0 * k as f64;
+            c.line((EGO_X, y), (EGO_X, y + 4.0), 1.5, MARKING);
+        }
+    } else {
+        c.line((EGO_X, -20.0), (EGO_X, top), 1.5, MARKING);
     }
     c.line(
         (EGO_X - ROAD_HALF_WIDTH, cfg.goal_y),

@@ -330,7 +330,8 @@ impl Scene {
                 b.vy = next * hy;
             }
         }
-        self.steps += 1;
+        // Saturating: with `max_steps: null` a restored or very long episode must not overflow.
+        self.steps = self.steps.saturating_add(1);
     }
 }
 
@@ -367,7 +368,7 @@ fn driver_accel(
                 *clock += p.dt;
                 *clock >= *stationarity
             } else {
-                *ticks += 1;
+                *ticks = ticks.saturating_add(1);
                 *ticks as f64 >= (*stationarity / p.dt).round().max(1.0)
             };
             if switch {

@@ -570,3 +570,182 @@ fn render_draws_the_ego_and_the_critical_cars_ttc_discs() {
     assert!(e.render(0, 10).is_err());
     assert!(img.to_png().starts_with(b"\x89PNG"));
 }
+
+/// Byte offset of the ego's four floats in a snapshot: header (magic, version, id, config
+/// fingerprint), needs_reset, steps, RNG (seed, stream, word position).
+const EGO_AT: usize = 4 + 2 + 4 + ID.len() + 8 + 1 + 4 + 32 + 8 + 16;
+/// Size of one car in a snapshot before its driver: six floats and the driver kind.
+const CAR_AT: usize = EGO_AT + 4 * 8 + 4;
+
+#[test]
+fn restore_refuses_non_finite_or_out_of_range_states_and_keeps_the_state() {
+    let scenario = json!({"cars": [
+        {"x": 50, "y": 100, "vx": 10, "vy": 0, "driver": {"model": "basic", "stationarity": 2}},
+        {"x": 180, "y": 30, "vx": -10, "vy": -1, "driver": {"model": "idm"}},
+    ]});
+    let mut e = env(json!({"scenario": scenario}));
+    let mut b = Buffers::new(&e);
+    e.reset(Some(1), b.out()).unwrap();
+    e.step(&[0.5], b.out()).unwrap();
+    let before = e.snapshot();
+    assert_eq!(
+        f64::from_le_bytes(before[EGO_AT + 24..EGO_AT + 32].try_into().unwrap()),
+        e.scene().ego.vy,
+        "the offsets point at ego.vy"
+    );
+    let f64_at = |at: usize, v: f64| {
+        let mut bytes = before.clone();
+        bytes[at..at + 8].copy_from_slice(&v.to_le_bytes());
+        bytes
+    };
+    let car0 = CAR_AT;
+    let car0_driver = car0 + 6 * 8 + 1;
+    let mut refused = 0;
+    for (what, at) in [
+        ("ego.x", EGO_AT),
+        ("ego.vy", EGO_AT + 24),
+        ("cars[0].x", car0),
+        ("cars[0].vy", car0 + 24),
+        ("cars[0].heading", car0 + 32),
+        ("cars[0].driver.stationarity", car0_driver),
+    ] {
+        for v in [1e300, -1e300, f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            let err = e.restore(&f64_at(at, v)).unwrap_err();
+            assert!(
+                matches!(&err, EnvError::InvalidSnapshot(m) if m.contains(what)),
+                "{what} = {v}: {err}"
+            );
+            assert_eq!(e.snapshot(), before, "{what} = {v} changed the instance");
+            refused += 1;
+        }
+    }
+    assert_eq!(refused, 30);
+    // A Basic driver's acceleration is −1, 0 or +1, its clock short of its switch.
+    assert!(e.restore(&f64_at(car0_driver + 9, 0.5)).is_err());
+    assert!(e.restore(&f64_at(car0_driver + 17, -1.0)).is_err());
+    // The step count stays within the step limit.
+    let mut steps = before.clone();
+    let steps_at = EGO_AT - 56 - 4;
+    steps[steps_at..steps_at + 4].copy_from_slice(&u32::MAX.to_le_bytes());
+    assert!(e.restore(&steps).is_err());
+    assert_eq!(e.snapshot(), before);
+    // The genuine bytes still restore, and a finite far-away state renders.
+    e.restore(&before).unwrap();
+    e.restore(&f64_at(EGO_AT + 8, 1e14)).unwrap();
+    assert!(e.render(64, 64).is_ok());
+}
+
+#[test]
+fn every_key_has_a_range_checked_at_make() {
+    let err = |cfg: serde_json::Value| match ActEnv::from_json(&cfg) {
+        Err(EnvError::InvalidConfig { key, .. }) => key,
+        Err(other) => panic!("wrong error {other:?}"),
+        Ok(_) => panic!("accepted {cfg}"),
+    };
+    for (cfg, key) in [
+        (json!({"goal_y": 1e300}), "goal_y"),
+        (json!({"goal_y": -5}), "goal_y"),
+        (json!({"dt": 0}), "dt"),
+        (json!({"dt": -0.1}), "dt"),
+        (json!({"dt": 1e-9}), "dt"),
+        (json!({"n_objects": 1_u64 << 31}), "n_objects"),
+        (json!({"observe_nearest": 1_u64 << 62}), "observe_nearest"),
+        (json!({"ego_speed": 1e300}), "ego_speed"),
+        (json!({"max_accel": 1e300}), "max_accel"),
+        (json!({"dist_collision": 1e300}), "dist_collision"),
+        (json!({"ttc_radius": 0}), "ttc_radius"),
+        (json!({"margins": [1e300]}), "margins[0]"),
+        (json!({"ttc_horizon": 1e300}), "ttc_horizon"),
+        (json!({"max_steps": 0}), "max_steps"),
+        (json!({"driver_mix": {"cv": 1e300}}), "driver_mix.cv"),
+        (
+            json!({"basic": {"stationarity": [1, 1e300]}}),
+            "basic.stationarity[1]",
+        ),
+        (json!({"idm": {"delta": [0, 4]}}), "idm.delta[0]"),
+        (json!({"idm": {"accel_min": -1e300}}), "idm.accel_min"),
+        (
+            json!({"n_objects": 1, "scenario": {"cars": [{"x": 1e300, "y": 0, "vx": 0, "vy": 0}]}}),
+            "scenario.cars[0].x",
+        ),
+        (
+            json!({"n_objects": 1, "scenario": {"cars": [{"x": 0, "y": 0, "vx": 0, "vy": 0,
+                "driver": {"model": "idm", "v0": 1e300}}]}}),
+            "scenario.cars[0].driver.v0",
+        ),
+    ] {
+        assert_eq!(err(cfg.clone()), key, "{cfg}");
+    }
+    // The widest accepted values make, run and render.
+    let mut e = env(
+        json!({"goal_y": 1e6, "n_objects": 1000, "dt": 1e-4, "observe_nearest": 1000,
+        "dist_collision": 1000, "ttc_radius": 1000, "basic": {"stationarity": [1e5, 1e5]}}),
+    );
+    let mut b = Buffers::new(&e);
+    e.reset(Some(0), b.out()).unwrap();
+    e.step(&[1.0], b.out()).unwrap();
+    assert_eq!(e.render(64, 64).unwrap().width, 64);
+}
+
+/// JSON floats parse correctly rounded (serde_json's `float_roundtrip`): random f64 written
+/// with Rust's shortest round-trip formatting into an explicit scenario come back bit for bit
+/// in the scene and in the snapshot. Without the feature about one in six is 1–2 ulps off.
+#[test]
+fn scenario_floats_round_trip_bit_for_bit_through_json_and_snapshots() {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2024);
+    let mut checked = 0;
+    for _ in 0..50 {
+        // Full-precision mantissas at assorted magnitudes, inside the valid ranges.
+        let mut value = |scale: f64| {
+            let e = rng.random_range(-6..=0) as f64;
+            (2.0 * rng.random::<f64>() - 1.0) * scale * 10f64.powf(e)
+        };
+        let cars: Vec<[f64; 4]> = (0..8)
+            .map(|_| [value(1e5), value(1e5), value(999.0), value(999.0)])
+            .collect();
+        let ego_speed = value(999.0);
+        // Written as text exactly as `{}` prints them (the shortest round-trip form).
+        let cars_json: Vec<String> = cars
+            .iter()
+            .map(|c| {
+                format!(
+                    r#"{{"x": {}, "y": {}, "vx": {}, "vy": {}}}"#,
+                    c[0], c[1], c[2], c[3]
+                )
+            })
+            .collect();
+        let text = format!(
+            r#"{{"n_objects": 8, "scenario": {{"ego_speed": {ego_speed}, "cars": [{}]}}}}"#,
+            cars_json.join(", ")
+        );
+        let config: serde_json::Value = serde_json::from_str(&text).unwrap();
+        let mut e = env(config);
+        let mut b = Buffers::new(&e);
+        e.reset(Some(0), b.out()).unwrap();
+        assert_eq!(
+            e.scene().ego.vy.to_bits(),
+            ego_speed.to_bits(),
+            "{ego_speed}"
+        );
+        for (car, want) in e.scene().cars.iter().zip(&cars) {
+            let got = [car.body.x, car.body.y, car.body.vx, car.body.vy];
+            for (g, w) in got.iter().zip(want) {
+                assert_eq!(g.to_bits(), w.to_bits(), "{w} parsed as {g}");
+                checked += 1;
+            }
+        }
+        // And the snapshot carries them bit for bit.
+        let snap = e.snapshot();
+        let at = |k: usize| f64::from_le_bytes(snap[k..k + 8].try_into().unwrap());
+        assert_eq!(at(EGO_AT + 24).to_bits(), ego_speed.to_bits());
+        for (i, want) in cars.iter().enumerate() {
+            // Eight CV cars: six floats and the driver kind each.
+            let base = CAR_AT + i * (6 * 8 + 1);
+            for (j, w) in want.iter().enumerate() {
+                assert_eq!(at(base + 8 * j).to_bits(), w.to_bits());
+            }
+        }
+    }
+    assert_eq!(checked, 50 * 8 * 4);
+}

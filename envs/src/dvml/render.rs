@@ -61,16 +61,23 @@ pub fn draw(env: &DvmlEnv, width: u32, height: u32) -> Result<Image, EnvError> {
         y1 += extra;
     }
     let mut c = Canvas::new(width, height, (x0, y0, x1, y1), FLOOR)?;
-    // One-metre grid.
-    let mut gx = x0.ceil();
-    while gx < x1 {
+    // One-metre grid, left out where its lines would be closer than a pixel (so the count
+    // is bounded by the picture's size whatever the view spans).
+    let lines = |lo: f64, hi: f64, px: u32| {
+        let n = (hi - lo.ceil()).ceil();
+        if n > 0.0 && n <= px as f64 {
+            n as u32
+        } else {
+            0
+        }
+    };
+    for k in 0..lines(x0, x1, width) {
+        let gx = x0.ceil() + k as f64;
         c.line((gx, y0), (gx, y1), 1.0, GRID);
-        gx += 1.0;
     }
-    let mut gy = y0.ceil();
-    while gy < y1 {
+    for k in 0..lines(y0, y1, height) {
+        let gy = y0.ceil() + k as f64;
         c.line((x0, gy), (x1, gy), 1.0, GRID);
-        gy += 1.0;
     }
     match env.layout {
         Layout::Open => {
@@ -132,11 +139,15 @@ pub fn draw(env: &DvmlEnv, width: u32, height: u32) -> Result<Image, EnvError> {
     let [fl, fw] = p.footprint;
     let stroke = 2.0 * (x1 - x0) / width as f64;
     let mut off = -fw / 2.0;
-    while off <= fw / 2.0 {
+    // Strokes are 2 px apart: a footprint wider than the picture needs no more than this.
+    let most = 2 * (width + height);
+    let mut strokes = 0;
+    while off <= fw / 2.0 && strokes < most {
         let a = m.body_to_world(p.centre_x - fl / 2.0, off);
         let b = m.body_to_world(p.centre_x + fl / 2.0, off);
         c.line((a[0], a[1]), (b[0], b[1]), 2.5, MACHINE);
         off += stroke;
+        strokes += 1;
     }
     // Drive axle and heading tick.
     let (wl, wr) = (
