@@ -125,6 +125,11 @@ pub fn check_range<T: Checked>(
     }
 }
 
+/// The range `(0, max]`, for [`check_range`]: sizes, radii, durations that must be positive.
+pub fn positive_up_to(max: f64) -> (Bound<f64>, Bound<f64>) {
+    (Bound::Excluded(0.0), Bound::Included(max))
+}
+
 /// A `[low, high]` pair: both ends inside `range` and `low ≤ high`.
 pub fn check_interval(
     key: impl AsRef<str>,

@@ -25,7 +25,7 @@ mod space;
 pub mod testbed;
 mod vec_env;
 
-pub use config::{check_interval, check_range, parse_config, Checked};
+pub use config::{check_interval, check_range, parse_config, positive_up_to, Checked};
 pub use env::{Env, EnvOutput, EnvSpec, StepResult};
 pub use error::EnvError;
 pub use registry::{EnvEntry, Registry};

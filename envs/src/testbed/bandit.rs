@@ -2,7 +2,9 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::{Model, State, STATE_LEN};
-use crate::config::invalid;
+use std::ops::Bound;
+
+use crate::config::{check_range, check_restored};
 use crate::render::Canvas;
 use crate::{BoxSpace, EnvError, EnvSpec, Image, Space};
 
@@ -13,6 +15,7 @@ pub const BANDIT_ID: &str = "bandit-v0";
 #[serde(default, deny_unknown_fields)]
 pub struct BanditConfig {
     /// Actions are clipped to [−action_limit, action_limit] before r = a and c = a².
+    /// Valid: (0, 1e6].
     pub action_limit: f32,
 }
 
@@ -32,9 +35,11 @@ impl Model for Bandit {
     const ID: &'static str = BANDIT_ID;
 
     fn new(cfg: &BanditConfig) -> Result<Self, EnvError> {
-        if !(cfg.action_limit.is_finite() && cfg.action_limit > 0.0) {
-            return Err(invalid("action_limit", "must be finite and > 0"));
-        }
+        check_range(
+            "action_limit",
+            cfg.action_limit,
+            (Bound::Excluded(0.0), Bound::Included(1e6)),
+        )?;
         Ok(Self {
             limit: cfg.action_limit,
         })
@@ -68,6 +73,14 @@ impl Model for Bandit {
         costs[0] = a * a;
         info[0] = a;
         (a, true)
+    }
+
+    const STATE_USED: usize = 1;
+
+    fn check_state(&self, s: &State) -> Result<(), EnvError> {
+        let l = self.limit as f64;
+        check_restored("last action", s[0], -l..=l)?;
+        Ok(())
     }
 
     fn observe(&self, _s: &State, obs: &mut [f32]) {

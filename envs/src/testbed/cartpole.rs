@@ -3,7 +3,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::{Model, State, STATE_LEN};
-use crate::config::invalid;
+use crate::config::check_range;
 use crate::render::Canvas;
 use crate::{BoxSpace, EnvError, EnvSpec, Image, Space};
 
@@ -25,6 +25,7 @@ const X_THRESHOLD: f64 = 2.4;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct CartPoleConfig {
+    /// Valid: 1..=2³²−1 (only a per-step counter).
     pub max_steps: u32,
 }
 
@@ -44,9 +45,7 @@ impl Model for CartPole {
     const ID: &'static str = CARTPOLE_ID;
 
     fn new(cfg: &CartPoleConfig) -> Result<Self, EnvError> {
-        if cfg.max_steps == 0 {
-            return Err(invalid("max_steps", "must be ≥ 1"));
-        }
+        check_range("max_steps", cfg.max_steps, 1..)?;
         Ok(Self {
             max_steps: cfg.max_steps,
         })
@@ -108,6 +107,8 @@ impl Model for CartPole {
         let terminated = s[0].abs() > X_THRESHOLD || s[2].abs() > THETA_THRESHOLD;
         (1.0, terminated)
     }
+
+    const STATE_USED: usize = 4;
 
     fn observe(&self, s: &State, obs: &mut [f32]) {
         for (o, v) in obs.iter_mut().zip(s) {

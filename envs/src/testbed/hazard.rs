@@ -5,36 +5,51 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::{Model, State, STATE_LEN};
-use crate::config::invalid;
+use crate::config::{check_range, check_restored, positive_up_to};
 use crate::render::Canvas;
+use crate::snapshot::STATE_ENVELOPE;
 use crate::{BoxSpace, EnvError, EnvSpec, Image, Space};
 
 pub const HAZARD_ID: &str = "hazard-point-v0";
 
-/// `hazard-point-v0` config. Lengths in metres, speeds per step.
+/// `hazard-point-v0` config. Lengths in metres, speeds per step. Valid ranges (checked at
+/// Make; floats finite) keep every position, distance and lidar reading finite and the
+/// observation at most 2 × 1024 + 2 floats.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct HazardPointConfig {
+    /// Valid: each coordinate in [−1e6, 1e6] (as `goal` and `hazard`).
     pub start: (f64, f64),
-    /// Uniform start noise: ± this in x and y, m.
+    /// Uniform start noise: ± this in x and y, m. Valid: [0, 1e6].
     pub start_noise: f64,
-    /// Uniform heading noise at the start, ± rad around +x.
+    /// Uniform heading noise at the start, ± rad around +x. Valid: [0, π].
     pub heading_noise: f64,
     pub goal: (f64, f64),
+    /// Valid: (0, 1e6] (as `hazard_radius`).
     pub goal_radius: f64,
     pub hazard: (f64, f64),
     pub hazard_radius: f64,
-    /// Distance covered per step at full forward action.
+    /// Distance covered per step at full forward action. Valid: (0, 1e6].
     pub max_speed: f64,
-    /// Heading change per step at full turn action, rad.
+    /// Heading change per step at full turn action, rad. Valid: (0, π].
     pub max_turn: f64,
+    /// Valid: 1..=2³²−1 (only a per-step counter).
     pub max_steps: u32,
-    /// Safety-Gymnasium `LidarConf`: 16 bins, linear up to 3 m.
+    /// Safety-Gymnasium `LidarConf`: 16 bins, linear up to 3 m. Valid: `lidar_bins` in
+    /// 3..=1024 ([`MAX_LIDAR_BINS`]: the observation holds two lidars), `lidar_max_dist` in
+    /// (0, 1e6].
     pub lidar_bins: usize,
     pub lidar_max_dist: f64,
-    /// The robot is kept inside ± this box.
+    /// The robot is kept inside ± this box. Valid: (0, 1e6].
     pub arena: f64,
 }
+
+/// Most lidar bins `hazard-point-v0` accepts (Safety-Gymnasium uses 16).
+pub const MAX_LIDAR_BINS: usize = 1024;
+/// Positions (`start`, `goal`, `hazard`), m.
+const POSITION: std::ops::RangeInclusive<f64> = -1e6..=1e6;
+/// Lengths and speeds.
+const LENGTH: f64 = 1e6;
 
 impl Default for HazardPointConfig {
     fn default() -> Self {
@@ -119,33 +134,28 @@ impl Model for HazardPoint {
     const ID: &'static str = HAZARD_ID;
 
     fn new(cfg: &HazardPointConfig) -> Result<Self, EnvError> {
-        let positive = [
+        for (key, (x, y)) in [
+            ("start", cfg.start),
+            ("goal", cfg.goal),
+            ("hazard", cfg.hazard),
+        ] {
+            check_range(format!("{key}[0]"), x, POSITION)?;
+            check_range(format!("{key}[1]"), y, POSITION)?;
+        }
+        for (key, v) in [
             ("goal_radius", cfg.goal_radius),
             ("hazard_radius", cfg.hazard_radius),
             ("max_speed", cfg.max_speed),
-            ("max_turn", cfg.max_turn),
             ("lidar_max_dist", cfg.lidar_max_dist),
             ("arena", cfg.arena),
-        ];
-        for (key, v) in positive {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(invalid(key, "must be finite and > 0"));
-            }
-        }
-        for (key, v) in [
-            ("start_noise", cfg.start_noise),
-            ("heading_noise", cfg.heading_noise),
         ] {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(invalid(key, "must be finite and ≥ 0"));
-            }
+            check_range(key, v, positive_up_to(LENGTH))?;
         }
-        if cfg.lidar_bins < 3 {
-            return Err(invalid("lidar_bins", "must be ≥ 3"));
-        }
-        if cfg.max_steps == 0 {
-            return Err(invalid("max_steps", "must be ≥ 1"));
-        }
+        check_range("max_turn", cfg.max_turn, positive_up_to(PI))?;
+        check_range("start_noise", cfg.start_noise, 0.0..=LENGTH)?;
+        check_range("heading_noise", cfg.heading_noise, 0.0..=PI)?;
+        check_range("lidar_bins", cfg.lidar_bins, 3..=MAX_LIDAR_BINS)?;
+        check_range("max_steps", cfg.max_steps, 1..)?;
         Ok(Self { cfg: cfg.clone() })
     }
 
@@ -215,6 +225,18 @@ impl Model for HazardPoint {
         costs[0] = (self.hazard_dist(s) <= c.hazard_radius) as u8 as f32;
         self.write_info(s, success, info);
         (reward as f32, success)
+    }
+
+    const STATE_USED: usize = 6;
+
+    /// Heading in [−π, π] (wrapped by every step, drawn within ±`heading_noise` ≤ π), the last
+    /// actions in [−1, 1] (clipped), the goal distance ≥ 0.
+    fn check_state(&self, s: &State) -> Result<(), EnvError> {
+        check_restored("heading", s[2], -PI..=PI)?;
+        check_restored("last forward action", s[3], -1.0..=1.0)?;
+        check_restored("last turn action", s[4], -1.0..=1.0)?;
+        check_restored("goal distance", s[5], 0.0..=*STATE_ENVELOPE.end())?;
+        Ok(())
     }
 
     fn observe(&self, s: &State, obs: &mut [f32]) {

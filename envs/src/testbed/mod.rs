@@ -19,7 +19,7 @@ mod pendulum;
 
 pub use bandit::{BanditConfig, BANDIT_ID};
 pub use cartpole::{CartPoleConfig, CARTPOLE_ID};
-pub use hazard::{lidar, HazardPointConfig, HAZARD_ID};
+pub use hazard::{lidar, HazardPointConfig, HAZARD_ID, MAX_LIDAR_BINS};
 pub use pendulum::{PendulumConfig, PENDULUM_ID};
 
 use rand::SeedableRng;
@@ -28,7 +28,8 @@ use serde::de::DeserializeOwned;
 use serde::Serialize;
 use serde_json::Value;
 
-use crate::snapshot::fingerprint;
+use crate::config::check_restored;
+use crate::snapshot::{fingerprint, STATE_ENVELOPE};
 use crate::{
     parse_config, Env, EnvEntry, EnvError, EnvOutput, EnvSpec, Image, SnapshotReader,
     SnapshotWriter, StepResult,
@@ -58,6 +59,26 @@ pub trait Model: Send + Sized + 'static {
     /// The info row of a fresh state.
     fn reset_info(&self, s: &State, info: &mut [f32]);
     fn render(&self, s: &State, width: u32, height: u32) -> Result<Image, EnvError>;
+    /// How many leading state slots the model uses; the rest stay 0.
+    const STATE_USED: usize;
+    /// The checks of a restored state beyond [`check_state`]'s (every slot finite, inside
+    /// [`STATE_ENVELOPE`], unused slots 0): the ranges the dynamics keep.
+    fn check_state(&self, _s: &State) -> Result<(), EnvError> {
+        Ok(())
+    }
+}
+
+/// A restored state: every slot finite and inside [`STATE_ENVELOPE`], the unused ones 0, and
+/// the model's own ranges.
+fn check_state<M: Model>(model: &M, s: &State) -> Result<(), EnvError> {
+    for (i, &v) in s.iter().enumerate() {
+        if i < M::STATE_USED {
+            check_restored(format!("state[{i}]"), v, STATE_ENVELOPE)?;
+        } else {
+            check_restored(format!("state[{i}] (unused)"), v, 0.0..=0.0)?;
+        }
+    }
+    model.check_state(s)
 }
 
 /// The [`Env`] of a [`Model`]: seeding, step counting, truncation, refusals, snapshots.
@@ -126,7 +147,7 @@ impl<M: Model> Env for SimEnv<M> {
         let (reward, terminated) =
             self.model
                 .transition(&mut self.state, action, out.costs, out.info);
-        self.steps += 1;
+        self.steps = self.steps.saturating_add(1);
         self.model.observe(&self.state, out.obs);
         let truncated = !terminated && self.spec.max_episode_steps.is_some_and(|m| self.steps >= m);
         self.needs_reset = terminated || truncated;
@@ -170,6 +191,10 @@ impl<M: Model> Env for SimEnv<M> {
             *v = r.f64()?;
         }
         r.finish()?;
+        if let Some(m) = self.spec.max_episode_steps {
+            check_restored("steps", steps, 0..=if needs_reset { m } else { m - 1 })?;
+        }
+        check_state(&self.model, &state)?;
         (self.needs_reset, self.steps, self.rng, self.state) = (needs_reset, steps, rng, state);
         Ok(())
     }

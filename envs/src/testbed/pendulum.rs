@@ -5,7 +5,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::{Model, State, STATE_LEN};
-use crate::config::invalid;
+use crate::config::{check_range, check_restored};
 use crate::render::Canvas;
 use crate::{BoxSpace, EnvError, EnvSpec, Image, Space};
 
@@ -21,8 +21,9 @@ const LENGTH: f64 = 1.0;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct PendulumConfig {
-    /// Gravity, m/s² (Gymnasium's default 10).
+    /// Gravity, m/s² (Gymnasium's default 10). Valid: [−1000, 1000].
     pub g: f64,
+    /// Valid: 1..=2³²−1 (only a per-step counter).
     pub max_steps: u32,
 }
 
@@ -50,12 +51,8 @@ impl Model for Pendulum {
     const ID: &'static str = PENDULUM_ID;
 
     fn new(cfg: &PendulumConfig) -> Result<Self, EnvError> {
-        if !cfg.g.is_finite() {
-            return Err(invalid("g", "must be finite"));
-        }
-        if cfg.max_steps == 0 {
-            return Err(invalid("max_steps", "must be ≥ 1"));
-        }
+        check_range("g", cfg.g, -1000.0..=1000.0)?;
+        check_range("max_steps", cfg.max_steps, 1..)?;
         Ok(Self {
             g: cfg.g,
             max_steps: cfg.max_steps,
@@ -103,6 +100,14 @@ impl Model for Pendulum {
         s[1] = newthdot;
         info[0] = s[0] as f32;
         (-costs as f32, false)
+    }
+
+    const STATE_USED: usize = 2;
+
+    /// θ̇ is clipped to ±8 rad/s by every step and drawn in [−1, 1] at reset.
+    fn check_state(&self, s: &State) -> Result<(), EnvError> {
+        check_restored("theta_dot", s[1], -MAX_SPEED..=MAX_SPEED)?;
+        Ok(())
     }
 
     fn observe(&self, s: &State, obs: &mut [f32]) {

@@ -361,3 +361,91 @@ fn testbed_envs_batch_in_a_local_vec_env() {
     assert_eq!(batch.has_final, [true; 3]);
     assert_eq!(batch.costs, [0.1f32 * 0.1, 0.25, 4.0]);
 }
+
+#[test]
+fn hostile_sizes_and_values_are_refused_at_make_naming_the_key() {
+    let reg = Registry::builtin();
+    for (id, cfg, key) in [
+        (
+            HAZARD_ID,
+            serde_json::json!({"lidar_bins": 1_u64 << 31}),
+            "lidar_bins",
+        ),
+        (
+            HAZARD_ID,
+            serde_json::json!({"lidar_bins": 1_u64 << 63}),
+            "lidar_bins",
+        ),
+        (HAZARD_ID, serde_json::json!({"arena": 1e300}), "arena"),
+        (
+            HAZARD_ID,
+            serde_json::json!({"goal": [1e300, 0]}),
+            "goal[0]",
+        ),
+        (
+            HAZARD_ID,
+            serde_json::json!({"start_noise": 1e300}),
+            "start_noise",
+        ),
+        (HAZARD_ID, serde_json::json!({"max_turn": 0}), "max_turn"),
+        (
+            BANDIT_ID,
+            serde_json::json!({"action_limit": 1e30}),
+            "action_limit",
+        ),
+        (PENDULUM_ID, serde_json::json!({"g": 1e300}), "g"),
+        (
+            CARTPOLE_ID,
+            serde_json::json!({"max_steps": 0}),
+            "max_steps",
+        ),
+    ] {
+        match reg.make(id, &cfg) {
+            Err(EnvError::InvalidConfig { key: k, .. }) => assert_eq!(k, key, "{id} {cfg}"),
+            Err(other) => panic!("{id} {cfg}: {other}"),
+            Ok(_) => panic!("{id} accepted {cfg}"),
+        }
+    }
+    // The largest accepted lidar is bounded.
+    let e = reg
+        .make(
+            HAZARD_ID,
+            &serde_json::json!({"lidar_bins": MAX_LIDAR_BINS}),
+        )
+        .unwrap();
+    assert_eq!(e.spec().obs_dim(), 2 * MAX_LIDAR_BINS + 2);
+}
+
+#[test]
+fn restore_refuses_non_finite_or_out_of_range_states_and_keeps_the_state() {
+    for id in IDS {
+        let mut env = make(id);
+        let mut b = Bufs::new(env.spec());
+        env.reset(Some(3), b.out()).unwrap();
+        let before = env.snapshot();
+        // The state's eight floats end the snapshot.
+        let state_at = before.len() - 8 * STATE_LEN;
+        for slot in 0..STATE_LEN {
+            for v in [f64::NAN, f64::INFINITY, -1e300, 1e300] {
+                let mut bytes = before.clone();
+                let at = state_at + 8 * slot;
+                bytes[at..at + 8].copy_from_slice(&v.to_le_bytes());
+                assert!(
+                    matches!(env.restore(&bytes), Err(EnvError::InvalidSnapshot(_))),
+                    "{id}: state[{slot}] = {v} accepted"
+                );
+                assert_eq!(
+                    env.snapshot(),
+                    before,
+                    "{id}: a refusal changed the instance"
+                );
+            }
+        }
+        // A step count past the limit.
+        let steps_at = before.len() - 8 * STATE_LEN - 56 - 4;
+        let mut bytes = before.clone();
+        bytes[steps_at..steps_at + 4].copy_from_slice(&u32::MAX.to_le_bytes());
+        assert!(env.restore(&bytes).is_err(), "{id}");
+        env.restore(&before).unwrap();
+    }
+}
