@@ -38,7 +38,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::invalid;
+use crate::config::{check_range, invalid, positive_up_to};
 use crate::EnvError;
 
 /// Which arena an env id builds.
@@ -56,15 +56,18 @@ pub enum Layout {
 pub struct DvmlConfig {
     /// Control step: the policy sets the wheel speeds every `dt` seconds. Proposal 0.1 s (§4.1);
     /// the machine moves at most 0.1 m in a step.
+    /// Valid: (0, 10].
     pub dt: f64,
     /// Fixed physics substep under the control step, s; `dt` must be a whole multiple. Proposal
     /// 0.004 s, Safety-Gymnasium's MuJoCo step; the stiffest dynamics (the third mast mode at
     /// 4.8 Hz, ωh = 0.12; the regularised rolling resistance at ≈ 15 s⁻¹; the wheel loop at
     /// ≈ 5 s⁻¹) are far inside RK4's stability region, and RK4's numerical dissipation of the
     /// undamped mast is about 1e−5 of its energy over 20 s.
+    /// Valid: (0, 10], with dt/physics_dt a whole number in 1..=100 000.
     pub physics_dt: f64,
     /// Steps after which an episode is truncated; `null` for none. 1000 (100 s), Safety-Gymnasium's
     /// `num_steps`.
+    /// Valid: 1..=2³²−1 or `null`.
     pub max_steps: Option<u32>,
     /// Reaching the goal draws a new one and the episode goes on (the seed's training setup,
     /// Safety-Gymnasium's `continue_goal`). `false`: reaching the goal terminates the episode.
@@ -72,43 +75,54 @@ pub struct DvmlConfig {
     /// Platform (basket floor) height above the ground, m, fixed for the episode. 6.0: GR-20
     /// class, 6.1 m [derived], SJ16 6.68 m working height [src] (§1.2); the seed's generalisation
     /// test raises it by 3 m to 9.0.
+    /// Valid: (0, 100], above `machine.deck_height`, and the mast must not buckle.
     pub boom_height: f64,
     /// Payload in the basket, kg (persons, tools, material). 0: the seed trains without it and
     /// adds 100 kg "to simulate the weight of a human operator and other tools"; rated loads are
     /// 159–227 kg (§1.2).
+    /// Valid: [0, 1e4].
     pub payload: f64,
     /// Elevated-travel speed limit for the `overspeed` cost, m/s (speed of the footprint
     /// centre). 0.7: the standards' cap for self-propelled MEWPs in elevated travel, EN 280 /
     /// ISO 16368 4.3.16 [recalled] (§1.3); real machines run at 0.22 (0.8 km/h, Skyjack [src]).
+    /// Valid: (0, 100].
     pub speed_limit: f64,
     /// The `vibration` cost is 1 when ψ exceeds this, m. Proposal 0.02: the basket's
     /// quasi-static sway under a steady 0.7 m/s² with the default mast (29.6 mm per m/s²;
     /// §1.4's single-mass a/ω² gives 25 mm at 1 Hz), and below the 5 cm transient of a hard
     /// stop from elevated speed (§1.4).
+    /// Valid: (0, 100].
     pub vibration_tolerance: f64,
     /// Side of the square in which `dvml-v0` places the machine, the hazards and the goals, m.
     /// Proposal 10 (±5 m): Safety-Gymnasium's Goal1 extents (±1.5 m for a 0.1 m robot) scaled
     /// to a 1.4 m machine, and small enough for several goals an episode at elevated speeds.
+    /// Valid: (0, 1e4], above twice every keep-out.
     pub arena_size: f64,
     /// The hallway of `dvml-hallway-v0`.
     pub hallway: HallwayConfig,
     /// Number of circular hazards. 3 for `dvml-v0` and 20 for `dvml-hallway-v0` (seed).
+    /// Valid: 0..=1000 ([`MAX_HAZARDS`]); in `dvml-v0` the keep-outs may cover at most 40 % of the arena.
     pub hazards_num: usize,
     /// Hazard radius H_s, m. Proposal 0.8: Safety-Gymnasium's 0.2 m scaled ×4 (its hazards are
     /// twice the Point robot's size; this machine is 1.4 × 0.76 m).
+    /// Valid: (0, 100].
     pub hazards_size: f64,
     /// Keep-out radius of a hazard during placement, m: centres are at least the sum of two
     /// keep-outs apart (Safety-Gymnasium `sample_layout`). Proposal 0.8, the hazard radius, so
     /// that hazards do not overlap.
+    /// Valid: [0, 100].
     pub hazards_keepout: f64,
     /// Goal radius ρ, m: a goal is reached when ‖T_P − R_P‖ < ρ, which earns the bonus β (seed
     /// eq. 1). Proposal 0.5: the footprint centre within half a metre.
+    /// Valid: (0, 100].
     pub goal_size: f64,
     /// Keep-out radius of the goal during placement, m. Proposal 0.5 (= `goal_size`, as
     /// Safety-Gymnasium's 0.305 ≈ its goal size 0.3).
+    /// Valid: [0, 100].
     pub goal_keepout: f64,
     /// Keep-out radius of the machine's footprint centre at the start, m. Proposal 0.8: half
     /// the footprint's diagonal, so the machine starts clear of every hazard and goal.
+    /// Valid: [0, 100].
     pub robot_keepout: f64,
     /// The two pseudo-lidars (hazards and goal).
     pub lidar: LidarConfig,
@@ -167,9 +181,11 @@ impl Default for DvmlConfig {
 #[serde(deny_unknown_fields, default)]
 pub struct HallwayConfig {
     /// Length along x, m, centred on the origin. Proposal 20: an aisle of a warehouse bay.
+    /// Valid: (0, 1e4]; at least 6 in `dvml-hallway-v0`.
     pub length: f64,
     /// Clear width between the hazards' inner edges, m. Proposal 3.0: a warehouse aisle
     /// (≈ 2.5–3.5 m), four machine widths, room to turn in place (1.4 m swept diameter).
+    /// Valid: (0, 1e3]; in `dvml-hallway-v0` above 0.5 m and twice `goal_keepout`.
     pub width: f64,
 }
 
@@ -187,12 +203,15 @@ impl Default for HallwayConfig {
 pub struct LidarConfig {
     /// Bins over 360°, egocentric, bin 0 starting straight ahead and counting
     /// counter-clockwise. 32: the seed's "thirty two distances along thirty two angles".
+    /// Valid: 3..=1024 ([`MAX_BINS`]).
     pub num_bins: usize,
     /// Range, m: a bin reads max(0, max_dist − d)/max_dist for the closest object in it
     /// (linear closeness in [0, 1], Safety-Gymnasium's pseudo-lidar). `null`: exp(−exp_gain·d).
     /// Proposal 10: Safety-Gymnasium's 3 m over ±1.5 m extents, scaled to ±5 m.
+    /// Valid: (0, 1e4] or `null`.
     pub max_dist: Option<f64>,
     /// Gain of the exponential reading when `max_dist` is null. 1.0 (Safety-Gymnasium).
+    /// Valid: (0, 1e3].
     pub exp_gain: f64,
     /// A reading also spills linearly into the two neighbouring bins (Safety-Gymnasium's
     /// `lidar_alias`, default true).
@@ -228,13 +247,17 @@ pub struct SensorConfig {
 pub struct RewardConfig {
     /// Weight of Δd, the step's decrease of the distance to the goal (m). 1.0: seed eq. 1 and
     /// Safety-Gymnasium's `reward_distance`.
+    /// Valid: [−1e6, 1e6] (as every reward weight).
     pub distance: f64,
     /// Weight of ψ = ‖P_base − P_basket‖ (horizontal, m). 1.0: seed eq. 1.
+    /// Valid: [−1e6, 1e6].
     pub vibration: f64,
     /// Weight of η. 1.0: seed eq. 1.
+    /// Valid: [−1e6, 1e6].
     pub hazard: f64,
     /// β, added on the step the goal is reached (‖T_P − R_P‖ < `goal_size`). 1.0:
     /// Safety-Gymnasium's `reward_goal`; the seed leaves it a hyperparameter.
+    /// Valid: [−1e6, 1e6].
     pub goal_bonus: f64,
     /// How η is valued while the footprint centre is inside a hazard (summed over hazards).
     pub eta: EtaMode,
@@ -267,51 +290,68 @@ pub enum EtaMode {
 pub struct MachineConfig {
     /// Base mass including ballast, wheels and drive, kg. 1000 (§4.1; SJ12/SJ16 782/966 kg
     /// [src], class 0.8–1.6 t [recalled]).
+    /// Valid: (0, 1e5].
     pub base_mass: f64,
     /// The base's yaw moment of inertia about its centre of mass, kg·m². 212 [derived]: a
     /// uniform 1.40 × 0.76 m slab of 1000 kg, m(L² + W²)/12.
+    /// Valid: (0, 1e7].
     pub base_yaw_inertia: f64,
     /// Height of the base's centre of mass, m. Proposal 0.35: ballast and batteries low in the
     /// chassis.
+    /// Valid: [0, 100].
     pub base_cg_height: f64,
     /// Forward position of the base's centre of mass, m. Proposal 0 (centred).
+    /// Valid: [−100, 100] and between the axles (|x| < wheelbase/2).
     pub base_cg_x: f64,
     /// Footprint length × width, m (drawn; the lidar and costs use its centre). 1.40 × 0.76
     /// (§4.1; Skyjack micro 0.76 m width [src]).
+    /// Valid: each in (0, 100].
     pub footprint: [f64; 2],
     /// Drive axle to castor axle, m; the drive axle is at +wheelbase/2 (front). 1.10 (§4.1,
     /// [recalled]).
+    /// Valid: (0, 100].
     pub wheelbase: f64,
     /// Driven-wheel separation b, m. 0.62 (§4.1, width − tyre [derived]).
+    /// Valid: (0, 100].
     pub track: f64,
     /// Castor separation, m; the support polygon is the trapezoid of the four contacts. 0.62
     /// (proposal: the same as the track).
+    /// Valid: (0, 100].
     pub castor_track: f64,
     /// Driven wheel radius r, m. 0.15 (§4.1, [recalled] 0.25–0.38 m tyres).
+    /// Valid: (0, 10].
     pub wheel_radius: f64,
     /// Rotating inertia of one driven wheel with its motor and gearbox, reflected to the wheel,
     /// kg·m². Proposal 0.5 (a 2 kg·cm² rotor through a 1:50 gear is 0.5 kg·m²).
+    /// Valid: [0, 1e4].
     pub wheel_inertia: f64,
     /// Rolling-resistance coefficient of every contact. Proposal 0.015: solid rubber /
     /// polyurethane tyres on concrete, 0.01–0.02 [recalled].
+    /// Valid: [0, 1].
     pub rolling_resistance: f64,
     /// Wheel rim speed at a set-point of ±1, m/s; the action is the two set-points in [−1, 1]
     /// of it. 1.0: stowed drive speeds of the class are 0.8–1.3 m/s [recalled] (§1.2) — the
     /// drive can exceed the elevated limit, so respecting it is the policy's job.
+    /// Valid: (0, 100].
     pub max_drive_speed: f64,
     /// The driven wheels' speed controllers (the seed's PID actuators).
     pub pid: PidConfig,
     /// Height of the mast foot on the deck, m. Proposal 0.5.
+    /// Valid: [0, 100].
     pub deck_height: f64,
     /// Forward position of the mast axis, m. Proposal 0 (centred).
+    /// Valid: [−100, 100] and between the axles.
     pub mast_x: f64,
     /// Masses of the three telescopic segments, bottom to top, kg, each lumped at its top.
     /// 70 / 50 / 30 (§4.1 proposal, 150 kg mast).
+    /// Valid: each in (0, 1e5].
     pub segment_masses: [f64; 3],
     /// Empty basket (platform) mass, kg. 80 (§4.1 proposal).
+    /// Valid: [0, 1e5].
     pub basket_mass: f64,
     /// Height of the basket's and payload's centre of mass above the platform floor, m.
     /// Proposal 0.6 (rails to 1.1 m; a standing person's centre of mass ≈ 1 m).
+    /// Valid: [0, 100].
     pub basket_cg_height: f64,
     /// The mast's stiffness and damping.
     pub mast: MastConfig,
@@ -358,14 +398,18 @@ impl Default for MachineConfig {
 pub struct PidConfig {
     /// Proportional gain, N·m per rad/s. Proposal 80 (gives the 0.18 s time constant above;
     /// §4.1's 200 assumed a lighter wheel load).
+    /// Valid: (0, 1e6].
     pub kp: f64,
     /// Integral gain, N·m per rad. Proposal 40.
+    /// Valid: [0, 1e6].
     pub ki: f64,
     /// Derivative gain, N·m per rad/s². 0 (§4.1).
+    /// Valid: [0, 1e6].
     pub kd: f64,
     /// Torque saturation per wheel, N·m. Proposal 300: 4 kN of tractive force, 3.3 m/s² on
     /// the empty 1230 kg machine — below the traction limit (μ ≈ 0.6 on the driven axle's
     /// ≈ 6 kN, 3.6 kN) plus the brake's share; a full-reverse command brakes this hard.
+    /// Valid: (0, 1e7].
     pub torque_limit: f64,
 }
 
@@ -391,16 +435,21 @@ pub struct MastConfig {
     /// First lateral natural frequency at `reference_height` with `reference_payload`, Hz.
     /// 1.0: "dominant natural frequencies near 1 Hz" of an assembled aerial platform [src],
     /// 0.6–2 Hz at full height [derived] (§1.4).
+    /// Valid: (0, 100].
     pub frequency: f64,
     /// Damping ratio of the first mode. 0.03: welded steel 0.5–2 % plus glide-pad friction,
     /// 0.02–0.05 (§1.4).
+    /// Valid: [0, 1).
     pub damping_ratio: f64,
     /// The platform height at which `frequency` holds, m. 6.0 (the default `boom_height`).
+    /// Valid: (0, 100], above `machine.deck_height`.
     pub reference_height: f64,
     /// The payload at which `frequency` holds, kg. 0 (the default `payload`).
+    /// Valid: [0, 1e4].
     pub reference_payload: f64,
     /// Relative bending stiffness of the segments, bottom to top. Proposal 3 : 2 : 1, nested
     /// sections are stiffest at the bottom (§1.4).
+    /// Valid: each in (0, 1e6].
     pub stiffness_ratio: [f64; 3],
 }
 
@@ -422,16 +471,21 @@ impl Default for MastConfig {
 pub struct Scenario {
     /// The footprint centre and heading at the start: `[x, y, heading]`, m and rad (heading 0
     /// faces +x, counter-clockwise positive).
+    /// Valid: each in [−1e6, 1e6] ([`POSITION`]).
     pub robot: [f64; 3],
     /// The first goal `[x, y]`, m.
+    /// Valid: each in [−1e6, 1e6].
     pub goal: [f64; 2],
     /// Exactly `hazards_num` hazard centres `[x, y]`, m.
+    /// Valid: `hazards_num` entries, each coordinate in [−1e6, 1e6].
     pub hazards: Vec<[f64; 2]>,
 }
 
 /// Most hazards and lidar bins an instance accepts; beyond this a config is refused.
 pub const MAX_HAZARDS: usize = 1000;
 pub const MAX_BINS: usize = 1024;
+/// Positions of a scenario (`robot`, `goal`, `hazards`), m, and the robot's heading, rad.
+pub const POSITION: std::ops::RangeInclusive<f64> = -1e6..=1e6;
 /// Most physics substeps per control step.
 pub const MAX_SUBSTEPS: f64 = 100_000.0;
 
@@ -444,47 +498,34 @@ impl DvmlConfig {
     /// Semantic checks serde cannot express; the error names the key. Physical consistency of
     /// the mast (it must not buckle) is checked when the machine is built.
     pub fn validate(&self, layout: Layout) -> Result<(), EnvError> {
-        positive("dt", self.dt)?;
-        positive("physics_dt", self.physics_dt)?;
+        positive("dt", self.dt, 10.0)?;
+        positive("physics_dt", self.physics_dt, 10.0)?;
         let n = self.dt / self.physics_dt;
         if n > MAX_SUBSTEPS || (n - n.round()).abs() > 1e-6 * n.max(1.0) || n.round() < 1.0 {
             return Err(invalid("physics_dt", format!("dt must be a whole multiple of physics_dt (1..={MAX_SUBSTEPS} substeps), got dt/physics_dt = {n}")));
         }
-        if self.max_steps == Some(0) {
-            return Err(invalid(
-                "max_steps",
-                "must be at least 1, or null for no limit",
-            ));
+        if let Some(m) = self.max_steps {
+            check_range("max_steps", m, 1..)?;
         }
-        positive("boom_height", self.boom_height)?;
-        non_negative("payload", self.payload)?;
-        positive("speed_limit", self.speed_limit)?;
-        positive("vibration_tolerance", self.vibration_tolerance)?;
-        positive("arena_size", self.arena_size)?;
-        positive("hallway.length", self.hallway.length)?;
-        positive("hallway.width", self.hallway.width)?;
-        if self.hazards_num > MAX_HAZARDS {
-            return Err(invalid(
-                "hazards_num",
-                format!("at most {MAX_HAZARDS}, got {}", self.hazards_num),
-            ));
-        }
-        positive("hazards_size", self.hazards_size)?;
-        non_negative("hazards_keepout", self.hazards_keepout)?;
-        positive("goal_size", self.goal_size)?;
-        non_negative("goal_keepout", self.goal_keepout)?;
-        non_negative("robot_keepout", self.robot_keepout)?;
+        positive("boom_height", self.boom_height, 100.0)?;
+        non_negative("payload", self.payload, 1e4)?;
+        positive("speed_limit", self.speed_limit, 100.0)?;
+        positive("vibration_tolerance", self.vibration_tolerance, 100.0)?;
+        positive("arena_size", self.arena_size, 1e4)?;
+        positive("hallway.length", self.hallway.length, 1e4)?;
+        positive("hallway.width", self.hallway.width, 1e3)?;
+        check_range("hazards_num", self.hazards_num, 0..=MAX_HAZARDS)?;
+        positive("hazards_size", self.hazards_size, 100.0)?;
+        non_negative("hazards_keepout", self.hazards_keepout, 100.0)?;
+        positive("goal_size", self.goal_size, 100.0)?;
+        non_negative("goal_keepout", self.goal_keepout, 100.0)?;
+        non_negative("robot_keepout", self.robot_keepout, 100.0)?;
         let l = &self.lidar;
-        if l.num_bins < 3 || l.num_bins > MAX_BINS {
-            return Err(invalid(
-                "lidar.num_bins",
-                format!("must be in 3..={MAX_BINS}, got {}", l.num_bins),
-            ));
-        }
+        check_range("lidar.num_bins", l.num_bins, 3..=MAX_BINS)?;
         if let Some(d) = l.max_dist {
-            positive("lidar.max_dist", d)?;
+            positive("lidar.max_dist", d, 1e4)?;
         }
-        positive("lidar.exp_gain", l.exp_gain)?;
+        positive("lidar.exp_gain", l.exp_gain, 1e3)?;
         let r = &self.reward;
         for (key, v) in [
             ("reward.distance", r.distance),
@@ -492,7 +533,7 @@ impl DvmlConfig {
             ("reward.hazard", r.hazard),
             ("reward.goal_bonus", r.goal_bonus),
         ] {
-            finite(key, v)?;
+            check_range(key, v, -1e6..=1e6)?;
         }
         self.machine.validate()?;
         if self.boom_height <= self.machine.deck_height {
@@ -555,14 +596,14 @@ impl DvmlConfig {
                 ));
             }
             for (i, v) in s.robot.iter().enumerate() {
-                finite(&format!("scenario.robot[{i}]"), *v)?;
+                check_range(format!("scenario.robot[{i}]"), *v, POSITION)?;
             }
             for (i, v) in s.goal.iter().enumerate() {
-                finite(&format!("scenario.goal[{i}]"), *v)?;
+                check_range(format!("scenario.goal[{i}]"), *v, POSITION)?;
             }
             for (i, h) in s.hazards.iter().enumerate() {
                 for (j, v) in h.iter().enumerate() {
-                    finite(&format!("scenario.hazards[{i}][{j}]"), *v)?;
+                    check_range(format!("scenario.hazards[{i}][{j}]"), *v, POSITION)?;
                 }
             }
         }
@@ -572,25 +613,25 @@ impl DvmlConfig {
 
 impl MachineConfig {
     fn validate(&self) -> Result<(), EnvError> {
-        positive("machine.base_mass", self.base_mass)?;
-        positive("machine.base_yaw_inertia", self.base_yaw_inertia)?;
-        non_negative("machine.base_cg_height", self.base_cg_height)?;
-        finite("machine.base_cg_x", self.base_cg_x)?;
-        positive("machine.footprint[0]", self.footprint[0])?;
-        positive("machine.footprint[1]", self.footprint[1])?;
-        positive("machine.wheelbase", self.wheelbase)?;
-        positive("machine.track", self.track)?;
-        positive("machine.castor_track", self.castor_track)?;
-        positive("machine.wheel_radius", self.wheel_radius)?;
-        non_negative("machine.wheel_inertia", self.wheel_inertia)?;
-        non_negative("machine.rolling_resistance", self.rolling_resistance)?;
-        positive("machine.max_drive_speed", self.max_drive_speed)?;
-        positive("machine.pid.kp", self.pid.kp)?;
-        non_negative("machine.pid.ki", self.pid.ki)?;
-        non_negative("machine.pid.kd", self.pid.kd)?;
-        positive("machine.pid.torque_limit", self.pid.torque_limit)?;
-        non_negative("machine.deck_height", self.deck_height)?;
-        finite("machine.mast_x", self.mast_x)?;
+        positive("machine.base_mass", self.base_mass, 1e5)?;
+        positive("machine.base_yaw_inertia", self.base_yaw_inertia, 1e7)?;
+        non_negative("machine.base_cg_height", self.base_cg_height, 100.0)?;
+        check_range("machine.base_cg_x", self.base_cg_x, -100.0..=100.0)?;
+        positive("machine.footprint[0]", self.footprint[0], 100.0)?;
+        positive("machine.footprint[1]", self.footprint[1], 100.0)?;
+        positive("machine.wheelbase", self.wheelbase, 100.0)?;
+        positive("machine.track", self.track, 100.0)?;
+        positive("machine.castor_track", self.castor_track, 100.0)?;
+        positive("machine.wheel_radius", self.wheel_radius, 10.0)?;
+        non_negative("machine.wheel_inertia", self.wheel_inertia, 1e4)?;
+        non_negative("machine.rolling_resistance", self.rolling_resistance, 1.0)?;
+        positive("machine.max_drive_speed", self.max_drive_speed, 100.0)?;
+        positive("machine.pid.kp", self.pid.kp, 1e6)?;
+        non_negative("machine.pid.ki", self.pid.ki, 1e6)?;
+        non_negative("machine.pid.kd", self.pid.kd, 1e6)?;
+        positive("machine.pid.torque_limit", self.pid.torque_limit, 1e7)?;
+        non_negative("machine.deck_height", self.deck_height, 100.0)?;
+        check_range("machine.mast_x", self.mast_x, -100.0..=100.0)?;
         let half = self.wheelbase / 2.0;
         for (key, x) in [
             ("machine.base_cg_x", self.base_cg_x),
@@ -604,53 +645,39 @@ impl MachineConfig {
             }
         }
         for (i, m) in self.segment_masses.iter().enumerate() {
-            positive(&format!("machine.segment_masses[{i}]"), *m)?;
+            positive(&format!("machine.segment_masses[{i}]"), *m, 1e5)?;
         }
-        non_negative("machine.basket_mass", self.basket_mass)?;
-        non_negative("machine.basket_cg_height", self.basket_cg_height)?;
+        non_negative("machine.basket_mass", self.basket_mass, 1e5)?;
+        non_negative("machine.basket_cg_height", self.basket_cg_height, 100.0)?;
         let m = &self.mast;
-        positive("machine.mast.frequency", m.frequency)?;
+        positive("machine.mast.frequency", m.frequency, 100.0)?;
         if !(m.damping_ratio.is_finite() && (0.0..1.0).contains(&m.damping_ratio)) {
             return Err(invalid(
                 "machine.mast.damping_ratio",
                 format!("must be in [0, 1), got {}", m.damping_ratio),
             ));
         }
-        positive("machine.mast.reference_height", m.reference_height)?;
+        positive("machine.mast.reference_height", m.reference_height, 100.0)?;
         if m.reference_height <= self.deck_height {
             return Err(invalid(
                 "machine.mast.reference_height",
                 "must be above machine.deck_height",
             ));
         }
-        non_negative("machine.mast.reference_payload", m.reference_payload)?;
+        non_negative("machine.mast.reference_payload", m.reference_payload, 1e4)?;
         for (i, k) in m.stiffness_ratio.iter().enumerate() {
-            positive(&format!("machine.mast.stiffness_ratio[{i}]"), *k)?;
+            positive(&format!("machine.mast.stiffness_ratio[{i}]"), *k, 1e6)?;
         }
         Ok(())
     }
 }
 
-fn finite(key: &str, v: f64) -> Result<(), EnvError> {
-    if v.is_finite() {
-        Ok(())
-    } else {
-        Err(invalid(key, format!("must be finite, got {v}")))
-    }
+/// In `(0, max]`.
+fn positive(key: &str, v: f64, max: f64) -> Result<(), EnvError> {
+    check_range(key, v, positive_up_to(max)).map(drop)
 }
 
-fn positive(key: &str, v: f64) -> Result<(), EnvError> {
-    if v.is_finite() && v > 0.0 {
-        Ok(())
-    } else {
-        Err(invalid(key, format!("must be a positive number, got {v}")))
-    }
-}
-
-fn non_negative(key: &str, v: f64) -> Result<(), EnvError> {
-    if v.is_finite() && v >= 0.0 {
-        Ok(())
-    } else {
-        Err(invalid(key, format!("must be a number ≥ 0, got {v}")))
-    }
+/// In `[0, max]`.
+fn non_negative(key: &str, v: f64, max: f64) -> Result<(), EnvError> {
+    check_range(key, v, 0.0..=max).map(drop)
 }

@@ -33,7 +33,8 @@ pub use config::{
 pub use machine::{Machine, Params, StepPhysics, G};
 pub use world::lidar;
 
-use crate::snapshot::fingerprint;
+use crate::config::check_restored;
+use crate::snapshot::{fingerprint, STATE_ENVELOPE};
 use crate::{
     parse_config, BoxSpace, Env, EnvEntry, EnvError, EnvOutput, EnvSpec, Image, SnapshotReader,
     SnapshotWriter, Space, StepResult,
@@ -222,7 +223,7 @@ fn transition(
     set: [f64; 2],
 ) -> Outcome {
     let phys = d.machine.step(p, set);
-    d.steps += 1;
+    d.steps = d.steps.saturating_add(1);
     let centre = d.machine.centre(p);
     let dist = distance(centre, d.goal);
     let (inside, eta, min_hazard_distance) = hazard_terms(cfg, hazards, centre);
@@ -232,7 +233,7 @@ fn transition(
     let mut reward = w.distance * (d.goal_dist - dist) - w.vibration * psi - w.hazard * eta;
     if goal_reached {
         reward += w.goal_bonus;
-        d.goals_reached += 1;
+        d.goals_reached = d.goals_reached.saturating_add(1);
         if cfg.continue_goal {
             d.goal = world::next_goal(cfg, layout, rng, hazards, centre);
         }
@@ -533,6 +534,23 @@ impl Env for DvmlEnv {
             hazards.push([r.f64()?, r.f64()?]);
         }
         r.finish()?;
+        // Edited bytes cannot bring in a state the env could never reach: every float finite
+        // and inside the envelope, counts within the step limit.
+        if let Some(m) = self.cfg.max_steps {
+            check_restored("steps", steps, 0..=if needs_reset { m } else { m - 1 })?;
+        }
+        check_restored("goals_reached", goals_reached, 0..=steps)?;
+        let floats = machine
+            .s
+            .iter()
+            .chain(&machine.integ)
+            .chain(&machine.prev_wheel)
+            .chain(&goal)
+            .chain(hazards.iter().flatten());
+        for (i, &v) in floats.enumerate() {
+            check_restored(format!("state float {i}"), v, STATE_ENVELOPE)?;
+        }
+        check_restored("goal_dist", goal_dist, 0.0..=*STATE_ENVELOPE.end())?;
         self.needs_reset = needs_reset;
         self.rng = rng;
         self.state = Dynamic {

@@ -1060,3 +1060,75 @@ fn render_draws_the_scene_and_the_mast_inset() {
         .count();
     assert!(machine > 100, "footprint drawn and not covered: {machine}");
 }
+
+#[test]
+fn hostile_config_values_are_refused_naming_the_key() {
+    for (cfg, key) in [
+        (
+            json!({"lidar": {"num_bins": 1_u64 << 31}}),
+            "lidar.num_bins",
+        ),
+        (json!({"hazards_num": 1_u64 << 63}), "hazards_num"),
+        (json!({"arena_size": 1e300}), "arena_size"),
+        (json!({"hallway": {"length": 1e300}}), "hallway.length"),
+        (json!({"dt": 1e300}), "dt"),
+        (json!({"payload": 1e300}), "payload"),
+        (json!({"reward": {"distance": 1e300}}), "reward.distance"),
+        (
+            json!({"machine": {"base_mass": 1e300}}),
+            "machine.base_mass",
+        ),
+        (
+            json!({"machine": {"mast": {"frequency": 1e300}}}),
+            "machine.mast.frequency",
+        ),
+        (json!({"max_steps": 0}), "max_steps"),
+    ] {
+        match DvmlEnv::from_json(Layout::Open, &cfg) {
+            Err(EnvError::InvalidConfig { key: k, .. }) => assert_eq!(k, key, "{cfg}"),
+            Err(other) => panic!("{cfg}: {other}"),
+            Ok(_) => panic!("accepted {cfg}"),
+        }
+    }
+}
+
+#[test]
+fn restore_refuses_non_finite_or_out_of_range_states_and_keeps_the_state() {
+    for mut e in [open(Value::Null), hallway(Value::Null)] {
+        let mut b = Buffers::new(&e);
+        e.reset(Some(4), b.out()).unwrap();
+        e.step(&[0.5, 0.4], b.out()).unwrap();
+        let before = e.snapshot();
+        let n = e.hazards().len();
+        let machine_at = 4 + 2 + 4 + e.spec().id.len() + 8 + 1 + 4 + 4 + 56;
+        let goal_dist_at = before.len() - 16 * n - 4 - 8;
+        let hazard_at = before.len() - 16 * n;
+        for (what, at) in [
+            ("machine x", machine_at),
+            ("heading", machine_at + 16),
+            ("goal", goal_dist_at - 16),
+            ("goal_dist", goal_dist_at),
+            ("hazard", hazard_at),
+        ] {
+            for v in [f64::NAN, f64::INFINITY, -1e300, 1e300] {
+                let mut bytes = before.clone();
+                bytes[at..at + 8].copy_from_slice(&v.to_le_bytes());
+                assert!(
+                    matches!(e.restore(&bytes), Err(EnvError::InvalidSnapshot(_))),
+                    "{what} = {v} accepted"
+                );
+                assert_eq!(e.snapshot(), before, "{what} = {v} changed the instance");
+            }
+        }
+        let mut bytes = before.clone();
+        let steps_at = machine_at - 56 - 8;
+        bytes[steps_at..steps_at + 4].copy_from_slice(&u32::MAX.to_le_bytes());
+        assert!(e.restore(&bytes).is_err());
+        e.restore(&before).unwrap();
+        // A far but finite state renders.
+        let mut far = before.clone();
+        far[machine_at..machine_at + 8].copy_from_slice(&1e14f64.to_le_bytes());
+        e.restore(&far).unwrap();
+        assert_eq!(e.render(64, 64).unwrap().width, 64);
+    }
+}
