@@ -41,6 +41,10 @@ use crate::{
 };
 
 pub const ID: &str = "dvml-v0";
+
+/// Largest ω·physics_dt of the mast's fastest mode a config may give (RK4's stability limit on
+/// the imaginary axis is 2√2 ≈ 2.83; the defaults give 0.12).
+pub const MAX_OMEGA_H: f64 = 2.0;
 pub const HALLWAY_ID: &str = "dvml-hallway-v0";
 
 /// The registry entry of `dvml-v0`.
@@ -165,6 +169,20 @@ impl DvmlEnv {
     pub fn new(layout: Layout, cfg: DvmlConfig) -> Result<Self, EnvError> {
         cfg.validate(layout)?;
         let params = Params::new(&cfg)?;
+        // RK4 is stable for ω·h below about 2.8; beyond it the mast's state grows without bound
+        // (to NaN within a step with a 1e-300 kg segment). Refuse such a machine at Make.
+        let fastest = params.modes_hz.iter().copied().fold(0.0, f64::max);
+        let wh = std::f64::consts::TAU * fastest * cfg.physics_dt;
+        if !(wh <= MAX_OMEGA_H) {
+            return Err(crate::config::invalid(
+                "physics_dt",
+                format!(
+                    "the mast's fastest mode ({fastest:.3e} Hz) needs physics_dt ≤ {:.3e} s for a stable \
+                     integration (ω·physics_dt ≤ {MAX_OMEGA_H}); lower physics_dt or raise the segment masses",
+                    MAX_OMEGA_H / (std::f64::consts::TAU * fastest)
+                ),
+            ));
+        }
         let id = match layout {
             Layout::Open => ID,
             Layout::Hallway => HALLWAY_ID,

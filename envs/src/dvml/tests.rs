@@ -1083,6 +1083,15 @@ fn hostile_config_values_are_refused_naming_the_key() {
             "machine.mast.frequency",
         ),
         (json!({"max_steps": 0}), "max_steps"),
+        // A featherweight segment makes the mast too stiff for the physics step (NaN before).
+        (
+            json!({"machine": {"segment_masses": [1e-300, 50, 30]}}),
+            "physics_dt",
+        ),
+        (
+            json!({"machine": {"segment_masses": [70, 1e-300, 30]}}),
+            "physics_dt",
+        ),
     ] {
         match DvmlEnv::from_json(Layout::Open, &cfg) {
             Err(EnvError::InvalidConfig { key: k, .. }) => assert_eq!(k, key, "{cfg}"),
