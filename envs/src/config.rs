@@ -57,7 +57,7 @@ impl Checked for f64 {
         self.is_finite()
     }
     fn show(self) -> String {
-        show_float(self as f64)
+        show_float(self)
     }
 }
 
@@ -67,7 +67,7 @@ impl Checked for f32 {
         self.is_finite()
     }
     fn show(self) -> String {
-        show_float(self as f64)
+        show_float(self.into())
     }
 }
 

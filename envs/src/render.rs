@@ -315,7 +315,7 @@ fn clip_segment(
             }
         }
     }
-    if !(t0 <= t1) {
+    if t0.is_nan() || t1.is_nan() || t0 > t1 {
         return None;
     }
     let at = |t: f64| (a.0 + dx * t, a.1 + dy * t);

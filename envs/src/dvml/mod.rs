@@ -173,7 +173,7 @@ impl DvmlEnv {
         // (to NaN within a step with a 1e-300 kg segment). Refuse such a machine at Make.
         let fastest = params.modes_hz.iter().copied().fold(0.0, f64::max);
         let wh = std::f64::consts::TAU * fastest * cfg.physics_dt;
-        if !(wh <= MAX_OMEGA_H) {
+        if wh.is_nan() || wh > MAX_OMEGA_H {
             return Err(crate::config::invalid(
                 "physics_dt",
                 format!(
