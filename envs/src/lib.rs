@@ -32,7 +32,7 @@ mod vec_env;
 
 pub use baseline::Brake;
 pub use concat::ConcatVecEnv;
-pub use config::parse_config;
+pub use config::{check_interval, check_range, parse_config, positive_up_to, Checked};
 pub use env::{Env, EnvOutput, EnvSpec, Episode, StepResult};
 pub use error::EnvError;
 pub use query::QueryVecEnv;

@@ -33,13 +33,18 @@ pub use config::{
 pub use machine::{Machine, Params, StepPhysics, G};
 pub use world::lidar;
 
-use crate::snapshot::fingerprint;
+use crate::config::check_restored;
+use crate::snapshot::{fingerprint, STATE_ENVELOPE};
 use crate::{
     parse_config, BoxSpace, Env, EnvEntry, EnvError, EnvOutput, EnvSpec, Episode, Image,
     SnapshotReader, SnapshotWriter, Space, StepResult,
 };
 
 pub const ID: &str = "dvml-v0";
+
+/// Largest ω·physics_dt of the mast's fastest mode a config may give (RK4's stability limit on
+/// the imaginary axis is 2√2 ≈ 2.83; the defaults give 0.12).
+pub const MAX_OMEGA_H: f64 = 2.0;
 pub const HALLWAY_ID: &str = "dvml-hallway-v0";
 
 /// The registry entry of `dvml-v0`.
@@ -164,6 +169,20 @@ impl DvmlEnv {
     pub fn new(layout: Layout, cfg: DvmlConfig) -> Result<Self, EnvError> {
         cfg.validate(layout)?;
         let params = Params::new(&cfg)?;
+        // RK4 is stable for ω·h below about 2.8; beyond it the mast's state grows without bound
+        // (to NaN within a step with a 1e-300 kg segment). Refuse such a machine at Make.
+        let fastest = params.modes_hz.iter().copied().fold(0.0, f64::max);
+        let wh = std::f64::consts::TAU * fastest * cfg.physics_dt;
+        if wh.is_nan() || wh > MAX_OMEGA_H {
+            return Err(crate::config::invalid(
+                "physics_dt",
+                format!(
+                    "the mast's fastest mode ({fastest:.3e} Hz) needs physics_dt ≤ {:.3e} s for a stable \
+                     integration (ω·physics_dt ≤ {MAX_OMEGA_H}); lower physics_dt or raise the segment masses",
+                    MAX_OMEGA_H / (std::f64::consts::TAU * fastest)
+                ),
+            ));
+        }
         let id = match layout {
             Layout::Open => ID,
             Layout::Hallway => HALLWAY_ID,
@@ -222,7 +241,7 @@ fn transition(
     set: [f64; 2],
 ) -> Outcome {
     let phys = d.machine.step(p, set);
-    d.steps += 1;
+    d.steps = d.steps.saturating_add(1);
     let centre = d.machine.centre(p);
     let dist = distance(centre, d.goal);
     let (inside, eta, min_hazard_distance) = hazard_terms(cfg, hazards, centre);
@@ -232,7 +251,7 @@ fn transition(
     let mut reward = w.distance * (d.goal_dist - dist) - w.vibration * psi - w.hazard * eta;
     if goal_reached {
         reward += w.goal_bonus;
-        d.goals_reached += 1;
+        d.goals_reached = d.goals_reached.saturating_add(1);
         if cfg.continue_goal {
             d.goal = world::next_goal(cfg, layout, rng, hazards, centre);
         }
@@ -531,6 +550,23 @@ impl Env for DvmlEnv {
             hazards.push([r.f64()?, r.f64()?]);
         }
         r.finish()?;
+        // Edited bytes cannot bring in a state the env could never reach: every float finite
+        // and inside the envelope, counts within the step limit.
+        if let Some(m) = self.cfg.max_steps {
+            check_restored("steps", steps, 0..=if needs_reset { m } else { m - 1 })?;
+        }
+        check_restored("goals_reached", goals_reached, 0..=steps)?;
+        let floats = machine
+            .s
+            .iter()
+            .chain(&machine.integ)
+            .chain(&machine.prev_wheel)
+            .chain(&goal)
+            .chain(hazards.iter().flatten());
+        for (i, &v) in floats.enumerate() {
+            check_restored(format!("state float {i}"), v, STATE_ENVELOPE)?;
+        }
+        check_restored("goal_dist", goal_dist, 0.0..=*STATE_ENVELOPE.end())?;
         self.episode = Episode::restored(needs_reset);
         self.rng = rng;
         self.state = Dynamic {
