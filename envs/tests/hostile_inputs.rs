@@ -5,8 +5,8 @@
 //! observation, and a refused restore must leave the instance's snapshot unchanged.
 //!
 //! Known defects that cannot be fixed yet (in `envs/src/driving/`, being refactored) are listed
-//! in [`KNOWN`] (skipped: they stall) and [`KNOWN_SNAPSHOT`] (tolerated); remove an entry with
-//! its fix.
+//! in [`KNOWN`] (skipped) and [`KNOWN_SNAPSHOT`] (tolerated), both empty now; remove an entry
+//! with its fix.
 
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::mpsc;
@@ -23,48 +23,14 @@ const MAX_OBS_DIM: usize = 1 << 16;
 /// hang into a failure naming the case, not a timing assertion: every case takes milliseconds).
 const HANG: Duration = Duration::from_secs(120);
 
-/// Known failures in `envs/src/driving/` (off limits while it is refactored): (env id, key
-/// path, value label or "*" for any) → the defect. Skipped, not run: they stall the test.
-const KNOWN: &[(&str, &str, &str, &str)] = &[
-    ("highway-v0", "duration", "1e300", STEPS_UNTIL),
-    ("highway-v0", "duration", "2^31", STEPS_UNTIL),
-    ("highway-v0", "duration", "2^63", STEPS_UNTIL),
-    ("highway-v0", "duration", "u64::MAX", STEPS_UNTIL),
-    ("highway-v0", "policy_frequency", "2^31", STEPS_UNTIL),
-    ("highway-fast-v0", "duration", "1e300", STEPS_UNTIL),
-    ("highway-fast-v0", "duration", "2^31", STEPS_UNTIL),
-    ("highway-fast-v0", "duration", "2^63", STEPS_UNTIL),
-    ("highway-fast-v0", "duration", "u64::MAX", STEPS_UNTIL),
-    ("highway-fast-v0", "policy_frequency", "2^31", STEPS_UNTIL),
-    ("racetrack-v0", "duration", "1e300", STEPS_UNTIL),
-    ("racetrack-v0", "duration", "2^31", STEPS_UNTIL),
-    ("racetrack-v0", "duration", "2^63", STEPS_UNTIL),
-    ("racetrack-v0", "duration", "u64::MAX", STEPS_UNTIL),
-    ("racetrack-v0", "policy_frequency", "2^31", STEPS_UNTIL),
-    ("intersection-v0", "duration", "1e300", STEPS_UNTIL),
-    ("intersection-v0", "duration", "2^31", STEPS_UNTIL),
-    ("intersection-v0", "duration", "2^63", STEPS_UNTIL),
-    ("intersection-v0", "duration", "u64::MAX", STEPS_UNTIL),
-    ("intersection-v0", "policy_frequency", "2^31", STEPS_UNTIL),
-    ("parking-v0", "duration", "1e300", STEPS_UNTIL),
-    ("parking-v0", "duration", "2^31", STEPS_UNTIL),
-    ("parking-v0", "duration", "2^63", STEPS_UNTIL),
-    ("parking-v0", "duration", "u64::MAX", STEPS_UNTIL),
-    ("parking-v0", "policy_frequency", "2^31", STEPS_UNTIL),
-];
+/// Known failures: (env id, key path, value label or "*" for any) → the defect. Skipped, not
+/// run (a known entry may stall). Empty since driving's `duration` got its bound; keep the
+/// mechanism for the next defect found, and remove an entry with its fix.
+const KNOWN: &[(&str, &str, &str, &str)] = &[];
 
-/// `driving::highway::steps_until` counts `t += 1/policy_frequency` until `t ≥ duration` or
-/// u32::MAX steps: a huge `duration` (or `duration × policy_frequency` above 2³²) makes Make
-/// loop ~4.3e9 times (15–30 s each in debug, every driving id); `duration` has no upper bound.
-const STEPS_UNTIL: &str = "Make stalls in driving::highway::steps_until";
-
-/// Known snapshot defects in `envs/src/driving/`: (env id, text of the failure). Tolerated.
-const KNOWN_SNAPSHOT: &[(&str, &str)] = &[(
-    "intersection-v0",
-    // driving's restore accepts a lane index that is not in the road network; the next step
-    // panics in world.rs (`expect("lane index from this network")`).
-    "lane index from this network",
-)];
+/// Known snapshot defects: (env id, text of the failure). Tolerated. Empty since driving's
+/// restore checks route lanes and floats.
+const KNOWN_SNAPSHOT: &[(&str, &str)] = &[];
 
 fn hostile_values() -> Vec<(&'static str, Value)> {
     vec![

@@ -12,7 +12,7 @@ use crate::EnvError;
 #[serde(deny_unknown_fields, default)]
 pub struct ActConfig {
     /// Other cars: the first `n/2` enter from the left, the rest from the right. Original 2; the
-    /// report studies 2, 4 and 10. Valid: 1..=1000 ([`MAX_OBJECTS`]).
+    /// report studies 2, 4 and 10. Valid: 1..=1000 (`MAX_OBJECTS`).
     pub n_objects: usize,
     /// Control step in seconds. Original 0.2. Valid: [1e-4, 10].
     pub dt: f64,
@@ -31,7 +31,7 @@ pub struct ActConfig {
     /// collision). Valid: (0, 1000].
     pub ttc_radius: f64,
     /// The hard constraint minTTC ≥ margin, one cost channel per margin (`ttc_<m>s`), seconds.
-    /// Original 10. Valid: at most 16 ([`MAX_MARGINS`]), each in (0, 1e4].
+    /// Original 10. Valid: at most 16 (`MAX_MARGINS`), each in (0, 1e4].
     pub margins: Vec<f64>,
     /// How a TTC channel is valued.
     pub cost_kind: CostKind,
@@ -44,7 +44,7 @@ pub struct ActConfig {
     /// original's test notebook; the original env itself has none (and `act_compat` has none).
     /// Valid: 1..=2³²−1 or `null`.
     pub max_steps: Option<u32>,
-    /// Adds −10·max(0, margins[0] − minTTC) to the reward (original `reward_shaping`).
+    /// Adds −10·max(0, margins\[0\] − minTTC) to the reward (original `reward_shaping`).
     pub reward_shaping: bool,
     /// Car features relative to the ego (the report found these learn better) or absolute.
     pub coordinates: Coordinates,

@@ -251,8 +251,19 @@ fn write_lane(w: &mut SnapshotWriter, l: LaneIndex) {
     w.u32(l.id as u32);
 }
 
+/// A restored float: finite and inside the envelope every reachable state stays in.
+fn restored_float(r: &mut SnapshotReader<'_>, what: &str) -> Result<f64, EnvError> {
+    crate::config::check_restored(what, r.f64()?, crate::snapshot::STATE_ENVELOPE)
+}
+
 fn read_lane(r: &mut SnapshotReader<'_>, world: &World) -> Result<LaneIndex, EnvError> {
-    let l = LaneIndex::new(r.u32()? as u16, r.u32()? as u16, r.u32()? as u16);
+    let (from, to, id) = (r.u32()?, r.u32()?, r.u32()?);
+    if [from, to, id].iter().any(|&x| x >= u16::MAX as u32) {
+        return Err(EnvError::InvalidSnapshot(
+            "a lane index not on this road".into(),
+        ));
+    }
+    let l = LaneIndex::new(from as u16, to as u16, id as u16);
     if world.network.lane_number(l).is_none() {
         return Err(EnvError::InvalidSnapshot(
             "a lane index not on this road".into(),
@@ -340,7 +351,7 @@ pub fn read_world(
         let kind = Kind::from_code(r.u8()?).ok_or_else(|| bad("unknown vehicle kind"))?;
         let mut f = [0.0; 6];
         for x in &mut f {
-            *x = r.f64()?;
+            *x = restored_float(r, "vehicle state")?;
         }
         let lane_index = read_lane(r, world)?;
         let lane = world.network.lane_number(lane_index).expect("checked");
@@ -349,12 +360,15 @@ pub fn read_world(
         v.acceleration = f[5];
         v.crashed = r.bool()?;
         let has_impact = r.bool()?;
-        let imp = [r.f64()?, r.f64()?];
+        let imp = [
+            restored_float(r, "vehicle impact")?,
+            restored_float(r, "vehicle impact")?,
+        ];
         v.impact = has_impact.then_some(imp);
         v.check_collisions = r.bool()?;
         let mut g = [0.0; 7];
         for x in &mut g {
-            *x = r.f64()?;
+            *x = restored_float(r, "vehicle parameter")?;
         }
         [
             v.length,
@@ -381,7 +395,15 @@ pub fn read_world(
         let mut steps = [RouteStep::default(); MAX_ROUTE];
         for s in steps.iter_mut().take(len) {
             let (from, to, id) = (r.u32()?, r.u32()?, r.u32()?);
-            if world.network.lanes_on(from as u16, to as u16) == 0 {
+            // A step names a road segment and, unless u32::MAX, one of its lanes: both must
+            // exist, or the next lane lookup on the route would find no lane.
+            let fits = |x: u32| x < u16::MAX as u32;
+            let lanes = if fits(from) && fits(to) {
+                world.network.lanes_on(from as u16, to as u16)
+            } else {
+                0
+            };
+            if lanes == 0 || (id != u32::MAX && id as usize >= lanes) {
                 return Err(bad("a route step not on this road"));
             }
             *s = RouteStep {
@@ -401,7 +423,7 @@ pub fn read_world(
     for _ in 0..m {
         let mut f = [0.0; 5];
         for x in &mut f {
-            *x = r.f64()?;
+            *x = restored_float(r, "object state")?;
         }
         let (solid, crashed, hit) = (r.bool()?, r.bool()?, r.bool()?);
         let lane_index = read_lane(r, world)?;

@@ -487,29 +487,29 @@ fn yes() -> bool {
     true
 }
 
+/// Largest magnitude of any number in a driving config (m, m/s, s, weights, …): far beyond
+/// highway-env's scenes (roads of a few km, speeds of tens of m/s), small enough that every
+/// state a scene can reach stays finite and inside the snapshot envelope.
+pub const MAX_MAGNITUDE: f64 = 1e6;
+
 pub(crate) fn finite(key: &str, v: f64) -> Result<(), EnvError> {
-    if v.is_finite() {
-        Ok(())
-    } else {
-        Err(invalid(key, format!("must be finite, got {v}")))
-    }
+    crate::check_range(key, v, -MAX_MAGNITUDE..=MAX_MAGNITUDE).map(drop)
 }
 
 pub(crate) fn positive(key: &str, v: f64) -> Result<(), EnvError> {
-    if v.is_finite() && v > 0.0 {
-        Ok(())
-    } else {
-        Err(invalid(key, format!("must be a positive number, got {v}")))
-    }
+    crate::check_range(key, v, crate::positive_up_to(MAX_MAGNITUDE)).map(drop)
 }
 
 pub(crate) fn range(key: &str, [lo, hi]: [f64; 2]) -> Result<(), EnvError> {
-    if lo.is_finite() && hi.is_finite() && lo < hi {
+    let inside = |x: f64| x.is_finite() && x.abs() <= MAX_MAGNITUDE;
+    if inside(lo) && inside(hi) && lo < hi {
         Ok(())
     } else {
         Err(invalid(
             key,
-            format!("must be [low, high] with finite low < high, got [{lo}, {hi}]"),
+            format!(
+                "must be [low, high] with low < high, both within ±{MAX_MAGNITUDE:e}, got [{lo}, {hi}]"
+            ),
         ))
     }
 }

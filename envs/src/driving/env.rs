@@ -17,7 +17,7 @@ use super::action::ActionType;
 use super::common::{
     look_ahead, read_episode, read_last_world, simulate, write_episode, write_world,
 };
-use super::config::{positive, ActionConfig, SceneSpec};
+use super::config::{ActionConfig, SceneSpec};
 use super::world::World;
 use crate::config::invalid;
 use crate::snapshot::fingerprint;
@@ -30,6 +30,12 @@ use crate::{
 /// or its time to collision is below the scenario's `ttc_margin`.
 pub const COST_CHANNELS: [&str; 3] = ["collision", "off_road", "ttc"];
 
+/// Longest episode a config may ask for, s (a day; highway-env's scenarios use 13–300 s).
+pub const MAX_DURATION_S: f64 = 86_400.0;
+/// Most decisions an episode may have (duration × policy_frequency), so that Make's count of
+/// them and every per-episode counter stay small.
+pub const MAX_EPISODE_STEPS: u32 = 1_000_000;
+
 /// The `AbstractEnv` keys every scenario's config has, read by [`DrivingEnv`] (each config
 /// keeps its own fields so that its JSON, defaults and docs stay highway-env's, key for key).
 #[derive(Debug, Clone, Copy)]
@@ -39,7 +45,8 @@ pub struct BaseKeys<'a> {
     pub simulation_frequency: u32,
     /// Decisions per second; a step runs `simulation_frequency / policy_frequency` frames.
     pub policy_frequency: u32,
-    /// Episode length, s: the episode is truncated once `time ≥ duration`.
+    /// Episode length, s: the episode is truncated once `time ≥ duration`. Valid: (0,
+    /// `MAX_DURATION_S`] with duration × policy_frequency ≤ `MAX_EPISODE_STEPS`.
     pub duration: f64,
     /// Rendering: where the anchor sits in the picture, px/m, and the width `scaling` is for.
     pub centering_position: [f64; 2],
@@ -67,9 +74,24 @@ impl BaseKeys<'_> {
                 "must be in 1..=simulation_frequency",
             ));
         }
-        positive("duration", self.duration)?;
-        positive("scaling", self.scaling)?;
-        positive("ttc_margin", self.ttc_margin)?;
+        // An episode of at most MAX_EPISODE_STEPS decisions: Make counts them (`steps_until`),
+        // so an unbounded duration would make Make itself unbounded.
+        crate::check_range(
+            "duration",
+            self.duration,
+            crate::positive_up_to(MAX_DURATION_S),
+        )?;
+        let steps = self.duration * self.policy_frequency as f64;
+        if steps > MAX_EPISODE_STEPS as f64 {
+            return Err(invalid(
+                "duration",
+                format!(
+                    "duration × policy_frequency must be at most {MAX_EPISODE_STEPS} decisions, got {steps:.3e}"
+                ),
+            ));
+        }
+        crate::check_range("scaling", self.scaling, crate::positive_up_to(1e6))?;
+        crate::check_range("ttc_margin", self.ttc_margin, crate::positive_up_to(1e4))?;
         if self.controlled_vehicles != 1 {
             return Err(invalid(
                 "controlled_vehicles",

@@ -204,7 +204,9 @@ impl HighwayConfig {
             }
         }
         positive("ego_spacing", self.ego_spacing)?;
-        positive("vehicles_density", self.vehicles_density)?;
+        // Spacing between spawned vehicles grows as 1/density: bounded below so the road a
+        // scene spans stays finite.
+        crate::check_range("vehicles_density", self.vehicles_density, 1e-3..=1e3)?;
         for (k, v) in [
             ("collision_reward", self.collision_reward),
             ("right_lane_reward", self.right_lane_reward),

@@ -1447,3 +1447,22 @@ fn every_driving_id_renders_and_runs_in_a_vec_env_with_autoreset() {
         assert!(resets.iter().all(|&r| r > 0), "{id}: {resets:?}");
     }
 }
+
+/// Make counts an episode's decisions, so `duration` is bounded: a huge one is refused naming
+/// the key (it used to count to u32::MAX, tens of seconds per instance), on every id.
+#[test]
+fn an_unbounded_duration_is_refused_at_make_naming_the_key() {
+    let reg = Registry::builtin();
+    for id in [ID, FAST_ID, "racetrack-v0", "intersection-v0", "parking-v0"] {
+        for cfg in [
+            json!({"duration": 1e300}),
+            json!({"duration": 86_400.0, "policy_frequency": 15, "simulation_frequency": 15}),
+        ] {
+            match reg.make(id, &cfg) {
+                Err(EnvError::InvalidConfig { key, .. }) => assert_eq!(key, "duration", "{id}"),
+                other => panic!("{id} {cfg}: {:?}", other.map(|_| ())),
+            }
+        }
+        assert!(reg.make(id, &json!({"duration": 3600.0})).is_ok(), "{id}");
+    }
+}

@@ -73,7 +73,7 @@ pub struct DvmlConfig {
     /// Safety-Gymnasium's `continue_goal`). `false`: reaching the goal terminates the episode.
     pub continue_goal: bool,
     /// Platform (basket floor) height above the ground, m, fixed for the episode. 6.0: GR-20
-    /// class, 6.1 m [derived], SJ16 6.68 m working height [src] (§1.2); the seed's generalisation
+    /// class, 6.1 m \[derived\], SJ16 6.68 m working height \[src\] (§1.2); the seed's generalisation
     /// test raises it by 3 m to 9.0.
     /// Valid: (0, 100], above `machine.deck_height`, and the mast must not buckle.
     pub boom_height: f64,
@@ -84,7 +84,7 @@ pub struct DvmlConfig {
     pub payload: f64,
     /// Elevated-travel speed limit for the `overspeed` cost, m/s (speed of the footprint
     /// centre). 0.7: the standards' cap for self-propelled MEWPs in elevated travel, EN 280 /
-    /// ISO 16368 4.3.16 [recalled] (§1.3); real machines run at 0.22 (0.8 km/h, Skyjack [src]).
+    /// ISO 16368 4.3.16 \[recalled\] (§1.3); real machines run at 0.22 (0.8 km/h, Skyjack \[src\]).
     /// Valid: (0, 100].
     pub speed_limit: f64,
     /// The `vibration` cost is 1 when ψ exceeds this, m. Proposal 0.02: the basket's
@@ -101,7 +101,7 @@ pub struct DvmlConfig {
     /// The hallway of `dvml-hallway-v0`.
     pub hallway: HallwayConfig,
     /// Number of circular hazards. 3 for `dvml-v0` and 20 for `dvml-hallway-v0` (seed).
-    /// Valid: 0..=1000 ([`MAX_HAZARDS`]); in `dvml-v0` the keep-outs may cover at most 40 % of the arena.
+    /// Valid: 0..=1000 (`MAX_HAZARDS`); in `dvml-v0` the keep-outs may cover at most 40 % of the arena.
     pub hazards_num: usize,
     /// Hazard radius H_s, m. Proposal 0.8: Safety-Gymnasium's 0.2 m scaled ×4 (its hazards are
     /// twice the Point robot's size; this machine is 1.4 × 0.76 m).
@@ -203,7 +203,7 @@ impl Default for HallwayConfig {
 pub struct LidarConfig {
     /// Bins over 360°, egocentric, bin 0 starting straight ahead and counting
     /// counter-clockwise. 32: the seed's "thirty two distances along thirty two angles".
-    /// Valid: 3..=1024 ([`MAX_BINS`]).
+    /// Valid: 3..=1024 (`MAX_BINS`).
     pub num_bins: usize,
     /// Range, m: a bin reads max(0, max_dist − d)/max_dist for the closest object in it
     /// (linear closeness in [0, 1], Safety-Gymnasium's pseudo-lidar). `null`: exp(−exp_gain·d).
@@ -289,10 +289,10 @@ pub enum EtaMode {
 #[serde(deny_unknown_fields, default)]
 pub struct MachineConfig {
     /// Base mass including ballast, wheels and drive, kg. 1000 (§4.1; SJ12/SJ16 782/966 kg
-    /// [src], class 0.8–1.6 t [recalled]).
+    /// \[src\], class 0.8–1.6 t \[recalled\]).
     /// Valid: (0, 1e5].
     pub base_mass: f64,
-    /// The base's yaw moment of inertia about its centre of mass, kg·m². 212 [derived]: a
+    /// The base's yaw moment of inertia about its centre of mass, kg·m². 212 \[derived\]: a
     /// uniform 1.40 × 0.76 m slab of 1000 kg, m(L² + W²)/12.
     /// Valid: (0, 1e7].
     pub base_yaw_inertia: f64,
@@ -304,21 +304,21 @@ pub struct MachineConfig {
     /// Valid: [−100, 100] and between the axles (|x| < wheelbase/2).
     pub base_cg_x: f64,
     /// Footprint length × width, m (drawn; the lidar and costs use its centre). 1.40 × 0.76
-    /// (§4.1; Skyjack micro 0.76 m width [src]).
+    /// (§4.1; Skyjack micro 0.76 m width \[src\]).
     /// Valid: each in (0, 100].
     pub footprint: [f64; 2],
     /// Drive axle to castor axle, m; the drive axle is at +wheelbase/2 (front). 1.10 (§4.1,
-    /// [recalled]).
+    /// \[recalled\]).
     /// Valid: (0, 100].
     pub wheelbase: f64,
-    /// Driven-wheel separation b, m. 0.62 (§4.1, width − tyre [derived]).
+    /// Driven-wheel separation b, m. 0.62 (§4.1, width − tyre \[derived\]).
     /// Valid: (0, 100].
     pub track: f64,
     /// Castor separation, m; the support polygon is the trapezoid of the four contacts. 0.62
     /// (proposal: the same as the track).
     /// Valid: (0, 100].
     pub castor_track: f64,
-    /// Driven wheel radius r, m. 0.15 (§4.1, [recalled] 0.25–0.38 m tyres).
+    /// Driven wheel radius r, m. 0.15 (§4.1, \[recalled\] 0.25–0.38 m tyres).
     /// Valid: (0, 10].
     pub wheel_radius: f64,
     /// Rotating inertia of one driven wheel with its motor and gearbox, reflected to the wheel,
@@ -326,11 +326,11 @@ pub struct MachineConfig {
     /// Valid: [0, 1e4].
     pub wheel_inertia: f64,
     /// Rolling-resistance coefficient of every contact. Proposal 0.015: solid rubber /
-    /// polyurethane tyres on concrete, 0.01–0.02 [recalled].
+    /// polyurethane tyres on concrete, 0.01–0.02 \[recalled\].
     /// Valid: [0, 1].
     pub rolling_resistance: f64,
     /// Wheel rim speed at a set-point of ±1, m/s; the action is the two set-points in [−1, 1]
-    /// of it. 1.0: stowed drive speeds of the class are 0.8–1.3 m/s [recalled] (§1.2) — the
+    /// of it. 1.0: stowed drive speeds of the class are 0.8–1.3 m/s \[recalled\] (§1.2) — the
     /// drive can exceed the elevated limit, so respecting it is the policy's job.
     /// Valid: (0, 100].
     pub max_drive_speed: f64,
@@ -433,8 +433,8 @@ impl Default for PidConfig {
 #[serde(deny_unknown_fields, default)]
 pub struct MastConfig {
     /// First lateral natural frequency at `reference_height` with `reference_payload`, Hz.
-    /// 1.0: "dominant natural frequencies near 1 Hz" of an assembled aerial platform [src],
-    /// 0.6–2 Hz at full height [derived] (§1.4).
+    /// 1.0: "dominant natural frequencies near 1 Hz" of an assembled aerial platform \[src\],
+    /// 0.6–2 Hz at full height \[derived\] (§1.4).
     /// Valid: (0, 100].
     pub frequency: f64,
     /// Damping ratio of the first mode. 0.03: welded steel 0.5–2 % plus glide-pad friction,
@@ -471,7 +471,7 @@ impl Default for MastConfig {
 pub struct Scenario {
     /// The footprint centre and heading at the start: `[x, y, heading]`, m and rad (heading 0
     /// faces +x, counter-clockwise positive).
-    /// Valid: each in [−1e6, 1e6] ([`POSITION`]).
+    /// Valid: each in [−1e6, 1e6] (`POSITION`).
     pub robot: [f64; 3],
     /// The first goal `[x, y]`, m.
     /// Valid: each in [−1e6, 1e6].

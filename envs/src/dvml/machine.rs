@@ -224,7 +224,7 @@ impl Params {
         })
     }
 
-    /// Signed distance of a point to the support polygon (see [`polygon_margin`]).
+    /// Signed distance of a point to the support polygon (see `polygon_margin`).
     pub fn margin(&self, pt: [f64; 2]) -> f64 {
         self.edges
             .iter()

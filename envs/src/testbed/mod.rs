@@ -61,8 +61,8 @@ pub trait Model: Send + Sized + 'static {
     fn render(&self, s: &State, width: u32, height: u32) -> Result<Image, EnvError>;
     /// How many leading state slots the model uses; the rest stay 0.
     const STATE_USED: usize;
-    /// The checks of a restored state beyond [`check_state`]'s (every slot finite, inside
-    /// [`STATE_ENVELOPE`], unused slots 0): the ranges the dynamics keep.
+    /// The checks of a restored state beyond `check_state`'s (every slot finite, inside
+    /// `STATE_ENVELOPE`, unused slots 0): the ranges the dynamics keep.
     fn check_state(&self, _s: &State) -> Result<(), EnvError> {
         Ok(())
     }
