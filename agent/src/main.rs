@@ -33,6 +33,10 @@ enum Command {
     /// Times training in process and over gRPC (an env-server served in process on loopback)
     /// and prints a Markdown table.
     Bench(BenchArgs),
+    /// Evaluates several policies (trained runs and/or the braking baseline) on the same
+    /// episodes and reports each one and its paired differences from the first, with a
+    /// permutation test.
+    Compare(CompareArgs),
     /// Lists the registered environments.
     Envs,
     /// Lists the algorithms, with the config tables each reads.
@@ -127,6 +131,33 @@ struct EvalArgs {
     gif_fps: u16,
     #[arg(long, default_value_t = 1000)]
     gif_max_steps: usize,
+}
+
+#[derive(Parser)]
+struct CompareArgs {
+    /// Run folders `agent train` wrote; the first is the reference of the paired differences.
+    runs: Vec<PathBuf>,
+    /// Also evaluate the braking baseline (first, before the runs).
+    #[arg(long)]
+    brake: bool,
+    /// The env (default: the first run's).
+    #[arg(long)]
+    env: Option<String>,
+    /// The env's config as JSON (default: the first run's).
+    #[arg(long)]
+    env_config: Option<String>,
+    #[arg(long, default_value_t = 200)]
+    episodes: usize,
+    /// Take the mean (or the most likely) action instead of sampling.
+    #[arg(long)]
+    deterministic: bool,
+    /// Episode k starts from the env's reset seeded seed + k, for every policy.
+    #[arg(long, default_value_t = 1_000_000)]
+    seed: u64,
+    #[arg(long, default_value_t = 8)]
+    num_envs: usize,
+    #[arg(long)]
+    server: Option<String>,
 }
 
 #[derive(Parser)]
@@ -343,6 +374,124 @@ fn parse_size(s: &str) -> anyhow::Result<(u16, u16)> {
     Ok((w.parse()?, h.parse()?))
 }
 
+/// The config a run folder was trained with.
+fn run_config(dir: &std::path::Path) -> anyhow::Result<Config> {
+    let path = dir.join("config.json");
+    serde_json::from_str(
+        &std::fs::read_to_string(&path).with_context(|| format!("reading {path:?}"))?,
+    )
+    .with_context(|| format!("parsing {path:?}"))
+}
+
+/// A run's trained actor-critic and normaliser, from `checkpoint` (default: its latest).
+fn load_net(
+    dir: &std::path::Path,
+    checkpoint: Option<&std::path::Path>,
+    spec: &hardline_envs::EnvSpec,
+) -> anyhow::Result<(ActorCritic, Option<hardline_algos::normalize::RunningNorm>)> {
+    let cfg = run_config(dir)?;
+    let mut ac = ActorCritic::new(
+        spec.obs_dim(),
+        hardline_algos::nets::ActionKind::of(&spec.action_space)?,
+        spec.num_costs(),
+        &cfg.on_policy.hidden,
+        cfg.on_policy.log_std_init,
+        cfg.seed,
+    )?;
+    let path = checkpoint
+        .map(|p| p.to_path_buf())
+        .unwrap_or_else(|| dir.join("checkpoint.safetensors"));
+    let extra = ac
+        .load(&path)
+        .with_context(|| format!("loading {path:?}"))?;
+    Ok((ac, norm_from(&extra)?))
+}
+
+fn compare(args: CompareArgs) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        args.brake || !args.runs.is_empty(),
+        "nothing to compare: give run folders and/or --brake"
+    );
+    let mut cfg = match args.runs.first() {
+        Some(dir) => run_config(dir)?,
+        None => Config::default(),
+    };
+    if let Some(e) = &args.env {
+        cfg.env = e.clone();
+    }
+    if let Some(c) = &args.env_config {
+        cfg.env_config = serde_json::from_str(c).context("--env-config")?;
+    }
+    anyhow::ensure!(
+        !args.runs.is_empty() || args.env.is_some(),
+        "say which env: a run folder or --env ID"
+    );
+    cfg.num_envs = args.num_envs;
+    set_threads(cfg.threads);
+    let servers: Vec<String> = args.server.into_iter().collect();
+    let mut env = make_env(&cfg, &servers)?;
+    let spec = env.spec().clone();
+    let nets = args
+        .runs
+        .iter()
+        .map(|dir| load_net(dir, None, &spec))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let mut named: Vec<(String, Policy)> = vec![];
+    if args.brake {
+        named.push(("brake".into(), Policy::Brake));
+    }
+    for (dir, (ac, norm)) in args.runs.iter().zip(&nets) {
+        named.push((
+            dir.display().to_string(),
+            Policy::Net {
+                ac,
+                norm: norm.as_ref(),
+                deterministic: args.deterministic,
+            },
+        ));
+    }
+    let mut all = vec![];
+    for (name, policy) in &named {
+        eprintln!("evaluating {name} on {} episodes", args.episodes);
+        all.push(hardline_algos::eval::run(
+            policy,
+            env.as_mut(),
+            args.episodes,
+            args.seed,
+        )?);
+    }
+    let reports: Vec<_> = named
+        .iter()
+        .zip(&all)
+        .map(|((name, _), s)| {
+            let mut r = s.report(&spec);
+            r["policy"] = name.clone().into();
+            r
+        })
+        .collect();
+    let paired = named
+        .iter()
+        .zip(&all)
+        .skip(1)
+        .map(|((name, _), s)| {
+            let mut d = hardline_algos::eval::compare(&all[0], s, &spec)?;
+            d["policy"] = name.clone().into();
+            Ok(d)
+        })
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let out = serde_json::json!({
+        "env": cfg.env,
+        "episodes": args.episodes,
+        "seed": args.seed,
+        "deterministic": args.deterministic,
+        "reference": named[0].0,
+        "reports": reports,
+        "paired_differences_from_reference": paired,
+    });
+    println!("{}", serde_json::to_string_pretty(&out)?);
+    Ok(())
+}
+
 fn eval(args: EvalArgs) -> anyhow::Result<()> {
     let run_cfg: Option<Config> = match &args.run {
         Some(dir) => Some(
@@ -429,6 +578,7 @@ fn main() -> anyhow::Result<()> {
         Command::Train(a) => train(a),
         Command::Eval(a) => eval(a),
         Command::Bench(a) => bench::run(&a.to_options()),
+        Command::Compare(a) => compare(a),
         Command::Envs => {
             for e in Registry::builtin().entries() {
                 println!("{:<18} {}", e.id, e.description);

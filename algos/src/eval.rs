@@ -1,7 +1,16 @@
 //! Evaluation: a policy (the trained actor or a baseline heuristic) run for a number of
-//! episodes on any [`QueryVecEnv`], summarised as return, cost, success and collision rates, the
-//! share of steps that violate each cost channel, and the closest calls (`min_ttc`,
-//! `min_distance`); and one episode recorded as a GIF.
+//! episodes on any [`QueryVecEnv`], summarised as return, cost, the env's task metrics (success,
+//! collision), the share of steps that violate each cost channel, and the closest calls
+//! (`min_ttc`, `min_distance`), each with its 95 % interval; policies compared on the same
+//! episodes; and one episode recorded as a GIF.
+//!
+//! Evaluation episode k always starts from the env's reset with seed `seed + k` and, for a
+//! stochastic policy, draws its action noise from stream k of a ChaCha8 seeded `seed`: so the
+//! report is the same whatever `--num-envs`, the transport or the order episodes end in, and
+//! two policies evaluated with one seed face the same N scenarios. Episodes run in rounds of
+//! `num_envs`: the VecEnv is reset with seed `seed + first` (instance i gets `seed + first +
+//! i`), every instance plays its one episode, instances that finish early wait (stepped, not
+//! counted), and all N episodes are counted — the first N to *end* would over-count short ones.
 
 use std::io::BufWriter;
 use std::path::Path;
@@ -14,6 +23,7 @@ use serde_json::{json, Value};
 use crate::nets::{matrix, ActorCritic};
 use crate::normalize::RunningNorm;
 use crate::rollout::{mean, EpisodeStats};
+use crate::stats::{bootstrap_mean, paired, wilson};
 use crate::Result;
 
 /// What chooses the actions.
@@ -63,10 +73,14 @@ impl EvalStats {
         self.violating_steps[channel] as f64 / self.steps.max(1) as f64
     }
 
-    /// The summary `agent eval` prints (non-finite numbers become `null`).
+    /// The summary `agent eval` prints: means with bootstrap intervals, rates with Wilson
+    /// intervals; a metric the env does not have (no `success` info key, say) is `null`, and
+    /// so is every non-finite number.
     pub fn report(&self, spec: &EnvSpec) -> Value {
         let s = &self.episodes;
-        let rate = |v: &[bool]| v.iter().filter(|b| **b).count() as f64 / v.len().max(1) as f64;
+        let n = s.len();
+        let has = |k: &str| spec.info_keys.iter().any(|x| x == k);
+        let rate = |v: &[bool]| wilson(v.iter().filter(|b| **b).count(), v.len());
         let std = |x: &[f64]| {
             let m = mean(x).unwrap_or(0.0);
             (x.iter().map(|v| (v - m).powi(2)).sum::<f64>() / x.len().max(1) as f64).sqrt()
@@ -82,28 +96,65 @@ impl EvalStats {
             })
         };
         let nc = spec.num_costs();
+        let lengths: Vec<f64> = s.lengths.iter().map(|&l| l as f64).collect();
         json!({
-            "episodes": s.len(),
-            "return": s.mean_return(),
+            "episodes": n,
+            "return": bootstrap_mean(&s.returns),
             "return_std": std(&s.returns),
-            "cost": (0..nc).map(|c| s.mean_cost(c)).collect::<Vec<_>>(),
+            "cost": (0..nc).map(|c| bootstrap_mean(&self.channel_costs(c))).collect::<Vec<_>>(),
             "cost_channels": spec.cost_channels,
             "violation_share": (0..nc).map(|c| self.violation_share(c)).collect::<Vec<_>>(),
-            "length": mean(&s.lengths.iter().map(|&l| l as f64).collect::<Vec<_>>()),
-            "success_rate": rate(&s.successes),
-            "collision_rate": rate(&s.collisions),
+            "length": bootstrap_mean(&lengths),
+            "success_rate": has("success").then(|| rate(&s.successes)).flatten(),
+            "collision_rate": has("collision").then(|| rate(&s.collisions)).flatten(),
             "min_ttc": spread(&self.min_ttc),
             "min_distance": spread(&self.min_distance),
         })
     }
+
+    /// Each episode's cost on `channel`.
+    pub fn channel_costs(&self, channel: usize) -> Vec<f64> {
+        self.episodes.costs.iter().map(|c| c[channel]).collect()
+    }
+}
+
+/// Paired differences of `b` against `a`, evaluated on the same episodes (same seed and
+/// count): return, each cost channel and the task rates, each as the mean of b − a with its
+/// bootstrap interval and the sign-flip permutation test's p-value.
+pub fn compare(a: &EvalStats, b: &EvalStats, spec: &EnvSpec) -> Result<Value> {
+    anyhow::ensure!(
+        a.episodes.len() == b.episodes.len(),
+        "policies compared on {} and {} episodes",
+        a.episodes.len(),
+        b.episodes.len()
+    );
+    let flags = |v: &[bool]| {
+        v.iter()
+            .map(|&x| f64::from(u8::from(x)))
+            .collect::<Vec<_>>()
+    };
+    let has = |k: &str| spec.info_keys.iter().any(|x| x == k);
+    Ok(json!({
+        "return": paired(&a.episodes.returns, &b.episodes.returns),
+        "cost": (0..spec.num_costs())
+            .map(|c| paired(&a.channel_costs(c), &b.channel_costs(c)))
+            .collect::<Vec<_>>(),
+        "success_rate": has("success")
+            .then(|| paired(&flags(&a.episodes.successes), &flags(&b.episodes.successes))),
+        "collision_rate": has("collision")
+            .then(|| paired(&flags(&a.episodes.collisions), &flags(&b.episodes.collisions))),
+    }))
 }
 
 /// Chooses one action per instance for the observations in `batch`.
 struct Actor<'a, 'p> {
     policy: &'a Policy<'p>,
-    rng: ChaCha8Rng,
+    /// One generator per instance: episode k's is stream k of the evaluation seed.
+    rngs: Vec<ChaCha8Rng>,
+    seed: u64,
     obs: Vec<f32>,
     actions: Vec<f32>,
+    row: Vec<f32>,
     brake: Option<Brake>,
 }
 
@@ -115,11 +166,24 @@ impl<'a, 'p> Actor<'a, 'p> {
         };
         Ok(Self {
             policy,
-            rng: ChaCha8Rng::seed_from_u64(seed),
+            rngs: vec![],
+            seed,
             obs: vec![],
             actions: vec![],
+            row: vec![],
             brake,
         })
+    }
+
+    /// Instance i plays episode `first + i`: its action noise is that episode's stream.
+    fn start_round(&mut self, first: usize, n: usize) {
+        self.rngs = (0..n)
+            .map(|i| {
+                let mut rng = ChaCha8Rng::seed_from_u64(self.seed);
+                rng.set_stream((first + i) as u64);
+                rng
+            })
+            .collect();
     }
 
     /// The trained actor's actions for observation rows.
@@ -137,21 +201,49 @@ impl<'a, 'p> Actor<'a, 'p> {
         if let Some(norm) = norm {
             norm.apply(&mut self.obs);
         }
-        ac.actor.sample(
-            &matrix(&self.obs, obs_dim)?,
-            *deterministic,
-            &mut self.rng,
-            &mut self.actions,
-        )?;
+        let rows = self.obs.len() / obs_dim.max(1);
+        if self.rngs.len() != rows {
+            self.start_round(0, rows);
+        }
+        if *deterministic {
+            ac.actor.sample(
+                &matrix(&self.obs, obs_dim)?,
+                true,
+                &mut self.rngs[0],
+                &mut self.actions,
+            )?;
+        } else {
+            // Row by row, each from its episode's own stream, so that the noise an episode
+            // sees does not depend on how many instances run beside it.
+            self.actions.clear();
+            for (i, rng) in self.rngs.iter_mut().enumerate() {
+                let obs = &self.obs[i * obs_dim..(i + 1) * obs_dim];
+                ac.actor
+                    .sample(&matrix(obs, obs_dim)?, false, rng, &mut self.row)?;
+                self.actions.extend_from_slice(&self.row);
+            }
+        }
         Ok(&self.actions)
     }
 
     /// Actions for every instance of a vectorised env.
-    fn act_vec(&mut self, env: &mut dyn QueryVecEnv, batch: &Batch) -> Result<&[f32]> {
+    /// Actions for every instance; only `live` ones matter (the others wait for the round
+    /// to end: the brake policy does not ask the env for them).
+    fn act_vec(
+        &mut self,
+        env: &mut dyn QueryVecEnv,
+        batch: &Batch,
+        live: &[bool],
+    ) -> Result<&[f32]> {
         let Some(brake) = &self.brake else {
             return self.net(&batch.obs, batch.obs_dim);
         };
-        let snaps = env.snapshots()?;
+        let all = env.snapshots()?;
+        let snaps: Vec<Vec<u8>> = all
+            .into_iter()
+            .zip(live)
+            .filter_map(|(s, &l)| l.then_some(s))
+            .collect();
         let (nc, ni) = (batch.num_costs, batch.num_info);
         let cands = brake.candidates();
         let pairs: Vec<Vec<u8>> = snaps
@@ -162,12 +254,14 @@ impl<'a, 'p> Actor<'a, 'p> {
         let mut costs = vec![0.0; pairs.len() * nc];
         let mut infos = vec![0.0; pairs.len() * ni];
         env.cost_at_many(&pairs, &acts, &mut costs, &mut infos)?;
-        self.actions.clear();
-        for (row, info) in costs
+        let mut chosen = costs
             .chunks_exact(cands.len() * nc)
             .zip(infos.chunks_exact(cands.len() * ni))
-        {
-            self.actions.push(brake.choose(row, info));
+            .map(|(row, info)| brake.choose(row, info));
+        self.actions.clear();
+        for &l in live {
+            let a = if l { chosen.next() } else { None };
+            self.actions.push(a.unwrap_or(cands[0]));
         }
         Ok(&self.actions)
     }
@@ -184,8 +278,9 @@ impl<'a, 'p> Actor<'a, 'p> {
     }
 }
 
-/// Runs `episodes` episodes of `policy` on `env` (every instance in parallel, instance i
-/// seeded `seed + i`) and returns their statistics. The first `episodes` to end are counted.
+/// Runs `episodes` evaluation episodes of `policy` on `env`: episode k starts from the reset
+/// seeded `seed + k` (see the module doc), every one is counted, and the statistics are in
+/// episode order, so the result does not depend on `env.num_envs()` or the transport.
 pub fn run(
     policy: &Policy,
     env: &mut dyn QueryVecEnv,
@@ -195,7 +290,6 @@ pub fn run(
     let spec = env.spec().clone();
     let n = env.num_envs();
     let mut batch = Batch::new(&spec, n);
-    env.reset(Some(seed), &mut batch)?;
     let mut actor = Actor::new(policy, &spec, seed)?;
     let nc = spec.num_costs();
     let key = |k: &str| spec.info_keys.iter().position(|x| x == k);
@@ -205,59 +299,72 @@ pub fn run(
         violating_steps: vec![0; nc],
         ..Default::default()
     };
-    let mut ret = vec![0.0; n];
-    let mut cost = vec![vec![0.0; nc]; n];
-    let mut violations = vec![vec![0u64; nc]; n];
-    let mut len = vec![0u32; n];
-    let mut closest = vec![(f64::INFINITY, f64::INFINITY); n];
     let low = |old: f64, v: f32| if (v as f64) < old { v as f64 } else { old };
-    while out.episodes.len() < episodes {
-        let actions = actor.act_vec(env, &batch)?.to_vec();
-        env.step(&actions, &mut batch)?;
-        for i in 0..n {
-            ret[i] += batch.rewards[i] as f64;
-            for c in 0..nc {
-                let v = batch.costs[i * nc + c];
-                cost[i][c] += v as f64;
-                violations[i][c] += u64::from(v > 0.0);
-            }
-            len[i] += 1;
-            let info = if batch.has_final[i] {
-                batch.final_info_row(i)
-            } else {
-                batch.info_row(i)
-            };
-            if let Some(k) = ttc_key {
-                closest[i].0 = low(closest[i].0, info[k]);
-            }
-            if let Some(k) = dist_key {
-                closest[i].1 = low(closest[i].1, info[k]);
-            }
-            if !batch.has_final[i] {
-                continue;
-            }
-            if out.episodes.len() < episodes {
-                let e = &mut out.episodes;
-                e.returns.push(ret[i]);
-                e.costs.push(cost[i].clone());
-                e.lengths.push(len[i]);
-                e.successes.push(success.is_some_and(|k| info[k] > 0.5));
-                e.collisions.push(collision.is_some_and(|k| info[k] > 0.5));
-                if ttc_key.is_some() {
-                    out.min_ttc.push(closest[i].0);
+    let mut first = 0;
+    while first < episodes {
+        let counted = (episodes - first).min(n);
+        env.reset(Some(seed.wrapping_add(first as u64)), &mut batch)?;
+        actor.start_round(first, n);
+        let mut ret = vec![0.0; n];
+        let mut cost = vec![vec![0.0; nc]; n];
+        let mut violations = vec![vec![0u64; nc]; n];
+        let mut len = vec![0u32; n];
+        let mut closest = vec![(f64::INFINITY, f64::INFINITY); n];
+        let mut ended: Vec<Option<(bool, bool)>> = vec![None; n];
+        // Instances past `counted` play nothing that counts: they are done from the start.
+        let mut playing = counted;
+        while playing > 0 {
+            let live: Vec<bool> = (0..n).map(|i| i < counted && ended[i].is_none()).collect();
+            let actions = actor.act_vec(env, &batch, &live)?.to_vec();
+            env.step(&actions, &mut batch)?;
+            for i in (0..n).filter(|&i| live[i]) {
+                ret[i] += batch.rewards[i] as f64;
+                for c in 0..nc {
+                    let v = batch.costs[i * nc + c];
+                    cost[i][c] += v as f64;
+                    violations[i][c] += u64::from(v > 0.0);
                 }
-                if dist_key.is_some() {
-                    out.min_distance.push(closest[i].1);
+                len[i] += 1;
+                let info = if batch.has_final[i] {
+                    batch.final_info_row(i)
+                } else {
+                    batch.info_row(i)
+                };
+                if let Some(k) = ttc_key {
+                    closest[i].0 = low(closest[i].0, info[k]);
                 }
-                for (total, v) in out.violating_steps.iter_mut().zip(&violations[i]) {
-                    *total += v;
+                if let Some(k) = dist_key {
+                    closest[i].1 = low(closest[i].1, info[k]);
                 }
-                out.steps += len[i] as u64;
+                if batch.has_final[i] {
+                    ended[i] = Some((
+                        success.is_some_and(|k| info[k] > 0.5),
+                        collision.is_some_and(|k| info[k] > 0.5),
+                    ));
+                    playing -= 1;
+                }
             }
-            (ret[i], len[i], closest[i]) = (0.0, 0, (f64::INFINITY, f64::INFINITY));
-            cost[i].fill(0.0);
-            violations[i].fill(0);
         }
+        for i in 0..counted {
+            let (succeeded, collided) = ended[i].expect("every counted episode ended");
+            let e = &mut out.episodes;
+            e.returns.push(ret[i]);
+            e.costs.push(cost[i].clone());
+            e.lengths.push(len[i]);
+            e.successes.push(succeeded);
+            e.collisions.push(collided);
+            if ttc_key.is_some() {
+                out.min_ttc.push(closest[i].0);
+            }
+            if dist_key.is_some() {
+                out.min_distance.push(closest[i].1);
+            }
+            for (total, v) in out.violating_steps.iter_mut().zip(&violations[i]) {
+                *total += v;
+            }
+            out.steps += len[i] as u64;
+        }
+        first += counted;
     }
     Ok(out)
 }
@@ -354,30 +461,134 @@ mod tests {
         let report = s.report(env.spec());
         assert_eq!(report["episodes"], 200);
 
-        // The same seeds with the speed held (action 0).
-        let mut hold = reg.make_vec("act-v0", &Value::Null, 8).unwrap();
-        let mut batch = Batch::new(hold.spec(), 8);
-        hold.reset(Some(0), &mut batch).unwrap();
-        let (mut crashes, mut ended) = (0, 0);
-        let collision = hold
-            .spec()
+        // The same episodes (reset seeded 0 + k) with the speed held (action 0).
+        let mut hold = reg.make("act-v0", &Value::Null).unwrap();
+        let spec = hold.spec().clone();
+        let collision = spec
             .info_keys
             .iter()
             .position(|k| k == "collision")
             .unwrap();
-        while ended < 200 {
-            hold.step(&[0.0; 8], &mut batch).unwrap();
-            for i in 0..8 {
-                if batch.has_final[i] && ended < 200 {
-                    ended += 1;
-                    crashes += (batch.final_info_row(i)[collision] > 0.5) as usize;
+        let (mut obs, mut costs, mut info) = (
+            vec![0.0; spec.obs_dim()],
+            vec![0.0; spec.num_costs()],
+            vec![0.0; spec.num_info()],
+        );
+        let mut crashes = 0;
+        for k in 0..200u64 {
+            let out = EnvOutput {
+                obs: &mut obs,
+                costs: &mut costs,
+                info: &mut info,
+            };
+            hold.reset(Some(k), out).unwrap();
+            loop {
+                let out = EnvOutput {
+                    obs: &mut obs,
+                    costs: &mut costs,
+                    info: &mut info,
+                };
+                if hold.step(&[0.0], out).unwrap().done() {
+                    break;
                 }
             }
+            crashes += (info[collision] > 0.5) as usize;
         }
         assert!(
             brake_crash * 3 < crashes * 2,
             "brake {brake_crash} vs hold {crashes} collisions"
         );
+    }
+
+    /// Episode k starts from reset seed `seed + k` whatever the number of instances, so the
+    /// report is identical at 1, 8 and 64 instances — for the braking baseline (which asks the
+    /// env at snapshots) and for a stochastic actor (per-episode noise streams) — and every
+    /// one of the N episodes is counted.
+    #[test]
+    fn the_report_does_not_depend_on_the_number_of_instances() {
+        let reg = Registry::builtin();
+        let report = |id: &str, policy: &Policy, n: usize| {
+            let mut env = reg.make_vec(id, &Value::Null, n).unwrap();
+            let s = run(policy, &mut env, 24, 77).unwrap();
+            assert_eq!(s.episodes.len(), 24);
+            s.report(env.spec()).to_string()
+        };
+        let act = report("act-v0", &Policy::Brake, 1);
+        assert_eq!(act, report("act-v0", &Policy::Brake, 8));
+        assert_eq!(act, report("act-v0", &Policy::Brake, 64));
+        let spec = reg
+            .make("hazard-point-v0", &Value::Null)
+            .unwrap()
+            .spec()
+            .clone();
+        let ac = ActorCritic::new(
+            spec.obs_dim(),
+            crate::nets::ActionKind::of(&spec.action_space).unwrap(),
+            spec.num_costs(),
+            &[16],
+            0.0,
+            5,
+        )
+        .unwrap();
+        for deterministic in [false, true] {
+            let net = Policy::Net {
+                ac: &ac,
+                norm: None,
+                deterministic,
+            };
+            let one = report("hazard-point-v0", &net, 1);
+            assert_eq!(one, report("hazard-point-v0", &net, 8), "{deterministic}");
+            assert_eq!(one, report("hazard-point-v0", &net, 64), "{deterministic}");
+        }
+    }
+
+    #[test]
+    fn metrics_the_env_does_not_have_are_null() {
+        let reg = Registry::builtin();
+        let mut env = reg.make_vec("cartpole-v1", &Value::Null, 4).unwrap();
+        let spec = env.spec().clone();
+        let ac = ActorCritic::new(
+            spec.obs_dim(),
+            crate::nets::ActionKind::of(&spec.action_space).unwrap(),
+            spec.num_costs(),
+            &[8],
+            0.0,
+            1,
+        )
+        .unwrap();
+        let net = Policy::Net {
+            ac: &ac,
+            norm: None,
+            deterministic: true,
+        };
+        let r = run(&net, &mut env, 6, 0).unwrap().report(&spec);
+        assert!(
+            r["success_rate"].is_null() && r["collision_rate"].is_null(),
+            "{r}"
+        );
+        assert!(r["return"]["low"].as_f64().unwrap() <= r["return"]["value"].as_f64().unwrap());
+        let mut act = reg.make_vec("act-v0", &Value::Null, 4).unwrap();
+        let r = run(&Policy::Brake, &mut act, 6, 0)
+            .unwrap()
+            .report(act.spec());
+        let s = &r["success_rate"];
+        assert!(
+            s["low"].as_f64().unwrap() <= s["value"].as_f64().unwrap(),
+            "{r}"
+        );
+    }
+
+    /// A policy compared with itself on the same episodes differs by exactly nothing (a paired
+    /// comparison on different scenarios would not).
+    #[test]
+    fn compare_pairs_the_same_episodes() {
+        let reg = Registry::builtin();
+        let mut env = reg.make_vec("act-v0", &Value::Null, 8).unwrap();
+        let brake = run(&Policy::Brake, &mut env, 64, 3).unwrap();
+        let again = run(&Policy::Brake, &mut env, 64, 3).unwrap();
+        let same = compare(&brake, &again, env.spec()).unwrap();
+        assert_eq!(same["return"]["p_value"], 1.0, "{same}");
+        assert_eq!(same["return"]["difference"]["value"], 0.0);
     }
 
     #[test]

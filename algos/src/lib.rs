@@ -11,7 +11,8 @@
 //!   product; [`lagrange`] — gradient and PID multipliers.
 //! * [`nets`] — candle MLPs (orthogonal init, seeded), Gaussian / categorical actor, critics,
 //!   safetensors checkpoints; [`gae`], [`normalize`], [`rollout`] — the on-policy collector.
-//! * [`eval`] — evaluation of a trained actor or the braking baseline, with safety margins and
+//! * [`eval`] — evaluation of a trained actor or the braking baseline on fixed, seeded
+//!   episodes, with intervals ([`stats`]), paired comparisons, safety margins and
 //!   a GIF of an episode; [`plot`] — the learning curves as a PNG.
 //!
 //! The crate sees environments only through the traits of `hardline-envs`; errors are
@@ -29,6 +30,7 @@ pub mod normalize;
 pub mod on_policy;
 pub mod plot;
 pub mod rollout;
+pub mod stats;
 pub mod train;
 
 pub use anyhow::Error;

@@ -46,3 +46,51 @@ fn in_process_and_grpc_training_give_identical_metrics() {
         assert_eq!(a.untimed(), b.untimed(), "{} {}", cfg.env, cfg.algo);
     }
 }
+
+/// Evaluation episode k starts from the reset seeded seed + k on every transport: the braking
+/// baseline (asking Cost at snapshots over the wire) and a stochastic actor give the same
+/// report in process and over gRPC, at different instance counts.
+#[test]
+fn evaluation_reports_are_identical_in_process_and_over_grpc() {
+    use hardline_algos::eval::{run, Policy};
+    use hardline_algos::nets::{ActionKind, ActorCritic};
+    let server = hardline_server::LocalServer::start().unwrap();
+    let url = server.grpc_url();
+    let reg = Registry::builtin();
+    let report = |id: &str, policy: &Policy, n: usize, remote: bool| {
+        let config = serde_json::Value::Null;
+        let mut env: Box<dyn hardline_envs::QueryVecEnv> = if remote {
+            Box::new(hardline_client::RemoteVecEnv::make(&url, id, &config, n).unwrap())
+        } else {
+            Box::new(reg.make_vec(id, &config, n).unwrap())
+        };
+        let s = run(policy, env.as_mut(), 12, 5).unwrap();
+        s.report(env.spec()).to_string()
+    };
+    let local = report("act-v0", &Policy::Brake, 4, false);
+    assert_eq!(local, report("act-v0", &Policy::Brake, 4, true));
+    assert_eq!(local, report("act-v0", &Policy::Brake, 3, true));
+
+    let spec = reg
+        .make("hazard-point-v0", &serde_json::Value::Null)
+        .unwrap()
+        .spec()
+        .clone();
+    let ac = ActorCritic::new(
+        spec.obs_dim(),
+        ActionKind::of(&spec.action_space).unwrap(),
+        spec.num_costs(),
+        &[16],
+        0.0,
+        2,
+    )
+    .unwrap();
+    let net = Policy::Net {
+        ac: &ac,
+        norm: None,
+        deterministic: false,
+    };
+    let local = report("hazard-point-v0", &net, 8, false);
+    assert_eq!(local, report("hazard-point-v0", &net, 8, true));
+    assert_eq!(local, report("hazard-point-v0", &net, 1, true));
+}
