@@ -60,20 +60,35 @@ impl Brake {
             .map_or(self.candidates[4], |k| self.candidates[k])
     }
 
-    /// The action for `env` from its live state, asking its `cost` for every candidate.
+    /// The action for `env` from its live state, asking its `cost` for the candidates in
+    /// order and stopping at the first free one (the same choice as [`Brake::choose`]).
     pub fn act(&self, env: &mut dyn Env) -> Result<f32, EnvError> {
         let (nc, ni) = (self.num_costs, self.num_info);
-        let (mut costs, mut infos) = (vec![0.0; 5 * nc], vec![0.0; 5 * ni]);
-        for (k, a) in self.candidates.iter().enumerate() {
-            env.cost(
-                &[*a],
-                &mut costs[k * nc..(k + 1) * nc],
-                &mut infos[k * ni..(k + 1) * ni],
-            )?;
+        let (mut costs, mut infos) = ([0.0f32; 5 * MAX_CHANNELS], [0.0f32; 5 * MAX_CHANNELS]);
+        if nc > MAX_CHANNELS || ni > MAX_CHANNELS {
+            let (mut costs, mut infos) = (vec![0.0; 5 * nc], vec![0.0; 5 * ni]);
+            for (k, a) in self.candidates.iter().enumerate() {
+                env.cost(
+                    &[*a],
+                    &mut costs[k * nc..(k + 1) * nc],
+                    &mut infos[k * ni..(k + 1) * ni],
+                )?;
+            }
+            return Ok(self.choose(&costs, &infos));
         }
-        Ok(self.choose(&costs, &infos))
+        for (k, a) in self.candidates.iter().enumerate() {
+            let row = &mut costs[k * nc..(k + 1) * nc];
+            env.cost(&[*a], row, &mut infos[k * ni..(k + 1) * ni])?;
+            if row.iter().sum::<f32>() == 0.0 {
+                return Ok(*a);
+            }
+        }
+        Ok(self.choose(&costs[..5 * nc], &infos[..5 * ni]))
     }
 }
+
+/// Channels and info keys [`Brake::act`] scores on the stack; more take a heap path.
+const MAX_CHANNELS: usize = 32;
 
 #[cfg(test)]
 mod tests {
