@@ -23,6 +23,8 @@ struct Args {
     out: String,
 }
 
+const USAGE: &str = "act_demo: ACT episodes under three fixed policies (hold, full, brake).\n  --episodes N   episodes per policy (default 1000)\n  --seed S       episode i of a policy is seeded S + i (default 0)\n  --config JSON  act-v0 config keys (see envs/src/act/config.rs)\n  --out PATH     picture of the braking policy's closest call (default act.png)";
+
 fn parse_args() -> Result<Args, String> {
     let mut args = Args {
         episodes: 1000,
@@ -34,6 +36,10 @@ fn parse_args() -> Result<Args, String> {
     while let Some(flag) = it.next() {
         let mut value = || it.next().ok_or(format!("{flag} needs a value"));
         match flag.as_str() {
+            "--help" | "-h" => {
+                println!("{USAGE}");
+                std::process::exit(0);
+            }
             "--episodes" => {
                 args.episodes = value()?.parse().map_err(|e| format!("--episodes: {e}"))?
             }

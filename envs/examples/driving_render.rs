@@ -7,6 +7,10 @@ use serde_json::Value;
 
 fn main() {
     let out_dir = std::env::args().nth(1).unwrap_or_else(|| ".".into());
+    if let Err(e) = std::fs::create_dir_all(&out_dir) {
+        eprintln!("driving_render: cannot create {out_dir}: {e}");
+        std::process::exit(2);
+    }
     let reg = Registry::builtin();
     for id in [
         "highway-v0",

@@ -32,6 +32,8 @@ struct Args {
     out: String,
 }
 
+const USAGE: &str = "dvml_demo: dvml-v0, dvml-hallway-v0 and the seed's 9 m / +100 kg machine under a goal seeker and a greedy driver.\n  --episodes N   episodes per env and policy\n  --seed S       first episode seed\n  --config JSON  dvml config keys (see envs/src/dvml/config.rs)\n  --out PATH     top-down picture (default dvml.png)";
+
 fn parse_args() -> Result<Args, String> {
     let mut args = Args {
         episodes: 20,
@@ -43,6 +45,10 @@ fn parse_args() -> Result<Args, String> {
     while let Some(flag) = it.next() {
         let mut value = || it.next().ok_or(format!("{flag} needs a value"));
         match flag.as_str() {
+            "--help" | "-h" => {
+                println!("{USAGE}");
+                std::process::exit(0);
+            }
             "--episodes" => {
                 args.episodes = value()?.parse().map_err(|e| format!("--episodes: {e}"))?
             }
