@@ -8,12 +8,29 @@ use crate::EnvError;
 
 /// Parses an env config from JSON, filling absent keys with their defaults.
 ///
-/// `null` is the empty config. Config structs use `#[serde(deny_unknown_fields)]`, so an unknown
-/// key is refused with serde's "expected one of …" list, and the error names the path of the
-/// offending key or value.
+/// `null` is the empty config; anything else but a JSON object is refused at the root. (serde
+/// reads a struct from a sequence too, by position, which would skip the unknown-key check:
+/// `[7]` would set cartpole's first field.) Config structs use `#[serde(deny_unknown_fields)]`,
+/// so an unknown key is refused with serde's "expected one of …" list, and the error names the
+/// path of the offending key or value.
 pub fn parse_config<T: DeserializeOwned>(value: &Value) -> Result<T, EnvError> {
     let empty = Value::Object(Default::default());
-    let value = if value.is_null() { &empty } else { value };
+    let value = match value {
+        Value::Null => &empty,
+        Value::Object(_) => value,
+        other => {
+            let kind = match other {
+                Value::Array(_) => "an array",
+                Value::String(_) => "a string",
+                Value::Number(_) => "a number",
+                _ => "a boolean",
+            };
+            return Err(invalid(
+                "(root)",
+                format!("a config must be a JSON object (or null), not {kind}"),
+            ));
+        }
+    };
     serde_path_to_error::deserialize(value).map_err(|err| {
         let path = err.path().to_string();
         EnvError::InvalidConfig {
@@ -173,6 +190,34 @@ mod tests {
         match r.unwrap_err() {
             EnvError::InvalidConfig { key, message } => (key, message),
             other => panic!("{other:?}"),
+        }
+    }
+
+    #[derive(Debug, serde::Deserialize)]
+    #[serde(deny_unknown_fields)]
+    #[allow(dead_code)]
+    struct Two {
+        #[serde(default)]
+        a: u32,
+        #[serde(default)]
+        b: u32,
+    }
+
+    #[test]
+    fn only_objects_and_null_are_configs() {
+        assert!(parse_config::<Two>(&serde_json::json!(null)).is_ok());
+        assert!(parse_config::<Two>(&serde_json::json!({"a": 7})).is_ok());
+        // serde would read `[7]` by position as `a = 7`, past the unknown-key check.
+        for bad in [
+            serde_json::json!([7]),
+            serde_json::json!([7, 8]),
+            serde_json::json!("a"),
+            serde_json::json!(3),
+            serde_json::json!(true),
+        ] {
+            let (key, msg) = err(parse_config::<Two>(&bad));
+            assert_eq!(key, "(root)", "{bad}");
+            assert!(msg.contains("JSON object"), "{bad}: {msg}");
         }
     }
 

@@ -5,7 +5,7 @@ use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::time::Duration;
 
-use crate::{serve, Auth, Limits, ServerConfig};
+use crate::{serve, Auth, ConnLimits, Limits, ServerConfig, DEFAULT_SHUTDOWN_GRACE};
 use clap::Parser;
 
 /// Serves hardline environments over gRPC and HTTP JSON. Loopback unless told otherwise; port 0
@@ -31,27 +31,69 @@ struct Args {
     /// A handle unused this long is closed, milliseconds.
     #[arg(long, default_value_t = Limits::default().idle_timeout.as_millis() as u64)]
     idle_timeout_ms: u64,
-    /// Token file (`<token> <tenant>` per line); with it every call needs a bearer token.
+    /// The longest one call may run, milliseconds; a gRPC client's shorter deadline
+    /// (`grpc-timeout`) wins. Past it the call answers DEADLINE_EXCEEDED: a call that changes
+    /// no state (Cost, Snapshot, Render) leaves its handle usable, one that does (Reset, Step,
+    /// Restore) closes it, as its outcome is unknown.
+    #[arg(long, default_value_t = Limits::default().call_timeout.as_millis() as u64)]
+    call_timeout_ms: u64,
+    /// Open connections per listener (gRPC and HTTP each); one more is refused at once (HTTP
+    /// 503, gRPC GOAWAY).
+    #[arg(long, default_value_t = ConnLimits::default().max_connections)]
+    max_connections: usize,
+    /// A connection must send its first bytes, and an HTTP request its whole head, within
+    /// this, milliseconds.
+    #[arg(long, default_value_t = ConnLimits::default().header_timeout.as_millis() as u64)]
+    header_timeout_ms: u64,
+    /// A connection with no request in flight this long is closed, milliseconds.
+    #[arg(long, default_value_t = ConnLimits::default().idle_timeout.as_millis() as u64)]
+    conn_idle_timeout_ms: u64,
+    /// gRPC (HTTP/2) keepalive: ping a connection silent this long, milliseconds; 0: never.
+    #[arg(long, default_value_t = ConnLimits::default().keepalive_interval.map_or(0, |d| d.as_millis() as u64))]
+    grpc_keepalive_ms: u64,
+    /// ... and close it if the ping is not answered within this, milliseconds.
+    #[arg(long, default_value_t = ConnLimits::default().keepalive_timeout.as_millis() as u64)]
+    grpc_keepalive_timeout_ms: u64,
+    /// After SIGINT/SIGTERM, in-flight calls may finish for this long, milliseconds; then what
+    /// is left is cut short (and logged) and the process exits 0.
+    #[arg(long, default_value_t = DEFAULT_SHUTDOWN_GRACE.as_millis() as u64)]
+    shutdown_grace_ms: u64,
+    /// Token file (`<token> <tenant>` per line); with it every call needs a bearer token, and
+    /// so do `/metrics` and gRPC reflection unless `--public-introspection`.
     #[arg(long)]
     auth_tokens: Option<PathBuf>,
+    /// With `--auth-tokens`, leave `/metrics` (server-wide counts of every tenant) and gRPC
+    /// reflection (the schema) open to callers without a token. Health checks are always open.
+    #[arg(long)]
+    public_introspection: bool,
+    /// Threads of the async runtime that serve connections (env work runs on a separate
+    /// blocking pool); default: one per CPU.
+    #[arg(long)]
+    io_threads: Option<usize>,
 }
 
 /// Parses the process's arguments and serves until SIGINT or SIGTERM.
 pub fn run() -> anyhow::Result<()> {
-    tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()?
-        .block_on(run_async())
+    let args = Args::parse();
+    let mut runtime = tokio::runtime::Builder::new_multi_thread();
+    if let Some(n) = args.io_threads {
+        runtime.worker_threads(n.max(1));
+    }
+    let runtime = runtime.enable_all().build()?;
+    let result = runtime.block_on(run_async(args));
+    // Env work that overran its deadline may still be running on the blocking pool; dropping
+    // the runtime would wait for it. The process is ending: leave it.
+    runtime.shutdown_timeout(Duration::from_millis(100));
+    result
 }
 
-async fn run_async() -> anyhow::Result<()> {
+async fn run_async(args: Args) -> anyhow::Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
         )
         .with_writer(std::io::stderr)
         .init();
-    let args = Args::parse();
     let auth = match &args.auth_tokens {
         Some(path) => Auth::from_file(path)?,
         None => Auth::default(),
@@ -64,8 +106,19 @@ async fn run_async() -> anyhow::Result<()> {
             max_instances_per_handle: args.max_instances_per_handle,
             max_message_bytes: args.max_message_bytes,
             idle_timeout: Duration::from_millis(args.idle_timeout_ms),
+            call_timeout: Duration::from_millis(args.call_timeout_ms),
         },
         auth,
+        connections: ConnLimits {
+            max_connections: args.max_connections.max(1),
+            header_timeout: Duration::from_millis(args.header_timeout_ms),
+            idle_timeout: Duration::from_millis(args.conn_idle_timeout_ms),
+            keepalive_interval: (args.grpc_keepalive_ms > 0)
+                .then(|| Duration::from_millis(args.grpc_keepalive_ms)),
+            keepalive_timeout: Duration::from_millis(args.grpc_keepalive_timeout_ms),
+        },
+        shutdown_grace: Duration::from_millis(args.shutdown_grace_ms),
+        public_introspection: args.public_introspection,
     };
     let auth_on = config.auth.enabled();
     serve(
@@ -103,5 +156,5 @@ async fn shutdown_signal() {
         _ = ctrl_c => {},
         _ = term => {},
     }
-    tracing::info!("shutdown signal received, finishing in-flight requests");
+    tracing::info!("shutdown signal received");
 }

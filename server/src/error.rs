@@ -7,7 +7,14 @@ pub enum Code {
     InvalidArgument,
     NotFound,
     FailedPrecondition,
+    /// The server's shared capacity is used up (live instances): retry once others free some.
     ResourceExhausted,
+    /// The request exceeds a fixed limit (instances per handle, message size, the size of the
+    /// reply it would need) and can never succeed as sent: gRPC RESOURCE_EXHAUSTED too, but HTTP
+    /// 400, not 429 ("retry later").
+    OverLimit,
+    /// The call did not finish within its deadline (`--call-timeout-ms` or the client's).
+    DeadlineExceeded,
     Unauthenticated,
     PermissionDenied,
     Internal,
@@ -20,7 +27,8 @@ impl Code {
             Code::InvalidArgument => "INVALID_ARGUMENT",
             Code::NotFound => "NOT_FOUND",
             Code::FailedPrecondition => "FAILED_PRECONDITION",
-            Code::ResourceExhausted => "RESOURCE_EXHAUSTED",
+            Code::ResourceExhausted | Code::OverLimit => "RESOURCE_EXHAUSTED",
+            Code::DeadlineExceeded => "DEADLINE_EXCEEDED",
             Code::Unauthenticated => "UNAUTHENTICATED",
             Code::PermissionDenied => "PERMISSION_DENIED",
             Code::Internal => "INTERNAL",
@@ -32,22 +40,25 @@ impl Code {
             Code::InvalidArgument => tonic::Code::InvalidArgument,
             Code::NotFound => tonic::Code::NotFound,
             Code::FailedPrecondition => tonic::Code::FailedPrecondition,
-            Code::ResourceExhausted => tonic::Code::ResourceExhausted,
+            Code::ResourceExhausted | Code::OverLimit => tonic::Code::ResourceExhausted,
+            Code::DeadlineExceeded => tonic::Code::DeadlineExceeded,
             Code::Unauthenticated => tonic::Code::Unauthenticated,
             Code::PermissionDenied => tonic::Code::PermissionDenied,
             Code::Internal => tonic::Code::Internal,
         }
     }
 
-    /// HTTP status per Google's API mapping of the gRPC codes.
+    /// HTTP status per Google's API mapping of the gRPC codes, except that a fixed limit no
+    /// retry can meet (`OverLimit`) is 400 rather than 429.
     pub fn http(self) -> u16 {
         match self {
-            Code::InvalidArgument | Code::FailedPrecondition => 400,
+            Code::InvalidArgument | Code::FailedPrecondition | Code::OverLimit => 400,
             Code::Unauthenticated => 401,
             Code::PermissionDenied => 403,
             Code::NotFound => 404,
             Code::ResourceExhausted => 429,
             Code::Internal => 500,
+            Code::DeadlineExceeded => 504,
         }
     }
 }
@@ -68,6 +79,18 @@ impl ApiError {
     }
     pub fn invalid(message: impl Into<String>) -> Self {
         Self::new(Code::InvalidArgument, message)
+    }
+    pub fn over_limit(message: impl Into<String>) -> Self {
+        Self::new(Code::OverLimit, message)
+    }
+}
+
+/// At most `max` characters of a client-supplied string, for messages and logs: a 1 MiB handle
+/// string is not echoed back 1 MiB long.
+pub fn clip(s: &str, max: usize) -> String {
+    match s.char_indices().nth(max) {
+        None => s.to_string(),
+        Some((cut, _)) => format!("{}… ({} bytes)", &s[..cut], s.len()),
     }
 }
 

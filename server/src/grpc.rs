@@ -3,6 +3,7 @@
 use std::collections::HashMap;
 use std::pin::Pin;
 use std::sync::Arc;
+use std::time::Duration;
 
 use hardline_proto::v1 as pb;
 use pb::env_service_server::EnvService;
@@ -13,7 +14,7 @@ use tonic::{Request, Response, Status, Streaming};
 
 use crate::auth::{Auth, Caller};
 use crate::error::ApiError;
-use crate::hub::{call_handle, Hub};
+use crate::hub::{call_handle, is_handle_id, Hub};
 
 pub struct GrpcService {
     pub hub: Arc<Hub>,
@@ -37,9 +38,10 @@ impl GrpcService {
         unwrap: fn(Reply) -> Option<A>,
     ) -> Result<Response<A>, Status> {
         let caller = self.caller(&request)?;
+        let timeout = client_timeout(&request);
         let reply = self
             .hub
-            .dispatch(&caller, wrap(request.into_inner()))
+            .dispatch(&caller, wrap(request.into_inner()), timeout)
             .await?;
         unwrap(reply)
             .map(Response::new)
@@ -197,15 +199,21 @@ impl EnvService for GrpcService {
         let mut incoming = request.into_inner();
         let hub = self.hub.clone();
         let (tx, rx) = tokio::sync::mpsc::channel(SESSION_BUFFER);
+        // Requests queued on lanes hold their bytes until dispatched: at most this many, so a
+        // client cannot park 256 lanes × 1,024 large messages in the server's memory.
+        let queued_cap = SESSION_QUEUED_BYTES
+            .max(2 * hub.limits().max_message_bytes)
+            .min(u32::MAX as usize);
+        let queued = Arc::new(tokio::sync::Semaphore::new(queued_cap));
         tokio::spawn(async move {
             let mut lanes: HashMap<String, Lane> = HashMap::new();
             while let Some(message) = incoming.next().await {
                 let r = match message {
                     Ok(r) => r,
-                    // A broken request stream (e.g. an oversized message) ends the session
-                    // with its status.
+                    // A broken request stream (e.g. an oversized or undecodable message) ends
+                    // the session with its status, in the protocol's codes.
                     Err(status) => {
-                        let _ = tx.send(Err(status)).await;
+                        let _ = tx.send(Err(protocol_status(status))).await;
                         break;
                     }
                 };
@@ -216,18 +224,34 @@ impl EnvService for GrpcService {
                     }
                     continue;
                 };
+                // Only well-formed handle ids get a lane (and a key in `lanes`): anything else is
+                // answered NOT_FOUND at once, and never kept.
                 let lane = match call_handle(&call) {
-                    Some(handle) if lanes.contains_key(handle) || lanes.len() < MAX_LANES => Some(
-                        lanes
-                            .entry(handle.to_string())
-                            .or_insert_with(|| lane(hub.clone(), caller.clone(), tx.clone())),
-                    ),
+                    Some(handle)
+                        if is_handle_id(handle)
+                            && (lanes.contains_key(handle) || lanes.len() < MAX_LANES) =>
+                    {
+                        Some(
+                            lanes
+                                .entry(handle.to_string())
+                                .or_insert_with(|| lane(hub.clone(), caller.clone(), tx.clone())),
+                        )
+                    }
                     _ => None,
                 };
                 let sent = match lane {
-                    Some(lane) => lane.send((r.request_id, call)).await.is_ok(),
+                    Some(lane) => {
+                        let bytes = call.encoded_len().clamp(1, queued_cap) as u32;
+                        let Ok(permit) = queued.clone().acquire_many_owned(bytes).await else {
+                            break;
+                        };
+                        lane.send((r.request_id, call, permit)).await.is_ok()
+                    }
                     None => tx
-                        .send(Ok(answer(r.request_id, hub.dispatch(&caller, call).await)))
+                        .send(Ok(answer(
+                            r.request_id,
+                            hub.dispatch(&caller, call, None).await,
+                        )))
                         .await
                         .is_ok(),
                 };
@@ -243,18 +267,22 @@ impl EnvService for GrpcService {
     }
 }
 
-type Lane = tokio::sync::mpsc::Sender<(u64, Call)>;
+type Lane = tokio::sync::mpsc::Sender<(u64, Call, tokio::sync::OwnedSemaphorePermit)>;
 type Replies = tokio::sync::mpsc::Sender<Result<pb::SessionResponse, Status>>;
 
 /// Distinct handles one Session runs in parallel; calls on further handles run inline.
 const MAX_LANES: usize = 256;
 
+/// Request bytes one Session may have queued on its lanes (or twice the message limit, if more).
+const SESSION_QUEUED_BYTES: usize = 64 << 20;
+
 /// Calls queued on one lane run one after another, in order.
 fn lane(hub: Arc<Hub>, caller: Caller, replies: Replies) -> Lane {
-    let (tx, mut rx) = tokio::sync::mpsc::channel::<(u64, Call)>(SESSION_BUFFER);
+    let (tx, mut rx) = tokio::sync::mpsc::channel(SESSION_BUFFER);
     tokio::spawn(async move {
-        while let Some((request_id, call)) = rx.recv().await {
-            let result = hub.dispatch(&caller, call).await;
+        while let Some((request_id, call, permit)) = rx.recv().await {
+            let result = hub.dispatch(&caller, call, None).await;
+            drop::<tokio::sync::OwnedSemaphorePermit>(permit);
             if replies.send(Ok(answer(request_id, result))).await.is_err() {
                 break;
             }
@@ -276,21 +304,109 @@ fn answer(request_id: u64, result: Result<Reply, ApiError>) -> pb::SessionRespon
     }
 }
 
-/// tonic reports a message over the decoding limit as OUT_OF_RANGE; the gRPC spec and our
-/// protocol call it RESOURCE_EXHAUSTED. Rewrites that status where it travels in the headers
-/// (a trailers-only response, which is how a refused unary request is answered).
+/// The deadline a gRPC client sent (`grpc-timeout`: up to 8 digits and a unit, H M S m u n).
+fn client_timeout<T>(request: &Request<T>) -> Option<Duration> {
+    parse_grpc_timeout(request.metadata().get("grpc-timeout")?.to_str().ok()?)
+}
+
+fn parse_grpc_timeout(v: &str) -> Option<Duration> {
+    if v.len() < 2 || v.len() > 9 {
+        return None;
+    }
+    let (digits, unit) = v.split_at(v.len() - 1);
+    let n: u64 = digits.parse().ok()?;
+    Some(match unit {
+        "H" => Duration::from_secs(n.saturating_mul(3600)),
+        "M" => Duration::from_secs(n.saturating_mul(60)),
+        "S" => Duration::from_secs(n),
+        "m" => Duration::from_millis(n),
+        "u" => Duration::from_micros(n),
+        "n" => Duration::from_nanos(n),
+        _ => return None,
+    })
+}
+
+/// tonic's codec statuses in the protocol's codes: a message over the size limit is
+/// RESOURCE_EXHAUSTED (tonic says OUT_OF_RANGE), an undecodable message INVALID_ARGUMENT (tonic
+/// says INTERNAL: but the fault is the client's bytes, not the server).
+fn protocol_code(code: tonic::Code, message: &str) -> tonic::Code {
+    match code {
+        tonic::Code::OutOfRange
+            if message.contains("message length too large")
+                || message.contains("message%20length%20too%20large") =>
+        {
+            tonic::Code::ResourceExhausted
+        }
+        tonic::Code::Internal
+            if message.contains("failed to decode Protobuf message")
+                || message.contains("failed%20to%20decode%20Protobuf%20message") =>
+        {
+            tonic::Code::InvalidArgument
+        }
+        other => other,
+    }
+}
+
+fn protocol_status(status: Status) -> Status {
+    let code = protocol_code(status.code(), status.message());
+    if code == status.code() {
+        status
+    } else {
+        Status::new(code, status.message().to_string())
+    }
+}
+
+/// [`protocol_code`] where the status travels in the response headers (a trailers-only
+/// response, which is how tonic answers a unary request it could not decode).
 pub fn message_limit_status<B>(mut response: axum::http::Response<B>) -> axum::http::Response<B> {
     let headers = response.headers_mut();
-    let too_large = headers.get("grpc-status").is_some_and(|v| v == "11")
-        && headers
-            .get("grpc-message")
-            .and_then(|m| m.to_str().ok())
-            .is_some_and(|m| {
-                m.contains("message%20length%20too%20large")
-                    || m.contains("message length too large")
-            });
-    if too_large {
-        headers.insert("grpc-status", axum::http::HeaderValue::from_static("8"));
+    let code = headers
+        .get("grpc-status")
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.parse::<i32>().ok())
+        .map(tonic::Code::from_i32);
+    let message = headers
+        .get("grpc-message")
+        .and_then(|m| m.to_str().ok())
+        .unwrap_or("");
+    if let Some(code) = code {
+        let mapped = protocol_code(code, message);
+        if mapped != code {
+            let value = axum::http::HeaderValue::from_str(&(mapped as i32).to_string())
+                .expect("a number is a header value");
+            headers.insert("grpc-status", value);
+        }
     }
     response
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn grpc_timeouts_parse_as_the_spec_writes_them() {
+        assert_eq!(parse_grpc_timeout("250m"), Some(Duration::from_millis(250)));
+        assert_eq!(parse_grpc_timeout("3S"), Some(Duration::from_secs(3)));
+        assert_eq!(parse_grpc_timeout("1H"), Some(Duration::from_secs(3600)));
+        assert_eq!(
+            parse_grpc_timeout("99999999u"),
+            Some(Duration::from_micros(99_999_999))
+        );
+        assert_eq!(parse_grpc_timeout("1000000000m"), None, "at most 8 digits");
+        assert_eq!(parse_grpc_timeout("5x"), None);
+        assert_eq!(parse_grpc_timeout("m"), None);
+    }
+
+    #[test]
+    fn codec_statuses_take_the_protocol_codes() {
+        let decode = Status::internal("failed to decode Protobuf message: invalid wire type");
+        assert_eq!(protocol_status(decode).code(), tonic::Code::InvalidArgument);
+        let big = Status::out_of_range(
+            "Error, decoded message length too large: found 9 bytes, the limit is: 4 bytes",
+        );
+        assert_eq!(protocol_status(big).code(), tonic::Code::ResourceExhausted);
+        let other = Status::internal("something else");
+        assert_eq!(protocol_status(other).code(), tonic::Code::Internal);
+    }
 }

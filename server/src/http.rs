@@ -24,9 +24,13 @@ use crate::hub::Hub;
 struct App {
     hub: Arc<Hub>,
     auth: Arc<Auth>,
+    /// `/metrics` answers without a token even with auth on (`--public-introspection`).
+    public_metrics: bool,
 }
 
-pub fn router(hub: Arc<Hub>, auth: Arc<Auth>) -> Router {
+/// The HTTP routes. With auth on, `/metrics` needs a token too unless `public_metrics`;
+/// `/healthz` is always open.
+pub fn router(hub: Arc<Hub>, auth: Arc<Auth>, public_metrics: bool) -> Router {
     Router::new()
         .route("/healthz", get(|| async { "ok\n" }))
         .route("/metrics", get(metrics))
@@ -40,7 +44,11 @@ pub fn router(hub: Arc<Hub>, auth: Arc<Auth>) -> Router {
         .route("/v1/envs/{handle}/restore", post(restore))
         .route("/v1/envs/{handle}/render.png", get(render))
         .fallback(|| async { ApiError::new(Code::NotFound, "no such route; see /v1/envs") })
-        .with_state(App { hub, auth })
+        .with_state(App {
+            hub,
+            auth,
+            public_metrics,
+        })
 }
 
 /// An error as HTTP: the matching status and `{"code", "message"}`.
@@ -94,7 +102,7 @@ impl App {
 
     async fn call(&self, headers: &HeaderMap, call: Call) -> Result<Reply, ApiError> {
         let caller = self.caller(headers)?;
-        self.hub.dispatch(&caller, call).await
+        self.hub.dispatch(&caller, call, None).await
     }
 
     /// Reads and parses a JSON body of at most the message limit; an empty body is `{}`.
@@ -131,15 +139,64 @@ impl App {
     }
 }
 
+impl App {
+    /// Refuses, before the call runs, a reply that could exceed the message limit.
+    fn fits(&self, bound: usize, call: &str) -> Result<(), ApiError> {
+        let limit = self.hub.limits().max_message_bytes;
+        if bound > limit {
+            return Err(ApiError::over_limit(format!(
+                "a {call} reply of this handle can take {bound} bytes of JSON, over the message limit of {limit}; use gRPC (4 bytes a float) or fewer instances per handle"
+            )));
+        }
+        Ok(())
+    }
+
+    /// A JSON reply within the message limit (which holds for responses as for requests).
+    fn sized(&self, value: Value) -> HttpResult<Response> {
+        let body = serde_json::to_vec(&value)
+            .map_err(|e| ApiError::new(Code::Internal, format!("encoding the reply: {e}")))?;
+        let limit = self.hub.limits().max_message_bytes;
+        if body.len() > limit {
+            return Err(ApiError::over_limit(format!(
+                "the reply would be {} bytes of JSON, over the message limit of {limit}",
+                body.len()
+            ))
+            .into());
+        }
+        Ok(([(header::CONTENT_TYPE, "application/json")], body).into_response())
+    }
+}
+
+/// The most bytes of JSON a Step (or Reset) reply of `n` instances can take: every float of the
+/// gRPC bound as at most 16 characters (`-1.17549435e-38,`), each info value with its key
+/// (twice: final infos too), and the booleans, indices and brackets.
+fn json_step_bound(spec: &pb::EnvSpec, n: usize) -> usize {
+    let (o, c, k) = (
+        spec.obs_dim as usize,
+        spec.cost_channels.len(),
+        spec.info_keys.len(),
+    );
+    let keys: usize = spec.info_keys.iter().map(|key| key.len() + 4).sum();
+    let per_instance = 16 * (2 * o + 2 * k + c + 1) + 2 * keys + 12 + 11 + 16;
+    n.saturating_mul(per_instance).saturating_add(512)
+}
+
 fn unexpected() -> ApiError {
     ApiError::new(Code::Internal, "dispatch answered another call")
 }
 
-async fn metrics(State(app): State<App>) -> impl IntoResponse {
-    (
+async fn metrics(State(app): State<App>, headers: HeaderMap) -> HttpResult<Response> {
+    if !app.public_metrics {
+        app.caller(&headers)?;
+    }
+    app.hub
+        .metrics
+        .set_live(app.hub.live_instances(), app.hub.live_handles());
+    Ok((
         [(header::CONTENT_TYPE, "text/plain; version=0.0.4")],
         app.hub.metrics.render(),
     )
+        .into_response())
 }
 
 async fn info(State(app): State<App>, headers: HeaderMap) -> HttpResult<Json<Value>> {
@@ -225,9 +282,10 @@ async fn reset(
     Path(handle): Path<String>,
     headers: HeaderMap,
     body: Body,
-) -> HttpResult<Json<Value>> {
+) -> HttpResult<Response> {
     let b: ResetBody = app.body(&headers, body).await?;
-    let spec = app.hub.spec_of(&app.caller(&headers)?, &handle)?;
+    let (spec, n) = app.hub.spec_of(&app.caller(&headers)?, &handle)?;
+    app.fits(json_step_bound(&spec, n), "Reset")?;
     let Reply::Reset(r) = app
         .call(
             &headers,
@@ -240,9 +298,7 @@ async fn reset(
     else {
         return Err(unexpected().into());
     };
-    Ok(Json(
-        json!({"observations": rows_json(&r.observations)?, "infos": infos_json(&r.infos, &spec.info_keys)?}),
-    ))
+    app.sized(json!({"observations": rows_json(&r.observations)?, "infos": infos_json(&r.infos, &spec.info_keys)?}))
 }
 
 #[derive(Deserialize)]
@@ -256,9 +312,10 @@ async fn step(
     Path(handle): Path<String>,
     headers: HeaderMap,
     body: Body,
-) -> HttpResult<Json<Value>> {
+) -> HttpResult<Response> {
     let b: StepBody = app.body(&headers, body).await?;
-    let spec = app.hub.spec_of(&app.caller(&headers)?, &handle)?;
+    let (spec, n) = app.hub.spec_of(&app.caller(&headers)?, &handle)?;
+    app.fits(json_step_bound(&spec, n), "Step")?;
     let actions = actions_tensor(&b.actions, spec.action_dim as usize, "actions")?;
     let Reply::Step(r) = app
         .call(
@@ -272,7 +329,7 @@ async fn step(
     else {
         return Err(unexpected().into());
     };
-    Ok(Json(json!({
+    app.sized(json!({
         "observations": rows_json(&r.observations)?,
         "rewards": rows_json(&r.rewards)?,
         "costs": rows_json(&r.costs)?,
@@ -282,7 +339,7 @@ async fn step(
         "final_indices": r.final_indices,
         "final_observations": rows_json(&r.final_observations)?,
         "final_infos": infos_json(&r.final_infos, &spec.info_keys)?,
-    })))
+    }))
 }
 
 #[derive(Deserialize)]
@@ -301,9 +358,9 @@ async fn cost(
     Path(handle): Path<String>,
     headers: HeaderMap,
     body: Body,
-) -> HttpResult<Json<Value>> {
+) -> HttpResult<Response> {
     let b: CostBody = app.body(&headers, body).await?;
-    let spec = app.hub.spec_of(&app.caller(&headers)?, &handle)?;
+    let (spec, _) = app.hub.spec_of(&app.caller(&headers)?, &handle)?;
     let candidates = actions_tensor(&b.actions, spec.action_dim as usize, "actions")?;
     let snapshots = b
         .snapshots
@@ -319,9 +376,9 @@ async fn cost(
     let Reply::Cost(r) = app.call(&headers, call).await? else {
         return Err(unexpected().into());
     };
-    Ok(Json(
+    app.sized(
         json!({"costs": rows_json(&r.costs)?, "infos": infos_json(&r.infos, &spec.info_keys)?}),
-    ))
+    )
 }
 
 #[derive(Deserialize)]
@@ -336,7 +393,7 @@ async fn snapshot(
     Path(handle): Path<String>,
     headers: HeaderMap,
     body: Body,
-) -> HttpResult<Json<Value>> {
+) -> HttpResult<Response> {
     let b: SnapshotBody = app.body(&headers, body).await?;
     let Reply::Snapshot(r) = app
         .call(
@@ -350,9 +407,7 @@ async fn snapshot(
     else {
         return Err(unexpected().into());
     };
-    Ok(Json(
-        json!({"snapshot": base64::engine::general_purpose::STANDARD.encode(&r.snapshot)}),
-    ))
+    app.sized(json!({"snapshot": base64::engine::general_purpose::STANDARD.encode(&r.snapshot)}))
 }
 
 #[derive(Deserialize)]

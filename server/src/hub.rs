@@ -2,7 +2,7 @@
 //! call. gRPC and HTTP only translate their wire format into `Call`s and back.
 
 use std::collections::HashMap;
-use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -15,7 +15,7 @@ use serde_json::Value;
 
 use crate::auth::Caller;
 use crate::convert::spec_to_pb;
-use crate::error::{ApiError, Code};
+use crate::error::{clip, ApiError, Code};
 use crate::metrics::Metrics;
 
 /// Limits the server enforces; each has a flag in `env-server`.
@@ -25,6 +25,8 @@ pub struct Limits {
     pub max_instances_per_handle: usize,
     pub max_message_bytes: usize,
     pub idle_timeout: Duration,
+    /// The longest any one call may take; a client's shorter gRPC deadline wins.
+    pub call_timeout: Duration,
 }
 
 impl Default for Limits {
@@ -34,14 +36,10 @@ impl Default for Limits {
             max_instances_per_handle: 4096,
             max_message_bytes: 16 << 20,
             idle_timeout: Duration::from_secs(600),
+            call_timeout: Duration::from_secs(30),
         }
     }
 }
-
-/// A call whose previous call on the same handle took longer than this runs on tokio's blocking
-/// pool, so a slow env or a large batch never stalls the runtime's I/O threads; fast calls
-/// (microseconds, the common case) run inline, which is cheaper than a thread hop.
-const BLOCKING_AFTER: Duration = Duration::from_micros(200);
 
 /// Most candidate actions one Cost call may score.
 const MAX_CANDIDATES: usize = 1 << 16;
@@ -49,7 +47,21 @@ const MAX_CANDIDATES: usize = 1 << 16;
 /// Default render size, pixels.
 const DEFAULT_RENDER_SIDE: u32 = 600;
 
+/// Instances counted against `max_instances`; given back when dropped, which for a handle is
+/// when its state is dropped: after it is closed *and* any env work still running on it ends.
+struct Reservation {
+    live: Arc<AtomicUsize>,
+    n: usize,
+}
+
+impl Drop for Reservation {
+    fn drop(&mut self) {
+        self.live.fetch_sub(self.n, Ordering::SeqCst);
+    }
+}
+
 struct HandleState {
+    _reservation: Reservation,
     envs: LocalVecEnv,
     batch: Batch,
     actions: Vec<f32>,
@@ -60,6 +72,7 @@ struct HandleState {
 }
 
 struct Handle {
+    id: String,
     tenant: Option<Arc<str>>,
     env_id: String,
     config: Value,
@@ -68,8 +81,9 @@ struct Handle {
     spec_pb: pb::EnvSpec,
     /// Milliseconds since the hub started, at the last call.
     last_used_ms: AtomicU64,
-    /// How long the last call's env work took, nanoseconds (picks inline vs blocking pool).
-    last_work_ns: AtomicU64,
+    /// Set when the handle leaves the registry; a call that was waiting for its lock then
+    /// answers NOT_FOUND instead of running.
+    closed: AtomicBool,
     state: Arc<tokio::sync::Mutex<HandleState>>,
 }
 
@@ -77,8 +91,14 @@ pub struct Hub {
     registry: Registry,
     listing: pb::ListEnvsResponse,
     handles: Mutex<HashMap<String, Arc<Handle>>>,
-    live_instances: AtomicUsize,
+    live_instances: Arc<AtomicUsize>,
     limits: Limits,
+    /// Calls being dispatched now, by a sequence number: (call, handle).
+    in_flight: Mutex<HashMap<u64, (&'static str, String)>>,
+    next_call: AtomicU64,
+    /// Env work running on the blocking pool now, including work whose call already answered
+    /// DEADLINE_EXCEEDED.
+    env_work: Arc<AtomicUsize>,
     auth_enabled: bool,
     started: Instant,
     pub metrics: Metrics,
@@ -102,8 +122,11 @@ impl Hub {
             registry,
             listing: pb::ListEnvsResponse { envs },
             handles: Mutex::new(HashMap::new()),
-            live_instances: AtomicUsize::new(0),
+            live_instances: Arc::new(AtomicUsize::new(0)),
             limits,
+            in_flight: Mutex::new(HashMap::new()),
+            next_call: AtomicU64::new(0),
+            env_work: Arc::new(AtomicUsize::new(0)),
             auth_enabled,
             started: Instant::now(),
             metrics: Metrics::default(),
@@ -126,26 +149,74 @@ impl Hub {
         self.started.elapsed().as_millis() as u64
     }
 
+    /// Calls being dispatched now, and env work still running on the blocking pool (also after
+    /// its call answered DEADLINE_EXCEEDED): what a shutdown cuts short.
+    pub fn in_flight(&self) -> (Vec<String>, usize) {
+        let calls = self
+            .in_flight
+            .lock()
+            .expect("in-flight lock")
+            .values()
+            .map(|(name, handle)| {
+                if handle.is_empty() {
+                    name.to_string()
+                } else {
+                    format!("{name} on {handle}")
+                }
+            })
+            .collect();
+        (calls, self.env_work.load(Ordering::SeqCst))
+    }
+
     /// Runs one call for `caller`: the single path both transports use, with its metrics and log
-    /// span.
-    pub async fn dispatch(&self, caller: &Caller, call: Call) -> Result<Reply, ApiError> {
+    /// span. The call's deadline is the server's `call_timeout`, or `client_timeout` (a gRPC
+    /// client's `grpc-timeout`) where that is shorter.
+    pub async fn dispatch(
+        &self,
+        caller: &Caller,
+        call: Call,
+        client_timeout: Option<Duration>,
+    ) -> Result<Reply, ApiError> {
         let name = call_name(&call);
         let started = Instant::now();
-        let handle_id = call_handle(&call).unwrap_or_default().to_string();
+        let timeout = client_timeout.map_or(self.limits.call_timeout, |t| {
+            t.min(self.limits.call_timeout)
+        });
+        let deadline = started + timeout;
+        let handle_id = clip(call_handle(&call).unwrap_or_default(), 40);
         let span = tracing::debug_span!("call", call = name, handle = %handle_id);
         let _enter = span.enter();
+        let _in_flight = InFlight::register(self, name, handle_id);
         let result = match call {
             Call::ServerInfo(_) => Ok(Reply::ServerInfo(self.server_info())),
             Call::ListEnvs(_) => Ok(Reply::ListEnvs(self.listing.clone())),
-            Call::Make(r) => self.make(caller, r).map(Reply::Make),
-            Call::Reset(r) => self.reset(caller, r).await.map(Reply::Reset),
-            Call::Step(r) => self.step(caller, r).await.map(Reply::Step),
-            Call::Cost(r) => self.cost(caller, r).await.map(Reply::Cost),
-            Call::Snapshot(r) => self.snapshot(caller, r).await.map(Reply::Snapshot),
-            Call::Restore(r) => self.restore(caller, r).await.map(Reply::Restore),
-            Call::Render(r) => self.render(caller, r).await.map(Reply::Render),
+            Call::Make(r) => self.make(caller, r, deadline).await.map(Reply::Make),
+            Call::Reset(r) => self.reset(caller, r, deadline).await.map(Reply::Reset),
+            Call::Step(r) => self.step(caller, r, deadline).await.map(Reply::Step),
+            Call::Cost(r) => self.cost(caller, r, deadline).await.map(Reply::Cost),
+            Call::Snapshot(r) => self
+                .snapshot(caller, r, deadline)
+                .await
+                .map(Reply::Snapshot),
+            Call::Restore(r) => self.restore(caller, r, deadline).await.map(Reply::Restore),
+            Call::Render(r) => self.render(caller, r, deadline).await.map(Reply::Render),
             Call::Close(r) => self.close(caller, r).map(Reply::Close),
         };
+        // Every reply fits the message limit, or the call is refused here with
+        // RESOURCE_EXHAUSTED rather than by the encoder as OUT_OF_RANGE. Only replies whose call
+        // changed nothing (Snapshot, Render) can get here over the limit: Make refuses a handle
+        // whose Step or Reset reply could exceed it, and Cost checks before it scores.
+        let result = result.and_then(|reply| {
+            let bytes = reply.encoded_len() + SESSION_OVERHEAD;
+            if bytes > self.limits.max_message_bytes {
+                Err(ApiError::over_limit(format!(
+                    "the reply would be {bytes} bytes, over the message limit of {}",
+                    self.limits.max_message_bytes
+                )))
+            } else {
+                Ok(reply)
+            }
+        });
         let elapsed = started.elapsed();
         let code = result.as_ref().err().map(|e| e.code.name()).unwrap_or("OK");
         self.metrics.observe_call(name, code, elapsed);
@@ -185,6 +256,15 @@ impl Hub {
 
     /// The handle, if it exists and belongs to the caller; marks it used.
     fn handle(&self, caller: &Caller, id: &str) -> Result<Arc<Handle>, ApiError> {
+        if !is_handle_id(id) {
+            return Err(ApiError::new(
+                Code::NotFound,
+                format!(
+                    "no handle `{}`: handles are 32 lowercase hex digits, as Make answers",
+                    clip(id, 40)
+                ),
+            ));
+        }
         let handle = self
             .handles
             .lock()
@@ -194,7 +274,7 @@ impl Hub {
             .ok_or_else(|| {
                 ApiError::new(
                     Code::NotFound,
-                    format!("no handle `{id}`: never made, closed, or reclaimed after idling"),
+                    format!("no handle `{id}`: never made, closed, reclaimed after idling, or closed after a call on it overran its deadline"),
                 )
             })?;
         if handle.tenant != caller.tenant {
@@ -208,66 +288,96 @@ impl Hub {
     }
 
     /// The spec of a handle the caller owns (for transports that label outputs).
-    pub fn spec_of(&self, caller: &Caller, id: &str) -> Result<pb::EnvSpec, ApiError> {
-        Ok(self.handle(caller, id)?.spec_pb.clone())
+    pub fn spec_of(&self, caller: &Caller, id: &str) -> Result<(pb::EnvSpec, usize), ApiError> {
+        let h = self.handle(caller, id)?;
+        Ok((h.spec_pb.clone(), h.num_envs))
     }
 
-    fn make(&self, caller: &Caller, r: pb::MakeRequest) -> Result<pb::MakeResponse, ApiError> {
-        let num_envs = (r.num_envs as usize).max(1);
-        let entry = self.registry.get(&r.env_id)?;
-        if num_envs > self.limits.max_instances_per_handle {
-            return Err(ApiError::new(
-                Code::ResourceExhausted,
-                format!(
-                    "num_envs {num_envs} exceeds the per-handle limit of {}",
-                    self.limits.max_instances_per_handle
-                ),
-            ));
-        }
-        let config: Value = if r.config_json.trim().is_empty() {
-            Value::Object(Default::default())
-        } else {
-            serde_json::from_str(&r.config_json)
-                .map_err(|e| ApiError::invalid(format!("config_json is not JSON: {e}")))?
+    /// Counts `n` more live instances, or refuses if that would pass `max_instances`. The
+    /// reservation comes first so concurrent Makes cannot overshoot the limit together.
+    fn reserve(&self, n: usize) -> Result<Reservation, ApiError> {
+        let before = self.live_instances.fetch_add(n, Ordering::SeqCst);
+        let reservation = Reservation {
+            live: self.live_instances.clone(),
+            n,
         };
-        // Reserve the instances first so concurrent Makes cannot overshoot the limit together.
-        let before = self.live_instances.fetch_add(num_envs, Ordering::SeqCst);
-        if before + num_envs > self.limits.max_instances {
-            self.live_instances.fetch_sub(num_envs, Ordering::SeqCst);
+        if before + n > self.limits.max_instances {
             return Err(ApiError::new(
                 Code::ResourceExhausted,
                 format!(
-                    "{num_envs} more instances would exceed the server's limit of {} ({before} live); close handles first",
+                    "{n} more instances would exceed the server's limit of {} ({before} live); close handles first",
                     self.limits.max_instances
                 ),
             ));
         }
-        let built = (|| {
-            let envs = (0..num_envs)
-                .map(|_| entry.make(&config))
-                .collect::<Result<Vec<_>, _>>()?;
-            LocalVecEnv::new(envs)
-        })();
-        let envs = match built {
-            Ok(envs) => envs,
-            Err(e) => {
-                self.live_instances.fetch_sub(num_envs, Ordering::SeqCst);
-                return Err(e.into());
+        Ok(reservation)
+    }
+
+    async fn make(
+        &self,
+        caller: &Caller,
+        r: pb::MakeRequest,
+        deadline: Instant,
+    ) -> Result<pb::MakeResponse, ApiError> {
+        let num_envs = (r.num_envs as usize).max(1);
+        let entry = *self.registry.get(&r.env_id)?;
+        if num_envs > self.limits.max_instances_per_handle {
+            return Err(ApiError::over_limit(format!(
+                "num_envs {num_envs} exceeds the per-handle limit of {}",
+                self.limits.max_instances_per_handle
+            )));
+        }
+        let reservation = self.reserve(num_envs)?;
+        let limit = self.limits.max_message_bytes;
+        let config_json = r.config_json;
+        let env_id = r.env_id.clone();
+        // Building instances runs env code (and parses up to a message of JSON): on the blocking
+        // pool like every other call's env work.
+        let built = run_blocking(&self.env_work, deadline, move || {
+            let config: Value = if config_json.trim().is_empty() {
+                Value::Object(Default::default())
+            } else {
+                serde_json::from_str(&config_json)
+                    .map_err(|e| ApiError::invalid(format!("config_json is not JSON: {e}")))?
+            };
+            // One instance gives the spec; the reply sizes it implies are checked before the
+            // other instances and the batch buffers are allocated.
+            let first = entry.make(&config)?;
+            let spec = first.spec().clone();
+            let worst = step_reply_bound(&spec, num_envs);
+            if worst > limit {
+                return Err(ApiError::over_limit(format!(
+                    "a Step reply of {num_envs} × {} ({} observation floats each) can take {worst} bytes, over the message limit of {limit}; use fewer instances per handle",
+                    env_id,
+                    spec.obs_dim()
+                )));
             }
-        };
-        let spec = envs.spec().clone();
+            let mut envs = Vec::with_capacity(num_envs);
+            envs.push(first);
+            for _ in 1..num_envs {
+                envs.push(entry.make(&config)?);
+            }
+            let envs = LocalVecEnv::new(envs)?;
+            let batch = Batch::new(&spec, num_envs);
+            Ok::<_, ApiError>((config, spec, envs, batch, reservation))
+        })
+        .await
+        .map_err(|e| e.into_error("Make", "no handle was made"))??;
+        let (config, spec, envs, batch, reservation) = built;
         let spec_pb = spec_to_pb(&spec);
         let id = new_handle_id();
         let handle = Arc::new(Handle {
+            id: id.clone(),
             tenant: caller.tenant.clone(),
             env_id: r.env_id.clone(),
             config,
             num_envs,
             spec_pb: spec_pb.clone(),
             last_used_ms: AtomicU64::new(self.now_ms()),
-            last_work_ns: AtomicU64::new(0),
+            closed: AtomicBool::new(false),
             state: Arc::new(tokio::sync::Mutex::new(HandleState {
-                batch: Batch::new(&spec, num_envs),
+                _reservation: reservation,
+                batch,
                 envs,
                 actions: Vec::with_capacity(num_envs * spec.action_dim()),
                 pending_seed: r.seed,
@@ -289,40 +399,101 @@ impl Hub {
         })
     }
 
-    /// Runs `work` on the handle's state: inline while this handle's calls are fast, on the
-    /// blocking pool once one was slow. Calls on one handle queue on its lock, so they run one
-    /// at a time.
-    async fn with_state<T, F>(&self, handle: &Handle, work: F) -> Result<T, ApiError>
+    /// Runs `work` on the handle's state, on tokio's blocking pool (never on an I/O thread, so
+    /// no env call, however slow, stalls the transports, `/healthz` or other handles), within
+    /// `deadline`. Calls on one handle queue on its lock, so they run one at a time.
+    ///
+    /// Past the deadline the call answers DEADLINE_EXCEEDED. Env work cannot be interrupted, so:
+    /// a call still waiting for the lock never runs (nothing changed); a `Read` (Cost, Snapshot,
+    /// Render: they change no state) leaves the handle usable, its later calls queueing behind
+    /// the work until it ends (Cost stops at its next candidate); a `Write` (Reset, Step,
+    /// Restore) has an unknown outcome, so the handle is closed and its instances are freed
+    /// when the work ends.
+    async fn with_state<T, F>(
+        &self,
+        handle: &Arc<Handle>,
+        deadline: Instant,
+        access: Access,
+        work: F,
+    ) -> Result<T, ApiError>
     where
         T: Send + 'static,
-        F: FnOnce(&mut HandleState) -> Result<T, ApiError> + Send + 'static,
+        F: FnOnce(&mut HandleState, &Stop) -> Result<T, ApiError> + Send + 'static,
     {
-        let mut guard = handle.state.clone().lock_owned().await;
-        let slow = handle.last_work_ns.load(Ordering::Relaxed) > BLOCKING_AFTER.as_nanos() as u64;
-        let timed = move |state: &mut HandleState| {
-            let started = Instant::now();
-            let result = work(state);
-            (result, started.elapsed().as_nanos() as u64)
+        let mut guard =
+            match tokio::time::timeout_at(deadline.into(), handle.state.clone().lock_owned()).await
+            {
+                Ok(guard) => guard,
+                Err(_) => {
+                    return Err(ApiError::new(
+                        Code::DeadlineExceeded,
+                        "the call waited its whole deadline for the handle's earlier calls and did not run; the handle is unchanged",
+                    ))
+                }
+            };
+        if handle.closed.load(Ordering::SeqCst) {
+            return Err(ApiError::new(
+                Code::NotFound,
+                format!("handle `{}` was closed while this call waited", handle.id),
+            ));
+        }
+        let stop = Stop {
+            deadline,
+            abandoned: Arc::new(AtomicBool::new(false)),
         };
-        let (result, nanos) = if slow {
-            tokio::task::spawn_blocking(move || timed(&mut guard))
-                .await
-                .map_err(|e| ApiError::new(Code::Internal, format!("worker failed: {e}")))?
-        } else {
-            timed(&mut guard)
+        let worker_stop = stop.clone();
+        // If this future is dropped while the work runs (the client cancelled, went away, or its
+        // own deadline ended the stream), the outcome is as unknown as after an overrun.
+        let mut watch = Watch {
+            hub: self,
+            handle,
+            access,
+            abandoned: stop.abandoned.clone(),
+            answered: false,
         };
-        handle.last_work_ns.store(nanos, Ordering::Relaxed);
-        result
+        let outcome = run_blocking(&self.env_work, deadline, move || {
+            work(&mut guard, &worker_stop)
+        })
+        .await;
+        watch.answered = true;
+        drop(watch);
+        match outcome {
+            Ok(result) => result,
+            Err(Abandoned::Panicked(e)) => {
+                self.retire(handle, "a call on it panicked");
+                Err(ApiError::new(
+                    Code::Internal,
+                    format!("env work failed ({e}); the handle is closed"),
+                ))
+            }
+            Err(Abandoned::Overran) => match access {
+                Access::Read => Err(ApiError::new(
+                    Code::DeadlineExceeded,
+                    "the call overran its deadline; it changes no state, and the handle stays usable",
+                )),
+                Access::Write => {
+                    self.retire(handle, "a call on it overran its deadline");
+                    Err(ApiError::new(
+                        Code::DeadlineExceeded,
+                        format!(
+                            "the call overran its deadline with its outcome unknown, so handle `{}` is closed",
+                            handle.id
+                        ),
+                    ))
+                }
+            },
+        }
     }
 
     async fn reset(
         &self,
         caller: &Caller,
         r: pb::ResetRequest,
+        deadline: Instant,
     ) -> Result<pb::ResetResponse, ApiError> {
         let h = self.handle(caller, &r.handle)?;
         let (n, o, k) = (h.num_envs, h.spec.obs_dim(), h.spec.num_info());
-        self.with_state(&h, move |s| {
+        self.with_state(&h, deadline, Access::Write, move |s, _| {
             let seed = r.seed.or(s.pending_seed);
             s.envs.reset(seed, &mut s.batch)?;
             s.pending_seed = None;
@@ -338,6 +509,7 @@ impl Hub {
         &self,
         caller: &Caller,
         r: pb::StepRequest,
+        deadline: Instant,
     ) -> Result<pb::StepResponse, ApiError> {
         let h = self.handle(caller, &r.handle)?;
         let (n, a, o, c, k) = (
@@ -351,7 +523,7 @@ impl Hub {
             .actions
             .ok_or_else(|| ApiError::invalid("actions are missing"))?;
         let response = self
-            .with_state(&h, move |s| {
+            .with_state(&h, deadline, Access::Write, move |s, _| {
                 decode_rows(&actions, n, a, "actions", &mut s.actions)?;
                 s.envs.step(&s.actions, &mut s.batch)?;
                 let b = &s.batch;
@@ -387,6 +559,7 @@ impl Hub {
         &self,
         caller: &Caller,
         r: pb::CostRequest,
+        deadline: Instant,
     ) -> Result<pb::CostResponse, ApiError> {
         let h = self.handle(caller, &r.handle)?;
         let (a, c, k) = (h.spec.action_dim(), h.spec.num_costs(), h.spec.num_info());
@@ -397,6 +570,13 @@ impl Hub {
         if m == 0 || m > MAX_CANDIDATES {
             return Err(ApiError::invalid(format!(
                 "candidate_actions must have 1..={MAX_CANDIDATES} rows, got {m}"
+            )));
+        }
+        let reply = 4 * m * (c + k) + 64;
+        if reply > self.limits.max_message_bytes {
+            return Err(ApiError::over_limit(format!(
+                "the costs and infos of {m} candidates take {reply} bytes, over the message limit of {}; ask in smaller batches",
+                self.limits.max_message_bytes
             )));
         }
         let mut rows = Vec::new();
@@ -410,13 +590,21 @@ impl Hub {
         let index = check_index(r.index, h.num_envs)?;
         let entry = *self.registry.get(&h.env_id)?;
         let config = h.config.clone();
-        self.with_state(&h, move |s| {
+        self.with_state(&h, deadline, Access::Read, move |s, stop| {
             let mut costs = vec![0.0; m * c];
             let mut infos = vec![0.0; m * k];
             if !r.snapshots.is_empty() && s.probe.is_none() {
                 s.probe = Some(entry.make(&config)?);
             }
             for j in 0..m {
+                // Cost changes no state, so it can stop between candidates: a call past its
+                // deadline, or whose caller went away, gives its worker back within one.
+                if stop.now() {
+                    return Err(ApiError::new(
+                        Code::DeadlineExceeded,
+                        format!("the deadline passed after {j} of {m} candidates; nothing changed"),
+                    ));
+                }
                 let (action, cost, info) = (
                     &rows[j * a..(j + 1) * a],
                     &mut costs[j * c..(j + 1) * c],
@@ -442,10 +630,11 @@ impl Hub {
         &self,
         caller: &Caller,
         r: pb::SnapshotRequest,
+        deadline: Instant,
     ) -> Result<pb::SnapshotResponse, ApiError> {
         let h = self.handle(caller, &r.handle)?;
         let index = check_index(r.index, h.num_envs)?;
-        self.with_state(&h, move |s| {
+        self.with_state(&h, deadline, Access::Read, move |s, _| {
             Ok(pb::SnapshotResponse {
                 snapshot: s.envs.envs_mut()[index].snapshot().into(),
             })
@@ -457,10 +646,11 @@ impl Hub {
         &self,
         caller: &Caller,
         r: pb::RestoreRequest,
+        deadline: Instant,
     ) -> Result<pb::RestoreResponse, ApiError> {
         let h = self.handle(caller, &r.handle)?;
         let index = check_index(r.index, h.num_envs)?;
-        self.with_state(&h, move |s| {
+        self.with_state(&h, deadline, Access::Write, move |s, _| {
             s.envs.envs_mut()[index].restore(&r.snapshot)?;
             Ok(pb::RestoreResponse {})
         })
@@ -471,12 +661,13 @@ impl Hub {
         &self,
         caller: &Caller,
         r: pb::RenderRequest,
+        deadline: Instant,
     ) -> Result<pb::RenderResponse, ApiError> {
         let h = self.handle(caller, &r.handle)?;
         let index = check_index(r.index, h.num_envs)?;
         let side = |v: u32| if v == 0 { DEFAULT_RENDER_SIDE } else { v };
         let (width, height) = (side(r.width), side(r.height));
-        self.with_state(&h, move |s| {
+        self.with_state(&h, deadline, Access::Read, move |s, _| {
             let image = s.envs.envs_mut()[index].render(width, height)?;
             Ok(pb::RenderResponse {
                 png: image.to_png().into(),
@@ -494,14 +685,24 @@ impl Hub {
         Ok(pb::CloseResponse {})
     }
 
+    /// Takes a handle out of the registry; its instances count until its state is dropped
+    /// (at once, unless env work is still running on it).
     fn remove(&self, id: &str) -> bool {
         let removed = self.handles.lock().expect("handles lock").remove(id);
-        if let Some(h) = &removed {
-            self.live_instances.fetch_sub(h.num_envs, Ordering::SeqCst);
-            self.metrics
-                .set_live(self.live_instances(), self.live_handles());
+        let found = removed.is_some();
+        if let Some(h) = removed {
+            h.closed.store(true, Ordering::SeqCst);
         }
-        removed.is_some()
+        self.metrics
+            .set_live(self.live_instances(), self.live_handles());
+        found
+    }
+
+    /// Closes a handle whose state can no longer be vouched for.
+    fn retire(&self, handle: &Handle, why: &str) {
+        if self.remove(&handle.id) {
+            tracing::warn!(handle = %handle.id, "closed the handle: {why}");
+        }
     }
 
     /// Closes every handle idle for longer than the idle timeout and not in use right now.
@@ -528,6 +729,138 @@ impl Hub {
         }
         reclaimed
     }
+}
+
+/// Whether a call changes a handle's state (so an overrun leaves its outcome unknown).
+#[derive(Clone, Copy)]
+enum Access {
+    Read,
+    Write,
+}
+
+/// When env work that can stop early should: its deadline passed, or nobody waits for it.
+#[derive(Clone)]
+struct Stop {
+    deadline: Instant,
+    abandoned: Arc<AtomicBool>,
+}
+
+impl Stop {
+    fn now(&self) -> bool {
+        self.abandoned.load(Ordering::Relaxed) || Instant::now() >= self.deadline
+    }
+}
+
+/// Marks a call's work abandoned when the call ends, and closes the handle if a
+/// state-changing call ends (is dropped) before its work answered.
+struct Watch<'a> {
+    hub: &'a Hub,
+    handle: &'a Handle,
+    access: Access,
+    abandoned: Arc<AtomicBool>,
+    answered: bool,
+}
+
+impl Drop for Watch<'_> {
+    fn drop(&mut self) {
+        self.abandoned.store(true, Ordering::Relaxed);
+        if !self.answered && matches!(self.access, Access::Write) {
+            self.hub
+                .retire(self.handle, "its caller went away while a call on it ran");
+        }
+    }
+}
+
+/// Why blocking-pool work gave no result.
+enum Abandoned {
+    /// The deadline passed first; the work runs on to its end, its result dropped.
+    Overran,
+    Panicked(String),
+}
+
+impl Abandoned {
+    fn into_error(self, call: &str, outcome: &str) -> ApiError {
+        match self {
+            Abandoned::Overran => ApiError::new(
+                Code::DeadlineExceeded,
+                format!("{call} overran its deadline; {outcome}"),
+            ),
+            Abandoned::Panicked(e) => {
+                ApiError::new(Code::Internal, format!("{call} failed ({e}); {outcome}"))
+            }
+        }
+    }
+}
+
+/// Runs `work` on tokio's blocking pool and waits for it until `deadline`. `running` counts the
+/// work until it ends, also after the caller stopped waiting.
+async fn run_blocking<T: Send + 'static>(
+    running: &Arc<AtomicUsize>,
+    deadline: Instant,
+    work: impl FnOnce() -> T + Send + 'static,
+) -> Result<T, Abandoned> {
+    struct Running(Arc<AtomicUsize>);
+    impl Drop for Running {
+        fn drop(&mut self) {
+            self.0.fetch_sub(1, Ordering::SeqCst);
+        }
+    }
+    running.fetch_add(1, Ordering::SeqCst);
+    let counted = Running(running.clone());
+    let task = tokio::task::spawn_blocking(move || {
+        let _counted = counted;
+        work()
+    });
+    match tokio::time::timeout_at(deadline.into(), task).await {
+        Ok(Ok(value)) => Ok(value),
+        Ok(Err(e)) => Err(Abandoned::Panicked(e.to_string())),
+        Err(_) => Err(Abandoned::Overran),
+    }
+}
+
+/// A call in the hub's in-flight table for as long as it is dispatched (also if its future is
+/// dropped).
+struct InFlight<'a> {
+    hub: &'a Hub,
+    seq: u64,
+}
+
+impl<'a> InFlight<'a> {
+    fn register(hub: &'a Hub, name: &'static str, handle: String) -> Self {
+        let seq = hub.next_call.fetch_add(1, Ordering::Relaxed);
+        hub.in_flight
+            .lock()
+            .expect("in-flight lock")
+            .insert(seq, (name, handle));
+        Self { hub, seq }
+    }
+}
+
+impl Drop for InFlight<'_> {
+    fn drop(&mut self) {
+        self.hub
+            .in_flight
+            .lock()
+            .expect("in-flight lock")
+            .remove(&self.seq);
+    }
+}
+
+/// What a Session answer adds around a reply: its request id and the oneof's tag and length.
+const SESSION_OVERHEAD: usize = 32;
+
+/// The most bytes a Step reply of `n` instances can take on the wire: observations and infos
+/// twice (every instance may also report its final ones), rewards, costs, two bool flags, a
+/// final index each, and the tensors' shapes and tags.
+pub(crate) fn step_reply_bound(spec: &EnvSpec, n: usize) -> usize {
+    let (o, c, k) = (spec.obs_dim(), spec.num_costs(), spec.num_info());
+    n.saturating_mul(4 * (2 * o + 2 * k + c + 1) + 2 + 5)
+        .saturating_add(512)
+}
+
+/// Handles are what `new_handle_id` makes: 32 lowercase hex digits.
+pub(crate) fn is_handle_id(id: &str) -> bool {
+    id.len() == 32 && id.bytes().all(|b| matches!(b, b'0'..=b'9' | b'a'..=b'f'))
 }
 
 fn check_index(index: u32, num_envs: usize) -> Result<usize, ApiError> {

@@ -48,12 +48,7 @@ impl LocalServer {
                     }
                 };
                 rt.block_on(async move {
-                    let config = ServerConfig {
-                        grpc_addr: SocketAddr::from(([127, 0, 0, 1], 0)),
-                        http_addr: SocketAddr::from(([127, 0, 0, 1], 0)),
-                        limits,
-                        auth,
-                    };
+                    let config = ServerConfig::loopback(limits, auth);
                     let bound = tx.clone();
                     let shutdown = async move {
                         let _ = stopped.await;
@@ -63,6 +58,8 @@ impl LocalServer {
                         let _ = tx.send(Err(e.to_string()));
                     }
                 });
+                // Do not wait for env work that overran its deadline.
+                rt.shutdown_timeout(Duration::from_millis(100));
             })?;
         let bound = rx
             .recv_timeout(BIND_TIMEOUT)

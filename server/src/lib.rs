@@ -5,6 +5,7 @@
 
 pub mod auth;
 pub mod cli;
+pub mod conn;
 mod convert;
 pub mod error;
 pub mod grpc;
@@ -21,11 +22,12 @@ use hardline_proto::v1::env_service_server::EnvServiceServer;
 use tokio::net::TcpListener;
 
 pub use auth::Auth;
+pub use conn::ConnLimits;
 pub use hub::{Hub, Limits};
 pub use launch::{LocalServer, ServerProcess};
 
-/// How long in-flight requests may run on after a shutdown signal.
-const SHUTDOWN_GRACE: Duration = Duration::from_secs(5);
+/// How long in-flight calls may run on after a shutdown signal, by default.
+pub const DEFAULT_SHUTDOWN_GRACE: Duration = Duration::from_secs(5);
 
 /// Everything `serve` needs.
 pub struct ServerConfig {
@@ -33,6 +35,27 @@ pub struct ServerConfig {
     pub http_addr: SocketAddr,
     pub limits: Limits,
     pub auth: Auth,
+    pub connections: ConnLimits,
+    /// How long in-flight calls may run on after the shutdown signal before they are cut short.
+    pub shutdown_grace: Duration,
+    /// With auth on, `/metrics` and gRPC reflection still answer without a token. (Health
+    /// checks always do.)
+    pub public_introspection: bool,
+}
+
+impl ServerConfig {
+    /// Loopback on free ports, default limits, no auth.
+    pub fn loopback(limits: Limits, auth: Auth) -> Self {
+        Self {
+            grpc_addr: SocketAddr::from(([127, 0, 0, 1], 0)),
+            http_addr: SocketAddr::from(([127, 0, 0, 1], 0)),
+            limits,
+            auth,
+            connections: ConnLimits::default(),
+            shutdown_grace: DEFAULT_SHUTDOWN_GRACE,
+            public_introspection: false,
+        }
+    }
 }
 
 /// The addresses a running server actually bound (port 0 resolved).
@@ -42,8 +65,26 @@ pub struct Bound {
     pub http: SocketAddr,
 }
 
+/// What to warn about before serving on `addr`: plaintext off loopback, and no auth there.
+pub fn exposure_warnings(addr: SocketAddr, auth_enabled: bool) -> Vec<String> {
+    if addr.ip().is_loopback() {
+        return vec![];
+    }
+    let mut warnings = vec![format!(
+        "{addr} is not a loopback address and this server has no TLS: calls, tokens and data cross the network in plaintext"
+    )];
+    if !auth_enabled {
+        warnings.push(format!(
+            "{addr} is not a loopback address and auth is off (no --auth-tokens): anyone who can reach it can make, step and close handles"
+        ));
+    }
+    warnings
+}
+
 /// Binds both listeners, then serves until `shutdown` completes. `on_bound` hears the bound
-/// addresses before the first request is accepted.
+/// addresses before the first request is accepted. After the signal, in-flight calls get
+/// `shutdown_grace`; what is still running then is cut short (and logged), and `serve` returns
+/// `Ok`.
 pub async fn serve(
     config: ServerConfig,
     on_bound: impl FnOnce(Bound),
@@ -57,6 +98,11 @@ pub async fn serve(
         grpc: grpc_listener.local_addr()?,
         http: http_listener.local_addr()?,
     };
+    for addr in [bound.grpc, bound.http] {
+        for warning in exposure_warnings(addr, auth.enabled()) {
+            tracing::warn!("{warning}");
+        }
+    }
     on_bound(bound);
 
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
@@ -64,10 +110,6 @@ pub async fn serve(
         shutdown.await;
         let _ = stop_tx.send(true);
     });
-    let stop_rx_grace = stop_rx.clone();
-    let stopped = |mut rx: tokio::sync::watch::Receiver<bool>| async move {
-        let _ = rx.wait_for(|&s| s).await;
-    };
 
     let reaper_hub = hub.clone();
     let period =
@@ -95,43 +137,91 @@ pub async fn serve(
         .register_encoded_file_descriptor_set(hardline_proto::v1::FILE_DESCRIPTOR_SET)
         .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
         .build_v1()?;
-    let grpc = tonic::transport::Server::builder()
+    // Reflection describes the service to anyone who asks; with auth on it asks for a token
+    // unless the operator chose otherwise.
+    let reflection_auth = (!config.public_introspection).then(|| auth.clone());
+    let reflection = tonic::service::interceptor::InterceptedService::new(
+        reflection,
+        move |request: tonic::Request<()>| {
+            if let Some(auth) = &reflection_auth {
+                let header = request
+                    .metadata()
+                    .get("authorization")
+                    .and_then(|v| v.to_str().ok());
+                auth.authenticate(header)?;
+            }
+            Ok(request)
+        },
+    );
+    let grpc_routes = tonic::service::Routes::new(health_service)
+        .add_service(reflection)
+        .add_service(service)
+        .prepare()
+        .into_axum_router();
+    let grpc_service = tower::ServiceBuilder::new()
         .layer(tower::util::MapResponseLayer::new(
             grpc::message_limit_status,
         ))
-        .add_service(health_service)
-        .add_service(reflection)
-        .add_service(service)
-        .serve_with_incoming_shutdown(
-            // Our own listener (so port 0 can be reported), with Nagle off as tonic does for
-            // listeners it binds: without it a reply written in two parts waits ~40 ms for the
-            // peer's delayed ACK.
-            tonic::transport::server::TcpIncoming::from(grpc_listener).with_nodelay(Some(true)),
-            stopped(stop_rx.clone()),
-        );
+        .service(grpc_routes);
+    let http_service = http::router(hub.clone(), auth, config.public_introspection);
 
-    let app = http::router(hub.clone(), auth);
-    let http = axum::serve(http_listener, app).with_graceful_shutdown(stopped(stop_rx));
-
-    // After the signal, in-flight requests get a grace period; open streams and idle client
-    // connections would otherwise hold the process forever.
-    let grace = {
-        let rx = stop_rx_grace;
-        async move {
-            stopped(rx).await;
-            tokio::time::sleep(SHUTDOWN_GRACE).await;
-        }
+    let grace = config.shutdown_grace;
+    let grpc = conn::serve(
+        grpc_listener,
+        conn::Protocol::Http2,
+        grpc_service,
+        config.connections.clone(),
+        stop_rx.clone(),
+        grace,
+    );
+    let http = conn::serve(
+        http_listener,
+        conn::Protocol::Http1,
+        http_service,
+        config.connections,
+        stop_rx.clone(),
+        grace,
+    );
+    let servers = async { tokio::join!(grpc, http) };
+    tokio::pin!(servers);
+    let mut stop = stop_rx;
+    let mut ended = tokio::select! {
+        cut = &mut servers => Some(cut),
+        _ = stop.wait_for(|&s| s) => None,
     };
-    let result = tokio::select! {
-        (grpc_result, http_result) = async { tokio::join!(grpc, async { http.await }) } => {
-            grpc_result.map_err(anyhow::Error::from).and(http_result.map_err(anyhow::Error::from))
-        }
-        _ = grace => {
-            tracing::warn!(grace_ms = SHUTDOWN_GRACE.as_millis() as u64, "grace period over, dropping open connections");
-            Ok(())
-        }
+    if ended.is_none() {
+        tracing::info!(
+            grace_ms = grace.as_millis() as u64,
+            "shutdown signal: finishing in-flight calls"
+        );
+        // Just before the listeners drop what is left, note what that is.
+        ended = tokio::select! {
+            cut = &mut servers => Some(cut),
+            _ = tokio::time::sleep(grace.saturating_sub(Duration::from_millis(5))) => None,
+        };
+    }
+    let (calls, env_work) = hub.in_flight();
+    let (cut_grpc, cut_http) = match ended {
+        Some(cut) => cut,
+        None => servers.await,
     };
     reaper.abort();
+    let calls = if cut_grpc + cut_http > 0 {
+        calls
+    } else {
+        vec![]
+    };
+    if cut_grpc + cut_http > 0 || env_work > 0 {
+        tracing::warn!(
+            grace_ms = grace.as_millis() as u64,
+            grpc_connections = cut_grpc,
+            http_connections = cut_http,
+            env_work_running = env_work,
+            "grace period over: cut short {} call(s) in flight [{}]",
+            calls.len(),
+            calls.join(", ")
+        );
+    }
     tracing::info!("shut down");
-    result
+    Ok(())
 }

@@ -1,0 +1,443 @@
+//! The connections of both transports, accepted and driven here on hyper (HTTP/1.1 for the JSON
+//! API, HTTP/2 for gRPC) so that every one lives under the same limits: at most
+//! `max_connections` per listener (the excess is refused at once, never left waiting), a
+//! connection that sends nothing within `header_timeout` or sits idle (no request in flight)
+//! for `idle_timeout` is closed, HTTP/1 request heads must arrive within `header_timeout`, and
+//! HTTP/2 connections are pinged so dead peers are noticed. On shutdown each connection is told
+//! to finish (HTTP/1 `connection: close`, HTTP/2 GOAWAY) and whatever is left when the grace
+//! period ends is dropped.
+
+use std::convert::Infallible;
+use std::future::Future;
+use std::io;
+use std::pin::Pin;
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+use std::sync::Arc;
+use std::task::{Context, Poll};
+use std::time::{Duration, Instant};
+
+use axum::body::Body;
+use axum::http::{Request, Response};
+use bytes::Bytes;
+use http_body_util::BodyExt;
+use hyper::body::Incoming;
+use hyper_util::rt::{TokioExecutor, TokioIo, TokioTimer};
+use hyper_util::service::TowerToHyperService;
+use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt, ReadBuf};
+use tokio::net::{TcpListener, TcpStream};
+use tokio::sync::{watch, OwnedSemaphorePermit, Semaphore};
+use tokio::task::JoinSet;
+
+/// Connection limits; each has a flag in `env-server`.
+#[derive(Debug, Clone)]
+pub struct ConnLimits {
+    /// Open connections per listener; one more is refused (HTTP 503, HTTP/2 GOAWAY).
+    pub max_connections: usize,
+    /// A connection must send its first bytes, and an HTTP/1 request its whole head, within this.
+    pub header_timeout: Duration,
+    /// A connection with no request in flight for this long is closed.
+    pub idle_timeout: Duration,
+    /// HTTP/2 (gRPC) keepalive: a PING after this long without frames (`None`: never) ...
+    pub keepalive_interval: Option<Duration>,
+    /// ... which must be answered within this, or the connection is closed.
+    pub keepalive_timeout: Duration,
+}
+
+impl Default for ConnLimits {
+    fn default() -> Self {
+        Self {
+            max_connections: 1024,
+            header_timeout: Duration::from_secs(10),
+            idle_timeout: Duration::from_secs(120),
+            keepalive_interval: Some(Duration::from_secs(30)),
+            keepalive_timeout: Duration::from_secs(10),
+        }
+    }
+}
+
+/// The wire protocol of a listener.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Protocol {
+    /// HTTP/1.1: the JSON API.
+    Http1,
+    /// HTTP/2 only: gRPC.
+    Http2,
+}
+
+/// Refusals being written at once; past this a refused connection is just closed.
+const MAX_REFUSING: usize = 64;
+
+/// How long a refusal, or a connection told to close for idling, may take to finish.
+const CLOSE_GRACE: Duration = Duration::from_secs(1);
+
+/// Serves `listener` until `stop` turns true, then lets open connections finish for `grace`
+/// and drops the rest. Returns how many connections were cut short.
+pub async fn serve<S, B>(
+    listener: TcpListener,
+    protocol: Protocol,
+    service: S,
+    limits: ConnLimits,
+    mut stop: watch::Receiver<bool>,
+    grace: Duration,
+) -> usize
+where
+    S: tower::Service<Request<Incoming>, Response = Response<B>, Error = Infallible>
+        + Clone
+        + Send
+        + 'static,
+    S::Future: Send + 'static,
+    B: axum::body::HttpBody<Data = Bytes> + Send + 'static,
+    B::Error: Into<axum::BoxError>,
+{
+    let slots = Arc::new(Semaphore::new(limits.max_connections));
+    let refusing = Arc::new(Semaphore::new(MAX_REFUSING));
+    let (drain_tx, drain_rx) = watch::channel(false);
+    let mut conns = JoinSet::new();
+    loop {
+        tokio::select! {
+            _ = stop.wait_for(|&s| s) => break,
+            Some(_) = conns.join_next(), if !conns.is_empty() => {}
+            accepted = listener.accept() => {
+                let stream = match accepted {
+                    Ok((stream, _)) => stream,
+                    Err(e) => {
+                        // Out of file descriptors and the like: back off instead of spinning.
+                        tracing::warn!(error = %e, "accept failed");
+                        tokio::time::sleep(Duration::from_millis(50)).await;
+                        continue;
+                    }
+                };
+                // Nagle off, as tonic does: a reply written in two parts would otherwise wait
+                // ~40 ms for the peer's delayed ACK.
+                let _ = stream.set_nodelay(true);
+                match slots.clone().try_acquire_owned() {
+                    Ok(permit) => {
+                        conns.spawn(connection(
+                            stream,
+                            protocol,
+                            service.clone(),
+                            limits.clone(),
+                            drain_rx.clone(),
+                            permit,
+                        ));
+                    }
+                    Err(_) => {
+                        tracing::debug!(max = limits.max_connections, "refused a connection: at the limit");
+                        if let Ok(permit) = refusing.clone().try_acquire_owned() {
+                            tokio::spawn(refuse(stream, protocol, limits.max_connections, permit));
+                        }
+                    }
+                }
+            }
+        }
+    }
+    drop(listener);
+    let _ = drain_tx.send(true);
+    let deadline = tokio::time::sleep(grace);
+    tokio::pin!(deadline);
+    loop {
+        tokio::select! {
+            next = conns.join_next() => if next.is_none() { return 0 },
+            _ = &mut deadline => break,
+        }
+    }
+    let cut = conns.len();
+    conns.abort_all();
+    cut
+}
+
+/// Answers a connection over the limit and closes it: HTTP/1 `503` with a JSON error, HTTP/2 a
+/// SETTINGS frame then GOAWAY (ENHANCE_YOUR_CALM) saying why.
+async fn refuse(
+    mut stream: TcpStream,
+    protocol: Protocol,
+    max: usize,
+    _slot: OwnedSemaphorePermit,
+) {
+    let why = format!("too many connections: this server's limit is {max}; retry later");
+    let bytes = match protocol {
+        Protocol::Http1 => {
+            let body = serde_json::json!({"code": "UNAVAILABLE", "message": why}).to_string();
+            format!(
+                "HTTP/1.1 503 Service Unavailable\r\ncontent-type: application/json\r\ncontent-length: {}\r\nretry-after: 1\r\nconnection: close\r\n\r\n{body}",
+                body.len()
+            )
+            .into_bytes()
+        }
+        Protocol::Http2 => {
+            let mut frames = vec![0, 0, 0, 0x4, 0, 0, 0, 0, 0]; // SETTINGS, empty
+            let len = 8 + why.len();
+            frames.extend_from_slice(&(len as u32).to_be_bytes()[1..]);
+            frames.extend_from_slice(&[0x7, 0, 0, 0, 0, 0]); // GOAWAY on stream 0
+            frames.extend_from_slice(&0u32.to_be_bytes()); // last stream id
+            frames.extend_from_slice(&0xbu32.to_be_bytes()); // ENHANCE_YOUR_CALM
+            frames.extend_from_slice(why.as_bytes());
+            frames
+        }
+    };
+    let _ = tokio::time::timeout(CLOSE_GRACE, async {
+        stream.write_all(&bytes).await?;
+        stream.shutdown().await?;
+        // Read what the client sent until it closes, so closing does not reset the connection
+        // before the client has read the answer.
+        let mut sink = [0u8; 4096];
+        while stream.read(&mut sink).await? > 0 {}
+        Ok::<_, io::Error>(())
+    })
+    .await;
+}
+
+/// What a connection is doing, for the idle rule.
+struct Activity {
+    opened: Instant,
+    /// Any byte read yet.
+    heard: AtomicBool,
+    requests: AtomicU64,
+    in_flight: AtomicUsize,
+    /// Milliseconds after `opened` of the last request start or end.
+    last_ms: AtomicU64,
+}
+
+impl Activity {
+    fn touch(&self) {
+        self.last_ms
+            .store(self.opened.elapsed().as_millis() as u64, Ordering::Relaxed);
+    }
+
+    /// Why the connection should be closed now, if it should.
+    fn idle(&self, limits: &ConnLimits) -> Option<&'static str> {
+        if self.in_flight.load(Ordering::SeqCst) > 0 {
+            return None;
+        }
+        let now = self.opened.elapsed();
+        if !self.heard.load(Ordering::Relaxed) && now >= limits.header_timeout {
+            return Some("sent nothing within the header timeout");
+        }
+        let last = Duration::from_millis(self.last_ms.load(Ordering::Relaxed));
+        if now.saturating_sub(last) >= limits.idle_timeout {
+            return Some("idle");
+        }
+        None
+    }
+}
+
+async fn connection<S, B>(
+    stream: TcpStream,
+    protocol: Protocol,
+    service: S,
+    limits: ConnLimits,
+    mut drain: watch::Receiver<bool>,
+    _slot: OwnedSemaphorePermit,
+) where
+    S: tower::Service<Request<Incoming>, Response = Response<B>, Error = Infallible>
+        + Clone
+        + Send
+        + 'static,
+    S::Future: Send + 'static,
+    B: axum::body::HttpBody<Data = Bytes> + Send + 'static,
+    B::Error: Into<axum::BoxError>,
+{
+    let activity = Arc::new(Activity {
+        opened: Instant::now(),
+        heard: AtomicBool::new(false),
+        requests: AtomicU64::new(0),
+        in_flight: AtomicUsize::new(0),
+        last_ms: AtomicU64::new(0),
+    });
+    let io = TokioIo::new(Heard {
+        inner: stream,
+        activity: activity.clone(),
+    });
+    let service = TowerToHyperService::new(Tracked {
+        inner: service,
+        activity: activity.clone(),
+    });
+    match protocol {
+        Protocol::Http1 => {
+            let mut builder = hyper::server::conn::http1::Builder::new();
+            builder
+                .timer(TokioTimer::new())
+                .header_read_timeout(limits.header_timeout);
+            let conn = builder.serve_connection(io, service);
+            drive(
+                conn,
+                |c| c.graceful_shutdown(),
+                &activity,
+                &limits,
+                &mut drain,
+            )
+            .await;
+        }
+        Protocol::Http2 => {
+            let mut builder = hyper::server::conn::http2::Builder::new(TokioExecutor::new());
+            builder
+                .timer(TokioTimer::new())
+                .keep_alive_interval(limits.keepalive_interval)
+                .keep_alive_timeout(limits.keepalive_timeout);
+            let conn = builder.serve_connection(io, service);
+            drive(
+                conn,
+                |c| c.graceful_shutdown(),
+                &activity,
+                &limits,
+                &mut drain,
+            )
+            .await;
+        }
+    }
+}
+
+/// Runs a connection to its end, closing it when it idles or the server drains.
+async fn drive<C, E>(
+    conn: C,
+    shutdown: impl Fn(Pin<&mut C>),
+    activity: &Activity,
+    limits: &ConnLimits,
+    drain: &mut watch::Receiver<bool>,
+) where
+    C: Future<Output = Result<(), E>>,
+    E: std::fmt::Display,
+{
+    let mut conn = std::pin::pin!(conn);
+    let period = (limits.header_timeout.min(limits.idle_timeout) / 4)
+        .clamp(Duration::from_millis(20), Duration::from_secs(1));
+    let mut tick = tokio::time::interval(period);
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    // When set: drop the connection at this instant if it has not ended by itself.
+    let mut closing: Option<Instant> = None;
+    let mut draining = false;
+    loop {
+        tokio::select! {
+            result = conn.as_mut() => {
+                if let Err(e) = result {
+                    tracing::debug!(error = %e, "connection ended with an error");
+                }
+                return;
+            }
+            _ = drain.wait_for(|&d| d), if !draining => {
+                // The accept loop drops what is left when the grace period ends.
+                draining = true;
+                shutdown(conn.as_mut());
+            }
+            _ = tick.tick() => match closing {
+                Some(at) if Instant::now() >= at => return,
+                Some(_) => {}
+                None if draining => {}
+                None => {
+                    if let Some(why) = activity.idle(limits) {
+                        tracing::debug!(why, "closing a connection");
+                        shutdown(conn.as_mut());
+                        closing = Some(Instant::now() + CLOSE_GRACE);
+                    }
+                }
+            },
+        }
+    }
+}
+
+/// The socket, noting when the first bytes arrive.
+struct Heard {
+    inner: TcpStream,
+    activity: Arc<Activity>,
+}
+
+impl AsyncRead for Heard {
+    fn poll_read(
+        mut self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+        buf: &mut ReadBuf<'_>,
+    ) -> Poll<io::Result<()>> {
+        let before = buf.filled().len();
+        let result = Pin::new(&mut self.inner).poll_read(cx, buf);
+        if buf.filled().len() > before {
+            self.activity.heard.store(true, Ordering::Relaxed);
+        }
+        result
+    }
+}
+
+impl AsyncWrite for Heard {
+    fn poll_write(
+        mut self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+        buf: &[u8],
+    ) -> Poll<io::Result<usize>> {
+        Pin::new(&mut self.inner).poll_write(cx, buf)
+    }
+    fn poll_write_vectored(
+        mut self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+        bufs: &[io::IoSlice<'_>],
+    ) -> Poll<io::Result<usize>> {
+        Pin::new(&mut self.inner).poll_write_vectored(cx, bufs)
+    }
+    fn is_write_vectored(&self) -> bool {
+        self.inner.is_write_vectored()
+    }
+    fn poll_flush(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<io::Result<()>> {
+        Pin::new(&mut self.inner).poll_flush(cx)
+    }
+    fn poll_shutdown(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<io::Result<()>> {
+        Pin::new(&mut self.inner).poll_shutdown(cx)
+    }
+}
+
+/// The service, counting each request as in flight until its response body is done (a gRPC
+/// Session stream stays in flight while it is open).
+#[derive(Clone)]
+struct Tracked<S> {
+    inner: S,
+    activity: Arc<Activity>,
+}
+
+/// One request in flight.
+struct Busy(Arc<Activity>);
+
+impl Busy {
+    fn new(activity: Arc<Activity>) -> Self {
+        activity.requests.fetch_add(1, Ordering::Relaxed);
+        activity.in_flight.fetch_add(1, Ordering::SeqCst);
+        activity.touch();
+        Self(activity)
+    }
+}
+
+impl Drop for Busy {
+    fn drop(&mut self) {
+        self.0.touch();
+        self.0.in_flight.fetch_sub(1, Ordering::SeqCst);
+    }
+}
+
+impl<S, B> tower::Service<Request<Incoming>> for Tracked<S>
+where
+    S: tower::Service<Request<Incoming>, Response = Response<B>, Error = Infallible>
+        + Clone
+        + Send
+        + 'static,
+    S::Future: Send + 'static,
+    B: axum::body::HttpBody<Data = Bytes> + Send + 'static,
+    B::Error: Into<axum::BoxError>,
+{
+    type Response = Response<Body>;
+    type Error = Infallible;
+    type Future = Pin<Box<dyn Future<Output = Result<Response<Body>, Infallible>> + Send>>;
+
+    fn poll_ready(&mut self, cx: &mut Context<'_>) -> Poll<Result<(), Infallible>> {
+        self.inner.poll_ready(cx)
+    }
+
+    fn call(&mut self, request: Request<Incoming>) -> Self::Future {
+        let busy = Busy::new(self.activity.clone());
+        let response = self.inner.call(request);
+        Box::pin(async move {
+            let response = response.await?;
+            Ok(response.map(move |body| {
+                Body::new(body.map_frame(move |frame| {
+                    let _ = &busy;
+                    frame
+                }))
+            }))
+        })
+    }
+}
