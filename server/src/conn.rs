@@ -147,7 +147,7 @@ where
 }
 
 /// Answers a connection over the limit and closes it: HTTP/1 `503` with a JSON error, HTTP/2 a
-/// SETTINGS frame then GOAWAY (ENHANCE_YOUR_CALM) saying why.
+/// SETTINGS frame then GOAWAY (REFUSED_STREAM) saying why.
 async fn refuse(
     mut stream: TcpStream,
     protocol: Protocol,
@@ -170,7 +170,7 @@ async fn refuse(
             frames.extend_from_slice(&(len as u32).to_be_bytes()[1..]);
             frames.extend_from_slice(&[0x7, 0, 0, 0, 0, 0]); // GOAWAY on stream 0
             frames.extend_from_slice(&0u32.to_be_bytes()); // last stream id
-            frames.extend_from_slice(&0xbu32.to_be_bytes()); // ENHANCE_YOUR_CALM
+            frames.extend_from_slice(&0x7u32.to_be_bytes()); // REFUSED_STREAM: UNAVAILABLE, retry later
             frames.extend_from_slice(why.as_bytes());
             frames
         }

@@ -192,6 +192,8 @@ async fn metrics(State(app): State<App>, headers: HeaderMap) -> HttpResult<Respo
     app.hub
         .metrics
         .set_live(app.hub.live_instances(), app.hub.live_handles());
+    let (calls, env_work) = app.hub.in_flight();
+    app.hub.metrics.set_in_flight(calls.len(), env_work);
     Ok((
         [(header::CONTENT_TYPE, "text/plain; version=0.0.4")],
         app.hub.metrics.render(),

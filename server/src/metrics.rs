@@ -21,6 +21,8 @@ struct Histogram {
 struct Inner {
     live_instances: usize,
     live_handles: usize,
+    in_flight: usize,
+    env_work: usize,
     steps: BTreeMap<String, u64>,
     requests: BTreeMap<(&'static str, &'static str), u64>,
     latency: BTreeMap<&'static str, Histogram>,
@@ -62,9 +64,27 @@ impl Metrics {
         m.live_handles = handles;
     }
 
+    /// Calls being dispatched, and env work running on the blocking pool (also work whose call
+    /// already answered DEADLINE_EXCEEDED).
+    pub fn set_in_flight(&self, calls: usize, env_work: usize) {
+        let mut m = self.inner.lock().expect("metrics lock");
+        m.in_flight = calls;
+        m.env_work = env_work;
+    }
+
     pub fn render(&self) -> String {
         let m = self.inner.lock().expect("metrics lock");
         let mut out = String::new();
+        let _ = writeln!(
+            out,
+            "# HELP hardline_calls_in_flight Calls being dispatched now (this scrape excluded).\n# TYPE hardline_calls_in_flight gauge\nhardline_calls_in_flight {}",
+            m.in_flight
+        );
+        let _ = writeln!(
+            out,
+            "# HELP hardline_env_work_running Env work on the blocking pool, including work past its call's deadline.\n# TYPE hardline_env_work_running gauge\nhardline_env_work_running {}",
+            m.env_work
+        );
         let _ = writeln!(
             out,
             "# HELP hardline_live_instances Env instances alive across all handles."
