@@ -225,3 +225,23 @@ pub async fn serve(
     tracing::info!("shut down");
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn serving_off_loopback_warns_about_plaintext_and_missing_auth() {
+        let loopback: SocketAddr = "127.0.0.1:50051".parse().unwrap();
+        let v6_loopback: SocketAddr = "[::1]:8080".parse().unwrap();
+        let any: SocketAddr = "0.0.0.0:50051".parse().unwrap();
+        assert!(exposure_warnings(loopback, false).is_empty());
+        assert!(exposure_warnings(v6_loopback, false).is_empty());
+        let open = exposure_warnings(any, false);
+        assert_eq!(open.len(), 2, "{open:?}");
+        assert!(open[0].contains("no TLS") && open[1].contains("auth is off"));
+        let authed = exposure_warnings(any, true);
+        assert_eq!(authed.len(), 1, "{authed:?}");
+        assert!(authed[0].contains("no TLS"));
+    }
+}
