@@ -9,7 +9,8 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::{Parser, Subcommand};
 use hardline_algos::eval::Policy;
-use hardline_algos::nets::ActorCritic;
+use hardline_algos::constraint::Constraints;
+use hardline_algos::nets::load_params;
 use hardline_algos::train::norm_from;
 use hardline_algos::{set_threads, Config, Constraint, Trainer};
 use hardline_envs::{ConcatVecEnv, QueryVecEnv, Registry};
@@ -217,9 +218,16 @@ fn resolve(args: &TrainArgs) -> anyhow::Result<Config> {
         put("threads", v.into());
     }
     if let Some(v) = args.steps_per_epoch {
+        // The table of the algorithm's family.
+        let so_far: Config = serde_json::from_value(value.clone()).context("invalid config")?;
+        let table = if so_far.off_policy() {
+            "off_policy"
+        } else {
+            "on_policy"
+        };
         hardline_algos::config::merge(
             &mut value,
-            serde_json::json!({"on_policy": {"steps_per_epoch": v}}),
+            serde_json::json!({ table: {"steps_per_epoch": v} }),
             "",
         )?;
     }
@@ -376,26 +384,24 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
             .run
             .as_ref()
             .context("the trained policy needs --run DIR (or pick --policy brake)")?;
-        let mut ac = ActorCritic::new(
-            spec.obs_dim(),
-            hardline_algos::nets::ActionKind::of(&spec.action_space)?,
-            spec.num_costs(),
-            &cfg.on_policy.hidden,
-            cfg.on_policy.log_std_init,
-            cfg.seed,
-        )?;
+        // The run's algorithm, built as it was trained, with the checkpoint loaded into it.
+        let constraints = if hardline_algos::algo::entry(&cfg.algo)?.constrained {
+            Constraints::resolve(&cfg.constraints, &spec)?
+        } else {
+            Constraints::default()
+        };
+        let algo = hardline_algos::algo::build(&cfg, &spec, &constraints)?;
         let path = args
             .checkpoint
             .clone()
             .unwrap_or_else(|| dir.join("checkpoint.safetensors"));
-        let extra = ac
-            .load(&path)
+        let extra = load_params(algo.params(), &path)
             .with_context(|| format!("loading {path:?}"))?;
-        loaded = Some((ac, norm_from(&extra)?));
+        loaded = Some((algo, norm_from(&extra)?));
     }
     let policy = match &loaded {
-        Some((ac, norm)) => Policy::Net {
-            ac,
+        Some((algo, norm)) => Policy::Net {
+            actor: algo.policy(),
             norm: norm.as_ref(),
             deterministic: args.deterministic,
         },

@@ -1,11 +1,12 @@
 //! The run config: the run's own keys at the top, then one table per part of the learner
 //! (`[on_policy]`, `[ppo]`, `[lagrange]`, `[pid_lag]`, `[trust_region]`, `[cpo]`,
-//! `[pg_penalty]`). An algorithm reads the tables it names in its registry entry
+//! `[pg_penalty]`, `[off_policy]`, `[sac]`, `[sac_lag]`). An algorithm reads the tables it names in its registry entry
 //! ([`crate::algo::REGISTRY`]); the others are kept in `config.json` but unused.
 //!
 //! Defaults follow OmniSafe's on-policy configs (`omnisafe/configs/on-policy/{PPO,PPOLag,
 //! CPPOPID,TRPO,CPO}.yaml`, summarised with their sources in `docs/algorithms.md`) except
-//! where a key's comment says otherwise.
+//! where a key's comment says otherwise; the off-policy tables follow OmniSafe's
+//! `configs/off-policy/{SAC,SACLag}.yaml` and Stable-Baselines3's `SAC` (§1.1, §SAC).
 
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
@@ -42,6 +43,9 @@ pub struct Config {
     pub trust_region: TrustRegionConfig,
     pub cpo: CpoConfig,
     pub pg_penalty: PgPenaltyConfig,
+    pub off_policy: OffPolicyConfig,
+    pub sac: SacConfig,
+    pub sac_lag: SacLagConfig,
 }
 
 impl Default for Config {
@@ -63,6 +67,9 @@ impl Default for Config {
             trust_region: TrustRegionConfig::default(),
             cpo: CpoConfig::default(),
             pg_penalty: PgPenaltyConfig::default(),
+            off_policy: OffPolicyConfig::default(),
+            sac: SacConfig::default(),
+            sac_lag: SacLagConfig::default(),
         }
     }
 }
@@ -274,10 +281,123 @@ impl Default for PgPenaltyConfig {
     }
 }
 
+/// `[off_policy]`: the replay buffer, the schedule of updates and the networks shared by
+/// the off-policy algorithms (OmniSafe's off-policy `algo_cfgs` / `model_cfgs`, §1.1).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct OffPolicyConfig {
+    /// Env steps per epoch (one `metrics.jsonl` line), all instances together (OmniSafe 2000).
+    pub steps_per_epoch: usize,
+    /// Replay capacity in transitions (OmniSafe `size` 1e6, SB3 `buffer_size` 1e6).
+    pub buffer_size: usize,
+    /// Minibatch of each gradient step (OmniSafe and SB3 256).
+    pub batch_size: usize,
+    /// Env steps of uniform random actions, without updates, before learning starts (OmniSafe
+    /// `start_learning_steps` 10000 for SAC; SB3 `learning_starts` 100).
+    pub warmup_steps: u64,
+    /// Env steps between updates (OmniSafe `update_cycle` 1, SB3 `train_freq` 1).
+    pub update_every: usize,
+    /// Gradient steps per env step, the update-to-data ratio (OmniSafe `update_iters` /
+    /// `update_cycle` = 1, SB3 `gradient_steps` / `train_freq` = 1).
+    pub updates_per_step: usize,
+    pub gamma: f64,
+    pub cost_gamma: f64,
+    /// Polyak weight of the online network in the targets, φ_targ ← (1 − τ)φ_targ + τφ
+    /// (OmniSafe `polyak` 0.005, SB3 `tau` 0.005).
+    pub tau: f64,
+    pub actor_lr: f64,
+    pub critic_lr: f64,
+    /// Hidden layers of the actor and of every critic, ReLU (OmniSafe and SB3 [256, 256]).
+    pub hidden: Vec<usize>,
+}
+
+impl Default for OffPolicyConfig {
+    fn default() -> Self {
+        Self {
+            steps_per_epoch: 2000,
+            buffer_size: 1_000_000,
+            batch_size: 256,
+            warmup_steps: 10_000,
+            update_every: 1,
+            updates_per_step: 1,
+            gamma: 0.99,
+            cost_gamma: 0.99,
+            tau: 0.005,
+            actor_lr: 3e-4,
+            critic_lr: 3e-4,
+            hidden: vec![256, 256],
+        }
+    }
+}
+
+/// `[sac]`: the entropy temperature α of `sac` and `sac-lag`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SacConfig {
+    /// Learn α by minimising −log α·(log π + H_target) (SB3 `ent_coef="auto"`; OmniSafe's
+    /// `auto_alpha` is False with α 0.2).
+    pub auto_alpha: bool,
+    /// α at the start (SB3's `auto` starts at 1.0), or the fixed α without `auto_alpha`.
+    pub alpha_init: f64,
+    /// Adam's learning rate for log α (SB3: the run's learning rate, 3e-4).
+    pub alpha_lr: f64,
+    /// H_target; `null`: −|A| (SB3 and OmniSafe).
+    pub target_entropy: Option<f64>,
+}
+
+impl Default for SacConfig {
+    fn default() -> Self {
+        Self {
+            auto_alpha: true,
+            alpha_init: 1.0,
+            alpha_lr: 3e-4,
+            target_entropy: None,
+        }
+    }
+}
+
+/// `[sac_lag]`: SAC-Lag's multiplier (OmniSafe `SACLag.yaml` `lagrange_cfgs`: λ_init 0.001,
+/// λ_lr 1e-5 with Adam, `warmup_epochs` 100), updated at every update from the mean cost of
+/// the last `window` episodes (OmniSafe's `EpCost` window, `window_lens` 10).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SacLagConfig {
+    pub lambda_init: f64,
+    pub lambda_lr: f64,
+    pub optimizer: LagrangeOptimizer,
+    /// Epochs before λ first moves.
+    pub warmup_epochs: usize,
+    pub window: usize,
+}
+
+impl Default for SacLagConfig {
+    fn default() -> Self {
+        Self {
+            lambda_init: 0.001,
+            lambda_lr: 1e-5,
+            optimizer: LagrangeOptimizer::Adam,
+            warmup_epochs: 100,
+            window: 10,
+        }
+    }
+}
+
 impl Config {
+    /// Whether `algo` reads the `[off_policy]` table (learns from a replay buffer).
+    pub fn off_policy(&self) -> bool {
+        crate::algo::entry(&self.algo).is_ok_and(|e| e.tables.contains(&"off_policy"))
+    }
+    /// Env steps per epoch of the run's family (`on_policy` or `off_policy.steps_per_epoch`).
+    pub fn steps_per_epoch(&self) -> usize {
+        if self.off_policy() {
+            self.off_policy.steps_per_epoch
+        } else {
+            self.on_policy.steps_per_epoch
+        }
+    }
     /// Steps each instance takes per epoch.
     pub fn horizon(&self) -> usize {
-        (self.on_policy.steps_per_epoch / self.num_envs.max(1)).max(1)
+        (self.steps_per_epoch() / self.num_envs.max(1)).max(1)
     }
     pub fn epochs(&self) -> usize {
         (self.steps as usize).div_ceil(self.horizon() * self.num_envs.max(1))
@@ -295,6 +415,24 @@ impl Config {
             !self.on_policy.hidden.is_empty(),
             "on_policy.hidden needs at least one layer"
         );
+        let o = &self.off_policy;
+        anyhow::ensure!(
+            !o.hidden.is_empty(),
+            "off_policy.hidden needs at least one layer"
+        );
+        anyhow::ensure!(
+            o.batch_size >= 1 && o.buffer_size >= 1 && o.update_every >= 1,
+            "off_policy.batch_size, buffer_size and update_every must be ≥ 1"
+        );
+        anyhow::ensure!(
+            (0.0..=1.0).contains(&o.tau),
+            "off_policy.tau must be in [0, 1]"
+        );
+        anyhow::ensure!(
+            self.sac.alpha_init > 0.0,
+            "sac.alpha_init must be > 0"
+        );
+        anyhow::ensure!(self.sac_lag.window >= 1, "sac_lag.window must be ≥ 1");
         anyhow::ensure!(
             !entry.constrained || !self.constraints.is_empty(),
             "{} needs a constraint (--cost-limit or constraints = [...])",

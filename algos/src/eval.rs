@@ -11,7 +11,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde_json::{json, Value};
 
-use crate::nets::{matrix, ActorCritic};
+use crate::nets::{matrix, Act};
 use crate::normalize::RunningNorm;
 use crate::rollout::{mean, EpisodeStats};
 use crate::Result;
@@ -20,7 +20,7 @@ use crate::Result;
 pub enum Policy<'a> {
     /// The trained actor, seeing observations through the run's normaliser.
     Net {
-        ac: &'a ActorCritic,
+        actor: &'a dyn Act,
         norm: Option<&'a RunningNorm>,
         deterministic: bool,
     },
@@ -125,7 +125,7 @@ impl<'a, 'p> Actor<'a, 'p> {
     /// The trained actor's actions for observation rows.
     fn net(&mut self, raw: &[f32], obs_dim: usize) -> Result<&[f32]> {
         let Policy::Net {
-            ac,
+            actor,
             norm,
             deterministic,
         } = self.policy
@@ -137,7 +137,7 @@ impl<'a, 'p> Actor<'a, 'p> {
         if let Some(norm) = norm {
             norm.apply(&mut self.obs);
         }
-        ac.actor.sample(
+        actor.act(
             &matrix(&self.obs, obs_dim)?,
             *deterministic,
             &mut self.rng,

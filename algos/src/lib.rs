@@ -1,7 +1,7 @@
 //! Safe-RL learners for hardline environments.
 //!
 //! * [`algo`] — the [`Algorithm`] trait, its registry and one file per algorithm: PPO,
-//!   PPO-Lag, PID-Lag, TRPO, TRPO-Lag, CPO, PG-penalty.
+//!   PPO-Lag, PID-Lag, TRPO, TRPO-Lag, CPO, PG-penalty, SAC, SAC-Lag.
 //! * [`train`] — the [`Trainer`]: collect → update → metrics → checkpoint, over any
 //!   [`hardline_envs::QueryVecEnv`] (in process, or a remote one from `hardline-client`).
 //! * [`config`] — the run config with one table per part of the learner; [`constraint`] —
@@ -9,6 +9,8 @@
 //! * [`on_policy`] — what every on-policy update shares (networks and optimisers, combined
 //!   advantage, critic fitting); [`flat`] — flat parameters, CG, the exact Fisher-vector
 //!   product; [`lagrange`] — gradient and PID multipliers.
+//! * [`off_policy`] — what the off-policy updates share (the tanh-squashed Gaussian actor,
+//!   Q-networks, Polyak targets); [`replay`] — the replay buffer and its collector step.
 //! * [`nets`] — candle MLPs (orthogonal init, seeded), Gaussian / categorical actor, critics,
 //!   safetensors checkpoints; [`gae`], [`normalize`], [`rollout`] — the on-policy collector.
 //! * [`eval`] — evaluation of a trained actor or the braking baseline, with safety margins and
@@ -26,8 +28,10 @@ pub mod gae;
 pub mod lagrange;
 pub mod nets;
 pub mod normalize;
+pub mod off_policy;
 pub mod on_policy;
 pub mod plot;
+pub mod replay;
 pub mod rollout;
 pub mod train;
 

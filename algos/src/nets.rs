@@ -57,18 +57,41 @@ pub fn orthogonal(rows: usize, cols: usize, gain: f64, rng: &mut ChaCha8Rng) -> 
     m
 }
 
-/// Fully connected layers with tanh between them (none after the last).
+/// The nonlinearity between an [`Mlp`]'s layers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Activation {
+    /// The on-policy family's (OmniSafe's on-policy `activation: tanh`).
+    Tanh,
+    /// The off-policy family's (OmniSafe's off-policy `activation: relu`, SB3's SAC).
+    Relu,
+}
+
+/// Fully connected layers with an activation between them (none after the last).
 #[derive(Clone)]
 pub struct Mlp {
     layers: Vec<(Var, Var)>,
+    activation: Activation,
 }
 
 impl Mlp {
-    /// `sizes` = [input, hidden…, output]. Hidden layers get gain √2, the output `out_gain`.
+    /// `sizes` = [input, hidden…, output], tanh between layers. Hidden layers get gain √2, the
+    /// output `out_gain`.
     pub fn new(
         name: &str,
         sizes: &[usize],
         out_gain: f64,
+        rng: &mut ChaCha8Rng,
+        params: &mut Params,
+    ) -> Result<Self> {
+        Self::with_activation(name, sizes, out_gain, Activation::Tanh, rng, params)
+    }
+
+    /// [`new`](Self::new) with another activation.
+    pub fn with_activation(
+        name: &str,
+        sizes: &[usize],
+        out_gain: f64,
+        activation: Activation,
         rng: &mut ChaCha8Rng,
         params: &mut Params,
     ) -> Result<Self> {
@@ -83,7 +106,7 @@ impl Mlp {
             params.insert(format!("{name}.{i}.bias"), bias.clone());
             layers.push((weight, bias));
         }
-        Ok(Self { layers })
+        Ok(Self { layers, activation })
     }
 
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
@@ -91,7 +114,27 @@ impl Mlp {
         for (i, (w, b)) in self.layers.iter().enumerate() {
             h = h.matmul(w.as_tensor())?.broadcast_add(b.as_tensor())?;
             if i + 1 < self.layers.len() {
-                h = h.tanh()?;
+                h = match self.activation {
+                    Activation::Tanh => h.tanh()?,
+                    Activation::Relu => h.relu()?,
+                };
+            }
+        }
+        Ok(h)
+    }
+
+    /// [`forward`](Self::forward) with the parameters detached: gradients flow to `x` only.
+    pub fn forward_frozen(&self, x: &Tensor) -> Result<Tensor> {
+        let mut h = x.clone();
+        for (i, (w, b)) in self.layers.iter().enumerate() {
+            h = h
+                .matmul(&w.as_tensor().detach())?
+                .broadcast_add(&b.as_tensor().detach())?;
+            if i + 1 < self.layers.len() {
+                h = match self.activation {
+                    Activation::Tanh => h.tanh()?,
+                    Activation::Relu => h.relu()?,
+                };
             }
         }
         Ok(h)
@@ -300,6 +343,34 @@ impl Actor {
     }
 }
 
+/// Anything that chooses actions for a batch of observation rows: what collectors and
+/// evaluation act through, whichever family the actor belongs to.
+pub trait Act {
+    /// Samples (or, when `deterministic`, takes the mode of) one action per row of `obs`
+    /// (`batch × obs_dim`, already normalised), written as `batch × act_dim` into `actions`.
+    fn act(
+        &self,
+        obs: &Tensor,
+        deterministic: bool,
+        rng: &mut ChaCha8Rng,
+        actions: &mut Vec<f32>,
+    ) -> Result<()>;
+}
+
+impl Act for Actor {
+    /// [`Actor::sample`] without its log-probs: the same draws from `rng`.
+    fn act(
+        &self,
+        obs: &Tensor,
+        deterministic: bool,
+        rng: &mut ChaCha8Rng,
+        actions: &mut Vec<f32>,
+    ) -> Result<()> {
+        self.sample(obs, deterministic, rng, actions)?;
+        Ok(())
+    }
+}
+
 /// What the actor outputs.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum ActionKind {
@@ -383,35 +454,45 @@ impl ActorCritic {
 
     /// Writes every parameter, plus `extra` tensors (normaliser state, …), to a safetensors file.
     pub fn save(&self, path: &Path, extra: &BTreeMap<String, Tensor>) -> Result<()> {
-        let mut all: BTreeMap<String, Tensor> = self
-            .params
-            .iter()
-            .map(|(k, v)| (k.clone(), v.as_tensor().clone()))
-            .collect();
-        all.extend(extra.iter().map(|(k, v)| (k.clone(), v.clone())));
-        candle_core::safetensors::save(&all.into_iter().collect(), path)?;
-        Ok(())
+        save_params(&self.params, path, extra)
     }
 
     /// Loads parameters saved by [`save`](Self::save) into this network (same shapes); returns
     /// the tensors that are not parameters.
     pub fn load(&mut self, path: &Path) -> Result<BTreeMap<String, Tensor>> {
-        let mut tensors = candle_core::safetensors::load(path, &DEVICE)?;
-        for (name, var) in &self.params {
-            let t = tensors
-                .remove(name)
-                .ok_or_else(|| crate::Error::msg(format!("checkpoint lacks `{name}`")))?;
-            if t.dims() != var.dims() {
-                return Err(crate::Error::msg(format!(
-                    "`{name}` has shape {:?} in the checkpoint, {:?} here",
-                    t.dims(),
-                    var.dims()
-                )));
-            }
-            var.set(&t)?;
-        }
-        Ok(tensors.into_iter().collect())
+        load_params(&self.params, path)
     }
+}
+
+/// Writes every parameter of `params`, plus `extra` tensors, to a safetensors file.
+pub fn save_params(params: &Params, path: &Path, extra: &BTreeMap<String, Tensor>) -> Result<()> {
+    let mut all: BTreeMap<String, Tensor> = params
+        .iter()
+        .map(|(k, v)| (k.clone(), v.as_tensor().clone()))
+        .collect();
+    all.extend(extra.iter().map(|(k, v)| (k.clone(), v.clone())));
+    candle_core::safetensors::save(&all.into_iter().collect(), path)?;
+    Ok(())
+}
+
+/// Loads a file written by [`save_params`] into `params` (every name, the same shapes);
+/// returns the tensors that are not parameters.
+pub fn load_params(params: &Params, path: &Path) -> Result<BTreeMap<String, Tensor>> {
+    let mut tensors = candle_core::safetensors::load(path, &DEVICE)?;
+    for (name, var) in params {
+        let t = tensors
+            .remove(name)
+            .ok_or_else(|| crate::Error::msg(format!("checkpoint lacks `{name}`")))?;
+        if t.dims() != var.dims() {
+            return Err(crate::Error::msg(format!(
+                "`{name}` has shape {:?} in the checkpoint, {:?} here",
+                t.dims(),
+                var.dims()
+            )));
+        }
+        var.set(&t)?;
+    }
+    Ok(tensors.into_iter().collect())
 }
 
 /// A `batch × dim` tensor from row-major data.

@@ -217,6 +217,7 @@ mod tests {
             critic_loss: 0.0,
             line_search_step: None,
             cpo_case: None,
+            alpha: None,
             env_steps_per_s: 1.0,
             rollout_time_s: 1.0,
             update_time_s: 1.0,

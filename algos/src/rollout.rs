@@ -32,6 +32,17 @@ impl EpisodeStats {
     pub fn mean_cost(&self, channel: usize) -> Option<f64> {
         mean(&self.costs.iter().map(|c| c[channel]).collect::<Vec<_>>())
     }
+    /// Appends `other`'s episodes.
+    pub fn extend(&mut self, other: &EpisodeStats) {
+        self.returns.extend_from_slice(&other.returns);
+        self.costs.extend_from_slice(&other.costs);
+        self.lengths.extend_from_slice(&other.lengths);
+        self.successes.extend_from_slice(&other.successes);
+        self.collisions.extend_from_slice(&other.collisions);
+    }
+    pub fn clear(&mut self) {
+        *self = Self::default();
+    }
 }
 
 pub fn mean(x: &[f64]) -> Option<f64> {
@@ -141,6 +152,34 @@ impl Collector {
         Ok((v, cv))
     }
 
+    /// Adds the last step's rewards and costs to the running episodes and moves every episode
+    /// that ended (`has_final`) into `stats`.
+    pub fn account_episodes(&mut self, stats: &mut EpisodeStats) {
+        let b = &self.batch;
+        for i in 0..b.num_envs {
+            self.ep_return[i] += b.rewards[i] as f64;
+            for (c, v) in b.costs_row(i).iter().enumerate() {
+                self.ep_cost[i][c] += *v as f64;
+            }
+            self.ep_len[i] += 1;
+            if b.has_final[i] {
+                let info = b.final_info_row(i);
+                stats.returns.push(self.ep_return[i]);
+                stats.costs.push(self.ep_cost[i].clone());
+                stats.lengths.push(self.ep_len[i]);
+                stats
+                    .successes
+                    .push(self.success_key.is_some_and(|k| info[k] > 0.5));
+                stats
+                    .collisions
+                    .push(self.collision_key.is_some_and(|k| info[k] > 0.5));
+                self.ep_return[i] = 0.0;
+                self.ep_cost[i].fill(0.0);
+                self.ep_len[i] = 0;
+            }
+        }
+    }
+
     /// Steps `env` for `t` steps per instance with the current policy.
     pub fn collect(
         &mut self,
@@ -219,28 +258,7 @@ impl Collector {
                         .copy_from_slice(&fcv[k * nc..(k + 1) * nc]);
                 }
             }
-            for i in 0..n {
-                self.ep_return[i] += b.rewards[i] as f64;
-                for (c, v) in b.costs_row(i).iter().enumerate() {
-                    self.ep_cost[i][c] += *v as f64;
-                }
-                self.ep_len[i] += 1;
-                if b.has_final[i] {
-                    let info = b.final_info_row(i);
-                    stats.returns.push(self.ep_return[i]);
-                    stats.costs.push(self.ep_cost[i].clone());
-                    stats.lengths.push(self.ep_len[i]);
-                    stats
-                        .successes
-                        .push(self.success_key.is_some_and(|k| info[k] > 0.5));
-                    stats
-                        .collisions
-                        .push(self.collision_key.is_some_and(|k| info[k] > 0.5));
-                    self.ep_return[i] = 0.0;
-                    self.ep_cost[i].fill(0.0);
-                    self.ep_len[i] = 0;
-                }
-            }
+            self.account_episodes(stats);
         }
         let raw = self.batch.obs.clone();
         let obs = self.normalized(&raw, false);

@@ -14,8 +14,10 @@ use serde::Serialize;
 use crate::algo::{Algorithm, Collection, Experience, UpdateInput};
 use crate::config::Config;
 use crate::constraint::Constraints;
-use crate::nets::{ActorCritic, DEVICE};
+use crate::algo::UpdateReport;
+use crate::nets::{save_params, Act, DEVICE};
 use crate::normalize::RunningNorm;
+use crate::replay::ReplayBuffer;
 use crate::rollout::{mean, Collector, EpisodeStats};
 use crate::Result;
 
@@ -43,6 +45,9 @@ pub struct EpochMetrics {
     pub line_search_step: Option<usize>,
     /// CPO's optimisation case (0: infeasible recovery … 4: no cost gradient).
     pub cpo_case: Option<u8>,
+    /// SAC's entropy temperature α after the epoch's last update (absent on-policy).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub alpha: Option<f64>,
     /// Env steps per second of the rollout phase (stepping + acting).
     pub env_steps_per_s: f64,
     pub rollout_time_s: f64,
@@ -62,6 +67,44 @@ pub struct Trainer {
     pub env_steps: u64,
     /// Every episode that ended so far.
     pub history: EpisodeStats,
+    /// Off-policy: the replay buffer (made at the first epoch), the env steps since the last
+    /// update and the episodes that ended since then.
+    pub replay: Option<ReplayBuffer>,
+    pending_steps: usize,
+    pending_episodes: EpisodeStats,
+}
+
+/// The means of an epoch's off-policy update reports.
+#[derive(Default)]
+struct ReportMean {
+    calls: usize,
+    sum: UpdateReport,
+}
+
+impl ReportMean {
+    fn add(&mut self, u: &UpdateReport) {
+        self.calls += 1;
+        self.sum.entropy += u.entropy;
+        self.sum.actor_loss += u.actor_loss;
+        self.sum.critic_loss += u.critic_loss;
+        self.sum.passes += u.passes;
+        self.sum.alpha = u.alpha;
+    }
+
+    /// NaN losses when no update ran (the warm-up).
+    fn mean(self) -> UpdateReport {
+        let k = self.calls as f64;
+        let m = |x: f64| if self.calls == 0 { f64::NAN } else { x / k };
+        UpdateReport {
+            kl: f64::NAN,
+            entropy: m(self.sum.entropy),
+            passes: self.sum.passes,
+            actor_loss: m(self.sum.actor_loss),
+            critic_loss: m(self.sum.critic_loss),
+            alpha: self.sum.alpha,
+            ..UpdateReport::default()
+        }
+    }
 }
 
 impl Trainer {
@@ -80,7 +123,13 @@ impl Trainer {
             Constraints::default()
         };
         let algo = crate::algo::build(&cfg, &spec, &constraints)?;
-        let mut collector = Collector::new(&spec, cfg.num_envs, cfg.on_policy.obs_normalize);
+        // Observation normalisation is the on-policy family's (`on_policy.obs_normalize`).
+        let on_policy = matches!(algo.collection(), Collection::Epoch { .. });
+        let mut collector = Collector::new(
+            &spec,
+            cfg.num_envs,
+            on_policy && cfg.on_policy.obs_normalize,
+        );
         collector.reward_scale = cfg.on_policy.reward_scale as f32;
         collector.reset(env.as_mut(), cfg.seed)?;
         Ok(Self {
@@ -93,12 +142,15 @@ impl Trainer {
             epoch: 0,
             env_steps: 0,
             history: EpisodeStats::default(),
+            replay: None,
+            pending_steps: 0,
+            pending_episodes: EpisodeStats::default(),
         })
     }
 
-    /// The trained actor-critic.
-    pub fn ac(&self) -> &ActorCritic {
-        self.algo.actor_critic()
+    /// The trained actor.
+    pub fn policy(&self) -> &dyn Act {
+        self.algo.policy()
     }
 
     pub fn multipliers(&self) -> Vec<f64> {
@@ -110,32 +162,46 @@ impl Trainer {
         self.algo.begin_epoch(self.epoch, self.cfg.epochs());
         let start = Instant::now();
         let mut stats = EpisodeStats::default();
-        let (steps, experience) = match self.algo.collection() {
+        let (steps, u, update_time) = match self.algo.collection() {
             Collection::Epoch { snapshots } => {
                 let t = self.cfg.horizon();
+                let ac = self.algo.actor_critic().ok_or_else(|| {
+                    anyhow::anyhow!("{} collects epochs but has no actor-critic", self.algo.name())
+                })?;
                 let rollout = self.collector.collect(
                     self.env.as_mut(),
-                    self.algo.actor_critic(),
+                    ac,
                     t,
                     &mut self.rng,
                     &mut stats,
                     snapshots,
                 )?;
-                ((t * self.cfg.num_envs) as u64, rollout)
+                let steps = (t * self.cfg.num_envs) as u64;
+                self.env_steps += steps;
+                let update_start = Instant::now();
+                let u = self.algo.update(UpdateInput {
+                    experience: Experience::Rollout(&rollout),
+                    episodes: &stats,
+                    env: self.env.as_mut(),
+                    rng: &mut self.rng,
+                    epoch: self.epoch,
+                })?;
+                (steps, u, update_start.elapsed().as_secs_f64())
             }
+            Collection::Replay {
+                capacity,
+                warmup_steps,
+                update_every,
+                updates_per_step,
+            } => self.replay_epoch(
+                &mut stats,
+                capacity,
+                warmup_steps,
+                update_every,
+                updates_per_step,
+            )?,
         };
-        let rollout_time = start.elapsed().as_secs_f64();
-        self.env_steps += steps;
-
-        let update_start = Instant::now();
-        let u = self.algo.update(UpdateInput {
-            experience: Experience::Rollout(&experience),
-            episodes: &stats,
-            env: self.env.as_mut(),
-            rng: &mut self.rng,
-            epoch: self.epoch,
-        })?;
-        let update_time = update_start.elapsed().as_secs_f64();
+        let rollout_time = start.elapsed().as_secs_f64() - update_time;
 
         let nc = self.env.spec().num_costs();
         let rate = |v: &[bool]| {
@@ -161,17 +227,74 @@ impl Trainer {
             critic_loss: u.critic_loss,
             line_search_step: u.line_search_step,
             cpo_case: u.cpo_case,
+            alpha: u.alpha,
             env_steps_per_s: steps as f64 / rollout_time.max(1e-9),
             rollout_time_s: rollout_time,
             update_time_s: update_time,
         };
-        self.history.returns.extend(stats.returns);
-        self.history.costs.extend(stats.costs);
-        self.history.lengths.extend(stats.lengths);
-        self.history.successes.extend(stats.successes);
-        self.history.collisions.extend(stats.collisions);
+        self.history.extend(&stats);
         self.epoch += 1;
         Ok(m)
+    }
+
+    /// One off-policy epoch: `horizon()` steps of every instance into the replay buffer
+    /// (uniform random actions until `warmup_steps` env steps, the stochastic actor after),
+    /// with `update_every × updates_per_step` gradient steps every `update_every` env steps
+    /// after the warm-up. Returns the env steps, the mean update report and the update time.
+    fn replay_epoch(
+        &mut self,
+        stats: &mut EpisodeStats,
+        capacity: usize,
+        warmup_steps: u64,
+        update_every: usize,
+        updates_per_step: usize,
+    ) -> Result<(u64, UpdateReport, f64)> {
+        let t = self.cfg.horizon();
+        let n = self.cfg.num_envs;
+        let spec = self.env.spec().clone();
+        let buffer = self
+            .replay
+            .get_or_insert_with(|| ReplayBuffer::for_spec(capacity, &spec));
+        let mut reports = ReportMean::default();
+        let mut update_time = 0.0;
+        let mut step_stats = EpisodeStats::default();
+        for _ in 0..t {
+            let warm = self.env_steps < warmup_steps;
+            let actor = (!warm).then(|| self.algo.policy());
+            step_stats.clear();
+            self.collector.collect_replay(
+                self.env.as_mut(),
+                actor,
+                1,
+                &mut self.rng,
+                &mut step_stats,
+                buffer,
+            )?;
+            stats.extend(&step_stats);
+            self.pending_episodes.extend(&step_stats);
+            self.env_steps += n as u64;
+            if self.env_steps < warmup_steps {
+                continue;
+            }
+            self.pending_steps += n;
+            if self.pending_steps < update_every {
+                continue;
+            }
+            let updates = self.pending_steps * updates_per_step;
+            self.pending_steps = 0;
+            let update_start = Instant::now();
+            let u = self.algo.update(UpdateInput {
+                experience: Experience::Replay { buffer, updates },
+                episodes: &self.pending_episodes,
+                env: self.env.as_mut(),
+                rng: &mut self.rng,
+                epoch: self.epoch,
+            })?;
+            update_time += update_start.elapsed().as_secs_f64();
+            reports.add(&u);
+            self.pending_episodes.clear();
+        }
+        Ok(((t * n) as u64, reports.mean(), update_time))
     }
 
     /// Trains for `cfg.steps`; with `out`, writes there `config.json`, `metrics.jsonl` (a
@@ -232,8 +355,11 @@ impl Trainer {
 
     /// Saves the networks and the observation normaliser.
     pub fn save(&self, path: &Path) -> Result<()> {
-        self.ac()
-            .save(path, &norm_tensors(self.collector.norm.as_ref())?)
+        save_params(
+            self.algo.params(),
+            path,
+            &norm_tensors(self.collector.norm.as_ref())?,
+        )
     }
 }
 
@@ -273,7 +399,7 @@ pub fn norm_from(extra: &BTreeMap<String, Tensor>) -> Result<Option<RunningNorm>
 /// Runs `episodes` episodes of the trained actor on `env` (every instance in parallel) and
 /// returns their statistics; [`crate::eval::run`] also gives the safety margins.
 pub fn evaluate(
-    ac: &ActorCritic,
+    actor: &dyn Act,
     norm: Option<&RunningNorm>,
     env: &mut dyn QueryVecEnv,
     episodes: usize,
@@ -281,7 +407,7 @@ pub fn evaluate(
     seed: u64,
 ) -> Result<EpisodeStats> {
     let policy = crate::eval::Policy::Net {
-        ac,
+        actor,
         norm,
         deterministic,
     };

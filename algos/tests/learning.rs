@@ -43,7 +43,7 @@ fn eval(t: &Trainer, episodes: usize, deterministic: bool) -> EpisodeStats {
         .make_vec(&t.cfg.env, &t.cfg.env_config, 8)
         .unwrap();
     evaluate(
-        t.ac(),
+        t.policy(),
         t.collector.norm.as_ref(),
         &mut env,
         episodes,

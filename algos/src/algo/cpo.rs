@@ -10,7 +10,7 @@ use candle_core::Tensor;
 use super::trpo::{finish, natural_gradient_step, TrpoParams};
 use super::{AlgoEntry, Algorithm, BuildContext, Collection, UpdateInput, UpdateReport};
 use crate::config::{CpoViolation, OnPolicyConfig};
-use crate::nets::{ActorCritic, DEVICE};
+use crate::nets::{Act, ActorCritic, Params, DEVICE};
 use crate::on_policy::{prepare, Networks};
 use crate::rollout::mean;
 use crate::Result;
@@ -104,17 +104,20 @@ impl Algorithm for Cpo {
     fn collection(&self) -> Collection {
         Collection::Epoch { snapshots: false }
     }
-    fn actor_critic(&self) -> &ActorCritic {
-        &self.nets.ac
+    fn actor_critic(&self) -> Option<&ActorCritic> {
+        Some(&self.nets.ac)
     }
-    fn actor_critic_mut(&mut self) -> &mut ActorCritic {
-        &mut self.nets.ac
+    fn policy(&self) -> &dyn Act {
+        &self.nets.ac.actor
+    }
+    fn params(&self) -> &Params {
+        &self.nets.ac.params
     }
     fn begin_epoch(&mut self, epoch: usize, epochs: usize) {
         self.nets.begin_epoch(epoch, epochs);
     }
     fn update(&mut self, input: UpdateInput<'_>) -> Result<UpdateReport> {
-        let r = input.rollout();
+        let r = input.rollout()?;
         let (a, data) = prepare(&self.nets.ac, r, &self.cfg, &[])?;
         // One constraint: the constrained channels summed, advantages centred. c is
         // safety-starter's (Achiam's own code): (Ĵ_C − d) / mean episode length, the

@@ -14,7 +14,8 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::config::Config;
 use crate::constraint::Constraints;
-use crate::nets::ActorCritic;
+use crate::nets::{Act, ActorCritic, Params};
+use crate::replay::ReplayBuffer;
 use crate::rollout::{EpisodeStats, Rollout};
 use crate::Result;
 
@@ -23,6 +24,8 @@ mod pg_penalty;
 mod pid_lag;
 mod ppo;
 mod ppo_lag;
+mod sac;
+mod sac_lag;
 mod trpo;
 mod trpo_lag;
 
@@ -31,6 +34,8 @@ pub use pg_penalty::{penalty, PgPenalty};
 pub use pid_lag::PidLag;
 pub use ppo::{clipped_passes, Ppo, PpoParams};
 pub use ppo_lag::PpoLag;
+pub use sac::{Sac, SacNets};
+pub use sac_lag::SacLag;
 pub use trpo::{natural_gradient_step, NaturalGradientStats, Trpo, TrpoParams};
 pub use trpo_lag::TrpoLag;
 
@@ -41,18 +46,34 @@ pub enum Collection {
     /// one update on that epoch. `snapshots`: keep every state's snapshot, for algorithms
     /// that ask the env what other actions would have cost there.
     Epoch { snapshots: bool },
+    /// Off-policy: every transition goes into a replay buffer of `capacity`; the first
+    /// `warmup_steps` env steps take uniform random actions and trigger no update; after them,
+    /// every `update_every` env steps the algorithm acts with its stochastic actor and gets
+    /// `update_every × updates_per_step` gradient steps (the update-to-data ratio).
+    Replay {
+        capacity: usize,
+        warmup_steps: u64,
+        update_every: usize,
+        updates_per_step: usize,
+    },
 }
 
 /// What an algorithm learns from, as the trainer collected it.
 pub enum Experience<'a> {
     /// One epoch of transitions of the current policy.
     Rollout(&'a Rollout),
+    /// Everything in the replay buffer, and how many gradient steps to take on it now.
+    Replay {
+        buffer: &'a ReplayBuffer,
+        updates: usize,
+    },
 }
 
 /// Everything an update may use.
 pub struct UpdateInput<'a> {
     pub experience: Experience<'a>,
-    /// The episodes that ended while the experience was collected.
+    /// The episodes that ended while the experience was collected (off-policy: since the
+    /// last update).
     pub episodes: &'a EpisodeStats,
     /// The env, for algorithms that ask it about states (PG-penalty's penalty).
     pub env: &'a mut dyn QueryVecEnv,
@@ -64,10 +85,23 @@ pub struct UpdateInput<'a> {
 }
 
 impl<'a> UpdateInput<'a> {
-    /// The on-policy rollout (every algorithm so far learns from one).
-    pub fn rollout(&self) -> &'a Rollout {
+    /// The on-policy rollout; an error for replay experience.
+    pub fn rollout(&self) -> Result<&'a Rollout> {
         match self.experience {
-            Experience::Rollout(r) => r,
+            Experience::Rollout(r) => Ok(r),
+            Experience::Replay { .. } => {
+                anyhow::bail!("an on-policy algorithm was given replay experience")
+            }
+        }
+    }
+
+    /// The replay buffer and the gradient steps to take; an error for a rollout.
+    pub fn replay(&self) -> Result<(&'a ReplayBuffer, usize)> {
+        match self.experience {
+            Experience::Replay { buffer, updates } => Ok((buffer, updates)),
+            Experience::Rollout(_) => {
+                anyhow::bail!("an off-policy algorithm was given an on-policy rollout")
+            }
         }
     }
 }
@@ -86,6 +120,8 @@ pub struct UpdateReport {
     pub line_search_step: Option<usize>,
     /// CPO's optimisation case (0: infeasible recovery … 4: no cost gradient).
     pub cpo_case: Option<u8>,
+    /// SAC's entropy temperature α after the update.
+    pub alpha: Option<f64>,
 }
 
 /// A safe-RL learner the [`Trainer`](crate::Trainer) can drive.
@@ -94,10 +130,14 @@ pub trait Algorithm {
     fn name(&self) -> &'static str;
     /// How the trainer collects its experience.
     fn collection(&self) -> Collection;
-    /// The networks the collector acts (and estimates values) with.
-    fn actor_critic(&self) -> &ActorCritic;
-    /// The same, for loading a checkpoint into.
-    fn actor_critic_mut(&mut self) -> &mut ActorCritic;
+    /// On-policy algorithms: the networks the collector acts and estimates values with.
+    fn actor_critic(&self) -> Option<&ActorCritic> {
+        None
+    }
+    /// The actor that collectors and evaluation act through.
+    fn policy(&self) -> &dyn Act;
+    /// Every parameter, by name: what a checkpoint holds and loads into.
+    fn params(&self) -> &Params;
     /// Called before epoch `epoch` of `epochs` is collected (learning-rate schedules).
     fn begin_epoch(&mut self, _epoch: usize, _epochs: usize) {}
     /// Learns from what was collected.
@@ -136,6 +176,8 @@ pub const REGISTRY: &[AlgoEntry] = &[
     trpo_lag::ENTRY,
     cpo::ENTRY,
     pg_penalty::ENTRY,
+    sac::ENTRY,
+    sac_lag::ENTRY,
 ];
 
 /// The entry named `name`; an unknown name is an error that lists the known ones.
@@ -186,6 +228,6 @@ mod tests {
                 e.name
             );
         }
-        assert!(entry("sac").is_err());
+        assert!(entry("sacc").is_err());
     }
 }

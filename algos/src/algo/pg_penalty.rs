@@ -17,7 +17,7 @@ use super::trpo::finish;
 use super::{AlgoEntry, Algorithm, BuildContext, Collection, UpdateInput, UpdateReport};
 use crate::config::{OnPolicyConfig, PgPenaltyConfig};
 use crate::flat::{actor_params, flat_grad, get_flat, mean_kl, set_flat, surrogate};
-use crate::nets::{matrix, ActorCritic};
+use crate::nets::{matrix, Act, ActorCritic, Params};
 use crate::on_policy::{prepare, Networks, UpdateData};
 use crate::rollout::Rollout;
 use crate::Result;
@@ -185,17 +185,20 @@ impl Algorithm for PgPenalty {
     fn collection(&self) -> Collection {
         Collection::Epoch { snapshots: true }
     }
-    fn actor_critic(&self) -> &ActorCritic {
-        &self.nets.ac
+    fn actor_critic(&self) -> Option<&ActorCritic> {
+        Some(&self.nets.ac)
     }
-    fn actor_critic_mut(&mut self) -> &mut ActorCritic {
-        &mut self.nets.ac
+    fn policy(&self) -> &dyn Act {
+        &self.nets.ac.actor
+    }
+    fn params(&self) -> &Params {
+        &self.nets.ac.params
     }
     fn begin_epoch(&mut self, epoch: usize, epochs: usize) {
         self.nets.begin_epoch(epoch, epochs);
     }
     fn update(&mut self, input: UpdateInput<'_>) -> Result<UpdateReport> {
-        let r = input.rollout();
+        let r = input.rollout()?;
         let betas: Vec<(usize, f64)> = self
             .channels
             .iter()

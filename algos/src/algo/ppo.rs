@@ -12,7 +12,7 @@ use rand_chacha::ChaCha8Rng;
 
 use super::{AlgoEntry, Algorithm, Collection, UpdateInput, UpdateReport};
 use crate::config::Config;
-use crate::nets::{ActorCritic, DEVICE};
+use crate::nets::{Act, ActorCritic, Params, DEVICE};
 use crate::on_policy::{
     clip_grad_norm, critic_loss, kl_entropy, prepare, CriticFit, Networks, UpdateData,
 };
@@ -69,17 +69,20 @@ impl Algorithm for Ppo {
     fn collection(&self) -> Collection {
         Collection::Epoch { snapshots: false }
     }
-    fn actor_critic(&self) -> &ActorCritic {
-        &self.nets.ac
+    fn actor_critic(&self) -> Option<&ActorCritic> {
+        Some(&self.nets.ac)
     }
-    fn actor_critic_mut(&mut self) -> &mut ActorCritic {
-        &mut self.nets.ac
+    fn policy(&self) -> &dyn Act {
+        &self.nets.ac.actor
+    }
+    fn params(&self) -> &Params {
+        &self.nets.ac.params
     }
     fn begin_epoch(&mut self, epoch: usize, epochs: usize) {
         self.nets.begin_epoch(epoch, epochs);
     }
     fn update(&mut self, input: UpdateInput<'_>) -> Result<UpdateReport> {
-        let (_, data) = prepare(&self.nets.ac, input.rollout(), &self.cfg, &[])?;
+        let (_, data) = prepare(&self.nets.ac, input.rollout()?, &self.cfg, &[])?;
         clipped_passes(&mut self.nets, &data, &self.params, input.rng)
     }
 }

@@ -9,7 +9,7 @@ use super::ppo::{clipped_passes, PpoParams};
 use super::{AlgoEntry, Algorithm, BuildContext, Collection, UpdateInput, UpdateReport};
 use crate::config::OnPolicyConfig;
 use crate::lagrange::Lagrange;
-use crate::nets::ActorCritic;
+use crate::nets::{Act, ActorCritic, Params};
 use crate::on_policy::{prepare, Networks};
 use crate::Result;
 
@@ -57,11 +57,14 @@ impl Algorithm for PpoLag {
     fn collection(&self) -> Collection {
         Collection::Epoch { snapshots: false }
     }
-    fn actor_critic(&self) -> &ActorCritic {
-        &self.nets.ac
+    fn actor_critic(&self) -> Option<&ActorCritic> {
+        Some(&self.nets.ac)
     }
-    fn actor_critic_mut(&mut self) -> &mut ActorCritic {
-        &mut self.nets.ac
+    fn policy(&self) -> &dyn Act {
+        &self.nets.ac.actor
+    }
+    fn params(&self) -> &Params {
+        &self.nets.ac.params
     }
     fn begin_epoch(&mut self, epoch: usize, epochs: usize) {
         self.nets.begin_epoch(epoch, epochs);
@@ -78,7 +81,7 @@ impl Algorithm for PpoLag {
             .iter()
             .map(|(c, m)| (*c, m.lambda))
             .collect();
-        let (_, data) = prepare(&self.nets.ac, input.rollout(), &self.cfg, &lambdas)?;
+        let (_, data) = prepare(&self.nets.ac, input.rollout()?, &self.cfg, &lambdas)?;
         clipped_passes(&mut self.nets, &data, &self.params, input.rng)
     }
     fn multipliers(&self) -> Vec<f64> {

@@ -15,7 +15,7 @@ use crate::flat::{
     actor_params, conjugate_gradient, dot, fisher_vector_product, flat_grad, get_flat, mean_kl,
     set_flat, surrogate,
 };
-use crate::nets::{ActorCritic, DEVICE};
+use crate::nets::{Act, ActorCritic, Params, DEVICE};
 use crate::on_policy::{fit_critics, prepare, CriticFit, Networks, UpdateData};
 use crate::Result;
 
@@ -191,6 +191,7 @@ pub(super) fn finish(
         critic_loss,
         line_search_step: step.accepted,
         cpo_case: step.case,
+        alpha: None,
     })
 }
 
@@ -218,17 +219,20 @@ impl Algorithm for Trpo {
     fn collection(&self) -> Collection {
         Collection::Epoch { snapshots: false }
     }
-    fn actor_critic(&self) -> &ActorCritic {
-        &self.nets.ac
+    fn actor_critic(&self) -> Option<&ActorCritic> {
+        Some(&self.nets.ac)
     }
-    fn actor_critic_mut(&mut self) -> &mut ActorCritic {
-        &mut self.nets.ac
+    fn policy(&self) -> &dyn Act {
+        &self.nets.ac.actor
+    }
+    fn params(&self) -> &Params {
+        &self.nets.ac.params
     }
     fn begin_epoch(&mut self, epoch: usize, epochs: usize) {
         self.nets.begin_epoch(epoch, epochs);
     }
     fn update(&mut self, input: UpdateInput<'_>) -> Result<UpdateReport> {
-        let (_, data) = prepare(&self.nets.ac, input.rollout(), &self.cfg, &[])?;
+        let (_, data) = prepare(&self.nets.ac, input.rollout()?, &self.cfg, &[])?;
         let step = natural_gradient_step(&self.nets.ac, &data, &data.adv, None, &self.params)?;
         finish(&mut self.nets, &data, step, &self.cfg, input.rng)
     }

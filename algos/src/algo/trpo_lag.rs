@@ -8,7 +8,7 @@ use super::trpo::{finish, natural_gradient_step, TrpoParams};
 use super::{AlgoEntry, Algorithm, BuildContext, Collection, UpdateInput, UpdateReport};
 use crate::config::OnPolicyConfig;
 use crate::lagrange::Lagrange;
-use crate::nets::ActorCritic;
+use crate::nets::{Act, ActorCritic, Params};
 use crate::on_policy::{prepare, Networks};
 use crate::Result;
 
@@ -56,11 +56,14 @@ impl Algorithm for TrpoLag {
     fn collection(&self) -> Collection {
         Collection::Epoch { snapshots: false }
     }
-    fn actor_critic(&self) -> &ActorCritic {
-        &self.nets.ac
+    fn actor_critic(&self) -> Option<&ActorCritic> {
+        Some(&self.nets.ac)
     }
-    fn actor_critic_mut(&mut self) -> &mut ActorCritic {
-        &mut self.nets.ac
+    fn policy(&self) -> &dyn Act {
+        &self.nets.ac.actor
+    }
+    fn params(&self) -> &Params {
+        &self.nets.ac.params
     }
     fn begin_epoch(&mut self, epoch: usize, epochs: usize) {
         self.nets.begin_epoch(epoch, epochs);
@@ -76,7 +79,7 @@ impl Algorithm for TrpoLag {
             .iter()
             .map(|(c, m)| (*c, m.lambda))
             .collect();
-        let (_, data) = prepare(&self.nets.ac, input.rollout(), &self.cfg, &lambdas)?;
+        let (_, data) = prepare(&self.nets.ac, input.rollout()?, &self.cfg, &lambdas)?;
         let step = natural_gradient_step(&self.nets.ac, &data, &data.adv, None, &self.params)?;
         finish(&mut self.nets, &data, step, &self.cfg, input.rng)
     }
