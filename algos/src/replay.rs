@@ -10,7 +10,7 @@
 //! Memory: each transition takes `4·(2·obs_dim + act_dim + 1 + num_costs) + 2` bytes
 //! ([`ReplayBuffer::bytes_per_transition`]): observation, action, reward, every cost channel and
 //! next observation as `f32`, the two end flags as one byte each. `hazard-point-v0` (obs 34,
-//! action 2, 1 cost) takes 286 bytes, so OmniSafe's 10⁶-transition buffer is 286 MB;
+//! action 2, 1 cost) takes 290 bytes, so OmniSafe's 10⁶-transition buffer is 290 MB;
 //! `pendulum-v1` (obs 3, action 1) 38 bytes. The arrays grow to the capacity as transitions
 //! arrive rather than being allocated whole up front.
 
@@ -307,6 +307,17 @@ mod tests {
                 assert_eq!(mb.actions, [0.2]);
             }
         }
+    }
+
+    #[test]
+    fn bytes_per_transition_of_the_documented_envs() {
+        let reg = hardline_envs::Registry::builtin();
+        let bytes = |id: &str| {
+            let env = reg.make(id, &serde_json::Value::Null).unwrap();
+            ReplayBuffer::for_spec(1, env.spec()).bytes_per_transition()
+        };
+        assert_eq!(bytes("hazard-point-v0"), 290);
+        assert_eq!(bytes("pendulum-v1"), 38);
     }
 
     #[test]

@@ -4,7 +4,7 @@
 //! project's `scripts/test-all` sets it and builds this test with `--release`); in a plain
 //! debug `cargo test --workspace` each prints that it was skipped and passes.
 
-use hardline_algos::config::OnPolicyConfig;
+use hardline_algos::config::{OffPolicyConfig, OnPolicyConfig, SacConfig};
 use hardline_algos::lagrange::LagrangeOptimizer;
 use hardline_algos::rollout::{mean, EpisodeStats};
 use hardline_algos::{evaluate, set_threads, Config, Constraint, Trainer};
@@ -306,4 +306,46 @@ fn pg_penalty_on_the_bandit_improves_return_without_raising_cost() {
     let (_, ppo_cost) = last(&ppo, 2000);
     eprintln!("bandit PPO: last cost {ppo_cost}");
     assert!(ppo_cost > 2.0, "PPO cost {ppo_cost}");
+}
+
+/// RL-Zoo's Pendulum-v1 SAC (`hyperparams/sac.yml`): 2e4 steps at lr 1e-3, the rest SB3's
+/// defaults (batch 256, `learning_starts` 100, τ 0.005, γ 0.99, automatic α from 1.0 towards
+/// −|A|, one gradient step per env step). hardline's networks are 64×64 instead of 256×256 to
+/// fit the test budget.
+fn pendulum_sac() -> Config {
+    Config {
+        env: "pendulum-v1".into(),
+        algo: "sac".into(),
+        steps: 20_000,
+        num_envs: 1,
+        seed: 0,
+        off_policy: OffPolicyConfig {
+            steps_per_epoch: 1000,
+            warmup_steps: 100,
+            actor_lr: 1e-3,
+            critic_lr: 1e-3,
+            hidden: vec![64, 64],
+            ..OffPolicyConfig::default()
+        },
+        sac: SacConfig {
+            alpha_lr: 1e-3,
+            ..SacConfig::default()
+        },
+        ..Config::default()
+    }
+}
+
+#[test]
+fn sac_swings_up_the_pendulum_within_2e4_steps() {
+    if !enabled("sac_pendulum") {
+        return;
+    }
+    let t = train(pendulum_sac());
+    let s = eval(&t, 10, true);
+    let ret = s.mean_return().unwrap();
+    eprintln!(
+        "pendulum SAC deterministic return {ret} over {} episodes",
+        s.len()
+    );
+    assert!(ret >= -250.0, "mean return {ret}");
 }
