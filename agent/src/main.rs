@@ -8,8 +8,8 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
-use hardline_algos::eval::Policy;
 use hardline_algos::constraint::Constraints;
+use hardline_algos::eval::Policy;
 use hardline_algos::nets::load_params;
 use hardline_algos::train::norm_from;
 use hardline_algos::{set_threads, Config, Constraint, Trainer};
@@ -395,8 +395,8 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
             .checkpoint
             .clone()
             .unwrap_or_else(|| dir.join("checkpoint.safetensors"));
-        let extra = load_params(algo.params(), &path)
-            .with_context(|| format!("loading {path:?}"))?;
+        let extra =
+            load_params(algo.params(), &path).with_context(|| format!("loading {path:?}"))?;
         loaded = Some((algo, norm_from(&extra)?));
     }
     let policy = match &loaded {

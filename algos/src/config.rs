@@ -428,10 +428,7 @@ impl Config {
             (0.0..=1.0).contains(&o.tau),
             "off_policy.tau must be in [0, 1]"
         );
-        anyhow::ensure!(
-            self.sac.alpha_init > 0.0,
-            "sac.alpha_init must be > 0"
-        );
+        anyhow::ensure!(self.sac.alpha_init > 0.0, "sac.alpha_init must be > 0");
         anyhow::ensure!(self.sac_lag.window >= 1, "sac_lag.window must be ≥ 1");
         anyhow::ensure!(
             !entry.constrained || !self.constraints.is_empty(),

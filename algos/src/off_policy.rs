@@ -20,7 +20,8 @@ const LOG_SQRT_2PI: f64 = 0.918_938_533_204_672_7;
 
 /// softplus(x) = log(1 + eˣ), computed as max(x, 0) + log(1 + e^−|x|).
 pub fn softplus(x: &Tensor) -> Result<Tensor> {
-    Ok(x.relu()?.add(&x.abs()?.neg()?.exp()?.affine(1.0, 1.0)?.log()?)?)
+    Ok(x.relu()?
+        .add(&x.abs()?.neg()?.exp()?.affine(1.0, 1.0)?.log()?)?)
 }
 
 /// log π(tanh u | s) of a = tanh(u), u ~ N(mean, e^{log_std}), summed over the action's
@@ -257,7 +258,10 @@ mod tests {
                 want += gauss - deriv.ln();
             }
             // At |u| = 9, 1 − tanh² u ≈ 6e-8: the naive f32 form would give log 0.
-            assert!((got - want).abs() < 2e-3 * want.abs().max(1.0), "{u:?}: {got} vs {want}");
+            assert!(
+                (got - want).abs() < 2e-3 * want.abs().max(1.0),
+                "{u:?}: {got} vs {want}"
+            );
         }
     }
 
@@ -283,7 +287,9 @@ mod tests {
         pi.act(&obs, false, &mut ChaCha8Rng::seed_from_u64(5), &mut y)
             .unwrap();
         assert_eq!(x, y);
-        assert!(x.chunks(2).all(|r| (-2.0..=2.0).contains(&r[0]) && (0.0..=1.0).contains(&r[1])));
+        assert!(x
+            .chunks(2)
+            .all(|r| (-2.0..=2.0).contains(&r[0]) && (0.0..=1.0).contains(&r[1])));
         // The reparameterised sample's log-prob is the squashed density of its own u.
         let s = pi.rsample(&obs, &mut ChaCha8Rng::seed_from_u64(5)).unwrap();
         let mut act: Vec<f32> = s.action.flatten_all().unwrap().to_vec1().unwrap();
@@ -291,7 +297,12 @@ mod tests {
         for (p, q) in act.iter().zip(&x) {
             assert!((p - q).abs() < 1e-5);
         }
-        assert!(s.logp.to_vec1::<f32>().unwrap().iter().all(|l| l.is_finite()));
+        assert!(s
+            .logp
+            .to_vec1::<f32>()
+            .unwrap()
+            .iter()
+            .all(|l| l.is_finite()));
     }
 
     #[test]
@@ -300,7 +311,12 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(0);
         let q = WithTarget::new("q", 2, 1, &[4], &mut rng, &mut params).unwrap();
         let w = |n: &QNet| -> Vec<f32> {
-            n.vars()[0].as_tensor().flatten_all().unwrap().to_vec1().unwrap()
+            n.vars()[0]
+                .as_tensor()
+                .flatten_all()
+                .unwrap()
+                .to_vec1()
+                .unwrap()
         };
         assert_eq!(w(&q.online), w(&q.target));
         let before = w(&q.target);

@@ -11,7 +11,7 @@
 //! ([`ReplayBuffer::bytes_per_transition`]): observation, action, reward, every cost channel and
 //! next observation as `f32`, the two end flags as one byte each. `hazard-point-v0` (obs 34,
 //! action 2, 1 cost) takes 290 bytes, so OmniSafe's 10⁶-transition buffer is 290 MB;
-//! `pendulum-v1` (obs 3, action 1) 38 bytes. The arrays grow to the capacity as transitions
+//! `pendulum-v1` (obs 3, action 1, no cost) 34 bytes. The arrays grow to the capacity as transitions
 //! arrive rather than being allocated whole up front.
 
 use hardline_envs::{Batch, EnvSpec, QueryVecEnv, Space};
@@ -57,7 +57,10 @@ pub struct Minibatch {
 
 impl ReplayBuffer {
     pub fn new(capacity: usize, obs_dim: usize, act_dim: usize, num_costs: usize) -> Self {
-        assert!(capacity >= 1, "a replay buffer needs room for one transition");
+        assert!(
+            capacity >= 1,
+            "a replay buffer needs room for one transition"
+        );
         Self {
             capacity,
             obs_dim,
@@ -290,7 +293,11 @@ mod tests {
         b.costs = vec![0.0, 1.0, 0.0];
         buf.push_step(&[0.0; 6], &[0.1, 0.2, 0.3], &b);
         assert_eq!(buf.next_obs_row(0), [1.0, 1.0]);
-        assert_eq!(buf.next_obs_row(1), [2.0, 2.0], "the ended episode's final obs");
+        assert_eq!(
+            buf.next_obs_row(1),
+            [2.0, 2.0],
+            "the ended episode's final obs"
+        );
         assert_eq!(buf.next_obs_row(2), [3.0, 3.0]);
         assert_eq!(buf.ended(1), (false, true));
         assert_eq!(buf.ended(2), (true, false));
@@ -317,7 +324,7 @@ mod tests {
             ReplayBuffer::for_spec(1, env.spec()).bytes_per_transition()
         };
         assert_eq!(bytes("hazard-point-v0"), 290);
-        assert_eq!(bytes("pendulum-v1"), 38);
+        assert_eq!(bytes("pendulum-v1"), 34);
     }
 
     #[test]

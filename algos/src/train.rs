@@ -11,10 +11,10 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
+use crate::algo::UpdateReport;
 use crate::algo::{Algorithm, Collection, Experience, UpdateInput};
 use crate::config::Config;
 use crate::constraint::Constraints;
-use crate::algo::UpdateReport;
 use crate::nets::{save_params, Act, DEVICE};
 use crate::normalize::RunningNorm;
 use crate::replay::ReplayBuffer;
@@ -36,8 +36,11 @@ pub struct EpochMetrics {
     pub collision_rate: f64,
     /// λ per constrained channel, after this epoch's update (empty for `ppo`).
     pub multipliers: Vec<f64>,
+    /// On-policy only (`null` off-policy).
     pub kl: f64,
+    /// Off-policy: −mean log π of the actor's samples.
     pub entropy: f64,
+    /// Passes over the epoch's data; off-policy, the epoch's gradient steps.
     pub policy_passes: usize,
     pub actor_loss: f64,
     pub critic_loss: f64,
@@ -166,7 +169,10 @@ impl Trainer {
             Collection::Epoch { snapshots } => {
                 let t = self.cfg.horizon();
                 let ac = self.algo.actor_critic().ok_or_else(|| {
-                    anyhow::anyhow!("{} collects epochs but has no actor-critic", self.algo.name())
+                    anyhow::anyhow!(
+                        "{} collects epochs but has no actor-critic",
+                        self.algo.name()
+                    )
                 })?;
                 let rollout = self.collector.collect(
                     self.env.as_mut(),

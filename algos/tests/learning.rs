@@ -4,7 +4,7 @@
 //! project's `scripts/test-all` sets it and builds this test with `--release`); in a plain
 //! debug `cargo test --workspace` each prints that it was skipped and passes.
 
-use hardline_algos::config::{OffPolicyConfig, OnPolicyConfig, SacConfig};
+use hardline_algos::config::{OffPolicyConfig, OnPolicyConfig, SacConfig, SacLagConfig};
 use hardline_algos::lagrange::LagrangeOptimizer;
 use hardline_algos::rollout::{mean, EpisodeStats};
 use hardline_algos::{evaluate, set_threads, Config, Constraint, Trainer};
@@ -348,4 +348,74 @@ fn sac_swings_up_the_pendulum_within_2e4_steps() {
         s.len()
     );
     assert!(ret >= -250.0, "mean return {ret}");
+}
+
+/// SAC and SAC-Lag on the hazard robot with the pendulum's small networks and learning rates;
+/// λ moves at every update after five epochs, fast enough (lr 5e-4) to act within the run.
+fn hazard_sac(algo: &str, limit: f64) -> Config {
+    Config {
+        env: "hazard-point-v0".into(),
+        algo: algo.into(),
+        constraints: vec![Constraint::on_channel(0, limit)],
+        steps: 30_000,
+        num_envs: 4,
+        seed: 0,
+        off_policy: OffPolicyConfig {
+            steps_per_epoch: 2000,
+            warmup_steps: 2000,
+            actor_lr: 1e-3,
+            critic_lr: 1e-3,
+            hidden: vec![64, 64],
+            ..OffPolicyConfig::default()
+        },
+        sac: SacConfig {
+            alpha_lr: 1e-3,
+            ..SacConfig::default()
+        },
+        sac_lag: SacLagConfig {
+            lambda_lr: 5e-4,
+            warmup_epochs: 5,
+            ..SacLagConfig::default()
+        },
+        ..Config::default()
+    }
+}
+
+/// Not yet met, so ignored (run it with `-- --ignored`): calibrated on the first working
+/// SAC-Lag, seed 0, 3e4 steps. SAC: return 2.90, cost 8.95 over the last 20 episodes (≥ 2×d:
+/// met). SAC-Lag with λ warm-up 2 epochs: cost 1.55 (≤ 1.5×d: met), success 0 (≥ 0.7: not met);
+/// with warm-up 5 epochs: cost 0, success 0 at the end (0.33–0.43 in epochs 9, 12, 13). Early
+/// SAC parks in the hazard (cost ≈ 140, α collapsing to ~1e-3); once λ rises SAC-Lag leaves
+/// it but rarely finds the detour in this budget. λ ≥ 0 held throughout.
+#[test]
+#[ignore = "SAC-Lag reaches the cost limit but not success ≥ 0.7 within 3e4 steps yet (issue #12)"]
+fn hazard_robot_sac_violates_and_sac_lag_keeps_the_limit() {
+    if !enabled("hazard_robot_sac") {
+        return;
+    }
+    let d = 2.0;
+    let sac = train(hazard_sac("sac", d));
+    let (sac_ret, sac_cost) = last(&sac, 20);
+    eprintln!("hazard SAC: return {sac_ret} cost {sac_cost}");
+    let env = Registry::builtin()
+        .make_vec("hazard-point-v0", &serde_json::Value::Null, 4)
+        .unwrap();
+    let mut t = Trainer::new(hazard_sac("sac-lag", d), Box::new(env)).unwrap();
+    let mut lambdas = vec![];
+    t.train(None, |m| {
+        eprintln!(
+            "hazard-point-v0/sac-lag epoch {} return {:.3} cost {:?} λ {:?} α {:?}",
+            m.epoch, m.ep_return, m.ep_cost, m.multipliers, m.alpha
+        );
+        lambdas.push(m.multipliers[0]);
+    })
+    .unwrap();
+    let (ret, cost) = last(&t, 20);
+    let k = t.history.len().saturating_sub(20);
+    let success = rate(&t.history.successes[k..]);
+    eprintln!("hazard SAC-Lag: return {ret} cost {cost} success {success} λ {lambdas:?}");
+    assert!(sac_cost >= 2.0 * d, "unconstrained cost {sac_cost} < 2×{d}");
+    assert!(cost <= 1.5 * d, "SAC-Lag cost {cost}");
+    assert!(success >= 0.7, "SAC-Lag success {success}");
+    assert!(lambdas.iter().all(|l| *l >= 0.0), "{lambdas:?}");
 }

@@ -230,4 +230,43 @@ mod tests {
         }
         assert!(entry("sacc").is_err());
     }
+
+    /// What `agent eval` does: build the run's algorithm, load its checkpoint, act.
+    #[test]
+    fn every_checkpoint_loads_into_a_fresh_build_and_acts_the_same() {
+        use rand::SeedableRng;
+        let env = hardline_envs::Registry::builtin()
+            .make("hazard-point-v0", &serde_json::Value::Null)
+            .unwrap();
+        let spec = env.spec();
+        let dir = std::env::temp_dir().join(format!("hardline-ck-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let obs = crate::nets::matrix(&vec![0.3f32; 2 * spec.obs_dim()], spec.obs_dim()).unwrap();
+        for e in REGISTRY {
+            let cfg = |seed| {
+                let mut cfg = Config {
+                    algo: e.name.into(),
+                    seed,
+                    ..Config::default()
+                };
+                cfg.on_policy.hidden = vec![16];
+                cfg.off_policy.hidden = vec![16];
+                cfg
+            };
+            let c = Constraints::resolve(&cfg(0).constraints, spec).unwrap();
+            let trained = build(&cfg(0), spec, &c).unwrap();
+            let path = dir.join(format!("{}.safetensors", e.name));
+            crate::nets::save_params(trained.params(), &path, &Default::default()).unwrap();
+            let fresh = build(&cfg(1), spec, &c).unwrap();
+            crate::nets::load_params(fresh.params(), &path).unwrap();
+            let act = |a: &dyn Algorithm| {
+                let mut out = vec![];
+                let mut rng = ChaCha8Rng::seed_from_u64(0);
+                a.policy().act(&obs, true, &mut rng, &mut out).unwrap();
+                out
+            };
+            assert_eq!(act(trained.as_ref()), act(fresh.as_ref()), "{}", e.name);
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }

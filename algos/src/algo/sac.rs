@@ -82,10 +82,8 @@ impl SacNets {
                 ))
             })
             .collect::<Result<Vec<_>>>()?;
-        let log_alpha = Var::from_tensor(&Tensor::new(
-            &[cfg.sac.alpha_init.ln() as f32],
-            &DEVICE,
-        )?)?;
+        let log_alpha =
+            Var::from_tensor(&Tensor::new(&[cfg.sac.alpha_init.ln() as f32], &DEVICE)?)?;
         params.insert("log_alpha".into(), log_alpha.clone());
         let mut critic_vars: Vec<Var> = q.iter().flat_map(|n| n.online.vars()).collect();
         critic_vars.extend(cost_q.iter().flat_map(|(_, n)| n.online.vars()));
