@@ -8,8 +8,9 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
+use hardline_algos::constraint::Constraints;
 use hardline_algos::eval::Policy;
-use hardline_algos::nets::ActorCritic;
+use hardline_algos::nets::load_params;
 use hardline_algos::train::norm_from;
 use hardline_algos::{set_threads, Config, Constraint, Trainer};
 use hardline_envs::{ConcatVecEnv, QueryVecEnv, Registry};
@@ -248,9 +249,16 @@ fn resolve(args: &TrainArgs) -> anyhow::Result<Config> {
         put("threads", v.into());
     }
     if let Some(v) = args.steps_per_epoch {
+        // The table of the algorithm's family.
+        let so_far: Config = serde_json::from_value(value.clone()).context("invalid config")?;
+        let table = if so_far.off_policy() {
+            "off_policy"
+        } else {
+            "on_policy"
+        };
         hardline_algos::config::merge(
             &mut value,
-            serde_json::json!({"on_policy": {"steps_per_epoch": v}}),
+            serde_json::json!({ table: {"steps_per_epoch": v} }),
             "",
         )?;
     }
@@ -383,28 +391,28 @@ fn run_config(dir: &std::path::Path) -> anyhow::Result<Config> {
     .with_context(|| format!("parsing {path:?}"))
 }
 
-/// A run's trained actor-critic and normaliser, from `checkpoint` (default: its latest).
-fn load_net(
+/// A run's algorithm, built as it was trained, with `checkpoint` (default: its latest) loaded
+/// into it, and its observation normaliser.
+fn load_run(
     dir: &std::path::Path,
     checkpoint: Option<&std::path::Path>,
     spec: &hardline_envs::EnvSpec,
-) -> anyhow::Result<(ActorCritic, Option<hardline_algos::normalize::RunningNorm>)> {
+) -> anyhow::Result<(
+    Box<dyn hardline_algos::Algorithm>,
+    Option<hardline_algos::normalize::RunningNorm>,
+)> {
     let cfg = run_config(dir)?;
-    let mut ac = ActorCritic::new(
-        spec.obs_dim(),
-        hardline_algos::nets::ActionKind::of(&spec.action_space)?,
-        spec.num_costs(),
-        &cfg.on_policy.hidden,
-        cfg.on_policy.log_std_init,
-        cfg.seed,
-    )?;
+    let constraints = if hardline_algos::algo::entry(&cfg.algo)?.constrained {
+        Constraints::resolve(&cfg.constraints, spec)?
+    } else {
+        Constraints::default()
+    };
+    let algo = hardline_algos::algo::build(&cfg, spec, &constraints)?;
     let path = checkpoint
         .map(|p| p.to_path_buf())
         .unwrap_or_else(|| dir.join("checkpoint.safetensors"));
-    let extra = ac
-        .load(&path)
-        .with_context(|| format!("loading {path:?}"))?;
-    Ok((ac, norm_from(&extra)?))
+    let extra = load_params(algo.params(), &path).with_context(|| format!("loading {path:?}"))?;
+    Ok((algo, norm_from(&extra)?))
 }
 
 fn compare(args: CompareArgs) -> anyhow::Result<()> {
@@ -434,17 +442,17 @@ fn compare(args: CompareArgs) -> anyhow::Result<()> {
     let nets = args
         .runs
         .iter()
-        .map(|dir| load_net(dir, None, &spec))
+        .map(|dir| load_run(dir, None, &spec))
         .collect::<anyhow::Result<Vec<_>>>()?;
     let mut named: Vec<(String, Policy)> = vec![];
     if args.brake {
         named.push(("brake".into(), Policy::Brake));
     }
-    for (dir, (ac, norm)) in args.runs.iter().zip(&nets) {
+    for (dir, (algo, norm)) in args.runs.iter().zip(&nets) {
         named.push((
             dir.display().to_string(),
             Policy::Net {
-                ac,
+                actor: algo.policy(),
                 norm: norm.as_ref(),
                 deterministic: args.deterministic,
             },
@@ -525,26 +533,11 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
             .run
             .as_ref()
             .context("the trained policy needs --run DIR (or pick --policy brake)")?;
-        let mut ac = ActorCritic::new(
-            spec.obs_dim(),
-            hardline_algos::nets::ActionKind::of(&spec.action_space)?,
-            spec.num_costs(),
-            &cfg.on_policy.hidden,
-            cfg.on_policy.log_std_init,
-            cfg.seed,
-        )?;
-        let path = args
-            .checkpoint
-            .clone()
-            .unwrap_or_else(|| dir.join("checkpoint.safetensors"));
-        let extra = ac
-            .load(&path)
-            .with_context(|| format!("loading {path:?}"))?;
-        loaded = Some((ac, norm_from(&extra)?));
+        loaded = Some(load_run(dir, args.checkpoint.as_deref(), &spec)?);
     }
     let policy = match &loaded {
-        Some((ac, norm)) => Policy::Net {
-            ac,
+        Some((algo, norm)) => Policy::Net {
+            actor: algo.policy(),
             norm: norm.as_ref(),
             deterministic: args.deterministic,
         },

@@ -20,7 +20,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde_json::{json, Value};
 
-use crate::nets::{matrix, ActorCritic};
+use crate::nets::{matrix, Act};
 use crate::normalize::RunningNorm;
 use crate::rollout::{mean, EpisodeStats};
 use crate::stats::{bootstrap_mean, paired, wilson};
@@ -30,7 +30,7 @@ use crate::Result;
 pub enum Policy<'a> {
     /// The trained actor, seeing observations through the run's normaliser.
     Net {
-        ac: &'a ActorCritic,
+        actor: &'a dyn Act,
         norm: Option<&'a RunningNorm>,
         deterministic: bool,
     },
@@ -189,7 +189,7 @@ impl<'a, 'p> Actor<'a, 'p> {
     /// The trained actor's actions for observation rows.
     fn net(&mut self, raw: &[f32], obs_dim: usize) -> Result<&[f32]> {
         let Policy::Net {
-            ac,
+            actor,
             norm,
             deterministic,
         } = self.policy
@@ -206,7 +206,7 @@ impl<'a, 'p> Actor<'a, 'p> {
             self.start_round(0, rows);
         }
         if *deterministic {
-            ac.actor.sample(
+            actor.act(
                 &matrix(&self.obs, obs_dim)?,
                 true,
                 &mut self.rngs[0],
@@ -218,8 +218,7 @@ impl<'a, 'p> Actor<'a, 'p> {
             self.actions.clear();
             for (i, rng) in self.rngs.iter_mut().enumerate() {
                 let obs = &self.obs[i * obs_dim..(i + 1) * obs_dim];
-                ac.actor
-                    .sample(&matrix(obs, obs_dim)?, false, rng, &mut self.row)?;
+                actor.act(&matrix(obs, obs_dim)?, false, rng, &mut self.row)?;
                 self.actions.extend_from_slice(&self.row);
             }
         }
@@ -430,6 +429,7 @@ pub fn record_gif(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::nets::ActorCritic;
     use hardline_envs::{Registry, VecEnv};
 
     #[test]
@@ -532,7 +532,7 @@ mod tests {
         .unwrap();
         for deterministic in [false, true] {
             let net = Policy::Net {
-                ac: &ac,
+                actor: &ac.actor,
                 norm: None,
                 deterministic,
             };
@@ -557,7 +557,7 @@ mod tests {
         )
         .unwrap();
         let net = Policy::Net {
-            ac: &ac,
+            actor: &ac.actor,
             norm: None,
             deterministic: true,
         };

@@ -12,7 +12,7 @@ const Z95: f64 = 1.959_963_984_540_054;
 /// Resamples of the bootstrap intervals and of the permutation test.
 pub const RESAMPLES: usize = 10_000;
 /// The seed every resampling starts from.
-const RESAMPLING_SEED: u64 = 0x5747_a75;
+const RESAMPLING_SEED: u64 = 0x0574_7a75;
 
 /// A point estimate with its 95 % interval.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]

@@ -86,7 +86,7 @@ fn evaluation_reports_are_identical_in_process_and_over_grpc() {
     )
     .unwrap();
     let net = Policy::Net {
-        ac: &ac,
+        actor: &ac.actor,
         norm: None,
         deterministic: false,
     };
