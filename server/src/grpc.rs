@@ -356,7 +356,7 @@ fn protocol_status(status: Status) -> Status {
     }
 }
 
-/// [`protocol_code`] where the status travels in the response headers (a trailers-only
+/// `protocol_code` where the status travels in the response headers (a trailers-only
 /// response, which is how tonic answers a unary request it could not decode).
 pub fn message_limit_status<B>(mut response: axum::http::Response<B>) -> axum::http::Response<B> {
     let headers = response.headers_mut();
