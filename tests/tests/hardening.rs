@@ -177,15 +177,18 @@ fn calls_past_their_deadline_answer_deadline_exceeded_and_leave_a_usable_or_clos
     c.step(&h.id, &[1.0], 1).unwrap();
 
     // A Step of many slow instances overruns: its outcome is unknown, so the handle closes.
-    let big = c.make(SLOW, &json!({}), 512, Some(4)).unwrap();
+    // 1,000 frames per step (highway-v0 runs 15) make one step of 512 instances take seconds
+    // even in release (~4 s) and minutes in debug, so the first step overruns on any build and
+    // machine; the work left running is the server's, killed with it.
+    let heavy = json!({"simulation_frequency": 1000, "policy_frequency": 1});
+    let big = c.make(SLOW, &heavy, 512, Some(4)).unwrap();
     let e = c.reset(&big.id, None).and_then(|_| {
-        // Reset may fit in the deadline; enough steps surely overrun one.
-        for _ in 0..1000 {
+        for _ in 0..3 {
             c.step(&big.id, &vec![1.0; 512], 512)?;
         }
         Ok(())
     });
-    let e = e.expect_err("512 highway instances step within 1.5 s 1000 times in a row");
+    let e = e.expect_err("a step of 512 instances × 1,000 frames overruns 1.5 s");
     assert_eq!(e.code, Code::DeadlineExceeded, "{e}");
     assert!(e.message.contains("closed"), "{e}");
     let after = c.step(&big.id, &vec![1.0; 512], 512).unwrap_err();
@@ -250,7 +253,9 @@ fn idle_and_half_open_connections_time_out_and_the_excess_is_refused_cleanly() {
     let e = BlockingClient::connect(&server.grpc_url())
         .and_then(|mut c| c.server_info().map(|_| ()))
         .expect_err("a gRPC connection over the cap is refused");
-    assert_eq!(e.code, Code::Unavailable, "{e}");
+    // The server's GOAWAY reaches the client as UNAVAILABLE, or as CANCELLED when it lands
+    // while the request is being sent; either way the call is refused at once, not left hanging.
+    assert!(matches!(e.code, Code::Unavailable | Code::Cancelled), "{e}");
     drop((http_hogs, grpc_hogs));
     drop(server);
 
