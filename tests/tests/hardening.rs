@@ -60,6 +60,23 @@ fn http_once(addr: SocketAddr, method: &str, path: &str, body: &[u8]) -> Option<
 
 /// Whether the server closes `s` (EOF or reset) within `PATIENCE` without being sent anything
 /// more.
+/// Polls `/metrics` until the server reports one call in flight (within `PATIENCE`).
+fn wait_for_call_in_flight(server: &Server) {
+    let mut http = server.http();
+    let deadline = Instant::now() + PATIENCE;
+    loop {
+        let text = String::from_utf8(http.request("GET", "/metrics", b"").unwrap().body).unwrap();
+        if text.contains("hardline_calls_in_flight 1") {
+            return;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "the slow call never started:\n{text}"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
 fn closed_by_server(s: &mut TcpStream) -> bool {
     s.set_read_timeout(Some(PATIENCE)).unwrap();
     let mut buf = [0u8; 256];
@@ -128,8 +145,7 @@ fn a_slow_call_stalls_neither_the_io_threads_nor_other_handles() {
         let _ = rt.block_on(raw.cost(slow_cost(&id, MANY)));
         flag.store(true, Ordering::SeqCst);
     });
-    // Give the slow call time to arrive (it is the only thing this waits for).
-    std::thread::sleep(Duration::from_millis(500));
+    wait_for_call_in_flight(&server);
 
     assert_eq!(
         http_once(server.http, "GET", "/healthz", b"").map(|r| r.0),
@@ -239,13 +255,21 @@ fn idle_and_half_open_connections_time_out_and_the_excess_is_refused_cleanly() {
         "--conn-idle-timeout-ms",
         "120000",
     ]);
-    let http_hogs: Vec<TcpStream> = (0..3)
-        .map(|_| TcpStream::connect(server.http).unwrap())
+    // Hogs that were answered once and stay open: accepted and counted, for certain.
+    let http_hogs: Vec<_> = (0..3)
+        .map(|_| {
+            let mut h = server.http();
+            assert_eq!(h.request("GET", "/healthz", b"").unwrap().status, 200);
+            h
+        })
         .collect();
-    let grpc_hogs: Vec<TcpStream> = (0..3)
-        .map(|_| TcpStream::connect(server.grpc).unwrap())
+    let grpc_hogs: Vec<_> = (0..3)
+        .map(|_| {
+            let mut c = server.client();
+            c.server_info().unwrap();
+            c
+        })
         .collect();
-    std::thread::sleep(Duration::from_millis(200));
     let (status, body) = http_once(server.http, "GET", "/healthz", b"")
         .expect("the excess connection is answered, not left hanging");
     assert_eq!(status, 503, "{body}");
@@ -309,21 +333,7 @@ fn sigterm_exits_zero_within_the_grace_period_with_a_call_in_flight() {
         let mut raw = raw_client(&rt, &url);
         let _ = rt.block_on(raw.cost(slow_cost(&id, MANY)));
     });
-    // Wait until the server reports the call in flight.
-    let mut http = server.http();
-    let deadline = Instant::now() + PATIENCE;
-    loop {
-        let text = String::from_utf8(http.request("GET", "/metrics", b"").unwrap().body).unwrap();
-        if text.contains("hardline_calls_in_flight 1") {
-            break;
-        }
-        assert!(
-            Instant::now() < deadline,
-            "the slow call never started:\n{text}"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    drop(http);
+    wait_for_call_in_flight(&server);
     // The patience (10 s) is the grace (1 s) plus a margin for a loaded machine.
     let status = server.terminate();
     assert!(status.success(), "exit status {status:?}");
