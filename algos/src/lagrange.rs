@@ -187,3 +187,63 @@ mod tests {
         assert!(pid.lambda >= 0.0);
     }
 }
+
+/// A multiplier stepped from the mean episode cost of its channel.
+pub trait Multiplier {
+    fn update(&mut self, episode_cost: f64) -> f64;
+    fn value(&self) -> f64;
+}
+
+impl Multiplier for Lagrange {
+    fn update(&mut self, episode_cost: f64) -> f64 {
+        Lagrange::update(self, episode_cost)
+    }
+    fn value(&self) -> f64 {
+        self.lambda
+    }
+}
+
+impl Multiplier for PidLagrange {
+    fn update(&mut self, episode_cost: f64) -> f64 {
+        PidLagrange::update(self, episode_cost)
+    }
+    fn value(&self) -> f64 {
+        self.lambda
+    }
+}
+
+/// One multiplier per constrained channel, as the Lagrangian methods keep them.
+#[derive(Debug, Clone)]
+pub struct ChannelMultipliers<M>(Vec<(usize, M)>);
+
+impl<M: Multiplier> ChannelMultipliers<M> {
+    /// A multiplier for each constraint, made by `make` from its limit.
+    pub fn new(constraints: &crate::constraint::Constraints, make: impl Fn(f64) -> M) -> Self {
+        Self(
+            constraints
+                .iter()
+                .map(|c| (c.index, make(c.limit)))
+                .collect(),
+        )
+    }
+
+    /// Steps every multiplier from its channel's mean cost over the episodes that ended; a
+    /// channel with no ended episode keeps its λ.
+    pub fn update(&mut self, episodes: &crate::rollout::EpisodeStats) {
+        for (c, m) in &mut self.0 {
+            if let Some(cost) = episodes.mean_cost(*c) {
+                m.update(cost);
+            }
+        }
+    }
+
+    /// `(channel, λ)` pairs, as the combined advantage takes them.
+    pub fn lambdas(&self) -> Vec<(usize, f64)> {
+        self.0.iter().map(|(c, m)| (*c, m.value())).collect()
+    }
+
+    /// λ per constraint, in order.
+    pub fn values(&self) -> Vec<f64> {
+        self.0.iter().map(|(_, m)| m.value()).collect()
+    }
+}

@@ -8,7 +8,7 @@
 use super::ppo::{clipped_passes, PpoParams};
 use super::{AlgoEntry, Algorithm, BuildContext, Collection, UpdateInput, UpdateReport};
 use crate::config::OnPolicyConfig;
-use crate::lagrange::PidLagrange;
+use crate::lagrange::{ChannelMultipliers, PidLagrange};
 use crate::nets::{Act, ActorCritic, Params};
 use crate::on_policy::{prepare, Networks};
 use crate::Result;
@@ -25,8 +25,7 @@ pub struct PidLag {
     nets: Networks,
     params: PpoParams,
     cfg: OnPolicyConfig,
-    /// `(channel, controller)` per constraint.
-    multipliers: Vec<(usize, PidLagrange)>,
+    multipliers: ChannelMultipliers<PidLagrange>,
 }
 
 impl PidLag {
@@ -36,11 +35,9 @@ impl PidLag {
             nets: Networks::new(&b.cfg.on_policy, b.spec, b.cfg.seed)?,
             params: PpoParams::of(b.cfg),
             cfg: b.cfg.on_policy.clone(),
-            multipliers: b
-                .constraints
-                .iter()
-                .map(|c| (c.index, PidLagrange::new(c.limit, p.kp, p.ki, p.kd, p.init)))
-                .collect(),
+            multipliers: ChannelMultipliers::new(b.constraints, |limit| {
+                PidLagrange::new(limit, p.kp, p.ki, p.kd, p.init)
+            }),
         })
     }
 }
@@ -65,20 +62,13 @@ impl Algorithm for PidLag {
         self.nets.begin_epoch(epoch, epochs);
     }
     fn update(&mut self, input: UpdateInput<'_>) -> Result<UpdateReport> {
-        for (c, m) in &mut self.multipliers {
-            if let Some(cost) = input.episodes.mean_cost(*c) {
-                m.update(cost);
-            }
-        }
-        let lambdas: Vec<(usize, f64)> = self
-            .multipliers
-            .iter()
-            .map(|(c, m)| (*c, m.lambda))
-            .collect();
+        // The multipliers first, from the episodes that ended (none ended: λ stays).
+        self.multipliers.update(input.episodes);
+        let lambdas = self.multipliers.lambdas();
         let (_, data) = prepare(&self.nets.ac, input.rollout()?, &self.cfg, &lambdas)?;
         clipped_passes(&mut self.nets, &data, &self.params, input.rng)
     }
     fn multipliers(&self) -> Vec<f64> {
-        self.multipliers.iter().map(|(_, m)| m.lambda).collect()
+        self.multipliers.values()
     }
 }

@@ -8,7 +8,7 @@
 use super::ppo::{clipped_passes, PpoParams};
 use super::{AlgoEntry, Algorithm, BuildContext, Collection, UpdateInput, UpdateReport};
 use crate::config::OnPolicyConfig;
-use crate::lagrange::Lagrange;
+use crate::lagrange::{ChannelMultipliers, Lagrange};
 use crate::nets::{Act, ActorCritic, Params};
 use crate::on_policy::{prepare, Networks};
 use crate::Result;
@@ -26,8 +26,7 @@ pub struct PpoLag {
     nets: Networks,
     params: PpoParams,
     cfg: OnPolicyConfig,
-    /// `(channel, multiplier)` per constraint.
-    multipliers: Vec<(usize, Lagrange)>,
+    multipliers: ChannelMultipliers<Lagrange>,
 }
 
 impl PpoLag {
@@ -37,15 +36,11 @@ impl PpoLag {
             nets: Networks::new(&b.cfg.on_policy, b.spec, b.cfg.seed)?,
             params: PpoParams::of(b.cfg),
             cfg: b.cfg.on_policy.clone(),
-            multipliers: b
-                .constraints
-                .iter()
-                .map(|c| {
-                    let mut m = Lagrange::new(c.limit, l.init, l.lr);
-                    m.optimizer = l.optimizer;
-                    (c.index, m)
-                })
-                .collect(),
+            multipliers: ChannelMultipliers::new(b.constraints, |limit| {
+                let mut m = Lagrange::new(limit, l.init, l.lr);
+                m.optimizer = l.optimizer;
+                m
+            }),
         })
     }
 }
@@ -71,20 +66,12 @@ impl Algorithm for PpoLag {
     }
     fn update(&mut self, input: UpdateInput<'_>) -> Result<UpdateReport> {
         // The multipliers first, from the episodes that ended (none ended: λ stays).
-        for (c, m) in &mut self.multipliers {
-            if let Some(cost) = input.episodes.mean_cost(*c) {
-                m.update(cost);
-            }
-        }
-        let lambdas: Vec<(usize, f64)> = self
-            .multipliers
-            .iter()
-            .map(|(c, m)| (*c, m.lambda))
-            .collect();
+        self.multipliers.update(input.episodes);
+        let lambdas = self.multipliers.lambdas();
         let (_, data) = prepare(&self.nets.ac, input.rollout()?, &self.cfg, &lambdas)?;
         clipped_passes(&mut self.nets, &data, &self.params, input.rng)
     }
     fn multipliers(&self) -> Vec<f64> {
-        self.multipliers.iter().map(|(_, m)| m.lambda).collect()
+        self.multipliers.values()
     }
 }

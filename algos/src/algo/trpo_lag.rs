@@ -7,7 +7,7 @@
 use super::trpo::{finish, natural_gradient_step, TrpoParams};
 use super::{AlgoEntry, Algorithm, BuildContext, Collection, UpdateInput, UpdateReport};
 use crate::config::OnPolicyConfig;
-use crate::lagrange::Lagrange;
+use crate::lagrange::{ChannelMultipliers, Lagrange};
 use crate::nets::{Act, ActorCritic, Params};
 use crate::on_policy::{prepare, Networks};
 use crate::Result;
@@ -25,8 +25,7 @@ pub struct TrpoLag {
     nets: Networks,
     params: TrpoParams,
     cfg: OnPolicyConfig,
-    /// `(channel, multiplier)` per constraint.
-    multipliers: Vec<(usize, Lagrange)>,
+    multipliers: ChannelMultipliers<Lagrange>,
 }
 
 impl TrpoLag {
@@ -36,15 +35,11 @@ impl TrpoLag {
             nets: Networks::new(&b.cfg.on_policy, b.spec, b.cfg.seed)?,
             params: TrpoParams::of(b.cfg),
             cfg: b.cfg.on_policy.clone(),
-            multipliers: b
-                .constraints
-                .iter()
-                .map(|c| {
-                    let mut m = Lagrange::new(c.limit, l.init, l.lr);
-                    m.optimizer = l.optimizer;
-                    (c.index, m)
-                })
-                .collect(),
+            multipliers: ChannelMultipliers::new(b.constraints, |limit| {
+                let mut m = Lagrange::new(limit, l.init, l.lr);
+                m.optimizer = l.optimizer;
+                m
+            }),
         })
     }
 }
@@ -69,21 +64,14 @@ impl Algorithm for TrpoLag {
         self.nets.begin_epoch(epoch, epochs);
     }
     fn update(&mut self, input: UpdateInput<'_>) -> Result<UpdateReport> {
-        for (c, m) in &mut self.multipliers {
-            if let Some(cost) = input.episodes.mean_cost(*c) {
-                m.update(cost);
-            }
-        }
-        let lambdas: Vec<(usize, f64)> = self
-            .multipliers
-            .iter()
-            .map(|(c, m)| (*c, m.lambda))
-            .collect();
+        // The multipliers first, from the episodes that ended (none ended: λ stays).
+        self.multipliers.update(input.episodes);
+        let lambdas = self.multipliers.lambdas();
         let (_, data) = prepare(&self.nets.ac, input.rollout()?, &self.cfg, &lambdas)?;
         let step = natural_gradient_step(&self.nets.ac, &data, &data.adv, None, &self.params)?;
         finish(&mut self.nets, &data, step, &self.cfg, input.rng)
     }
     fn multipliers(&self) -> Vec<f64> {
-        self.multipliers.iter().map(|(_, m)| m.lambda).collect()
+        self.multipliers.values()
     }
 }
