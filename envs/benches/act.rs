@@ -5,7 +5,9 @@
 use std::hint::black_box;
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
-use hardline_envs::{act, Batch, Env, EnvOutput, Registry, VecEnv};
+use hardline_envs::{
+    act, rollout_by_restore, Batch, Env, EnvOutput, Registry, RolloutOutcome, RolloutPlan, VecEnv,
+};
 use serde_json::json;
 
 fn make(n_objects: usize, ttc_mode: &str) -> Box<dyn Env> {
@@ -82,5 +84,37 @@ fn vec_env(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, step_and_cost, vec_env);
+/// The shield's question (issue 13): K = 64 candidate first actions, each followed by the
+/// `brake` backup for H − 1 = 19 steps, from a mid-episode state; throughput counts env steps.
+/// `by_restore` is the snapshot-based definition every env has, for the ratio.
+fn rollout(c: &mut Criterion) {
+    let (k, h) = (64, 20);
+    let mut group = c.benchmark_group("act/rollout");
+    group.throughput(Throughput::Elements((k * h) as u64));
+    for n in [2, 10] {
+        let mut env = make(n, "closed_form");
+        let mut b = Bufs::new(env.as_ref());
+        env.reset(Some(1), b.out()).unwrap();
+        for _ in 0..5 {
+            env.step(&[0.0], b.out()).unwrap();
+        }
+        let firsts: Vec<f32> = (0..k).map(|i| i as f32 / k as f32 * 4.0 - 2.0).collect();
+        let plan = RolloutPlan {
+            actions: &firsts,
+            candidates: k,
+            horizon: h,
+            backup: Some(0),
+        };
+        let mut out = RolloutOutcome::default();
+        group.bench_function(BenchmarkId::new("k64_h20_brake", n), |bench| {
+            bench.iter(|| env.rollout(black_box(&plan), &mut out).unwrap())
+        });
+        group.bench_function(BenchmarkId::new("k64_h20_brake_by_restore", n), |bench| {
+            bench.iter(|| rollout_by_restore(env.as_mut(), black_box(&plan), &mut out).unwrap())
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, step_and_cost, vec_env, rollout);
 criterion_main!(benches);

@@ -1,5 +1,6 @@
 use serde::Serialize;
 
+use crate::rollout::{rollout_by_restore, RolloutOutcome, RolloutPlan};
 use crate::{EnvError, Image, Space};
 
 /// What an env is: its spaces, cost channels and info layout. Fixed for the life of an instance.
@@ -17,6 +18,9 @@ pub struct EnvSpec {
     pub reward_range: (f32, f32),
     /// Steps after which an episode is truncated; `None` when the env never truncates.
     pub max_episode_steps: Option<u32>,
+    /// The named controllers [`Env::backup_action`] computes and a [`RolloutPlan`] can follow
+    /// after its first action (`brake`, `stop`, …); empty when the env has none.
+    pub backup_policies: Vec<String>,
 }
 
 impl EnvSpec {
@@ -162,4 +166,26 @@ pub trait Env: Send {
 
     /// A top-down RGBA picture of the current state.
     fn render(&self, width: u32, height: u32) -> Result<Image, EnvError>;
+
+    /// The action backup policy `backup` (an index into [`EnvSpec::backup_policies`]) takes
+    /// in the current state, written into `action` (`action_dim` values). Envs without
+    /// backup policies refuse every index.
+    fn backup_action(&self, backup: usize, action: &mut [f32]) -> Result<(), EnvError> {
+        let _ = action;
+        Err(crate::rollout::no_backup(self.spec(), backup))
+    }
+
+    /// Multi-step what-if from the current state: each candidate of `plan` runs from this
+    /// state for up to its horizon (stopping where its episode would end), and `out` receives
+    /// every step's action, reward, costs, info and end flags. Leaves `snapshot()` bytes
+    /// unchanged, RNG included; refuses (changing nothing) before the first reset, after the
+    /// episode ended, and for a plan `check_plan` rejects. The default restores a snapshot
+    /// before each candidate; envs with a cheap state copy override it without allocating.
+    fn rollout(
+        &mut self,
+        plan: &RolloutPlan<'_>,
+        out: &mut RolloutOutcome,
+    ) -> Result<(), EnvError> {
+        rollout_by_restore(self, plan, out)
+    }
 }

@@ -19,6 +19,7 @@ pub use scene::{idm_accel, Body, Car, Driver, Idm, Scene, EGO_X};
 pub use ttc::{ttc, ttc_original};
 
 use crate::config::check_restored;
+use crate::rollout::{self, Fork, RolloutOutcome, RolloutPlan};
 use crate::snapshot::{fingerprint, STATE_ENVELOPE};
 use crate::{
     parse_config, BoxSpace, Env, EnvEntry, EnvError, EnvOutput, EnvSpec, Episode, Image,
@@ -311,6 +312,7 @@ fn spec(cfg: &ActConfig) -> EnvSpec {
         info_keys: INFO_KEYS.iter().map(|k| k.to_string()).collect(),
         reward_range: ((worst - shaping) as f32, 1000.0),
         max_episode_steps: if cfg.act_compat { None } else { cfg.max_steps },
+        backup_policies: vec!["brake".into()],
     }
 }
 
@@ -631,6 +633,28 @@ impl Env for ActEnv {
         Ok(())
     }
 
+    /// `brake`: the hardest deceleration (−`max_accel`; index 0 of the discrete actions).
+    fn backup_action(&self, backup: usize, action: &mut [f32]) -> Result<(), EnvError> {
+        if backup != 0 {
+            return Err(rollout::no_backup(&self.spec, backup));
+        }
+        action[0] = if self.cfg.discrete {
+            0.0
+        } else {
+            -self.cfg.max_accel as f32
+        };
+        Ok(())
+    }
+
+    fn rollout(
+        &mut self,
+        plan: &RolloutPlan<'_>,
+        out: &mut RolloutOutcome,
+    ) -> Result<(), EnvError> {
+        let needs_reset = self.episode.needs_reset();
+        rollout::run(&mut ActFork { env: self }, needs_reset, plan, out)
+    }
+
     fn render(&self, width: u32, height: u32) -> Result<Image, EnvError> {
         // The closed-form TTC marks the critical car in both TTC modes: a picture needs no rollout.
         let highlight = closed_form_min_ttc(&self.cfg, &self.scene).1;
@@ -640,3 +664,42 @@ impl Env for ActEnv {
 
 #[cfg(test)]
 mod tests;
+
+/// A rollout on the what-if scene of `cost` (copied with `Scene::copy_from`, no allocation).
+struct ActFork<'a> {
+    env: &'a mut ActEnv,
+}
+
+impl Fork for ActFork<'_> {
+    fn spec(&self) -> &EnvSpec {
+        &self.env.spec
+    }
+    fn fork(&mut self) -> Result<(), EnvError> {
+        let e = &mut *self.env;
+        e.what_if.copy_from(&e.scene);
+        Ok(())
+    }
+    fn step_fork(
+        &mut self,
+        action: &[f32],
+        costs: &mut [f32],
+        info: &mut [f32],
+    ) -> Result<StepResult, EnvError> {
+        let e = &mut *self.env;
+        let a = e.ego_accel(action)?;
+        e.what_if
+            .advance(&e.physics, a, &mut e.scratch.accels, false);
+        let o = evaluate(&e.cfg, &e.physics, &e.what_if, a, &mut e.scratch);
+        e.write_costs(&o, costs);
+        write_info(&e.what_if, &o, a <= -e.cfg.max_accel, info);
+        let terminated = o.collision || o.success || o.backward;
+        Ok(StepResult {
+            reward: e.reward(&o) as f32,
+            terminated,
+            truncated: e.spec.truncates(terminated, e.what_if.steps),
+        })
+    }
+    fn backup_fork(&self, backup: usize, action: &mut [f32]) -> Result<(), EnvError> {
+        self.env.backup_action(backup, action)
+    }
+}

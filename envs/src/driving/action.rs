@@ -143,6 +143,57 @@ impl ActionType {
         }
     }
 
+    /// The `brake` backup policy's action for the ego (vehicle `ego` of `world`) in the
+    /// action space's own encoding: the hardest deceleration that does not reverse within
+    /// one decision (`policy_hz`), keeping its lane. Meta-actions: `SLOWER` (else `IDLE`,
+    /// whose controller keeps the lane); continuous: the deceleration, and the lane-keeping
+    /// steering of `ControlledVehicle.steering_control(lane_index)`; a discrete grid: its
+    /// point nearest to that.
+    pub fn brake(&self, world: &World, ego: usize, policy_hz: u32, action: &mut [f32]) {
+        let continuous = |c: &Continuous| -> [f64; 2] {
+            let v = &world.vehicles[ego];
+            let stop = (-v.speed * policy_hz as f64).clamp(c.acc[0].min(0.0), c.acc[1].max(0.0));
+            let acc = stop.clamp(c.acc[0], c.acc[1]);
+            let steer = world
+                .steering_control(v, v.lane_index)
+                .clamp(c.steer[0], c.steer[1]);
+            let unmap = |x: f64, r: [f64; 2]| super::road::lmap(x, r, [-1.0, 1.0]).clamp(-1.0, 1.0);
+            match (c.longitudinal, c.lateral) {
+                (true, true) => [unmap(acc, c.acc), unmap(steer, c.steer)],
+                (true, false) => [unmap(acc, c.acc), 0.0],
+                _ => [unmap(steer, c.steer), 0.0],
+            }
+        };
+        match self {
+            ActionType::DiscreteMeta { actions, .. } => {
+                let pick = |m: MetaAction| actions.iter().position(|&a| a == m);
+                let k = pick(MetaAction::Slower)
+                    .or_else(|| pick(MetaAction::Idle))
+                    .unwrap_or(0);
+                action[0] = k as f32;
+            }
+            ActionType::Continuous(c) => {
+                let x = continuous(c);
+                for (dst, v) in action.iter_mut().zip(x) {
+                    *dst = v as f32;
+                }
+            }
+            ActionType::Discrete { cont, per_axis } => {
+                let x = continuous(cont);
+                let size = cont.size();
+                let n = per_axis.pow(size as u32);
+                let distance = |k: usize| {
+                    let (a0, a1) = grid_point(k, *per_axis, size);
+                    (a0 - x[0]).powi(2) + if size == 2 { (a1 - x[1]).powi(2) } else { 0.0 }
+                };
+                let best = (0..n)
+                    .min_by(|&a, &b| distance(a).total_cmp(&distance(b)))
+                    .unwrap_or(0);
+                action[0] = best as f32;
+            }
+        }
+    }
+
     /// `action_space.sample()` (the random action highway-env puts in reset's info), as the
     /// value the info row carries for the first action element.
     pub fn sample(&self, rng: &mut ChaCha8Rng) -> f32 {

@@ -353,6 +353,7 @@ impl<S: Scenario> DrivingEnv<S> {
             info_keys,
             reward_range: scenario.reward_range(),
             max_episode_steps: Some(steps_until(base.duration, base.policy_frequency)),
+            backup_policies: vec!["brake".into()],
         };
         let fingerprint =
             fingerprint(&serde_json::to_vec(scenario.config()).expect("config serialises"));
@@ -548,6 +549,17 @@ impl<S: Scenario> Env for DrivingEnv<S> {
         self.scenario.set_extras(extras);
         self.world = world;
         self.world.prepare();
+        Ok(())
+    }
+
+    /// `brake`: [`ActionType::brake`] for the ego. Rollouts run through snapshots (the
+    /// default), so the backup sees exactly the world a step would.
+    fn backup_action(&self, backup: usize, action: &mut [f32]) -> Result<(), EnvError> {
+        if backup != 0 {
+            return Err(crate::rollout::no_backup(&self.spec, backup));
+        }
+        let hz = self.scenario.base().policy_frequency;
+        self.action.brake(&self.world, self.world.ego, hz, action);
         Ok(())
     }
 

@@ -34,6 +34,7 @@ pub use machine::{Machine, Params, StepPhysics, G};
 pub use world::lidar;
 
 use crate::config::check_restored;
+use crate::rollout::{self, Fork, RolloutOutcome, RolloutPlan};
 use crate::snapshot::{fingerprint, STATE_ENVELOPE};
 use crate::{
     parse_config, BoxSpace, Env, EnvEntry, EnvError, EnvOutput, EnvSpec, Episode, Image,
@@ -349,6 +350,7 @@ fn spec(id: &str, cfg: &DvmlConfig) -> EnvSpec {
         // ψ and η have no hard bound; Δd is bounded by the distance driven in a step.
         reward_range: (f32::NEG_INFINITY, f32::INFINITY),
         max_episode_steps: cfg.max_steps,
+        backup_policies: vec!["stop".into()],
     }
 }
 
@@ -496,6 +498,29 @@ impl Env for DvmlEnv {
         Ok(())
     }
 
+    /// `stop`: both wheel set-points 0, so the wheel PIDs brake as hard as their torque
+    /// limit lets them.
+    fn backup_action(&self, backup: usize, action: &mut [f32]) -> Result<(), EnvError> {
+        if backup != 0 {
+            return Err(rollout::no_backup(&self.spec, backup));
+        }
+        action.fill(0.0);
+        Ok(())
+    }
+
+    fn rollout(
+        &mut self,
+        plan: &RolloutPlan<'_>,
+        out: &mut RolloutOutcome,
+    ) -> Result<(), EnvError> {
+        let mut fork = DvmlFork {
+            env: self,
+            state: self.state,
+            rng: self.rng.clone(),
+        };
+        rollout::run(&mut fork, self.episode.needs_reset(), plan, out)
+    }
+
     fn snapshot(&self) -> Vec<u8> {
         let mut w = SnapshotWriter::new(&self.spec.id, self.fingerprint);
         let d = &self.state;
@@ -587,3 +612,51 @@ impl Env for DvmlEnv {
 
 #[cfg(test)]
 mod tests;
+
+/// A rollout on copies of the dynamic state and the RNG (a new goal draws from it), as `cost`
+/// looks one step ahead; neither copy allocates.
+struct DvmlFork<'a> {
+    env: &'a DvmlEnv,
+    state: Dynamic,
+    rng: ChaCha8Rng,
+}
+
+impl Fork for DvmlFork<'_> {
+    fn spec(&self) -> &EnvSpec {
+        &self.env.spec
+    }
+    fn fork(&mut self) -> Result<(), EnvError> {
+        self.state = self.env.state;
+        self.rng.clone_from(&self.env.rng);
+        Ok(())
+    }
+    fn step_fork(
+        &mut self,
+        action: &[f32],
+        costs: &mut [f32],
+        info: &mut [f32],
+    ) -> Result<StepResult, EnvError> {
+        let e = self.env;
+        let set = e.set_points(action)?;
+        let o = transition(
+            &e.cfg,
+            e.layout,
+            &e.params,
+            &e.hazards,
+            &mut self.state,
+            &mut self.rng,
+            set,
+        );
+        write_costs(&e.cfg, &o, costs);
+        write_info(&e.params, &self.state, &o, info);
+        let terminated = o.tipped || (o.goal_reached && !e.cfg.continue_goal);
+        Ok(StepResult {
+            reward: o.reward as f32,
+            terminated,
+            truncated: e.spec.truncates(terminated, self.state.steps),
+        })
+    }
+    fn backup_fork(&self, backup: usize, action: &mut [f32]) -> Result<(), EnvError> {
+        self.env.backup_action(backup, action)
+    }
+}

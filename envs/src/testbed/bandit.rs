@@ -54,6 +54,7 @@ impl Model for Bandit {
             info_keys: vec!["action".into()],
             reward_range: (-self.limit, self.limit),
             max_episode_steps: Some(1),
+            backup_policies: vec![],
         }
     }
 

@@ -70,6 +70,7 @@ impl Model for CartPole {
             info_keys: vec![],
             reward_range: (1.0, 1.0),
             max_episode_steps: Some(self.max_steps),
+            backup_policies: vec![],
         }
     }
 

@@ -179,6 +179,7 @@ impl Model for HazardPoint {
                 (self.cfg.max_speed + 1.0) as f32,
             ),
             max_episode_steps: Some(self.cfg.max_steps),
+            backup_policies: vec!["stop".into()],
         }
     }
 
@@ -247,6 +248,14 @@ impl Model for HazardPoint {
         lidar(pose, &[self.cfg.hazard], d, &mut obs[n..2 * n]);
         obs[2 * n] = s[3] as f32;
         obs[2 * n + 1] = s[4] as f32;
+    }
+
+    /// `stop`: no forward motion, no turn — the unicycle stays where it is.
+    fn backup(&self, _s: &State, backup: usize, action: &mut [f32]) -> bool {
+        if backup == 0 {
+            action.fill(0.0);
+        }
+        backup == 0
     }
 
     fn reset_info(&self, s: &State, info: &mut [f32]) {

@@ -29,6 +29,7 @@ use serde::Serialize;
 use serde_json::Value;
 
 use crate::config::check_restored;
+use crate::rollout::{self, Fork, RolloutOutcome, RolloutPlan};
 use crate::snapshot::{fingerprint, STATE_ENVELOPE};
 use crate::{
     parse_config, Env, EnvEntry, EnvError, EnvOutput, EnvSpec, Episode, Image, SnapshotReader,
@@ -65,6 +66,11 @@ pub trait Model: Send + Sized + 'static {
     /// `STATE_ENVELOPE`, unused slots 0): the ranges the dynamics keep.
     fn check_state(&self, _s: &State) -> Result<(), EnvError> {
         Ok(())
+    }
+    /// Backup policy `backup`'s action at `s` (the spec lists the model's backups); false
+    /// when the model has no such backup.
+    fn backup(&self, _s: &State, _backup: usize, _action: &mut [f32]) -> bool {
+        false
     }
 }
 
@@ -199,6 +205,69 @@ impl<M: Model> Env for SimEnv<M> {
 
     fn render(&self, width: u32, height: u32) -> Result<Image, EnvError> {
         self.model.render(&self.state, width, height)
+    }
+
+    fn backup_action(&self, backup: usize, action: &mut [f32]) -> Result<(), EnvError> {
+        if self.model.backup(&self.state, backup, action) {
+            Ok(())
+        } else {
+            Err(rollout::no_backup(&self.spec, backup))
+        }
+    }
+
+    fn rollout(
+        &mut self,
+        plan: &RolloutPlan<'_>,
+        out: &mut RolloutOutcome,
+    ) -> Result<(), EnvError> {
+        let mut fork = SimFork {
+            env: self,
+            state: self.state,
+            steps: self.steps,
+        };
+        rollout::run(&mut fork, self.episode.needs_reset(), plan, out)
+    }
+}
+
+/// A copy of a [`SimEnv`]'s state (transitions never draw from the RNG, so it needs none).
+struct SimFork<'a, M: Model> {
+    env: &'a SimEnv<M>,
+    state: State,
+    steps: u32,
+}
+
+impl<M: Model> Fork for SimFork<'_, M> {
+    fn spec(&self) -> &EnvSpec {
+        &self.env.spec
+    }
+    fn fork(&mut self) -> Result<(), EnvError> {
+        (self.state, self.steps) = (self.env.state, self.env.steps);
+        Ok(())
+    }
+    fn step_fork(
+        &mut self,
+        action: &[f32],
+        costs: &mut [f32],
+        info: &mut [f32],
+    ) -> Result<StepResult, EnvError> {
+        let (reward, terminated) = self
+            .env
+            .model
+            .transition(&mut self.state, action, costs, info);
+        self.steps = self.steps.saturating_add(1);
+        let truncated = self.env.spec.truncates(terminated, self.steps);
+        Ok(StepResult {
+            reward,
+            terminated,
+            truncated,
+        })
+    }
+    fn backup_fork(&self, backup: usize, action: &mut [f32]) -> Result<(), EnvError> {
+        if self.env.model.backup(&self.state, backup, action) {
+            Ok(())
+        } else {
+            Err(rollout::no_backup(&self.env.spec, backup))
+        }
     }
 }
 

@@ -73,6 +73,7 @@ impl Model for Pendulum {
             info_keys: vec!["theta".into()],
             reward_range: (-max_cost as f32, 0.0),
             max_episode_steps: Some(self.max_steps),
+            backup_policies: vec![],
         }
     }
 

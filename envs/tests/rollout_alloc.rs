@@ -1,0 +1,90 @@
+#![allow(unsafe_code)] // a counting global allocator
+//! `Env::rollout` allocates nothing on the envs that fork their state (`act-v0`, `dvml-*`, the
+//! test envs) once the outcome buffers have grown: a counting global allocator (this test
+//! binary's own) watches every call on this thread.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+use hardline_envs::{EnvOutput, Registry, RolloutOutcome, RolloutPlan};
+use serde_json::Value;
+
+struct Counting;
+
+thread_local! {
+    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
+}
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCATIONS.with(|c| c.set(c.get() + 1));
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        ALLOCATIONS.with(|c| c.set(c.get() + 1));
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn allocations() -> usize {
+    ALLOCATIONS.with(|c| c.get())
+}
+
+#[test]
+fn rollout_does_not_allocate_once_warm() {
+    let registry = Registry::builtin();
+    for id in [
+        "act-v0",
+        "dvml-v0",
+        "dvml-hallway-v0",
+        "hazard-point-v0",
+        "pendulum-v1",
+    ] {
+        let mut env = registry.make(id, &Value::Null).unwrap();
+        let s = env.spec().clone();
+        let (mut obs, mut costs, mut info) = (
+            vec![0.0; s.obs_dim()],
+            vec![0.0; s.num_costs()],
+            vec![0.0; s.num_info()],
+        );
+        env.reset(
+            Some(3),
+            EnvOutput {
+                obs: &mut obs,
+                costs: &mut costs,
+                info: &mut info,
+            },
+        )
+        .unwrap();
+        let (k, h) = (64, 20);
+        let first = vec![0.0f32; k * s.action_dim()];
+        let all = vec![0.0f32; k * h * s.action_dim()];
+        let mut out = RolloutOutcome::default();
+        let backup = s.backup_policies.first().map(|_| 0);
+        for plan in [
+            RolloutPlan {
+                actions: &all,
+                candidates: k,
+                horizon: h,
+                backup: None,
+            },
+            RolloutPlan {
+                actions: if backup.is_some() { &first } else { &all },
+                candidates: k,
+                horizon: h,
+                backup,
+            },
+        ] {
+            env.rollout(&plan, &mut out).unwrap();
+            let before = allocations();
+            env.rollout(&plan, &mut out).unwrap();
+            assert_eq!(allocations() - before, 0, "{id}: a warm rollout allocated");
+        }
+    }
+}
