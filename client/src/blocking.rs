@@ -77,6 +77,12 @@ impl BlockingClient {
         self.runtime
             .block_on(self.client.cost(handle, index, candidates, rows, snapshots))
     }
+    pub fn rollout(
+        &mut self,
+        request: pb::RolloutRequest,
+    ) -> Result<pb::RolloutResponse, ClientError> {
+        self.runtime.block_on(self.client.rollout(request))
+    }
     pub fn snapshot(&mut self, handle: &str, index: usize) -> Result<Bytes, ClientError> {
         self.runtime.block_on(self.client.snapshot(handle, index))
     }

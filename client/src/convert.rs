@@ -29,6 +29,7 @@ pub fn spec_from_pb(s: &pb::EnvSpec) -> Result<EnvSpec, ClientError> {
         info_keys: s.info_keys.clone(),
         reward_range: (s.reward_min, s.reward_max),
         max_episode_steps: s.max_episode_steps,
+        backup_policies: s.backup_policies.clone(),
     })
 }
 

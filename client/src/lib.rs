@@ -229,6 +229,17 @@ impl Client {
         Ok(self.inner.cost(request).await?.into_inner())
     }
 
+    /// The Rollout call as the protocol states it (see `RolloutRequest` in the .proto);
+    /// [`RemoteVecEnv`] wraps it as [`QueryVecEnv::rollout_each`] and `rollout_at`.
+    ///
+    /// [`QueryVecEnv::rollout_each`]: hardline_envs::QueryVecEnv::rollout_each
+    pub async fn rollout(
+        &mut self,
+        request: pb::RolloutRequest,
+    ) -> Result<pb::RolloutResponse, ClientError> {
+        Ok(self.inner.rollout(request).await?.into_inner())
+    }
+
     pub async fn snapshot(&mut self, handle: &str, index: usize) -> Result<Bytes, ClientError> {
         Ok(self
             .inner

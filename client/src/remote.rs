@@ -1,6 +1,8 @@
 //! A server-side handle behind the `VecEnv` trait.
 
-use hardline_envs::{Batch, EnvError, EnvSpec, QueryVecEnv, VecEnv};
+use hardline_envs::{
+    Batch, EnvError, EnvSpec, QueryVecEnv, RolloutOutcome, RolloutPlan, VecEnv, MAX_ROLLOUT_STEPS,
+};
 use hardline_proto::tensor;
 use hardline_proto::v1 as pb;
 use serde_json::Value;
@@ -179,6 +181,135 @@ impl QueryVecEnv for RemoteVecEnv {
             costs[start * c..(start + rows) * c].copy_from_slice(&decoded);
             fill(&r.infos, rows * i, &mut decoded, "infos")?;
             infos[start * i..(start + rows) * i].copy_from_slice(&decoded);
+        }
+        Ok(())
+    }
+
+    /// One Rollout call per group of plans that share candidates, horizon and backup (a
+    /// learner's plans usually all do), split so that no call exceeds the server's
+    /// [`MAX_ROLLOUT_STEPS`].
+    fn rollout_each(
+        &mut self,
+        plans: &[RolloutPlan<'_>],
+        outs: &mut [RolloutOutcome],
+    ) -> Result<(), EnvError> {
+        let n = self.handle.num_envs;
+        if plans.len() != n || outs.len() != n {
+            return Err(EnvError::InvalidArgument(format!(
+                "rollout_each needs one plan and one outcome per instance ({n}); got {} plans \
+                 and {} outcomes",
+                plans.len(),
+                outs.len()
+            )));
+        }
+        let mut start = 0;
+        while start < n {
+            let p = &plans[start];
+            let per_call = (MAX_ROLLOUT_STEPS / (p.candidates * p.horizon).max(1)).max(1);
+            let mut end = start + 1;
+            while end < n
+                && end - start < per_call
+                && (plans[end].candidates, plans[end].horizon, plans[end].backup)
+                    == (p.candidates, p.horizon, p.backup)
+            {
+                end += 1;
+            }
+            let sources = Sources::Live((start..end).map(|i| i as u32).collect());
+            self.rollout_call(sources, &plans[start..end], &mut outs[start..end])?;
+            start = end;
+        }
+        Ok(())
+    }
+
+    fn rollout_at(
+        &mut self,
+        snapshot: &[u8],
+        plan: &RolloutPlan<'_>,
+        out: &mut RolloutOutcome,
+    ) -> Result<(), EnvError> {
+        let sources = Sources::Snapshots(vec![bytes::Bytes::copy_from_slice(snapshot)]);
+        self.rollout_call(
+            sources,
+            std::slice::from_ref(plan),
+            std::slice::from_mut(out),
+        )
+    }
+}
+
+/// Where a Rollout call's plans start.
+enum Sources {
+    Live(Vec<u32>),
+    Snapshots(Vec<bytes::Bytes>),
+}
+
+impl RemoteVecEnv {
+    /// One Rollout call for `plans` (same candidates, horizon and backup), its answer split
+    /// into `outs`.
+    fn rollout_call(
+        &mut self,
+        sources: Sources,
+        plans: &[RolloutPlan<'_>],
+        outs: &mut [RolloutOutcome],
+    ) -> Result<(), EnvError> {
+        let first = &plans[0];
+        let (k, h) = (first.candidates, first.horizon);
+        let actions: Vec<f32> = plans
+            .iter()
+            .flat_map(|p| p.actions.iter().copied())
+            .collect();
+        let (indices, snapshots) = match sources {
+            Sources::Live(i) => (i, vec![]),
+            Sources::Snapshots(s) => (vec![], s),
+        };
+        let r = self.client.rollout(pb::RolloutRequest {
+            handle: self.handle.id.clone(),
+            indices,
+            snapshots,
+            candidates: k as u32,
+            horizon: h as u32,
+            backup: first.backup.map(|b| b as u32),
+            actions: Some(tensor::encode(&[actions.len()], &actions)),
+        })?;
+        let spec = &self.handle.spec;
+        let (a, c, i) = (spec.action_dim(), spec.num_costs(), spec.num_info());
+        let (m, steps) = (plans.len(), plans.len() * k * h);
+        let mut decoded = Vec::new();
+        let flags_ok = r.terminated.len() == steps && r.truncated.len() == steps;
+        if !flags_ok || r.lengths.len() != m * k || r.lengths.iter().any(|&l| l as usize > h) {
+            return Err(malformed("rollout flags or lengths"));
+        }
+        for (field, width, what) in [
+            (&r.actions, a, "actions"),
+            (&r.rewards, 1, "rewards"),
+            (&r.costs, c, "costs"),
+            (&r.infos, i, "infos"),
+        ] {
+            fill(field, steps * width, &mut decoded, what)?;
+            let per_plan = k * h * width;
+            for (p, out) in outs.iter_mut().enumerate() {
+                let part = &decoded[p * per_plan..(p + 1) * per_plan];
+                let dst = match what {
+                    "actions" => &mut out.actions,
+                    "rewards" => &mut out.rewards,
+                    "costs" => &mut out.costs,
+                    _ => &mut out.info,
+                };
+                dst.clear();
+                dst.extend_from_slice(part);
+            }
+        }
+        for (p, out) in outs.iter_mut().enumerate() {
+            (out.candidates, out.horizon) = (k, h);
+            (out.action_dim, out.num_costs, out.num_info) = (a, c, i);
+            let rows = p * k * h..(p + 1) * k * h;
+            out.terminated.clear();
+            out.terminated
+                .extend_from_slice(&r.terminated[rows.clone()]);
+            out.truncated.clear();
+            out.truncated.extend_from_slice(&r.truncated[rows]);
+            out.lengths.clear();
+            out.lengths
+                .extend_from_slice(&r.lengths[p * k..(p + 1) * k]);
         }
         Ok(())
     }

@@ -2,7 +2,7 @@
 //! instance `i − offset` of the part that holds it.
 
 use crate::query::row_widths;
-use crate::{Batch, EnvError, EnvSpec, QueryVecEnv, VecEnv};
+use crate::{Batch, EnvError, EnvSpec, QueryVecEnv, RolloutOutcome, RolloutPlan, VecEnv};
 
 /// Parts that share one spec, stepped as one [`VecEnv`] (and queried as one
 /// [`QueryVecEnv`]: snapshots in order, costs at snapshots answered by the first part).
@@ -136,6 +136,30 @@ impl QueryVecEnv for ConcatVecEnv {
     ) -> Result<(), EnvError> {
         row_widths(snapshots.len(), actions, costs, infos)?;
         self.parts[0].cost_at_many(snapshots, actions, costs, infos)
+    }
+
+    fn rollout_each(
+        &mut self,
+        plans: &[RolloutPlan<'_>],
+        outs: &mut [RolloutOutcome],
+    ) -> Result<(), EnvError> {
+        crate::query::check_each(self.num_envs, plans.len(), outs.len())?;
+        let mut at = 0;
+        for p in &mut self.parts {
+            let n = p.num_envs();
+            p.rollout_each(&plans[at..at + n], &mut outs[at..at + n])?;
+            at += n;
+        }
+        Ok(())
+    }
+
+    fn rollout_at(
+        &mut self,
+        snapshot: &[u8],
+        plan: &RolloutPlan<'_>,
+        out: &mut RolloutOutcome,
+    ) -> Result<(), EnvError> {
+        self.parts[0].rollout_at(snapshot, plan, out)
     }
 }
 

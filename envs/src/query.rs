@@ -3,7 +3,7 @@
 //! braking baseline, shields) need them; [`LocalVecEnv`] answers in process, the client's
 //! `RemoteVecEnv` over the protocol's `Snapshot` and batched `Cost` calls.
 
-use crate::{EnvError, LocalVecEnv, VecEnv};
+use crate::{EnvError, LocalVecEnv, RolloutOutcome, RolloutPlan, VecEnv};
 
 /// A [`VecEnv`] whose instances can be snapshotted and asked what an action would cost at a
 /// snapshot. Every method leaves every instance as it was.
@@ -32,6 +32,34 @@ pub trait QueryVecEnv: VecEnv {
     ) -> Result<(), EnvError> {
         self.cost_at_many(&[snapshot.to_vec()], action, costs, info)
     }
+
+    /// For every instance `i`, `plans[i]`'s [`Env::rollout`](crate::Env::rollout) from its
+    /// live state into `outs[i]` (one plan and one outcome per instance). Remote envs answer
+    /// in one call; nothing moves.
+    fn rollout_each(
+        &mut self,
+        plans: &[RolloutPlan<'_>],
+        outs: &mut [RolloutOutcome],
+    ) -> Result<(), EnvError>;
+
+    /// `plan`'s rollout from `snapshot` (a state of this env taken by `snapshots`).
+    fn rollout_at(
+        &mut self,
+        snapshot: &[u8],
+        plan: &RolloutPlan<'_>,
+        out: &mut RolloutOutcome,
+    ) -> Result<(), EnvError>;
+}
+
+/// Refuses plan and outcome lists that do not hold one entry per instance.
+pub(crate) fn check_each(num_envs: usize, plans: usize, outs: usize) -> Result<(), EnvError> {
+    if plans != num_envs || outs != num_envs {
+        return Err(EnvError::InvalidArgument(format!(
+            "rollout_each needs one plan and one outcome per instance ({num_envs}); got {plans} \
+             plans and {outs} outcomes"
+        )));
+    }
+    Ok(())
 }
 
 /// The widths of one row of actions, costs and infos for `rows` rows, refusing buffers that
@@ -83,6 +111,32 @@ impl QueryVecEnv for LocalVecEnv {
                 break;
             }
         }
+        env.restore(&keep)?;
+        result
+    }
+
+    fn rollout_each(
+        &mut self,
+        plans: &[RolloutPlan<'_>],
+        outs: &mut [RolloutOutcome],
+    ) -> Result<(), EnvError> {
+        check_each(self.num_envs(), plans.len(), outs.len())?;
+        for ((env, plan), out) in self.envs_mut().iter_mut().zip(plans).zip(outs) {
+            env.rollout(plan, out)?;
+        }
+        Ok(())
+    }
+
+    fn rollout_at(
+        &mut self,
+        snapshot: &[u8],
+        plan: &RolloutPlan<'_>,
+        out: &mut RolloutOutcome,
+    ) -> Result<(), EnvError> {
+        // Instance 0 answers and is put back as it was.
+        let env = &mut self.envs_mut()[0];
+        let keep = env.snapshot();
+        let result = env.restore(snapshot).and_then(|()| env.rollout(plan, out));
         env.restore(&keep)?;
         result
     }

@@ -15,6 +15,7 @@ pub fn spec_to_pb(spec: &EnvSpec) -> pb::EnvSpec {
         max_episode_steps: spec.max_episode_steps,
         obs_dim: spec.obs_dim() as u32,
         action_dim: spec.action_dim() as u32,
+        backup_policies: spec.backup_policies.clone(),
     }
 }
 

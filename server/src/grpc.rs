@@ -132,6 +132,19 @@ impl EnvService for GrpcService {
         })
         .await
     }
+    async fn rollout(
+        &self,
+        r: Request<pb::RolloutRequest>,
+    ) -> Result<Response<pb::RolloutResponse>, Status> {
+        self.unary(r, Call::Rollout, |reply| {
+            if let Reply::Rollout(x) = reply {
+                Some(x)
+            } else {
+                None
+            }
+        })
+        .await
+    }
     async fn snapshot(
         &self,
         r: Request<pb::SnapshotRequest>,

@@ -40,6 +40,7 @@ pub fn router(hub: Arc<Hub>, auth: Arc<Auth>, public_metrics: bool) -> Router {
         .route("/v1/envs/{handle}/reset", post(reset))
         .route("/v1/envs/{handle}/step", post(step))
         .route("/v1/envs/{handle}/cost", post(cost))
+        .route("/v1/envs/{handle}/rollout", post(rollout))
         .route("/v1/envs/{handle}/snapshot", post(snapshot))
         .route("/v1/envs/{handle}/restore", post(restore))
         .route("/v1/envs/{handle}/render.png", get(render))
@@ -385,6 +386,116 @@ async fn cost(
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
+struct RolloutBody {
+    /// The instances rolled out from (live states), one plan each; empty with no snapshots:
+    /// instance 0.
+    #[serde(default)]
+    indices: Vec<u32>,
+    /// Or base64 snapshots, one plan each.
+    #[serde(default)]
+    snapshots: Vec<String>,
+    candidates: u32,
+    horizon: u32,
+    /// A backup policy's index (see the spec's `backup_policies`): `actions` then holds each
+    /// candidate's first action only.
+    #[serde(default)]
+    backup: Option<u32>,
+    /// Action rows, plan-major, then candidate, then step: plans × candidates × horizon rows
+    /// (plans × candidates with a backup).
+    actions: Value,
+}
+
+/// `POST /v1/envs/{handle}/rollout`: the gRPC Rollout, answered as
+/// `{"plans": [{"candidates": [{"length", "actions", "rewards", "costs", "infos",
+/// "terminated", "truncated"}]}]}` with each candidate's steps up to its length.
+async fn rollout(
+    State(app): State<App>,
+    Path(handle): Path<String>,
+    headers: HeaderMap,
+    body: Body,
+) -> HttpResult<Response> {
+    let b: RolloutBody = app.body(&headers, body).await?;
+    let (spec, _) = app.hub.spec_of(&app.caller(&headers)?, &handle)?;
+    let mut actions = actions_tensor(&b.actions, spec.action_dim as usize, "actions")?;
+    // The hub checks the row count against plans × candidates (× horizon).
+    actions.shape = vec![actions.shape.iter().product()];
+    let snapshots = b
+        .snapshots
+        .iter()
+        .map(|s| decode_base64(s))
+        .collect::<Result<Vec<_>, _>>()?;
+    let call = Call::Rollout(pb::RolloutRequest {
+        handle,
+        indices: b.indices,
+        snapshots,
+        candidates: b.candidates,
+        horizon: b.horizon,
+        backup: b.backup,
+        actions: Some(actions),
+    });
+    let Reply::Rollout(r) = app.call(&headers, call).await? else {
+        return Err(unexpected().into());
+    };
+    let decode = |t: &Option<pb::Tensor>| {
+        t.as_ref()
+            .ok_or_else(|| ApiError::new(Code::Internal, "missing tensor"))
+            .and_then(|t| tensor::decode(t).map_err(|e| ApiError::new(Code::Internal, e)))
+    };
+    let (actions, rewards, costs, infos) = (
+        decode(&r.actions)?,
+        decode(&r.rewards)?,
+        decode(&r.costs)?,
+        decode(&r.infos)?,
+    );
+    let h = b.horizon as usize;
+    let (a, c) = (spec.action_dim as usize, spec.cost_channels.len());
+    let keys = &spec.info_keys;
+    let k = keys.len();
+    let rows = |v: &[f32], w: usize, from: usize, len: usize| -> Value {
+        (from..from + len)
+            .map(|r| Value::Array(v[r * w..(r + 1) * w].iter().map(|&x| number(x)).collect()))
+            .collect()
+    };
+    let per_plan = b.candidates as usize;
+    let plans: Vec<Value> = r
+        .lengths
+        .chunks(per_plan.max(1))
+        .enumerate()
+        .map(|(p, lengths)| {
+            let candidates: Vec<Value> = lengths
+                .iter()
+                .enumerate()
+                .map(|(j, &len)| {
+                    let (from, len) = ((p * per_plan + j) * h, len as usize);
+                    let infos: Vec<Value> = (from..from + len)
+                        .map(|r| {
+                            Value::Object(
+                                keys.iter()
+                                    .cloned()
+                                    .zip(infos[r * k..(r + 1) * k].iter().map(|&x| number(x)))
+                                    .collect::<Map<_, _>>(),
+                            )
+                        })
+                        .collect();
+                    json!({
+                        "length": len,
+                        "actions": rows(&actions, a, from, len),
+                        "rewards": rewards[from..from + len].iter().map(|&x| number(x)).collect::<Vec<_>>(),
+                        "costs": rows(&costs, c, from, len),
+                        "infos": infos,
+                        "terminated": r.terminated[from..from + len],
+                        "truncated": r.truncated[from..from + len],
+                    })
+                })
+                .collect();
+            json!({"candidates": candidates})
+        })
+        .collect();
+    app.sized(json!({ "plans": plans }))
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
 struct SnapshotBody {
     #[serde(default)]
     index: u32,
@@ -592,5 +703,6 @@ fn spec_json(s: &pb::EnvSpec) -> Value {
         "max_episode_steps": s.max_episode_steps,
         "obs_dim": s.obs_dim,
         "action_dim": s.action_dim,
+        "backup_policies": s.backup_policies,
     })
 }

@@ -6,7 +6,10 @@ use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use hardline_envs::{Batch, Env, EnvSpec, LocalVecEnv, Registry, VecEnv};
+use hardline_envs::{
+    check_plan, Batch, Env, EnvSpec, LocalVecEnv, Registry, RolloutOutcome, RolloutPlan, VecEnv,
+    MAX_ROLLOUT_STEPS,
+};
 use hardline_proto::tensor;
 use hardline_proto::v1 as pb;
 use pb::session_request::Call;
@@ -194,6 +197,7 @@ impl Hub {
             Call::Reset(r) => self.reset(caller, r, deadline).await.map(Reply::Reset),
             Call::Step(r) => self.step(caller, r, deadline).await.map(Reply::Step),
             Call::Cost(r) => self.cost(caller, r, deadline).await.map(Reply::Cost),
+            Call::Rollout(r) => self.rollout(caller, r, deadline).await.map(Reply::Rollout),
             Call::Snapshot(r) => self
                 .snapshot(caller, r, deadline)
                 .await
@@ -232,6 +236,7 @@ impl Hub {
         let mut capabilities: Vec<String> = [
             "session",
             "cost_at_snapshots",
+            "rollout",
             "render_png",
             "grpc_health",
             "grpc_reflection",
@@ -626,6 +631,123 @@ impl Hub {
         .await
     }
 
+    /// [`Env::rollout`](hardline_envs::Env::rollout) for m plans, from live instances or
+    /// snapshots. Everything a caller sends is checked (sizes, indices, backup, every action)
+    /// and the reply's size bounded before any env work; the work stops between plans at the
+    /// deadline, and changes no state.
+    async fn rollout(
+        &self,
+        caller: &Caller,
+        r: pb::RolloutRequest,
+        deadline: Instant,
+    ) -> Result<pb::RolloutResponse, ApiError> {
+        let h = self.handle(caller, &r.handle)?;
+        let spec = h.spec.clone();
+        let (a, c, ki) = (spec.action_dim(), spec.num_costs(), spec.num_info());
+        if !r.snapshots.is_empty() && !r.indices.is_empty() {
+            return Err(ApiError::invalid(
+                "give the instances to roll out from (indices) or snapshots, not both",
+            ));
+        }
+        let from_snapshots = !r.snapshots.is_empty();
+        let indices = if from_snapshots {
+            vec![]
+        } else if r.indices.is_empty() {
+            vec![0]
+        } else {
+            r.indices
+                .iter()
+                .map(|&i| check_index(i, h.num_envs))
+                .collect::<Result<Vec<_>, _>>()?
+        };
+        let m = if from_snapshots {
+            r.snapshots.len()
+        } else {
+            indices.len()
+        };
+        let (k, steps) = (r.candidates as usize, r.horizon as usize);
+        let total = m.saturating_mul(k).saturating_mul(steps);
+        if k == 0 || steps == 0 || total > MAX_ROLLOUT_STEPS {
+            return Err(ApiError::invalid(format!(
+                "a rollout needs 1 ≤ candidates, 1 ≤ horizon and plans × candidates × horizon ≤ \
+                 {MAX_ROLLOUT_STEPS}; got {m} × {k} × {steps}"
+            )));
+        }
+        let reply = total * (4 * (a + 1 + c + ki) + 2) + 5 * m * k + 256;
+        if reply > self.limits.max_message_bytes {
+            return Err(ApiError::over_limit(format!(
+                "the rollout's reply would take {reply} bytes, over the message limit of {}; \
+                 ask for fewer plans, candidates or steps",
+                self.limits.max_message_bytes
+            )));
+        }
+        let per_plan = if r.backup.is_some() { k } else { k * steps };
+        let actions = r
+            .actions
+            .ok_or_else(|| ApiError::invalid("actions are missing"))?;
+        let shape: Vec<u32> = if r.backup.is_some() {
+            vec![m as u32, k as u32, a as u32]
+        } else {
+            vec![m as u32, k as u32, steps as u32, a as u32]
+        };
+        if actions.shape != shape && actions.shape != [(m * per_plan * a) as u32] {
+            return Err(ApiError::invalid(format!(
+                "actions must have shape {shape:?} ([plans, candidates{}, action_dim]), got {:?}",
+                if r.backup.is_some() { "" } else { ", horizon" },
+                actions.shape
+            )));
+        }
+        let mut rows = Vec::new();
+        tensor::decode_into(&actions, &mut rows)
+            .map_err(|e| ApiError::invalid(format!("actions: {e}")))?;
+        let backup = r.backup.map(|b| b as usize);
+        for p in 0..m {
+            check_plan(
+                &spec,
+                &RolloutPlan {
+                    actions: &rows[p * per_plan * a..(p + 1) * per_plan * a],
+                    candidates: k,
+                    horizon: steps,
+                    backup,
+                },
+            )?;
+        }
+        let entry = *self.registry.get(&h.env_id)?;
+        let config = h.config.clone();
+        let snapshots = r.snapshots;
+        self.with_state(&h, deadline, Access::Read, move |s, stop| {
+            if from_snapshots && s.probe.is_none() {
+                s.probe = Some(entry.make(&config)?);
+            }
+            let mut out = RolloutOutcome::default();
+            let mut reply = RolloutReply::with_capacity(total, a, c, ki, m * k);
+            for p in 0..m {
+                if stop.now() {
+                    return Err(ApiError::new(
+                        Code::DeadlineExceeded,
+                        format!("the deadline passed after {p} of {m} plans; nothing changed"),
+                    ));
+                }
+                let plan = RolloutPlan {
+                    actions: &rows[p * per_plan * a..(p + 1) * per_plan * a],
+                    candidates: k,
+                    horizon: steps,
+                    backup,
+                };
+                match (snapshots.get(p), s.probe.as_mut()) {
+                    (Some(snapshot), Some(probe)) => {
+                        probe.restore(snapshot)?;
+                        probe.rollout(&plan, &mut out)?;
+                    }
+                    _ => s.envs.envs_mut()[indices[p]].rollout(&plan, &mut out)?,
+                }
+                reply.push(&out);
+            }
+            Ok(reply.finish([m, k, steps], a, c, ki))
+        })
+        .await
+    }
+
     async fn snapshot(
         &self,
         caller: &Caller,
@@ -846,6 +968,53 @@ impl Drop for InFlight<'_> {
     }
 }
 
+/// A Rollout reply being gathered, plan by plan.
+struct RolloutReply {
+    actions: Vec<f32>,
+    rewards: Vec<f32>,
+    costs: Vec<f32>,
+    infos: Vec<f32>,
+    terminated: Vec<bool>,
+    truncated: Vec<bool>,
+    lengths: Vec<u32>,
+}
+
+impl RolloutReply {
+    fn with_capacity(steps: usize, a: usize, c: usize, k: usize, candidates: usize) -> Self {
+        Self {
+            actions: Vec::with_capacity(steps * a),
+            rewards: Vec::with_capacity(steps),
+            costs: Vec::with_capacity(steps * c),
+            infos: Vec::with_capacity(steps * k),
+            terminated: Vec::with_capacity(steps),
+            truncated: Vec::with_capacity(steps),
+            lengths: Vec::with_capacity(candidates),
+        }
+    }
+
+    fn push(&mut self, out: &RolloutOutcome) {
+        self.actions.extend_from_slice(&out.actions);
+        self.rewards.extend_from_slice(&out.rewards);
+        self.costs.extend_from_slice(&out.costs);
+        self.infos.extend_from_slice(&out.info);
+        self.terminated.extend_from_slice(&out.terminated);
+        self.truncated.extend_from_slice(&out.truncated);
+        self.lengths.extend_from_slice(&out.lengths);
+    }
+
+    fn finish(self, [m, k, h]: [usize; 3], a: usize, c: usize, i: usize) -> pb::RolloutResponse {
+        pb::RolloutResponse {
+            actions: Some(tensor::encode(&[m, k, h, a], &self.actions)),
+            rewards: Some(tensor::encode(&[m, k, h], &self.rewards)),
+            costs: Some(tensor::encode(&[m, k, h, c], &self.costs)),
+            infos: Some(tensor::encode(&[m, k, h, i], &self.infos)),
+            terminated: self.terminated,
+            truncated: self.truncated,
+            lengths: self.lengths,
+        }
+    }
+}
+
 /// What a Session answer adds around a reply: its request id and the oneof's tag and length.
 const SESSION_OVERHEAD: usize = 32;
 
@@ -904,6 +1073,7 @@ fn call_name(call: &Call) -> &'static str {
         Call::Reset(_) => "Reset",
         Call::Step(_) => "Step",
         Call::Cost(_) => "Cost",
+        Call::Rollout(_) => "Rollout",
         Call::Snapshot(_) => "Snapshot",
         Call::Restore(_) => "Restore",
         Call::Render(_) => "Render",
@@ -917,6 +1087,7 @@ pub(crate) fn call_handle(call: &Call) -> Option<&str> {
         Call::Reset(r) => Some(&r.handle),
         Call::Step(r) => Some(&r.handle),
         Call::Cost(r) => Some(&r.handle),
+        Call::Rollout(r) => Some(&r.handle),
         Call::Snapshot(r) => Some(&r.handle),
         Call::Restore(r) => Some(&r.handle),
         Call::Render(r) => Some(&r.handle),

@@ -7,7 +7,7 @@
   six-tuple ``step``).
 """
 
-from hardline.client import Client, Handle, HardlineError, Spec
+from hardline.client import Client, Handle, HardlineError, Rollout, Spec
 
-__all__ = ["Client", "Handle", "HardlineError", "Spec"]
+__all__ = ["Client", "Handle", "HardlineError", "Rollout", "Spec"]
 __version__ = "0.1.0"

@@ -82,6 +82,7 @@ class Spec:
     max_episode_steps: Optional[int]
     obs_dim: int
     action_dim: int
+    backup_policies: tuple = ()
 
     @staticmethod
     def from_pb(s: pb.EnvSpec) -> "Spec":
@@ -95,7 +96,21 @@ class Spec:
             max_episode_steps=s.max_episode_steps if s.HasField("max_episode_steps") else None,
             obs_dim=s.obs_dim,
             action_dim=s.action_dim,
+            backup_policies=tuple(s.backup_policies),
         )
+
+
+@dataclass(frozen=True)
+class Rollout:
+    """What a rollout gave: ``[plans, K, H, …]`` arrays; steps past ``lengths[p, k]`` are 0."""
+
+    actions: np.ndarray
+    rewards: np.ndarray
+    costs: np.ndarray
+    infos: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    lengths: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -228,6 +243,29 @@ class Client:
         request = pb.CostRequest(handle=handle.id, index=index, candidate_actions=to_tensor(a, rows), snapshots=list(snapshots))
         r = _call(self._stub.Cost, request)
         return tensor(r.costs), tensor(r.infos)
+
+    def rollout(self, handle: Handle, actions: Any, horizon: int, backup: Optional[str] = None,
+                indices: Sequence[int] = (), snapshots: Sequence[bytes] = ()) -> Rollout:
+        """Multi-step what-if, state untouched. ``actions`` is ``[plans, K, H, action_dim]`` (every
+        step given) or, with ``backup`` (a name in ``spec.backup_policies``), ``[plans, K,
+        action_dim]``: each candidate's first action, then the backup for ``H - 1`` steps. Plans
+        start at the live states of ``indices`` (default: instance 0) or at ``snapshots``."""
+        a = np.ascontiguousarray(actions, dtype=_F32)
+        want = 3 if backup is not None else 4
+        if a.ndim != want or a.shape[-1] != handle.spec.action_dim:
+            raise ValueError(f"actions must be [plans, K{'' if backup is not None else ', H'}, action_dim], got shape {a.shape}")
+        plans, candidates = a.shape[0], a.shape[1]
+        request = pb.RolloutRequest(
+            handle=handle.id, indices=list(indices), snapshots=list(snapshots), candidates=candidates,
+            horizon=horizon, actions=pb.Tensor(shape=[a.size], data=a.tobytes()))
+        if backup is not None:
+            request.backup = handle.spec.backup_policies.index(backup)
+        r = _call(self._stub.Rollout, request)
+        return Rollout(actions=tensor(r.actions), rewards=tensor(r.rewards), costs=tensor(r.costs),
+                       infos=tensor(r.infos),
+                       terminated=np.array(r.terminated, dtype=bool).reshape(plans, candidates, horizon),
+                       truncated=np.array(r.truncated, dtype=bool).reshape(plans, candidates, horizon),
+                       lengths=np.array(r.lengths, dtype=np.uint32).reshape(plans, candidates))
 
     def snapshot(self, handle: Handle, index: int = 0) -> bytes:
         return _call(self._stub.Snapshot, pb.SnapshotRequest(handle=handle.id, index=index)).snapshot

@@ -40,6 +40,26 @@ def test_make_reset_step_cost_snapshot_restore_render_close(server):
         assert e.value.code == grpc.StatusCode.NOT_FOUND
 
 
+def test_rollout_answers_what_if_and_changes_nothing(server):
+    with hardline.Client(server) as c:
+        h = c.make("act-v0", {"n_objects": 4}, num_envs=2, seed=5)
+        assert h.spec.backup_policies == ("brake",)
+        c.reset(h)
+        before = c.snapshot(h, 1)
+        firsts = np.array([[[2.0], [0.0], [-2.0]]], dtype=np.float32)  # one plan, K = 3
+        r = c.rollout(h, firsts, horizon=5, backup="brake", indices=[1])
+        assert r.rewards.shape == (1, 3, 5) and r.lengths.shape == (1, 3)
+        assert r.actions[0, 0, 0, 0] == 2.0 and (r.actions[0, 0, 1:r.lengths[0, 0], 0] == -2.0).all()
+        assert c.snapshot(h, 1) == before
+        # Replaying the reported actions from the snapshot gives the same steps.
+        again = c.rollout(h, r.actions, horizon=5, snapshots=[before])
+        np.testing.assert_array_equal(again.costs, r.costs)
+        with pytest.raises(hardline.HardlineError) as e:
+            c.rollout(h, firsts, horizon=0, backup="brake")
+        assert e.value.code == grpc.StatusCode.INVALID_ARGUMENT
+        assert c.snapshot(h, 1) == before
+
+
 def test_bad_input_raises_the_server_status_and_keeps_the_env_usable(server):
     with hardline.Client(server) as c:
         h = c.make("act-v0", num_envs=2)

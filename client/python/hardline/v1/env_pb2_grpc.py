@@ -64,6 +64,11 @@ class EnvServiceStub(object):
                 request_serializer=hardline_dot_v1_dot_env__pb2.CostRequest.SerializeToString,
                 response_deserializer=hardline_dot_v1_dot_env__pb2.CostResponse.FromString,
                 _registered_method=True)
+        self.Rollout = channel.unary_unary(
+                '/hardline.v1.EnvService/Rollout',
+                request_serializer=hardline_dot_v1_dot_env__pb2.RolloutRequest.SerializeToString,
+                response_deserializer=hardline_dot_v1_dot_env__pb2.RolloutResponse.FromString,
+                _registered_method=True)
         self.Snapshot = channel.unary_unary(
                 '/hardline.v1.EnvService/Snapshot',
                 request_serializer=hardline_dot_v1_dot_env__pb2.SnapshotRequest.SerializeToString,
@@ -131,6 +136,15 @@ class EnvServiceServicer(object):
 
     def Cost(self, request, context):
         """Scores candidate actions without changing any state.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def Rollout(self, request, context):
+        """Multi-step what-if: from live instances or snapshots, follow K candidate action sequences
+        (or first actions then a backup policy) for up to H steps each; changes no state, RNG
+        included.
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
@@ -208,6 +222,11 @@ def add_EnvServiceServicer_to_server(servicer, server):
                     servicer.Cost,
                     request_deserializer=hardline_dot_v1_dot_env__pb2.CostRequest.FromString,
                     response_serializer=hardline_dot_v1_dot_env__pb2.CostResponse.SerializeToString,
+            ),
+            'Rollout': grpc.unary_unary_rpc_method_handler(
+                    servicer.Rollout,
+                    request_deserializer=hardline_dot_v1_dot_env__pb2.RolloutRequest.FromString,
+                    response_serializer=hardline_dot_v1_dot_env__pb2.RolloutResponse.SerializeToString,
             ),
             'Snapshot': grpc.unary_unary_rpc_method_handler(
                     servicer.Snapshot,
@@ -397,6 +416,33 @@ class EnvService(object):
             '/hardline.v1.EnvService/Cost',
             hardline_dot_v1_dot_env__pb2.CostRequest.SerializeToString,
             hardline_dot_v1_dot_env__pb2.CostResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def Rollout(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/hardline.v1.EnvService/Rollout',
+            hardline_dot_v1_dot_env__pb2.RolloutRequest.SerializeToString,
+            hardline_dot_v1_dot_env__pb2.RolloutResponse.FromString,
             options,
             channel_credentials,
             insecure,
