@@ -205,12 +205,16 @@ impl QueryVecEnv for RemoteVecEnv {
         let mut start = 0;
         while start < n {
             let p = &plans[start];
-            let per_call = (MAX_ROLLOUT_STEPS / (p.candidates * p.horizon).max(1)).max(1);
+            let per_call = (MAX_ROLLOUT_STEPS / (p.outcome_candidates() * p.horizon).max(1)).max(1);
             let mut end = start + 1;
             while end < n
                 && end - start < per_call
-                && (plans[end].candidates, plans[end].horizon, plans[end].backup)
-                    == (p.candidates, p.horizon, p.backup)
+                && (
+                    plans[end].candidates,
+                    plans[end].horizon,
+                    plans[end].backup,
+                    plans[end].include_backup,
+                ) == (p.candidates, p.horizon, p.backup, p.include_backup)
             {
                 end += 1;
             }
@@ -252,7 +256,9 @@ impl RemoteVecEnv {
         outs: &mut [RolloutOutcome],
     ) -> Result<(), EnvError> {
         let first = &plans[0];
-        let (k, h) = (first.candidates, first.horizon);
+        let h = first.horizon;
+        // The reply's candidates per plan (the backup's own included).
+        let k = first.outcome_candidates();
         let actions: Vec<f32> = plans
             .iter()
             .flat_map(|p| p.actions.iter().copied())
@@ -265,9 +271,10 @@ impl RemoteVecEnv {
             handle: self.handle.id.clone(),
             indices,
             snapshots,
-            candidates: k as u32,
+            candidates: first.candidates as u32,
             horizon: h as u32,
             backup: first.backup.map(|b| b as u32),
+            include_backup: first.include_backup,
             actions: Some(tensor::encode(&[actions.len()], &actions)),
         })?;
         let spec = &self.handle.spec;

@@ -104,6 +104,7 @@ fn rollout(c: &mut Criterion) {
             candidates: k,
             horizon: h,
             backup: Some(0),
+            include_backup: false,
         };
         let mut out = RolloutOutcome::default();
         group.bench_function(BenchmarkId::new("k64_h20_brake", n), |bench| {

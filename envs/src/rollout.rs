@@ -34,6 +34,17 @@ pub struct RolloutPlan<'a> {
     /// After each first action, follow this backup policy (an index into
     /// [`EnvSpec::backup_policies`]) for the remaining H − 1 steps.
     pub backup: Option<usize>,
+    /// With `backup`: also roll out the backup itself from the first step, as one more
+    /// candidate (index `candidates` of the outcome) — the fallback a shield takes when no
+    /// candidate is admissible, and the action it would take.
+    pub include_backup: bool,
+}
+
+impl RolloutPlan<'_> {
+    /// The candidates the outcome holds: `candidates`, plus the backup's own one.
+    pub fn outcome_candidates(&self) -> usize {
+        self.candidates + usize::from(self.include_backup)
+    }
 }
 
 /// What a rollout gave, step by step, in caller-owned buffers that are reused (they grow to
@@ -134,11 +145,17 @@ impl RolloutOutcome {
 /// Checks `plan` against `spec` before anything runs, so a refused rollout changes nothing.
 pub fn check_plan(spec: &EnvSpec, plan: &RolloutPlan<'_>) -> Result<(), EnvError> {
     let (k, h) = (plan.candidates, plan.horizon);
-    if k == 0 || h == 0 || k.saturating_mul(h) > MAX_ROLLOUT_STEPS {
+    if k == 0 || h == 0 || plan.outcome_candidates().saturating_mul(h) > MAX_ROLLOUT_STEPS {
         return Err(EnvError::InvalidArgument(format!(
-            "a rollout needs 1 ≤ candidates, 1 ≤ horizon and candidates × horizon ≤ \
-             {MAX_ROLLOUT_STEPS}; got {k} × {h}"
+            "a rollout needs 1 ≤ candidates, 1 ≤ horizon and (candidates + the backup's own) × \
+             horizon ≤ {MAX_ROLLOUT_STEPS}; got {} × {h}",
+            plan.outcome_candidates()
         )));
+    }
+    if plan.include_backup && plan.backup.is_none() {
+        return Err(EnvError::InvalidArgument(
+            "include_backup needs a backup policy to roll out".into(),
+        ));
     }
     if let Some(b) = plan.backup {
         if b >= spec.backup_policies.len() {
@@ -207,14 +224,16 @@ pub(crate) fn run(
             spec.num_info(),
         )
     };
-    out.prepare(fork.spec(), plan.candidates, h);
-    for k in 0..plan.candidates {
+    out.prepare(fork.spec(), plan.outcome_candidates(), h);
+    for k in 0..plan.outcome_candidates() {
         fork.fork()?;
+        // The backup's own candidate (`include_backup`) follows it from the first step.
+        let own = k == plan.candidates;
         for t in 0..h {
             let r = k * h + t;
             let action = &mut out.actions[r * a..(r + 1) * a];
             match plan.backup {
-                Some(b) if t > 0 => fork.backup_fork(b, action)?,
+                Some(b) if t > 0 || own => fork.backup_fork(b, action)?,
                 Some(_) => action.copy_from_slice(&plan.actions[k * a..(k + 1) * a]),
                 None => action.copy_from_slice(&plan.actions[r * a..(r + 1) * a]),
             }

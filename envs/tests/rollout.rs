@@ -121,6 +121,7 @@ fn rollout_equals_stepping_a_restored_copy_and_changes_nothing() {
                 candidates: k,
                 horizon: h,
                 backup: None,
+                include_backup: false,
             };
             let mut out = RolloutOutcome::default();
             env.rollout(&plan, &mut out).unwrap();
@@ -143,12 +144,15 @@ fn rollout_equals_stepping_a_restored_copy_and_changes_nothing() {
             assert_eq!(out, by_restore, "{id}: fork and restore agree");
 
             // First action, then every backup the env declares.
-            for b in 0..spec.backup_policies.len() {
+            for (b, include_backup) in
+                (0..spec.backup_policies.len()).flat_map(|b| [(b, false), (b, true)])
+            {
                 let plan = RolloutPlan {
                     actions: &actions[..k * spec.action_dim()],
                     candidates: k,
                     horizon: h,
                     backup: Some(b),
+                    include_backup,
                 };
                 env.rollout(&plan, &mut out).unwrap();
                 assert_eq!(
@@ -159,7 +163,14 @@ fn rollout_equals_stepping_a_restored_copy_and_changes_nothing() {
                 assert_equals_stepping_a_copy(id, &before, &out);
                 rollout_by_restore(env.as_mut(), &plan, &mut by_restore).unwrap();
                 assert_eq!(out, by_restore, "{id}: backup fork and restore agree");
-                for c in 0..k {
+                assert_eq!(out.candidates, k + usize::from(include_backup));
+                if include_backup {
+                    // The backup's own candidate starts with the backup's action here.
+                    let mut own = vec![0.0; spec.action_dim()];
+                    env.backup_action(b, &mut own).unwrap();
+                    assert_eq!(out.action_at(k, 0), own.as_slice(), "{id}");
+                }
+                for c in 0..out.candidates {
                     for t in 1..out.lengths[c] as usize {
                         let a = out.action_at(c, t);
                         spec.action_space.check_action(a).unwrap_or_else(|e| {
@@ -187,6 +198,7 @@ fn rollout_refusals_change_nothing() {
             candidates,
             horizon,
             backup,
+            include_backup: false,
         };
         let mut out = RolloutOutcome::default();
         assert!(matches!(

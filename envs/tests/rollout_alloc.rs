@@ -73,12 +73,14 @@ fn rollout_does_not_allocate_once_warm() {
                 candidates: k,
                 horizon: h,
                 backup: None,
+                include_backup: false,
             },
             RolloutPlan {
                 actions: if backup.is_some() { &first } else { &all },
                 candidates: k,
                 horizon: h,
                 backup,
+                include_backup: false,
             },
         ] {
             env.rollout(&plan, &mut out).unwrap();

@@ -400,6 +400,9 @@ struct RolloutBody {
     /// candidate's first action only.
     #[serde(default)]
     backup: Option<u32>,
+    /// With `backup`: also the backup's own rollout, as one more candidate per plan.
+    #[serde(default)]
+    include_backup: bool,
     /// Action rows, plan-major, then candidate, then step: plans × candidates × horizon rows
     /// (plans × candidates with a backup).
     actions: Value,
@@ -432,6 +435,7 @@ async fn rollout(
         horizon: b.horizon,
         backup: b.backup,
         actions: Some(actions),
+        include_backup: b.include_backup,
     });
     let Reply::Rollout(r) = app.call(&headers, call).await? else {
         return Err(unexpected().into());
@@ -456,7 +460,7 @@ async fn rollout(
             .map(|r| Value::Array(v[r * w..(r + 1) * w].iter().map(|&x| number(x)).collect()))
             .collect()
     };
-    let per_plan = b.candidates as usize;
+    let per_plan = b.candidates as usize + usize::from(b.include_backup);
     let plans: Vec<Value> = r
         .lengths
         .chunks(per_plan.max(1))

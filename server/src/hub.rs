@@ -666,14 +666,16 @@ impl Hub {
             indices.len()
         };
         let (k, steps) = (r.candidates as usize, r.horizon as usize);
-        let total = m.saturating_mul(k).saturating_mul(steps);
+        // Candidates in the reply: the backup's own one too when asked for.
+        let k_out = k.saturating_add(usize::from(r.include_backup));
+        let total = m.saturating_mul(k_out).saturating_mul(steps);
         if k == 0 || steps == 0 || total > MAX_ROLLOUT_STEPS {
             return Err(ApiError::invalid(format!(
                 "a rollout needs 1 ≤ candidates, 1 ≤ horizon and plans × candidates × horizon ≤ \
-                 {MAX_ROLLOUT_STEPS}; got {m} × {k} × {steps}"
+                 {MAX_ROLLOUT_STEPS}; got {m} × {k_out} × {steps}"
             )));
         }
-        let reply = total * (4 * (a + 1 + c + ki) + 2) + 5 * m * k + 256;
+        let reply = total * (4 * (a + 1 + c + ki) + 2) + 5 * m * k_out + 256;
         if reply > self.limits.max_message_bytes {
             return Err(ApiError::over_limit(format!(
                 "the rollout's reply would take {reply} bytes, over the message limit of {}; \
@@ -701,6 +703,7 @@ impl Hub {
         tensor::decode_into(&actions, &mut rows)
             .map_err(|e| ApiError::invalid(format!("actions: {e}")))?;
         let backup = r.backup.map(|b| b as usize);
+        let include_backup = r.include_backup;
         for p in 0..m {
             check_plan(
                 &spec,
@@ -709,6 +712,7 @@ impl Hub {
                     candidates: k,
                     horizon: steps,
                     backup,
+                    include_backup,
                 },
             )?;
         }
@@ -720,7 +724,7 @@ impl Hub {
                 s.probe = Some(entry.make(&config)?);
             }
             let mut out = RolloutOutcome::default();
-            let mut reply = RolloutReply::with_capacity(total, a, c, ki, m * k);
+            let mut reply = RolloutReply::with_capacity(total, a, c, ki, m * k_out);
             for p in 0..m {
                 if stop.now() {
                     return Err(ApiError::new(
@@ -733,6 +737,7 @@ impl Hub {
                     candidates: k,
                     horizon: steps,
                     backup,
+                    include_backup,
                 };
                 match (snapshots.get(p), s.probe.as_mut()) {
                     (Some(snapshot), Some(probe)) => {
@@ -743,7 +748,7 @@ impl Hub {
                 }
                 reply.push(&out);
             }
-            Ok(reply.finish([m, k, steps], a, c, ki))
+            Ok(reply.finish([m, k_out, steps], a, c, ki))
         })
         .await
     }

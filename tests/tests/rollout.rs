@@ -71,6 +71,7 @@ fn rollout_over_grpc_equals_rollout_in_process() {
                 candidates: k,
                 horizon: h,
                 backup: Some(0),
+                include_backup: true,
             })
             .collect();
         let mut here = vec![RolloutOutcome::default(); N];
@@ -82,11 +83,17 @@ fn rollout_over_grpc_equals_rollout_in_process() {
         // From a snapshot, with explicit actions (the backup's own, read back).
         let snapshot = local.snapshots().unwrap().remove(1);
         assert_eq!(remote.snapshots().unwrap()[1], snapshot);
+        assert_eq!(
+            here[1].candidates,
+            k + 1,
+            "{id}: the backup's own candidate is there"
+        );
         let explicit = RolloutPlan {
             actions: &here[1].actions,
-            candidates: k,
+            candidates: k + 1,
             horizon: h,
             backup: None,
+            include_backup: false,
         };
         let (mut x, mut y) = (RolloutOutcome::default(), RolloutOutcome::default());
         local.rollout_at(&snapshot, &explicit, &mut x).unwrap();
@@ -132,6 +139,7 @@ fn rollout_over_http_equals_rollout_in_process() {
         candidates: 3,
         horizon: 6,
         backup: Some(0),
+        include_backup: false,
     };
     let mut want = vec![RolloutOutcome::default()];
     local
@@ -203,6 +211,7 @@ fn bad_rollouts_are_refused_with_their_codes_and_change_nothing() {
             horizon: steps,
             backup,
             actions: Some(tensor::encode(&[n], &vec![0.5; n])),
+            include_backup: false,
         };
     // Before the first reset: FAILED_PRECONDITION.
     let e = c.rollout(request(vec![], 1, 1, None, 1)).unwrap_err();

@@ -245,11 +245,13 @@ class Client:
         return tensor(r.costs), tensor(r.infos)
 
     def rollout(self, handle: Handle, actions: Any, horizon: int, backup: Optional[str] = None,
-                indices: Sequence[int] = (), snapshots: Sequence[bytes] = ()) -> Rollout:
+                indices: Sequence[int] = (), snapshots: Sequence[bytes] = (),
+                include_backup: bool = False) -> Rollout:
         """Multi-step what-if, state untouched. ``actions`` is ``[plans, K, H, action_dim]`` (every
         step given) or, with ``backup`` (a name in ``spec.backup_policies``), ``[plans, K,
         action_dim]``: each candidate's first action, then the backup for ``H - 1`` steps. Plans
-        start at the live states of ``indices`` (default: instance 0) or at ``snapshots``."""
+        start at the live states of ``indices`` (default: instance 0) or at ``snapshots``. With
+        ``include_backup`` each plan also holds the backup's own rollout as candidate ``K``."""
         a = np.ascontiguousarray(actions, dtype=_F32)
         want = 3 if backup is not None else 4
         if a.ndim != want or a.shape[-1] != handle.spec.action_dim:
@@ -257,10 +259,11 @@ class Client:
         plans, candidates = a.shape[0], a.shape[1]
         request = pb.RolloutRequest(
             handle=handle.id, indices=list(indices), snapshots=list(snapshots), candidates=candidates,
-            horizon=horizon, actions=pb.Tensor(shape=[a.size], data=a.tobytes()))
+            horizon=horizon, actions=pb.Tensor(shape=[a.size], data=a.tobytes()), include_backup=include_backup)
         if backup is not None:
             request.backup = handle.spec.backup_policies.index(backup)
         r = _call(self._stub.Rollout, request)
+        candidates += int(include_backup)
         return Rollout(actions=tensor(r.actions), rewards=tensor(r.rewards), costs=tensor(r.costs),
                        infos=tensor(r.infos),
                        terminated=np.array(r.terminated, dtype=bool).reshape(plans, candidates, horizon),

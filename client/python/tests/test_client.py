@@ -47,8 +47,9 @@ def test_rollout_answers_what_if_and_changes_nothing(server):
         c.reset(h)
         before = c.snapshot(h, 1)
         firsts = np.array([[[2.0], [0.0], [-2.0]]], dtype=np.float32)  # one plan, K = 3
-        r = c.rollout(h, firsts, horizon=5, backup="brake", indices=[1])
-        assert r.rewards.shape == (1, 3, 5) and r.lengths.shape == (1, 3)
+        r = c.rollout(h, firsts, horizon=5, backup="brake", indices=[1], include_backup=True)
+        assert r.rewards.shape == (1, 4, 5) and r.lengths.shape == (1, 4)
+        assert (r.actions[0, 3, :r.lengths[0, 3], 0] == -2.0).all(), "the backup's own candidate brakes"
         assert r.actions[0, 0, 0, 0] == 2.0 and (r.actions[0, 0, 1:r.lengths[0, 0], 0] == -2.0).all()
         assert c.snapshot(h, 1) == before
         # Replaying the reported actions from the snapshot gives the same steps.
