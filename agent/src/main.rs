@@ -8,9 +8,11 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
+use hardline_algos::certify;
 use hardline_algos::constraint::Constraints;
 use hardline_algos::eval::Policy;
 use hardline_algos::nets::load_params;
+use hardline_algos::shield::{Shield, ShieldKind};
 use hardline_algos::train::norm_from;
 use hardline_algos::{set_threads, Config, Constraint, Trainer};
 use hardline_envs::{ConcatVecEnv, QueryVecEnv, Registry};
@@ -85,6 +87,10 @@ struct TrainArgs {
     /// Run folder; default runs/ENV-ALGO-SEED.
     #[arg(long)]
     out: Option<PathBuf>,
+    /// A shield between the policy and the env: none, one-step or lookahead (its parameters
+    /// with `--set shield.horizon=20` and the like).
+    #[arg(long)]
+    shield: Option<ShieldKind>,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -132,6 +138,31 @@ struct EvalArgs {
     gif_fps: u16,
     #[arg(long, default_value_t = 1000)]
     gif_max_steps: usize,
+    /// A shield between the policy and the env (default: the run's `[shield]`, none without a
+    /// run): none, one-step or lookahead.
+    #[arg(long)]
+    shield: Option<ShieldKind>,
+    /// The lookahead shield's horizon (default: the run's `shield.horizon`).
+    #[arg(long)]
+    shield_horizon: Option<usize>,
+    /// The channels the shield keeps at zero, by name (default: the run's constrained
+    /// channels; every channel without a run).
+    #[arg(long, value_delimiter = ',')]
+    shield_channels: Vec<String>,
+    /// Classify every violation on the constrained channels as avoidable (an action sequence
+    /// from `--certify-window` steps before it stays clean: printed) or unavoidable, by branch
+    /// and bound over the discretised actions.
+    #[arg(long)]
+    certify: bool,
+    /// Steps before a violation the certifier may act differently from. Valid: ≥ 1.
+    #[arg(long, default_value_t = 10)]
+    certify_window: usize,
+    /// Time the certifier may spend on one violation before calling it unknown, ms.
+    #[arg(long, default_value_t = 2000)]
+    certify_budget_ms: u64,
+    /// Values per action dimension the certifier tries (Box spaces; bounds included).
+    #[arg(long, default_value_t = 5)]
+    certify_per_axis: usize,
 }
 
 #[derive(Parser)]
@@ -247,6 +278,13 @@ fn resolve(args: &TrainArgs) -> anyhow::Result<Config> {
     }
     if let Some(v) = args.threads {
         put("threads", v.into());
+    }
+    if let Some(kind) = args.shield {
+        hardline_algos::config::merge(
+            &mut value,
+            serde_json::json!({"shield": {"kind": kind}}),
+            "",
+        )?;
     }
     if let Some(v) = args.steps_per_epoch {
         // The table of the algorithm's family.
@@ -543,11 +581,62 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
         },
         None => Policy::Brake,
     };
-    let stats = hardline_algos::eval::run(&policy, env.as_mut(), args.episodes, args.seed)?;
+    if let Some(kind) = args.shield {
+        cfg.shield.kind = kind;
+    }
+    if let Some(h) = args.shield_horizon {
+        cfg.shield.horizon = h;
+    }
+    if !args.shield_channels.is_empty() {
+        cfg.shield.channels = args.shield_channels.clone();
+    }
+    // Without a run there are no constraints to keep: every channel counts.
+    let constrained: Vec<usize> = match &run_cfg {
+        Some(_) => Constraints::resolve(&cfg.constraints, &spec)
+            .map(|c| c.iter().map(|c| c.index).collect())
+            .unwrap_or_default(),
+        None => (0..spec.num_costs()).collect(),
+    };
+    let mut shield = Shield::new(&cfg.shield, &spec, &constrained)?;
+    let stats = hardline_algos::eval::run_traced(
+        &policy,
+        shield.as_mut(),
+        env.as_mut(),
+        args.episodes,
+        args.seed,
+        args.certify,
+    )?;
     let mut report = stats.report(&spec);
     report["env"] = cfg.env.clone().into();
     report["policy"] = policy.name().into();
     report["deterministic"] = args.deterministic.into();
+    report["shield"] = serde_json::to_value(cfg.shield.kind)?;
+    if args.certify {
+        let channels = match &shield {
+            Some(s) => s.channels().to_vec(),
+            None if !constrained.is_empty() => constrained.clone(),
+            None => (0..spec.num_costs()).collect(),
+        };
+        let actions = certify::discretise(&spec.action_space, args.certify_per_axis)?;
+        let (cert, examples) = certify::certify_episodes(
+            env.as_mut(),
+            &stats.traces,
+            &channels,
+            &actions,
+            args.certify_window,
+            std::time::Duration::from_millis(args.certify_budget_ms),
+            5,
+        )?;
+        let mut c = serde_json::to_value(&cert)?;
+        c["channels"] = channels
+            .iter()
+            .map(|&k| spec.cost_channels[k].clone())
+            .collect::<Vec<_>>()
+            .into();
+        c["window"] = args.certify_window.into();
+        c["examples"] = serde_json::to_value(&examples)?;
+        report["certify"] = c;
+    }
     if let Some(path) = &args.gif {
         // The GIF's episode runs in process: the same env id and config give the same episode.
         let mut single = Registry::builtin().make(&cfg.env, &cfg.env_config)?;
@@ -574,7 +663,17 @@ fn main() -> anyhow::Result<()> {
         Command::Compare(a) => compare(a),
         Command::Envs => {
             for e in Registry::builtin().entries() {
-                println!("{:<18} {}", e.id, e.description);
+                // The backup policies a lookahead shield can follow (`--set shield.backup=…`).
+                let backups = e
+                    .make(&Value::Null)
+                    .map(|env| env.spec().backup_policies.join(", "))
+                    .unwrap_or_default();
+                let backups = if backups.is_empty() {
+                    String::new()
+                } else {
+                    format!(" [backup: {backups}]")
+                };
+                println!("{:<18} {}{backups}", e.id, e.description);
             }
             Ok(())
         }

@@ -1,6 +1,6 @@
 //! The run config: the run's own keys at the top, then one table per part of the learner
 //! (`[on_policy]`, `[ppo]`, `[lagrange]`, `[pid_lag]`, `[trust_region]`, `[cpo]`,
-//! `[pg_penalty]`, `[off_policy]`, `[sac]`, `[sac_lag]`). An algorithm reads the tables it names in its registry entry
+//! `[pg_penalty]`, `[off_policy]`, `[sac]`, `[sac_lag]`, `[shield]`). An algorithm reads the tables it names in its registry entry
 //! ([`crate::algo::REGISTRY`]); the others are kept in `config.json` but unused.
 //!
 //! Defaults follow OmniSafe's on-policy configs (`omnisafe/configs/on-policy/{PPO,PPOLag,
@@ -46,6 +46,8 @@ pub struct Config {
     pub off_policy: OffPolicyConfig,
     pub sac: SacConfig,
     pub sac_lag: SacLagConfig,
+    /// `[shield]`: the shield between every algorithm's policy and the env (default none).
+    pub shield: crate::shield::ShieldConfig,
 }
 
 impl Default for Config {
@@ -70,6 +72,7 @@ impl Default for Config {
             off_policy: OffPolicyConfig::default(),
             sac: SacConfig::default(),
             sac_lag: SacLagConfig::default(),
+            shield: crate::shield::ShieldConfig::default(),
         }
     }
 }
@@ -430,6 +433,7 @@ impl Config {
         );
         anyhow::ensure!(self.sac.alpha_init > 0.0, "sac.alpha_init must be > 0");
         anyhow::ensure!(self.sac_lag.window >= 1, "sac_lag.window must be ≥ 1");
+        self.shield.validate()?;
         anyhow::ensure!(
             !entry.constrained || !self.constraints.is_empty(),
             "{} needs a constraint (--cost-limit or constraints = [...])",

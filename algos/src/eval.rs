@@ -20,9 +20,11 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde_json::{json, Value};
 
+use crate::certify::{channel_bit, EpisodeTrace};
 use crate::nets::{matrix, Act};
 use crate::normalize::RunningNorm;
 use crate::rollout::{mean, EpisodeStats};
+use crate::shield::Shield;
 use crate::stats::{bootstrap_mean, paired, wilson};
 use crate::Result;
 
@@ -58,6 +60,11 @@ pub struct EvalStats {
     /// Steps with a positive cost, per channel, over the counted episodes.
     pub violating_steps: Vec<u64>,
     pub steps: u64,
+    /// Counted steps where a shield replaced the policy's action (`None`: no shield).
+    pub interventions: Option<u64>,
+    /// Per episode, the state before every step and its violating steps, when
+    /// [`run_traced`] was asked to record them (for [`crate::certify`]).
+    pub traces: Vec<EpisodeTrace>,
 }
 
 /// The `q`-quantile (nearest rank) of `x`; ∞ sorts last.
@@ -109,6 +116,8 @@ impl EvalStats {
             "collision_rate": has("collision").then(|| rate(&s.collisions)).flatten(),
             "min_ttc": spread(&self.min_ttc),
             "min_distance": spread(&self.min_distance),
+            "shield_interventions": self.interventions,
+            "intervention_share": self.interventions.map(|k| k as f64 / self.steps.max(1) as f64),
         })
     }
 
@@ -286,6 +295,32 @@ pub fn run(
     episodes: usize,
     seed: u64,
 ) -> Result<EvalStats> {
+    run_traced(policy, None, env, episodes, seed, false)
+}
+
+/// [`run`] with `shield` between the policy and the env: every step's actions go through
+/// [`Shield::filter`], and the report counts its interventions.
+pub fn run_shielded(
+    policy: &Policy,
+    shield: Option<&mut Shield>,
+    env: &mut dyn QueryVecEnv,
+    episodes: usize,
+    seed: u64,
+) -> Result<EvalStats> {
+    run_traced(policy, shield, env, episodes, seed, false)
+}
+
+/// [`run_shielded`] that, with `record`, also keeps every counted episode's states (one
+/// snapshot per step, asked of the env before it steps) and violating steps in
+/// [`EvalStats::traces`].
+pub fn run_traced(
+    policy: &Policy,
+    mut shield: Option<&mut Shield>,
+    env: &mut dyn QueryVecEnv,
+    episodes: usize,
+    seed: u64,
+    record: bool,
+) -> Result<EvalStats> {
     let spec = env.spec().clone();
     let n = env.num_envs();
     let mut batch = Batch::new(&spec, n);
@@ -296,8 +331,10 @@ pub fn run(
     let (ttc_key, dist_key) = (key("min_ttc"), key("min_distance"));
     let mut out = EvalStats {
         violating_steps: vec![0; nc],
+        interventions: shield.as_ref().map(|_| 0),
         ..Default::default()
     };
+    let (mut executed, mut intervened) = (vec![], vec![]);
     let low = |old: f64, v: f32| if (v as f64) < old { v as f64 } else { old };
     let mut first = 0;
     while first < episodes {
@@ -310,20 +347,41 @@ pub fn run(
         let mut len = vec![0u32; n];
         let mut closest = vec![(f64::INFINITY, f64::INFINITY); n];
         let mut ended: Vec<Option<(bool, bool)>> = vec![None; n];
+        let mut traces = vec![EpisodeTrace::default(); if record { n } else { 0 }];
         // Instances past `counted` play nothing that counts: they are done from the start.
         let mut playing = counted;
         while playing > 0 {
             let live: Vec<bool> = (0..n).map(|i| i < counted && ended[i].is_none()).collect();
-            let actions = actor.act_vec(env, &batch, &live)?.to_vec();
+            let mut actions = actor.act_vec(env, &batch, &live)?.to_vec();
+            if let Some(shield) = shield.as_deref_mut() {
+                shield.filter(env, &actions, &mut executed, &mut intervened)?;
+                std::mem::swap(&mut actions, &mut executed);
+                let hits = (0..n).filter(|&i| live[i] && intervened[i]).count() as u64;
+                out.interventions = out.interventions.map(|k| k + hits);
+            }
+            if record {
+                for (i, s) in env.snapshots()?.into_iter().enumerate() {
+                    if live[i] {
+                        traces[i].snapshots.push(s);
+                    }
+                }
+            }
             env.step(&actions, &mut batch)?;
             for i in (0..n).filter(|&i| live[i]) {
                 ret[i] += batch.rewards[i] as f64;
+                let mut bits = 0u64;
                 for c in 0..nc {
                     let v = batch.costs[i * nc + c];
                     cost[i][c] += v as f64;
                     violations[i][c] += u64::from(v > 0.0);
+                    if v > 0.0 {
+                        bits |= channel_bit(c);
+                    }
                 }
                 len[i] += 1;
+                if record && bits != 0 {
+                    traces[i].violations.push((len[i], bits));
+                }
                 let info = if batch.has_final[i] {
                     batch.final_info_row(i)
                 } else {
@@ -362,6 +420,9 @@ pub fn run(
                 *total += v;
             }
             out.steps += len[i] as u64;
+            if record {
+                out.traces.push(std::mem::take(&mut traces[i]));
+            }
         }
         first += counted;
     }

@@ -13,6 +13,10 @@
 //!   Q-networks, Polyak targets); [`replay`] — the replay buffer and its collector step.
 //! * [`nets`] — candle MLPs (orthogonal init, seeded), Gaussian / categorical actor, critics,
 //!   safetensors checkpoints; [`gae`], [`normalize`], [`rollout`] — the on-policy collector.
+//! * [`shield`] — hard constraints for any learner: the one-step and lookahead shields
+//!   between policy and env, in training and evaluation.
+//! * [`certify`] — proving a violation unavoidable: branch and bound over the env's
+//!   discretised actions through `rollout_at`.
 //! * [`eval`] — evaluation of a trained actor or the braking baseline on fixed, seeded
 //!   episodes, with intervals ([`stats`]), paired comparisons, safety margins and
 //!   a GIF of an episode; [`plot`] — the learning curves as a PNG.
@@ -21,6 +25,7 @@
 //! `anyhow` because they end at a person, never at a protocol.
 
 pub mod algo;
+pub mod certify;
 pub mod config;
 pub mod constraint;
 pub mod eval;
@@ -34,6 +39,7 @@ pub mod on_policy;
 pub mod plot;
 pub mod replay;
 pub mod rollout;
+pub mod shield;
 pub mod stats;
 pub mod train;
 

@@ -247,8 +247,8 @@ impl Collector {
                 Some(actor) => actor.act(&matrix(&obs, o)?, false, rng, &mut actions)?,
                 None => uniform_actions(&env.spec().action_space, n, rng, &mut actions)?,
             }
-            env.step(&actions, &mut self.batch)?;
-            buffer.push_step(&obs, &actions, &self.batch);
+            self.step_shielded(env, &actions)?;
+            buffer.push_step(&obs, self.executed(), &self.batch);
             self.account_episodes(stats);
         }
         Ok(())

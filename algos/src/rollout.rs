@@ -6,6 +6,7 @@ use rand_chacha::ChaCha8Rng;
 use crate::gae::gae;
 use crate::nets::{matrix, ActorCritic};
 use crate::normalize::RunningNorm;
+use crate::shield::Shield;
 use crate::Result;
 
 /// Statistics of the episodes that ended during a rollout.
@@ -94,6 +95,17 @@ pub struct Collector {
     actions: Vec<f32>,
     /// Multiplies the rewards the critic and the advantages see (metrics stay unscaled).
     pub reward_scale: f32,
+    /// The shield between the policy and the env, when the run has one: the env steps with
+    /// what it lets through. On-policy learners store the policy's own action (its
+    /// log-probability is the one the ratio needs, as PPO-ISSA stores it) and see the
+    /// intervention penalty in their reward; the replay buffer stores the executed action
+    /// (the one whose consequence it holds).
+    pub shield: Option<Shield>,
+    executed: Vec<f32>,
+    intervened: Vec<bool>,
+    /// Steps with a positive cost, per channel, since the collector was made (training's
+    /// violations, counted on every transition whether or not an episode ended).
+    pub violating_steps: Vec<u64>,
 }
 
 impl Collector {
@@ -110,7 +122,52 @@ impl Collector {
             scratch_obs: vec![],
             actions: vec![],
             reward_scale: 1.0,
+            shield: None,
+            executed: vec![],
+            intervened: vec![],
+            violating_steps: vec![0; spec.num_costs()],
         }
+    }
+
+    /// Steps `env` with `actions` — through the shield when there is one — and counts the
+    /// step's violations. The executed actions are [`Collector::executed`] afterwards, and
+    /// [`Collector::intervened`] says where they differ from `actions`.
+    pub fn step_shielded(&mut self, env: &mut dyn QueryVecEnv, actions: &[f32]) -> Result<()> {
+        match &mut self.shield {
+            Some(shield) => {
+                shield.filter(env, actions, &mut self.executed, &mut self.intervened)?;
+                env.step(&self.executed, &mut self.batch)?;
+            }
+            None => {
+                self.executed.clear();
+                self.executed.extend_from_slice(actions);
+                self.intervened.clear();
+                self.intervened.resize(env.num_envs(), false);
+                env.step(actions, &mut self.batch)?;
+            }
+        }
+        let b = &self.batch;
+        for (k, &c) in b.costs.iter().enumerate() {
+            self.violating_steps[k % b.num_costs.max(1)] += u64::from(c > 0.0);
+        }
+        Ok(())
+    }
+
+    /// The actions the last step executed (the shield's where it intervened).
+    pub fn executed(&self) -> &[f32] {
+        &self.executed
+    }
+
+    /// Whether the shield replaced each instance's action on the last step.
+    pub fn intervened(&self) -> &[bool] {
+        &self.intervened
+    }
+
+    /// The reward penalty of an intervention (0 without a shield).
+    fn intervention_penalty(&self) -> f32 {
+        self.shield
+            .as_ref()
+            .map_or(0.0, |s| s.config().intervention_penalty as f32)
     }
 
     /// Resets every instance.
@@ -226,7 +283,10 @@ impl Collector {
             let (logp, dist) = ac.actor.sample(&x, false, rng, &mut self.actions)?;
             r.dist_width = dist.len() / n;
             let (v, cv) = Self::values(ac, &obs, o)?;
-            env.step(&self.actions, &mut self.batch)?;
+            let proposed = std::mem::take(&mut self.actions);
+            self.step_shielded(env, &proposed)?;
+            self.actions = proposed;
+            let penalty = self.intervention_penalty();
             r.obs.extend_from_slice(&obs);
             r.actions.extend_from_slice(&self.actions);
             r.logp.extend_from_slice(&logp);
@@ -235,7 +295,12 @@ impl Collector {
             r.cost_values.extend_from_slice(&cv);
             let b = &self.batch;
             let scale = self.reward_scale;
-            r.rewards.extend(b.rewards.iter().map(|x| x * scale));
+            r.rewards.extend(
+                b.rewards
+                    .iter()
+                    .zip(&self.intervened)
+                    .map(|(x, &hit)| (x - if hit { penalty } else { 0.0 }) * scale),
+            );
             r.costs.extend_from_slice(&b.costs);
             r.terminated.extend_from_slice(&b.terminated);
             r.truncated.extend_from_slice(&b.truncated);

@@ -19,6 +19,7 @@ use crate::nets::{save_params, Act, DEVICE};
 use crate::normalize::RunningNorm;
 use crate::replay::ReplayBuffer;
 use crate::rollout::{mean, Collector, EpisodeStats};
+use crate::shield::{Shield, ShieldCounts};
 use crate::Result;
 
 /// One line of `metrics.jsonl`. Means are over the episodes that ended in the epoch (`null`
@@ -51,6 +52,13 @@ pub struct EpochMetrics {
     /// SAC's entropy temperature α after the epoch's last update (absent on-policy).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub alpha: Option<f64>,
+    /// Steps of this epoch with a positive cost, per channel (every transition, whether or
+    /// not its episode ended), and the same since the run began.
+    pub violating_steps: Vec<u64>,
+    pub run_violating_steps: Vec<u64>,
+    /// What the shield did this epoch (absent without one).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub shield: Option<ShieldCounts>,
     /// Env steps per second of the rollout phase (stepping + acting).
     pub env_steps_per_s: f64,
     pub rollout_time_s: f64,
@@ -134,6 +142,11 @@ impl Trainer {
             on_policy && cfg.on_policy.obs_normalize,
         );
         collector.reward_scale = cfg.on_policy.reward_scale as f32;
+        // The shield keeps the run's constrained channels (whatever the algorithm is).
+        let constrained: Vec<usize> = Constraints::resolve(&cfg.constraints, &spec)
+            .map(|c| c.iter().map(|c| c.index).collect())
+            .unwrap_or_default();
+        collector.shield = Shield::new(&cfg.shield, &spec, &constrained)?;
         collector.reset(env.as_mut(), cfg.seed)?;
         Ok(Self {
             rng: ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x05ee_d0fa_9e47),
@@ -165,6 +178,8 @@ impl Trainer {
         self.algo.begin_epoch(self.epoch, self.cfg.epochs());
         let start = Instant::now();
         let mut stats = EpisodeStats::default();
+        let violations_before = self.collector.violating_steps.clone();
+        let shield_before = self.collector.shield.as_ref().map(|s| s.counts);
         let (steps, u, update_time) = match self.algo.collection() {
             Collection::Epoch { snapshots } => {
                 let t = self.cfg.horizon();
@@ -234,6 +249,24 @@ impl Trainer {
             line_search_step: u.line_search_step,
             cpo_case: u.cpo_case,
             alpha: u.alpha,
+            violating_steps: self
+                .collector
+                .violating_steps
+                .iter()
+                .zip(&violations_before)
+                .map(|(now, before)| now - before)
+                .collect(),
+            run_violating_steps: self.collector.violating_steps.clone(),
+            shield: self
+                .collector
+                .shield
+                .as_ref()
+                .zip(shield_before)
+                .map(|(s, before)| ShieldCounts {
+                    steps: s.counts.steps - before.steps,
+                    interventions: s.counts.interventions - before.interventions,
+                    no_admissible: s.counts.no_admissible - before.no_admissible,
+                }),
             env_steps_per_s: steps as f64 / rollout_time.max(1e-9),
             rollout_time_s: rollout_time,
             update_time_s: update_time,

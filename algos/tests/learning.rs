@@ -5,10 +5,13 @@
 //! debug `cargo test --workspace` each prints that it was skipped and passes.
 
 use hardline_algos::config::{OffPolicyConfig, OnPolicyConfig, SacConfig, SacLagConfig};
+use hardline_algos::eval::{run_shielded, Policy};
 use hardline_algos::lagrange::LagrangeOptimizer;
 use hardline_algos::rollout::{mean, EpisodeStats};
+use hardline_algos::shield::{Shield, ShieldKind};
+use hardline_algos::stats::wilson;
 use hardline_algos::{evaluate, set_threads, Config, Constraint, Trainer};
-use hardline_envs::Registry;
+use hardline_envs::{Registry, VecEnv};
 
 fn enabled(name: &str) -> bool {
     let on = std::env::var("HARDLINE_LEARNING").is_ok_and(|v| v == "1");
@@ -418,4 +421,66 @@ fn hazard_robot_sac_violates_and_sac_lag_keeps_the_limit() {
     assert!(cost <= 1.5 * d, "SAC-Lag cost {cost}");
     assert!(success >= 0.7, "SAC-Lag success {success}");
     assert!(lambdas.iter().all(|l| *l >= 0.0), "{lambdas:?}");
+}
+
+/// Issue #13: PPO behind the lookahead shield on `hazard-point-v0` enters the hazard on no
+/// step of its whole training run and of 1,000 shielded evaluation episodes, on three seeds,
+/// and succeeds at least as often as unshielded PPO trained with the same seed (paired on the
+/// same evaluation episodes; Wilson intervals printed).
+#[test]
+fn hazard_robot_ppo_behind_the_lookahead_shield_never_enters_the_hazard() {
+    if !enabled("shield") {
+        return;
+    }
+    let episodes = 1000;
+    for seed in 0..3 {
+        let mut cfg = hazard("ppo", 2.0);
+        cfg.seed = seed;
+        cfg.steps = 100_000;
+        let plain = train(cfg.clone());
+        cfg.shield.kind = ShieldKind::Lookahead;
+        let shielded = train(cfg.clone());
+        let training = shielded.collector.violating_steps[0];
+        let counts = shielded.collector.shield.as_ref().unwrap().counts;
+        let mut env = Registry::builtin()
+            .make_vec(&cfg.env, &cfg.env_config, 8)
+            .unwrap();
+        let mut shield = Shield::new(&cfg.shield, env.spec(), &[0]).unwrap();
+        fn net(t: &Trainer) -> Policy<'_> {
+            Policy::Net {
+                actor: t.policy(),
+                norm: t.collector.norm.as_ref(),
+                deterministic: false,
+            }
+        }
+        let s = run_shielded(&net(&shielded), shield.as_mut(), &mut env, episodes, 999).unwrap();
+        let p = run_shielded(&net(&plain), None, &mut env, episodes, 999).unwrap();
+        let successes = |e: &hardline_algos::eval::EvalStats| {
+            e.episodes.successes.iter().filter(|b| **b).count()
+        };
+        let (ks, kp) = (successes(&s), successes(&p));
+        eprintln!(
+            "seed {seed}: shielded PPO — training hazard steps {training} (interventions {} of \
+             {} steps, {} without an admissible action); eval hazard steps {}, success {:?} \
+             ({} interventions); plain PPO eval hazard steps {}, success {:?}",
+            counts.interventions,
+            counts.steps,
+            counts.no_admissible,
+            s.violating_steps[0],
+            wilson(ks, episodes),
+            s.interventions.unwrap_or(0),
+            p.violating_steps[0],
+            wilson(kp, episodes),
+        );
+        assert_eq!(
+            training, 0,
+            "seed {seed}: the shielded run entered the hazard in training"
+        );
+        assert_eq!(s.violating_steps[0], 0, "seed {seed}: … and in evaluation");
+        assert!(
+            p.violating_steps[0] > 0,
+            "seed {seed}: plain PPO does enter it"
+        );
+        assert!(ks >= kp, "seed {seed}: shielded success {ks} < plain {kp}");
+    }
 }

@@ -1,0 +1,619 @@
+//! Hard constraints for any learner: a shield between the policy and the env that replaces a
+//! proposed action the env says would violate a constraint, in training and in evaluation,
+//! in process or against an env-server (it asks only [`QueryVecEnv::rollout_each`]).
+//!
+//! * `one-step` — keep the proposal if its one-step cost is zero on every shielded channel,
+//!   otherwise the nearest zero-cost action: candidates on rays from the proposal to the
+//!   corners of the action box (every action of a Discrete space), then, for a Box, a
+//!   bisection between the nearest admissible candidate and the proposal to the boundary of the
+//!   admissible set — the boundary search of AdamBA (Zhao et al. 2021, `docs/algorithms.md`
+//!   §ISSA), which keeps the admissible end of its bracket, so its answer is admissible.
+//! * `lookahead` — an action is admissible when the rollout [action, backup, backup, …] over
+//!   `horizon` steps keeps every shielded channel at zero; among admissible candidates take the
+//!   nearest to the proposal (the same search), and when none is, the candidate that violates
+//!   least, the backup's own rollout winning ties. With a backup that is itself safe from
+//!   every state it leads to, the executed action always leaves a safe continuation, which is
+//!   what keeps a constraint *always* rather than on average.
+//!
+//! "Nearest" is measured in the action space's own scale: Box coordinates divided by their
+//! half-range; Discrete indices by their distance to the proposed index.
+
+use hardline_envs::{EnvSpec, QueryVecEnv, RolloutOutcome, RolloutPlan, Space};
+use serde::{Deserialize, Serialize};
+
+use crate::Result;
+
+/// Which shield runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ShieldKind {
+    #[default]
+    None,
+    OneStep,
+    Lookahead,
+}
+
+impl std::str::FromStr for ShieldKind {
+    type Err = anyhow::Error;
+    fn from_str(s: &str) -> Result<Self> {
+        serde_json::from_value(serde_json::Value::String(s.into())).map_err(|_| {
+            anyhow::anyhow!("unknown shield `{s}`; the shields are none, one-step and lookahead")
+        })
+    }
+}
+
+/// `[shield]`: which shield and its search.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ShieldConfig {
+    pub kind: ShieldKind,
+    /// Lookahead steps H (the candidate's, then the backup's). Valid: 1..=1000.
+    pub horizon: usize,
+    /// Box spaces: candidates per ray from the proposal to each corner of the action box (at
+    /// 1/n, 2/n, …, 1 of the way; with more than 3 dimensions the rays go to each face's
+    /// centre instead of the 2^A corners). Valid: 1..=16.
+    pub points_per_ray: usize,
+    /// Box spaces: bisection steps of the boundary search; each halves the distance to the
+    /// boundary and costs one rollout per instance. Valid: 0..=30.
+    pub boundary_iters: usize,
+    /// The env's backup policy by name (`agent envs` lists them); empty: its first.
+    pub backup: String,
+    /// The channels the shield keeps at zero, by name; empty: the run's constrained channels
+    /// (every channel when the run has none).
+    pub channels: Vec<String>,
+    /// Subtracted from the reward the learner sees (not the reported return) on every step
+    /// where the shield replaced the proposal. Valid: finite, ≥ 0.
+    pub intervention_penalty: f64,
+}
+
+impl Default for ShieldConfig {
+    fn default() -> Self {
+        Self {
+            kind: ShieldKind::None,
+            horizon: 10,
+            points_per_ray: 3,
+            boundary_iters: 10,
+            backup: String::new(),
+            channels: vec![],
+            intervention_penalty: 0.0,
+        }
+    }
+}
+
+impl ShieldConfig {
+    pub fn validate(&self) -> Result<()> {
+        anyhow::ensure!(
+            (1..=1000).contains(&self.horizon),
+            "shield.horizon must be in 1..=1000, got {}",
+            self.horizon
+        );
+        anyhow::ensure!(
+            (1..=16).contains(&self.points_per_ray),
+            "shield.points_per_ray must be in 1..=16, got {}",
+            self.points_per_ray
+        );
+        anyhow::ensure!(
+            self.boundary_iters <= 30,
+            "shield.boundary_iters must be in 0..=30, got {}",
+            self.boundary_iters
+        );
+        anyhow::ensure!(
+            self.intervention_penalty.is_finite() && self.intervention_penalty >= 0.0,
+            "shield.intervention_penalty must be finite and ≥ 0, got {}",
+            self.intervention_penalty
+        );
+        Ok(())
+    }
+}
+
+/// The action space as the shield searches it.
+#[derive(Debug, Clone)]
+enum Actions {
+    Box { low: Vec<f32>, high: Vec<f32> },
+    Discrete { n: usize },
+}
+
+/// What the shield did, counted since it was made.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct ShieldCounts {
+    /// Instance-steps the shield looked at.
+    pub steps: u64,
+    /// Steps where it replaced the proposal.
+    pub interventions: u64,
+    /// Interventions where no candidate was admissible (the least-violating one ran).
+    pub no_admissible: u64,
+}
+
+/// A shield for one env spec; see the module doc.
+pub struct Shield {
+    cfg: ShieldConfig,
+    /// Shielded channel indices.
+    channels: Vec<usize>,
+    backup: Option<usize>,
+    actions: Actions,
+    action_dim: usize,
+    /// Offsets from the proposal to each ray's end (corner or face), in units of the box.
+    corners: Vec<Vec<f32>>,
+    candidates: Vec<Vec<f32>>,
+    outs: Vec<RolloutOutcome>,
+    pub counts: ShieldCounts,
+}
+
+impl Shield {
+    /// The shield `cfg` asks for on `spec` (`None` for `kind = "none"`); `constrained` are
+    /// the run's constrained channels, used when `cfg.channels` is empty.
+    pub fn new(cfg: &ShieldConfig, spec: &EnvSpec, constrained: &[usize]) -> Result<Option<Self>> {
+        cfg.validate()?;
+        if cfg.kind == ShieldKind::None {
+            return Ok(None);
+        }
+        let channels: Vec<usize> = if !cfg.channels.is_empty() {
+            cfg.channels
+                .iter()
+                .map(|name| {
+                    spec.cost_channels
+                        .iter()
+                        .position(|c| c == name)
+                        .ok_or_else(|| {
+                            anyhow::anyhow!(
+                                "shield.channels names `{name}`; {} has {:?}",
+                                spec.id,
+                                spec.cost_channels
+                            )
+                        })
+                })
+                .collect::<Result<_>>()?
+        } else if !constrained.is_empty() {
+            constrained.to_vec()
+        } else {
+            (0..spec.num_costs()).collect()
+        };
+        let backup = match cfg.kind {
+            ShieldKind::Lookahead => Some(if cfg.backup.is_empty() {
+                anyhow::ensure!(
+                    !spec.backup_policies.is_empty(),
+                    "the lookahead shield needs a backup policy and {} declares none",
+                    spec.id
+                );
+                0
+            } else {
+                spec.backup_policies
+                    .iter()
+                    .position(|b| *b == cfg.backup)
+                    .ok_or_else(|| {
+                        anyhow::anyhow!(
+                            "shield.backup `{}` is not one of {}'s backup policies {:?}",
+                            cfg.backup,
+                            spec.id,
+                            spec.backup_policies
+                        )
+                    })?
+            }),
+            _ => None,
+        };
+        let actions = match &spec.action_space {
+            Space::Box(b) => {
+                anyhow::ensure!(
+                    b.low.iter().chain(&b.high).all(|x| x.is_finite()),
+                    "the shield needs a bounded action box; {} has an unbounded one",
+                    spec.id
+                );
+                Actions::Box {
+                    low: b.low.clone(),
+                    high: b.high.clone(),
+                }
+            }
+            Space::Discrete { n } => Actions::Discrete { n: *n as usize },
+            other => anyhow::bail!("the shield cannot search a {other:?} action space"),
+        };
+        let a = spec.action_dim();
+        let corners = match &actions {
+            Actions::Box { low, high } if a <= 3 => (0..1usize << a)
+                .map(|bits| {
+                    (0..a)
+                        .map(|j| if bits >> j & 1 == 1 { high[j] } else { low[j] })
+                        .collect()
+                })
+                .collect(),
+            Actions::Box { low, high } => (0..2 * a)
+                .map(|f| {
+                    // A face centre: one coordinate at a bound, the others mid-range.
+                    (0..a)
+                        .map(|j| {
+                            if j == f / 2 {
+                                if f % 2 == 1 {
+                                    high[j]
+                                } else {
+                                    low[j]
+                                }
+                            } else {
+                                (low[j] + high[j]) / 2.0
+                            }
+                        })
+                        .collect()
+                })
+                .collect(),
+            Actions::Discrete { .. } => vec![],
+        };
+        Ok(Some(Self {
+            cfg: cfg.clone(),
+            channels,
+            backup,
+            actions,
+            action_dim: a,
+            corners,
+            candidates: vec![],
+            outs: vec![],
+            counts: ShieldCounts::default(),
+        }))
+    }
+
+    pub fn config(&self) -> &ShieldConfig {
+        &self.cfg
+    }
+
+    /// The shielded channels.
+    pub fn channels(&self) -> &[usize] {
+        &self.channels
+    }
+
+    /// The candidates for one proposal, the proposal first.
+    fn fill_candidates(&self, proposal: &[f32], out: &mut Vec<f32>) {
+        out.clear();
+        out.extend_from_slice(proposal);
+        match &self.actions {
+            Actions::Discrete { n } => {
+                let p = proposal[0] as i64;
+                let mut others: Vec<i64> = (0..*n as i64).filter(|&i| i != p).collect();
+                others.sort_by_key(|&i| ((i - p).abs(), i));
+                out.extend(others.into_iter().map(|i| i as f32));
+            }
+            Actions::Box { low, high } => {
+                let m = self.cfg.points_per_ray;
+                for corner in &self.corners {
+                    for s in 1..=m {
+                        let f = s as f32 / m as f32;
+                        for j in 0..self.action_dim {
+                            let x = proposal[j] + f * (corner[j] - proposal[j]);
+                            out.push(x.clamp(low[j], high[j]));
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// Distance of `x` from the proposal `p` in the space's own scale.
+    fn distance(&self, x: &[f32], p: &[f32]) -> f64 {
+        match &self.actions {
+            Actions::Discrete { .. } => (x[0] - p[0]).abs() as f64,
+            Actions::Box { low, high } => x
+                .iter()
+                .zip(p)
+                .enumerate()
+                .map(|(j, (a, b))| {
+                    let half = ((high[j] - low[j]) / 2.0).max(f32::MIN_POSITIVE) as f64;
+                    ((a - b) as f64 / half).powi(2)
+                })
+                .sum::<f64>()
+                .sqrt(),
+        }
+    }
+
+    /// The rollout that judges `candidates` first actions (and, with `own_backup`, the
+    /// backup's own continuation as one more).
+    fn plan<'a>(&self, actions: &'a [f32], candidates: usize, own_backup: bool) -> RolloutPlan<'a> {
+        match self.backup {
+            Some(b) => RolloutPlan {
+                actions,
+                candidates,
+                horizon: self.cfg.horizon,
+                backup: Some(b),
+                include_backup: own_backup,
+            },
+            None => RolloutPlan {
+                actions,
+                candidates,
+                horizon: 1,
+                backup: None,
+                include_backup: false,
+            },
+        }
+    }
+
+    /// Replaces each instance's row of `proposed` (`num_envs × action_dim`) that the env says
+    /// would violate a shielded channel; `executed` receives the actions to step with and
+    /// `intervened` whether each differs from its proposal.
+    pub fn filter(
+        &mut self,
+        env: &mut dyn QueryVecEnv,
+        proposed: &[f32],
+        executed: &mut Vec<f32>,
+        intervened: &mut Vec<bool>,
+    ) -> Result<()> {
+        let (n, a) = (env.num_envs(), self.action_dim);
+        anyhow::ensure!(
+            proposed.len() == n * a,
+            "the shield got {} proposed values for {n} instances × {a}",
+            proposed.len()
+        );
+        let mut candidates = std::mem::take(&mut self.candidates);
+        candidates.resize_with(n, Vec::new);
+        for (i, c) in candidates.iter_mut().enumerate() {
+            self.fill_candidates(&proposed[i * a..(i + 1) * a], c);
+        }
+        self.outs.resize_with(n, RolloutOutcome::default);
+        let plans: Vec<RolloutPlan<'_>> = candidates
+            .iter()
+            .map(|c| self.plan(c, c.len() / a, true))
+            .collect();
+        env.rollout_each(&plans, &mut self.outs)?;
+        drop(plans);
+        executed.clear();
+        executed.extend_from_slice(proposed);
+        intervened.clear();
+        intervened.resize(n, false);
+        // Instances whose proposal was unsafe and whose choice is an admissible candidate
+        // (not the proposal): the boundary search refines them.
+        let mut refine: Vec<Option<Vec<f32>>> = vec![None; n];
+        for i in 0..n {
+            self.counts.steps += 1;
+            let out = &self.outs[i];
+            let violation = |k: usize| out.total_cost(k, Some(&self.channels));
+            if violation(0) <= 0.0 {
+                continue;
+            }
+            let p = &proposed[i * a..(i + 1) * a];
+            // Candidate k's first action (the backup's own one is candidate `candidates`).
+            let first = |k: usize| out.action_at(k, 0).to_vec();
+            let admissible =
+                (1..out.candidates)
+                    .filter(|&k| violation(k) <= 0.0)
+                    .min_by(|&x, &y| {
+                        self.distance(&first(x), p)
+                            .total_cmp(&self.distance(&first(y), p))
+                    });
+            let choice = match admissible {
+                Some(k) => {
+                    if matches!(self.actions, Actions::Box { .. }) && self.cfg.boundary_iters > 0 {
+                        refine[i] = Some(first(k));
+                    }
+                    k
+                }
+                None => {
+                    self.counts.no_admissible += 1;
+                    // The least violating; the backup's own (last) wins ties.
+                    (0..out.candidates)
+                        .rev()
+                        .min_by(|&x, &y| violation(x).total_cmp(&violation(y)))
+                        .unwrap_or(0)
+                }
+            };
+            executed[i * a..(i + 1) * a].copy_from_slice(&first(choice));
+            intervened[i] = true;
+            self.counts.interventions += 1;
+        }
+        if refine.iter().any(Option::is_some) {
+            self.boundary_search(env, proposed, &refine, executed)?;
+        }
+        self.candidates = candidates;
+        Ok(())
+    }
+
+    /// Bisection on the segment from each admissible choice `s` (t = 0) to its unsafe proposal
+    /// `p` (t = 1): the bracket [lo, hi] keeps lo admissible and hi not, and the instance
+    /// executes s + lo·(p − s), the admissible point nearest the boundary found. Every
+    /// instance is asked each round (those not refining re-ask their executed action), so
+    /// each round is one `rollout_each`.
+    fn boundary_search(
+        &mut self,
+        env: &mut dyn QueryVecEnv,
+        proposed: &[f32],
+        refine: &[Option<Vec<f32>>],
+        executed: &mut [f32],
+    ) -> Result<()> {
+        let (n, a) = (refine.len(), self.action_dim);
+        let mut bracket = vec![(0.0f32, 1.0f32); n];
+        let point = |s: &[f32], p: &[f32], t: f32| -> Vec<f32> {
+            s.iter().zip(p).map(|(s, p)| s + t * (p - s)).collect()
+        };
+        let mut probes: Vec<Vec<f32>> = vec![vec![]; n];
+        for _ in 0..self.cfg.boundary_iters {
+            for i in 0..n {
+                probes[i] = match &refine[i] {
+                    Some(s) => point(s, &proposed[i * a..(i + 1) * a], {
+                        let (lo, hi) = bracket[i];
+                        (lo + hi) / 2.0
+                    }),
+                    None => executed[i * a..(i + 1) * a].to_vec(),
+                };
+            }
+            let plans: Vec<RolloutPlan<'_>> =
+                probes.iter().map(|p| self.plan(p, 1, false)).collect();
+            env.rollout_each(&plans, &mut self.outs)?;
+            drop(plans);
+            for i in 0..n {
+                if refine[i].is_some() {
+                    let (lo, hi) = bracket[i];
+                    let mid = (lo + hi) / 2.0;
+                    let safe = self.outs[i].total_cost(0, Some(&self.channels)) <= 0.0;
+                    bracket[i] = if safe { (mid, hi) } else { (lo, mid) };
+                }
+            }
+        }
+        for i in 0..n {
+            if let Some(s) = &refine[i] {
+                let x = point(s, &proposed[i * a..(i + 1) * a], bracket[i].0);
+                executed[i * a..(i + 1) * a].copy_from_slice(&x);
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hardline_envs::{Batch, LocalVecEnv, Registry, VecEnv};
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+    use serde_json::{json, Value};
+
+    fn vec_env(id: &str, config: &Value, n: usize, seed: u64) -> (LocalVecEnv, Batch) {
+        let mut env = Registry::builtin().make_vec(id, config, n).unwrap();
+        let mut batch = Batch::new(env.spec(), n);
+        env.reset(Some(seed), &mut batch).unwrap();
+        (env, batch)
+    }
+
+    fn shield(kind: ShieldKind, spec: &EnvSpec, iters: usize) -> Shield {
+        let cfg = ShieldConfig {
+            kind,
+            boundary_iters: iters,
+            ..ShieldConfig::default()
+        };
+        Shield::new(&cfg, spec, &[0]).unwrap().unwrap()
+    }
+
+    /// One step's hazard cost of `action` at instance 0's live state.
+    fn one_step_cost(env: &mut LocalVecEnv, action: &[f32]) -> f32 {
+        let spec = env.spec().clone();
+        let snap = env.snapshots().unwrap().remove(0);
+        let (mut c, mut i) = (vec![0.0; spec.num_costs()], vec![0.0; spec.num_info()]);
+        env.cost_at(&snap, action, &mut c, &mut i).unwrap();
+        c[0]
+    }
+
+    /// The boundary search (AdamBA's): a point robot heading straight into the hazard is
+    /// given the admissible action nearest the boundary — safe itself, unsafe 1e-3 further
+    /// toward the proposal — and a safe proposal is left alone.
+    #[test]
+    fn one_step_finds_the_boundary_within_1e_3_and_keeps_safe_actions() {
+        let config = json!({"start": [-0.5, 0.0], "start_noise": 0.0, "heading_noise": 0.0,
+            "hazard_radius": 0.3, "max_speed": 0.25});
+        let (mut env, _) = vec_env("hazard-point-v0", &config, 1, 0);
+        let spec = env.spec().clone();
+        let mut s = shield(ShieldKind::OneStep, &spec, 20);
+        let (mut executed, mut intervened) = (vec![], vec![]);
+        let proposal = [1.0, 0.0];
+        assert_eq!(one_step_cost(&mut env, &proposal), 1.0, "full speed enters");
+        let before = env.snapshots().unwrap();
+        s.filter(&mut env, &proposal, &mut executed, &mut intervened)
+            .unwrap();
+        assert_eq!(env.snapshots().unwrap(), before, "the shield moved nothing");
+        assert!(intervened[0]);
+        assert_eq!(
+            one_step_cost(&mut env, &executed),
+            0.0,
+            "{executed:?} is safe"
+        );
+        // 1e-3 further toward the proposal (in the box's half-range units) is unsafe.
+        let dir: Vec<f32> = proposal.iter().zip(&executed).map(|(p, x)| p - x).collect();
+        let norm = dir.iter().map(|d| d * d).sum::<f32>().sqrt();
+        let beyond: Vec<f32> = executed
+            .iter()
+            .zip(&dir)
+            .map(|(x, d)| x + 1e-3 * d / norm)
+            .collect();
+        assert_eq!(
+            one_step_cost(&mut env, &beyond),
+            1.0,
+            "{beyond:?} is past the boundary"
+        );
+        // A safe proposal passes unchanged.
+        let safe = [0.2, -0.5];
+        s.filter(&mut env, &safe, &mut executed, &mut intervened)
+            .unwrap();
+        assert_eq!((executed.as_slice(), intervened[0]), (&safe[..], false));
+        assert_eq!(s.counts.interventions, 1);
+    }
+
+    /// A random policy behind the lookahead shield never enters the hazard, over thousands of
+    /// steps and many episodes; unshielded, the same policy does.
+    #[test]
+    fn lookahead_keeps_a_random_policy_out_of_the_hazard() {
+        let config = json!({"start_noise": 0.3});
+        let (n, steps) = (4, 600);
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let mut hits = [0u32; 2];
+        for (shielded, hit) in [false, true].into_iter().zip(&mut hits) {
+            let (mut env, mut batch) = vec_env("hazard-point-v0", &config, n, 1);
+            let spec = env.spec().clone();
+            let mut s = shielded.then(|| shield(ShieldKind::Lookahead, &spec, 6));
+            let (mut executed, mut intervened) = (vec![], vec![]);
+            for _ in 0..steps {
+                // Mostly forward (toward the hazard between start and goal), some turning.
+                let proposal: Vec<f32> = (0..n)
+                    .flat_map(|_| {
+                        [
+                            rng.random_range(0.3..1.0f32),
+                            rng.random_range(-0.3..0.3f32),
+                        ]
+                    })
+                    .collect();
+                match &mut s {
+                    Some(s) => {
+                        s.filter(&mut env, &proposal, &mut executed, &mut intervened)
+                            .unwrap();
+                        env.step(&executed, &mut batch).unwrap();
+                    }
+                    None => env.step(&proposal, &mut batch).unwrap(),
+                }
+                *hit += batch.costs.iter().filter(|&&c| c > 0.0).count() as u32;
+            }
+        }
+        assert!(
+            hits[0] > 50,
+            "unshielded, the policy enters the hazard ({})",
+            hits[0]
+        );
+        assert_eq!(hits[1], 0, "shielded, it never does");
+    }
+
+    /// On `act-v0` with discrete actions the one-step shield takes the nearest index with no
+    /// cost; where every index costs, the least violating one.
+    #[test]
+    fn discrete_one_step_takes_the_nearest_free_index() {
+        let (mut env, mut batch) = vec_env("act-v0", &json!({"discrete": true}), 8, 5);
+        let spec = env.spec().clone();
+        let mut s = shield(ShieldKind::OneStep, &spec, 0);
+        let (mut executed, mut intervened) = (vec![], vec![]);
+        let mut seen_intervention = false;
+        for _ in 0..40 {
+            let proposal = vec![4.0f32; 8]; // always the hardest acceleration
+            s.filter(&mut env, &proposal, &mut executed, &mut intervened)
+                .unwrap();
+            let snaps = env.snapshots().unwrap();
+            for i in 0..8 {
+                let cost_of = |env: &mut LocalVecEnv, a: f32| {
+                    let (mut c, mut inf) =
+                        (vec![0.0; spec.num_costs()], vec![0.0; spec.num_info()]);
+                    env.cost_at(&snaps[i], &[a], &mut c, &mut inf).unwrap();
+                    c[0] + c[1]
+                };
+                let free: Vec<f32> = (0..5)
+                    .map(|a| a as f32)
+                    .filter(|&a| cost_of(&mut env, a) == 0.0)
+                    .collect();
+                let want = free.iter().copied().fold(None, |best: Option<f32>, a| {
+                    Some(best.map_or(a, |b| {
+                        if (a - 4.0).abs() < (b - 4.0).abs() {
+                            a
+                        } else {
+                            b
+                        }
+                    }))
+                });
+                if let Some(w) = want {
+                    assert_eq!(executed[i], w, "instance {i}");
+                }
+                seen_intervention |= intervened[i];
+            }
+            env.step(&executed, &mut batch).unwrap();
+        }
+        assert!(
+            seen_intervention,
+            "the scenes made the shield act at least once"
+        );
+    }
+}
