@@ -2,6 +2,7 @@
 
 use std::time::Instant;
 
+use hardline_algos::shield::ShieldKind;
 use hardline_algos::{Config, Constraint, EpochMetrics, Result, Trainer};
 use hardline_envs::{QueryVecEnv, Registry};
 
@@ -14,6 +15,8 @@ pub struct Options {
     pub cost_limit: f64,
     /// An env-server to use instead of one served in process.
     pub server: Option<String>,
+    /// The shield every run trains behind.
+    pub shield: ShieldKind,
 }
 
 /// What one timed run measured.
@@ -62,8 +65,13 @@ pub fn run(o: &Options) -> Result<()> {
         None => hardline_server::LocalServer::start()?.detach(),
     };
     println!(
-        "{} · {} env steps per run · {} instances · {} steps per epoch · cost limit {}",
-        o.algo, o.steps, o.num_envs, o.steps_per_epoch, o.cost_limit
+        "{} · {} env steps per run · {} instances · {} steps per epoch · cost limit {} · shield {}",
+        o.algo,
+        o.steps,
+        o.num_envs,
+        o.steps_per_epoch,
+        o.cost_limit,
+        serde_json::to_value(o.shield)?
     );
     println!();
     println!("| env | transport | wall s | env-steps/s end to end | rollout env-steps/s | update s / epoch | same metrics |");
@@ -78,6 +86,7 @@ pub fn run(o: &Options) -> Result<()> {
             ..Config::default()
         };
         cfg.on_policy.steps_per_epoch = o.steps_per_epoch;
+        cfg.shield.kind = o.shield;
         let local = Registry::builtin().make_vec(id, &cfg.env_config, o.num_envs)?;
         let a = time(cfg.clone(), Box::new(local))?;
         let remote = hardline_client::RemoteVecEnv::make(&url, id, &cfg.env_config, o.num_envs)?;

@@ -212,6 +212,9 @@ struct BenchArgs {
     /// Use this env-server instead of one served in process.
     #[arg(long)]
     server: Option<String>,
+    /// Train behind this shield (none, one-step, lookahead), to price it per step.
+    #[arg(long, default_value = "none")]
+    shield: ShieldKind,
 }
 
 impl BenchArgs {
@@ -224,6 +227,7 @@ impl BenchArgs {
             steps_per_epoch: self.steps_per_epoch,
             cost_limit: self.cost_limit,
             server: self.server.clone(),
+            shield: self.shield,
         }
     }
 }
