@@ -4,7 +4,7 @@ use bytes::Bytes;
 use hardline_proto::v1 as pb;
 use serde_json::Value;
 
-use crate::{Client, ClientError, RemoteHandle};
+use crate::{Client, ClientError, ConnectOptions, RemoteHandle};
 
 /// [`Client`] with blocking methods; owns a single-threaded tokio runtime.
 pub struct BlockingClient {
@@ -18,6 +18,15 @@ impl BlockingClient {
     }
 
     pub fn connect_with_token(endpoint: &str, token: Option<&str>) -> Result<Self, ClientError> {
+        let options = ConnectOptions {
+            token: token.map(str::to_string),
+            tls: None,
+        };
+        Self::connect_with(endpoint, &options)
+    }
+
+    /// [`Client::connect_with`]: a token and TLS settings.
+    pub fn connect_with(endpoint: &str, options: &ConnectOptions) -> Result<Self, ClientError> {
         let runtime = tokio::runtime::Builder::new_current_thread()
             .enable_all()
             .build()
@@ -25,7 +34,7 @@ impl BlockingClient {
                 code: tonic::Code::Internal,
                 message: format!("cannot start a runtime: {e}"),
             })?;
-        let client = runtime.block_on(Client::connect_with_token(endpoint, token))?;
+        let client = runtime.block_on(Client::connect_with(endpoint, options))?;
         Ok(Self { client, runtime })
     }
 

@@ -6,11 +6,16 @@
 //! * [`RemoteVecEnv`] — a handle on the server behind the same [`VecEnv`](hardline_envs::VecEnv) trait in-process
 //!   envs implement, so training code cannot tell them apart.
 //! * [`http`] — a minimal HTTP/1.1 JSON client for probes, tests and benchmarks.
+//!
+//! Endpoints are `http://host:port` or, for a server with `--tls-cert`, `https://host:port`;
+//! [`ClientTls`] in [`ConnectOptions`] names the CA to trust and a client certificate for
+//! mutual TLS.
 
 mod blocking;
 mod convert;
 pub mod http;
 mod remote;
+mod tls;
 
 use bytes::Bytes;
 use hardline_envs::{EnvError, EnvSpec};
@@ -27,6 +32,7 @@ use tonic::transport::Channel;
 pub use blocking::BlockingClient;
 pub use convert::spec_from_pb;
 pub use remote::RemoteVecEnv;
+pub use tls::{ClientIdentity, ClientTls, ConnectOptions};
 
 /// A refused or failed call: the server's status code and message, or a transport failure.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -45,20 +51,36 @@ impl ClientError {
     }
 }
 
+/// `: cause: its cause …` for every error below `e`, which is where a failed connection says
+/// why (an unknown issuer, a name that does not match, the server's GOAWAY text); causes that
+/// repeat what was already said (wrappers often print their source) are left out.
+fn causes(e: &dyn std::error::Error) -> String {
+    let mut said = e.to_string();
+    let mut detail = String::new();
+    let mut source = e.source();
+    while let Some(s) = source {
+        let text = s.to_string();
+        if !said.contains(&text) {
+            detail.push_str(&format!(": {text}"));
+            said.push_str(&text);
+        }
+        source = s.source();
+    }
+    detail
+}
+
 impl From<tonic::Status> for ClientError {
     fn from(s: tonic::Status) -> Self {
-        Self::new(s.code(), s.message())
+        // A status the server sent has no source; one made of a broken connection does.
+        Self::new(s.code(), format!("{}{}", s.message(), causes(&s)))
     }
 }
 
 impl From<tonic::transport::Error> for ClientError {
     fn from(e: tonic::transport::Error) -> Self {
-        let detail = std::error::Error::source(&e)
-            .map(|s| format!(": {s}"))
-            .unwrap_or_default();
         Self::new(
             tonic::Code::Unavailable,
-            format!("cannot reach the server: {e}{detail}"),
+            format!("cannot reach the server: {e}{}", causes(&e)),
         )
     }
 }
@@ -108,9 +130,10 @@ pub struct Client {
 }
 
 impl Client {
-    /// Connects to `endpoint` (`http://127.0.0.1:50051`; a bare `host:port` is accepted).
+    /// Connects to `endpoint` (`http://127.0.0.1:50051`, or `https://…` trusting the
+    /// platform's roots; a bare `host:port` is plaintext).
     pub async fn connect(endpoint: &str) -> Result<Self, ClientError> {
-        Self::connect_with_token(endpoint, None).await
+        Self::connect_with(endpoint, &ConnectOptions::default()).await
     }
 
     /// Connects and sends `token` as a bearer token with every call.
@@ -118,22 +141,36 @@ impl Client {
         endpoint: &str,
         token: Option<&str>,
     ) -> Result<Self, ClientError> {
-        let url = if endpoint.contains("://") {
-            endpoint.to_string()
-        } else {
-            format!("http://{endpoint}")
+        let options = ConnectOptions {
+            token: token.map(str::to_string),
+            tls: None,
         };
-        let channel = Channel::from_shared(url)
-            .map_err(|e| {
-                ClientError::new(
-                    tonic::Code::InvalidArgument,
-                    format!("bad endpoint `{endpoint}`: {e}"),
-                )
-            })?
-            .tcp_nodelay(true)
-            .connect()
-            .await?;
-        let token = match token {
+        Self::connect_with(endpoint, &options).await
+    }
+
+    /// Connects with a token and TLS settings. With `options.tls` a bare `host:port` is
+    /// reached over TLS, and an `http://` endpoint is refused.
+    pub async fn connect_with(
+        endpoint: &str,
+        options: &ConnectOptions,
+    ) -> Result<Self, ClientError> {
+        let url = tls::endpoint_url(endpoint, options.tls.as_ref())?;
+        let bad_endpoint = |e: &dyn std::fmt::Display| {
+            ClientError::new(
+                tonic::Code::InvalidArgument,
+                format!("bad endpoint `{endpoint}`: {e}"),
+            )
+        };
+        let mut channel = Channel::from_shared(url)
+            .map_err(|e| bad_endpoint(&e))?
+            .tcp_nodelay(true);
+        if let Some(settings) = &options.tls {
+            channel = channel
+                .tls_config(tls::tonic_config(settings))
+                .map_err(|e| bad_endpoint(&e))?;
+        }
+        let channel = channel.connect().await?;
+        let token = match options.token.as_deref() {
             Some(t) => Some(format!("Bearer {t}").parse().map_err(|_| {
                 ClientError::new(
                     tonic::Code::InvalidArgument,

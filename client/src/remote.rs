@@ -5,7 +5,7 @@ use hardline_proto::tensor;
 use hardline_proto::v1 as pb;
 use serde_json::Value;
 
-use crate::{BlockingClient, ClientError, RemoteHandle};
+use crate::{BlockingClient, ClientError, ConnectOptions, RemoteHandle};
 
 /// `num_envs` instances on an env-server, stepped with one `Step` call per batch. Dropping it
 /// closes the handle.
@@ -22,7 +22,24 @@ impl RemoteVecEnv {
         config: &Value,
         num_envs: usize,
     ) -> Result<Self, ClientError> {
-        let mut client = BlockingClient::connect(endpoint)?;
+        Self::make_with(
+            endpoint,
+            &ConnectOptions::default(),
+            env_id,
+            config,
+            num_envs,
+        )
+    }
+
+    /// [`RemoteVecEnv::make`] with a token and TLS settings ([`Client::connect_with`](crate::Client::connect_with)).
+    pub fn make_with(
+        endpoint: &str,
+        options: &ConnectOptions,
+        env_id: &str,
+        config: &Value,
+        num_envs: usize,
+    ) -> Result<Self, ClientError> {
+        let mut client = BlockingClient::connect_with(endpoint, options)?;
         let handle = client.make(env_id, config, num_envs, None)?;
         Ok(Self { client, handle })
     }

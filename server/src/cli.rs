@@ -5,7 +5,7 @@ use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::time::Duration;
 
-use crate::{serve, Auth, ConnLimits, Limits, ServerConfig, DEFAULT_SHUTDOWN_GRACE};
+use crate::{serve, Auth, ConnLimits, Limits, ServerConfig, ServerTls, DEFAULT_SHUTDOWN_GRACE};
 use clap::Parser;
 
 /// Serves hardline environments over gRPC and HTTP JSON. Loopback unless told otherwise; port 0
@@ -66,6 +66,18 @@ struct Args {
     /// reflection (the schema) open to callers without a token. Health checks are always open.
     #[arg(long)]
     public_introspection: bool,
+    /// TLS on both listeners: this server's certificate chain, PEM (its own certificate first,
+    /// then any intermediates). Needs `--tls-key`. gRPC is then served over h2 with ALPN `h2`,
+    /// the JSON API over https with ALPN `http/1.1`; plaintext clients are refused.
+    #[arg(long, requires = "tls_key", value_name = "PEM")]
+    tls_cert: Option<PathBuf>,
+    /// The private key of `--tls-cert`, PEM (PKCS#8, PKCS#1 or SEC1). Needs `--tls-cert`.
+    #[arg(long, requires = "tls_cert", value_name = "PEM")]
+    tls_key: Option<PathBuf>,
+    /// Mutual TLS: clients must present a certificate issued by one of the CAs in this PEM
+    /// file, or the handshake fails. Needs `--tls-cert` and `--tls-key`.
+    #[arg(long, requires = "tls_cert", value_name = "PEM")]
+    tls_client_ca: Option<PathBuf>,
     /// Threads of the async runtime that serve connections (env work runs on a separate
     /// blocking pool); default: one per CPU.
     #[arg(long)]
@@ -98,6 +110,15 @@ async fn run_async(args: Args) -> anyhow::Result<()> {
         Some(path) => Auth::from_file(path)?,
         None => Auth::default(),
     };
+    // clap's `requires` has made sure the certificate and key come together.
+    let tls = match (&args.tls_cert, &args.tls_key) {
+        (Some(cert), Some(key)) => Some(ServerTls::from_files(
+            cert,
+            key,
+            args.tls_client_ca.as_deref(),
+        )?),
+        _ => None,
+    };
     let config = ServerConfig {
         grpc_addr: args.grpc_addr,
         http_addr: args.http_addr,
@@ -119,15 +140,34 @@ async fn run_async(args: Args) -> anyhow::Result<()> {
         },
         shutdown_grace: Duration::from_millis(args.shutdown_grace_ms),
         public_introspection: args.public_introspection,
+        tls,
     };
     let auth_on = config.auth.enabled();
+    let (tls_on, mutual_tls) = config
+        .tls
+        .as_ref()
+        .map_or((false, false), |t| (true, t.mutual()));
     serve(
         config,
         |bound| {
-            tracing::info!(grpc = %bound.grpc, http = %bound.http, auth = auth_on, "listening");
-            // One machine-readable line for scripts and tests that start the server on port 0.
+            tracing::info!(
+                grpc = %bound.grpc,
+                http = %bound.http,
+                auth = auth_on,
+                tls = tls_on,
+                mutual_tls,
+                "listening"
+            );
+            // One machine-readable line for scripts and tests that start the server on port 0;
+            // `tls=on` says the addresses want https:// (and, with mutual TLS, a client
+            // certificate).
+            let tls_mode = match (tls_on, mutual_tls) {
+                (false, _) => "off",
+                (true, false) => "on",
+                (true, true) => "mutual",
+            };
             println!(
-                "env-server listening grpc={} http={}",
+                "env-server listening grpc={} http={} tls={tls_mode}",
                 bound.grpc, bound.http
             );
         },

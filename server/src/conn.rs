@@ -6,6 +6,12 @@
 //! HTTP/2 connections are pinged so dead peers are noticed. On shutdown each connection is told
 //! to finish (HTTP/1 `connection: close`, HTTP/2 GOAWAY) and whatever is left when the grace
 //! period ends is dropped.
+//!
+//! With TLS each accepted socket is wrapped in a rustls server connection ([`crate::tls`])
+//! inside the connection's task, which already holds its slot: the handshake must finish within
+//! `header_timeout`, so a peer that starts one and never finishes it holds a slot no longer than
+//! a silent plaintext peer. A client that speaks plaintext to a TLS listener is told so in
+//! plaintext (HTTP 400 or GOAWAY) instead of getting a TLS alert it cannot read.
 
 use std::convert::Infallible;
 use std::future::Future;
@@ -27,13 +33,15 @@ use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt, ReadBuf};
 use tokio::net::{TcpListener, TcpStream};
 use tokio::sync::{watch, OwnedSemaphorePermit, Semaphore};
 use tokio::task::JoinSet;
+use tokio_rustls::TlsAcceptor;
 
 /// Connection limits; each has a flag in `env-server`.
 #[derive(Debug, Clone)]
 pub struct ConnLimits {
     /// Open connections per listener; one more is refused (HTTP 503, HTTP/2 GOAWAY).
     pub max_connections: usize,
-    /// A connection must send its first bytes, and an HTTP/1 request its whole head, within this.
+    /// A connection must finish its TLS handshake (with TLS on), then send its first bytes, and
+    /// an HTTP/1 request its whole head, each within this.
     pub header_timeout: Duration,
     /// A connection with no request in flight for this long is closed.
     pub idle_timeout: Duration,
@@ -70,13 +78,18 @@ const MAX_REFUSING: usize = 64;
 /// How long a refusal, or a connection told to close for idling, may take to finish.
 const CLOSE_GRACE: Duration = Duration::from_secs(1);
 
+/// The first byte of every TLS connection: a handshake record (RFC 8446 §5.1).
+const TLS_HANDSHAKE_RECORD: u8 = 0x16;
+
 /// Serves `listener` until `stop` turns true, then lets open connections finish for `grace`
-/// and drops the rest. Returns how many connections were cut short.
+/// and drops the rest. With `tls`, every connection is TLS (ALPN as the acceptor offers).
+/// Returns how many connections were cut short.
 pub async fn serve<S, B>(
     listener: TcpListener,
     protocol: Protocol,
     service: S,
     limits: ConnLimits,
+    tls: Option<TlsAcceptor>,
     mut stop: watch::Receiver<bool>,
     grace: Duration,
 ) -> usize
@@ -117,6 +130,7 @@ where
                             protocol,
                             service.clone(),
                             limits.clone(),
+                            tls.clone(),
                             drain_rx.clone(),
                             permit,
                         ));
@@ -124,7 +138,8 @@ where
                     Err(_) => {
                         tracing::debug!(max = limits.max_connections, "refused a connection: at the limit");
                         if let Ok(permit) = refusing.clone().try_acquire_owned() {
-                            tokio::spawn(refuse(stream, protocol, limits.max_connections, permit));
+                            let refusal = Refusal::Full { max: limits.max_connections };
+                            tokio::spawn(refuse_over(stream, tls.clone(), protocol, refusal, permit));
                         }
                     }
                 }
@@ -146,20 +161,71 @@ where
     cut
 }
 
-/// Answers a connection over the limit and closes it: HTTP/1 `503` with a JSON error, HTTP/2 a
-/// SETTINGS frame then GOAWAY (REFUSED_STREAM) saying why.
-async fn refuse(
-    mut stream: TcpStream,
+/// Why a connection is answered with an error and closed instead of served.
+#[derive(Debug, Clone, Copy)]
+enum Refusal {
+    /// Over the connection cap: retry later.
+    Full { max: usize },
+    /// Plaintext sent to a TLS listener: it will never work as sent.
+    PlaintextToTls,
+}
+
+/// [`refuse`] in the protocol the client speaks: over TLS when the listener has TLS and the
+/// client opened with a TLS handshake (the handshake bounded like the refusal), in plaintext
+/// otherwise.
+async fn refuse_over(
+    stream: TcpStream,
+    tls: Option<TlsAcceptor>,
     protocol: Protocol,
-    max: usize,
-    _slot: OwnedSemaphorePermit,
+    refusal: Refusal,
+    _refusing: OwnedSemaphorePermit,
 ) {
-    let why = format!("too many connections: this server's limit is {max}; retry later");
+    let Some(acceptor) = tls else {
+        return refuse(stream, protocol, refusal).await;
+    };
+    let _ = tokio::time::timeout(CLOSE_GRACE, async {
+        if opens_with_tls(&stream).await? {
+            let stream = acceptor.accept(stream).await?;
+            refuse(stream, protocol, refusal).await;
+        } else {
+            refuse(stream, protocol, refusal).await;
+        }
+        Ok::<_, io::Error>(())
+    })
+    .await;
+}
+
+/// Whether the client's first byte opens a TLS handshake (waits for it; EOF is "no").
+async fn opens_with_tls(stream: &TcpStream) -> io::Result<bool> {
+    let mut first = [0u8; 1];
+    Ok(stream.peek(&mut first).await? == 1 && first[0] == TLS_HANDSHAKE_RECORD)
+}
+
+/// Answers a connection with `refusal` and closes it: HTTP/1 an error status with a JSON
+/// `{code, message}` body, HTTP/2 a SETTINGS frame then GOAWAY saying why.
+async fn refuse<IO>(mut stream: IO, protocol: Protocol, refusal: Refusal)
+where
+    IO: AsyncRead + AsyncWrite + Unpin,
+{
+    let (status, code, goaway, why) = match refusal {
+        Refusal::Full { max } => (
+            "503 Service Unavailable\r\nretry-after: 1",
+            "UNAVAILABLE",
+            0x7u32, // REFUSED_STREAM: UNAVAILABLE, retry later
+            format!("too many connections: this server's limit is {max}; retry later"),
+        ),
+        Refusal::PlaintextToTls => (
+            "400 Bad Request",
+            "INVALID_ARGUMENT",
+            0x1u32, // PROTOCOL_ERROR: not retryable as sent
+            "this server speaks TLS only: connect with https:// (and the server's CA)".to_string(),
+        ),
+    };
     let bytes = match protocol {
         Protocol::Http1 => {
-            let body = serde_json::json!({"code": "UNAVAILABLE", "message": why}).to_string();
+            let body = serde_json::json!({"code": code, "message": why}).to_string();
             format!(
-                "HTTP/1.1 503 Service Unavailable\r\ncontent-type: application/json\r\ncontent-length: {}\r\nretry-after: 1\r\nconnection: close\r\n\r\n{body}",
+                "HTTP/1.1 {status}\r\ncontent-type: application/json\r\ncontent-length: {}\r\nconnection: close\r\n\r\n{body}",
                 body.len()
             )
             .into_bytes()
@@ -170,7 +236,7 @@ async fn refuse(
             frames.extend_from_slice(&(len as u32).to_be_bytes()[1..]);
             frames.extend_from_slice(&[0x7, 0, 0, 0, 0, 0]); // GOAWAY on stream 0
             frames.extend_from_slice(&0u32.to_be_bytes()); // last stream id
-            frames.extend_from_slice(&0x7u32.to_be_bytes()); // REFUSED_STREAM: UNAVAILABLE, retry later
+            frames.extend_from_slice(&goaway.to_be_bytes());
             frames.extend_from_slice(why.as_bytes());
             frames
         }
@@ -221,14 +287,78 @@ impl Activity {
     }
 }
 
+/// The TLS side of an accepted socket, within `header_timeout`; `None` (and the reason logged)
+/// when the handshake failed, took too long, or the client spoke plaintext (which is answered
+/// before the socket is closed).
+async fn handshake(
+    stream: TcpStream,
+    acceptor: TlsAcceptor,
+    protocol: Protocol,
+    header_timeout: Duration,
+) -> Option<tokio_rustls::server::TlsStream<TcpStream>> {
+    let started = tokio::time::timeout(header_timeout, async {
+        if !opens_with_tls(&stream).await? {
+            return Ok(Err(stream));
+        }
+        acceptor.accept(stream).await.map(Ok)
+    })
+    .await;
+    match started {
+        Ok(Ok(Ok(tls))) => Some(tls),
+        Ok(Ok(Err(plaintext))) => {
+            tracing::debug!("refused a connection: plaintext on a TLS listener");
+            refuse(plaintext, protocol, Refusal::PlaintextToTls).await;
+            None
+        }
+        Ok(Err(e)) => {
+            tracing::debug!(error = %e, "TLS handshake failed");
+            None
+        }
+        Err(_) => {
+            tracing::debug!("closing a connection: no TLS handshake within the header timeout");
+            None
+        }
+    }
+}
+
 async fn connection<S, B>(
     stream: TcpStream,
     protocol: Protocol,
     service: S,
     limits: ConnLimits,
-    mut drain: watch::Receiver<bool>,
+    tls: Option<TlsAcceptor>,
+    drain: watch::Receiver<bool>,
     _slot: OwnedSemaphorePermit,
 ) where
+    S: tower::Service<Request<Incoming>, Response = Response<B>, Error = Infallible>
+        + Clone
+        + Send
+        + 'static,
+    S::Future: Send + 'static,
+    B: axum::body::HttpBody<Data = Bytes> + Send + 'static,
+    B::Error: Into<axum::BoxError>,
+{
+    // `_slot` is held until this returns: the handshake counts against the cap.
+    match tls {
+        None => serve_connection(stream, protocol, service, limits, drain).await,
+        Some(acceptor) => {
+            let header_timeout = limits.header_timeout;
+            if let Some(stream) = handshake(stream, acceptor, protocol, header_timeout).await {
+                serve_connection(stream, protocol, service, limits, drain).await;
+            }
+        }
+    }
+}
+
+/// Serves one connection (plaintext or the TLS stream over it) until it ends, idles or drains.
+async fn serve_connection<IO, S, B>(
+    stream: IO,
+    protocol: Protocol,
+    service: S,
+    limits: ConnLimits,
+    mut drain: watch::Receiver<bool>,
+) where
+    IO: AsyncRead + AsyncWrite + Unpin + Send + 'static,
     S: tower::Service<Request<Incoming>, Response = Response<B>, Error = Infallible>
         + Clone
         + Send
@@ -335,13 +465,13 @@ async fn drive<C, E>(
     }
 }
 
-/// The socket, noting when the first bytes arrive.
-struct Heard {
-    inner: TcpStream,
+/// The socket (or its TLS stream), noting when the first bytes arrive.
+struct Heard<IO> {
+    inner: IO,
     activity: Arc<Activity>,
 }
 
-impl AsyncRead for Heard {
+impl<IO: AsyncRead + Unpin> AsyncRead for Heard<IO> {
     fn poll_read(
         mut self: Pin<&mut Self>,
         cx: &mut Context<'_>,
@@ -356,7 +486,7 @@ impl AsyncRead for Heard {
     }
 }
 
-impl AsyncWrite for Heard {
+impl<IO: AsyncWrite + Unpin> AsyncWrite for Heard<IO> {
     fn poll_write(
         mut self: Pin<&mut Self>,
         cx: &mut Context<'_>,

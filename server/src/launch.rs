@@ -104,6 +104,8 @@ pub struct ServerProcess {
     child: Child,
     pub grpc: SocketAddr,
     pub http: SocketAddr,
+    /// Whether it serves TLS (it printed `tls=on` or `tls=mutual`): its URLs are https://.
+    pub tls: bool,
 }
 
 impl ServerProcess {
@@ -139,15 +141,35 @@ impl ServerProcess {
                 .parse()
                 .map_err(|e| anyhow::anyhow!("{key} in {line:?}: {e}"))
         };
+        // A server that prints no `tls=` predates TLS: plaintext.
+        let tls = line
+            .split_whitespace()
+            .find_map(|w| w.strip_prefix("tls="))
+            .is_some_and(|mode| mode != "off");
         Ok(Self {
             grpc: addr("grpc=")?,
             http: addr("http=")?,
+            tls,
             child,
         })
     }
 
+    fn scheme(&self) -> &'static str {
+        if self.tls {
+            "https"
+        } else {
+            "http"
+        }
+    }
+
+    /// The gRPC endpoint, `http://127.0.0.1:PORT` (`https://` with TLS).
     pub fn grpc_url(&self) -> String {
-        format!("http://{}", self.grpc)
+        format!("{}://{}", self.scheme(), self.grpc)
+    }
+
+    /// The JSON API's base URL, `http://127.0.0.1:PORT` (`https://` with TLS).
+    pub fn http_url(&self) -> String {
+        format!("{}://{}", self.scheme(), self.http)
     }
 
     pub fn pid(&self) -> u32 {

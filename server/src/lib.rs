@@ -13,6 +13,7 @@ pub mod http;
 pub mod hub;
 pub mod launch;
 mod metrics;
+pub mod tls;
 
 use std::net::SocketAddr;
 use std::sync::Arc;
@@ -25,6 +26,7 @@ pub use auth::Auth;
 pub use conn::ConnLimits;
 pub use hub::{Hub, Limits};
 pub use launch::{LocalServer, ServerProcess};
+pub use tls::ServerTls;
 
 /// How long in-flight calls may run on after a shutdown signal, by default.
 pub const DEFAULT_SHUTDOWN_GRACE: Duration = Duration::from_secs(5);
@@ -41,6 +43,8 @@ pub struct ServerConfig {
     /// With auth on, `/metrics` and gRPC reflection still answer without a token. (Health
     /// checks always do.)
     pub public_introspection: bool,
+    /// TLS on both listeners (`None`: plaintext).
+    pub tls: Option<ServerTls>,
 }
 
 impl ServerConfig {
@@ -54,6 +58,7 @@ impl ServerConfig {
             connections: ConnLimits::default(),
             shutdown_grace: DEFAULT_SHUTDOWN_GRACE,
             public_introspection: false,
+            tls: None,
         }
     }
 }
@@ -65,17 +70,27 @@ pub struct Bound {
     pub http: SocketAddr,
 }
 
-/// What to warn about before serving on `addr`: plaintext off loopback, and no auth there.
-pub fn exposure_warnings(addr: SocketAddr, auth_enabled: bool) -> Vec<String> {
+/// What to warn about before serving on `addr`: off loopback, plaintext (no TLS), and no way
+/// to tell callers apart — neither bearer tokens (`auth_enabled`) nor client certificates
+/// (`client_certs`, mutual TLS).
+pub fn exposure_warnings(
+    addr: SocketAddr,
+    auth_enabled: bool,
+    tls_enabled: bool,
+    client_certs: bool,
+) -> Vec<String> {
     if addr.ip().is_loopback() {
         return vec![];
     }
-    let mut warnings = vec![format!(
-        "{addr} is not a loopback address and this server has no TLS: calls, tokens and data cross the network in plaintext"
-    )];
-    if !auth_enabled {
+    let mut warnings = vec![];
+    if !tls_enabled {
         warnings.push(format!(
-            "{addr} is not a loopback address and auth is off (no --auth-tokens): anyone who can reach it can make, step and close handles"
+            "{addr} is not a loopback address and this server has no TLS (no --tls-cert/--tls-key): calls, tokens and data cross the network in plaintext"
+        ));
+    }
+    if !auth_enabled && !client_certs {
+        warnings.push(format!(
+            "{addr} is not a loopback address and auth is off (no --auth-tokens, no --tls-client-ca): anyone who can reach it can make, step and close handles"
         ));
     }
     warnings
@@ -98,11 +113,23 @@ pub async fn serve(
         grpc: grpc_listener.local_addr()?,
         http: http_listener.local_addr()?,
     };
+    let tls = config.tls.as_ref();
+    let client_certs = tls.is_some_and(ServerTls::mutual);
     for addr in [bound.grpc, bound.http] {
-        for warning in exposure_warnings(addr, auth.enabled()) {
+        for warning in exposure_warnings(addr, auth.enabled(), tls.is_some(), client_certs) {
             tracing::warn!("{warning}");
         }
     }
+    // Built before serving, so an unusable configuration fails here, not per connection.
+    let acceptors = tls
+        .map(|t| {
+            Ok::<_, tls::TlsError>((
+                t.acceptor(conn::Protocol::Http2)?,
+                t.acceptor(conn::Protocol::Http1)?,
+            ))
+        })
+        .transpose()?;
+    let (grpc_tls, http_tls) = acceptors.unzip();
     on_bound(bound);
 
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
@@ -171,6 +198,7 @@ pub async fn serve(
         conn::Protocol::Http2,
         grpc_service,
         config.connections.clone(),
+        grpc_tls,
         stop_rx.clone(),
         grace,
     );
@@ -179,6 +207,7 @@ pub async fn serve(
         conn::Protocol::Http1,
         http_service,
         config.connections,
+        http_tls,
         stop_rx.clone(),
         grace,
     );
@@ -235,13 +264,19 @@ mod tests {
         let loopback: SocketAddr = "127.0.0.1:50051".parse().unwrap();
         let v6_loopback: SocketAddr = "[::1]:8080".parse().unwrap();
         let any: SocketAddr = "0.0.0.0:50051".parse().unwrap();
-        assert!(exposure_warnings(loopback, false).is_empty());
-        assert!(exposure_warnings(v6_loopback, false).is_empty());
-        let open = exposure_warnings(any, false);
+        assert!(exposure_warnings(loopback, false, false, false).is_empty());
+        assert!(exposure_warnings(v6_loopback, false, false, false).is_empty());
+        let open = exposure_warnings(any, false, false, false);
         assert_eq!(open.len(), 2, "{open:?}");
         assert!(open[0].contains("no TLS") && open[1].contains("auth is off"));
-        let authed = exposure_warnings(any, true);
+        let authed = exposure_warnings(any, true, false, false);
         assert_eq!(authed.len(), 1, "{authed:?}");
         assert!(authed[0].contains("no TLS"));
+        let encrypted = exposure_warnings(any, false, true, false);
+        assert_eq!(encrypted.len(), 1, "{encrypted:?}");
+        assert!(encrypted[0].contains("auth is off"));
+        // Client certificates tell callers apart as tokens do.
+        assert!(exposure_warnings(any, false, true, true).is_empty());
+        assert!(exposure_warnings(any, true, true, false).is_empty());
     }
 }
