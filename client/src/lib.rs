@@ -161,10 +161,15 @@ impl Client {
                 format!("bad endpoint `{endpoint}`: {e}"),
             )
         };
-        let mut channel = Channel::from_shared(url)
+        let mut channel = Channel::from_shared(url.clone())
             .map_err(|e| bad_endpoint(&e))?
             .tcp_nodelay(true);
-        if let Some(settings) = &options.tls {
+        // An https:// endpoint without settings trusts the platform's roots.
+        let settings = match &options.tls {
+            Some(settings) => Some(settings.clone()),
+            None => url.starts_with("https://").then(ClientTls::default),
+        };
+        if let Some(settings) = &settings {
             channel = channel
                 .tls_config(tls::tonic_config(settings))
                 .map_err(|e| bad_endpoint(&e))?;

@@ -266,6 +266,9 @@ fn clients_that_do_not_trust_the_servers_certificate_are_refused() {
         .err()
         .expect("the platform's roots do not trust the test CA");
     assert_eq!(e.code, Code::Unavailable, "{e}");
+    // An unknown issuer, or no platform roots at all: either way about certificates, not
+    // "TLS is not enabled".
+    assert!(e.message.contains("cert"), "{e}");
     // The right CA, but the certificate names other hosts.
     let mut elsewhere = pki.trust();
     elsewhere.server_name = Some("elsewhere.example".into());
