@@ -44,6 +44,42 @@ enum Command {
     Algos,
 }
 
+/// TLS towards `--server` env-servers that serve it (`env-server --tls-cert`).
+#[derive(clap::Args, Clone, Default)]
+struct ServerTlsArgs {
+    /// The CA certificate (PEM) the servers' certificates must chain to, trusted instead of the
+    /// platform's roots. With it a `--server` given as `host:port` is reached over https; an
+    /// `http://` one is refused. Without it `https://` servers need a publicly trusted
+    /// certificate.
+    #[arg(long, value_name = "PEM")]
+    tls_ca: Option<PathBuf>,
+    /// Mutual TLS: the client certificate (PEM) to show servers started with
+    /// `--tls-client-ca`. Needs `--tls-key`.
+    #[arg(long, value_name = "PEM", requires = "tls_key")]
+    tls_cert: Option<PathBuf>,
+    /// The private key (PEM) of `--tls-cert`. Needs `--tls-cert`.
+    #[arg(long, value_name = "PEM", requires = "tls_cert")]
+    tls_key: Option<PathBuf>,
+}
+
+impl ServerTlsArgs {
+    /// How to connect to the servers: TLS settings when any TLS flag is given (without them an
+    /// `https://` server is still reached, trusting the platform's roots).
+    fn connect_options(&self) -> anyhow::Result<hardline_client::ConnectOptions> {
+        let any = self.tls_ca.is_some() || self.tls_cert.is_some() || self.tls_key.is_some();
+        let tls = any
+            .then(|| {
+                hardline_client::ClientTls::from_files(
+                    self.tls_ca.as_deref(),
+                    self.tls_cert.as_deref(),
+                    self.tls_key.as_deref(),
+                )
+            })
+            .transpose()?;
+        Ok(hardline_client::ConnectOptions { token: None, tls })
+    }
+}
+
 #[derive(Parser)]
 struct TrainArgs {
     #[arg(long)]
@@ -76,9 +112,12 @@ struct TrainArgs {
     #[arg(long = "set")]
     set: Vec<String>,
     /// Train on instances of env-server(s) instead of in process; repeat to spread the
-    /// instances over several servers.
+    /// instances over several servers. `http://host:port`, `https://host:port` (TLS), or
+    /// `host:port` (plaintext, or TLS with `--tls-ca`).
     #[arg(long)]
     server: Vec<String>,
+    #[command(flatten)]
+    tls: ServerTlsArgs,
     /// Threads of candle's CPU kernels.
     #[arg(long)]
     threads: Option<usize>,
@@ -121,8 +160,11 @@ struct EvalArgs {
     seed: u64,
     #[arg(long, default_value_t = 8)]
     num_envs: usize,
+    /// Evaluate on an env-server instead of in process (as `agent train --server`).
     #[arg(long)]
     server: Option<String>,
+    #[command(flatten)]
+    tls: ServerTlsArgs,
     /// Also write one episode (seeded --seed, run in process) as a GIF here.
     #[arg(long)]
     gif: Option<PathBuf>,
@@ -157,8 +199,11 @@ struct CompareArgs {
     seed: u64,
     #[arg(long, default_value_t = 8)]
     num_envs: usize,
+    /// Evaluate on an env-server instead of in process (as `agent train --server`).
     #[arg(long)]
     server: Option<String>,
+    #[command(flatten)]
+    tls: ServerTlsArgs,
 }
 
 #[derive(Parser)]
@@ -277,7 +322,12 @@ fn resolve(args: &TrainArgs) -> anyhow::Result<Config> {
     Ok(cfg)
 }
 
-fn make_env(cfg: &Config, servers: &[String]) -> anyhow::Result<Box<dyn QueryVecEnv>> {
+fn make_env(
+    cfg: &Config,
+    servers: &[String],
+    tls: &ServerTlsArgs,
+) -> anyhow::Result<Box<dyn QueryVecEnv>> {
+    let options = tls.connect_options()?;
     match servers {
         [] => Ok(Box::new(Registry::builtin().make_vec(
             &cfg.env,
@@ -285,8 +335,14 @@ fn make_env(cfg: &Config, servers: &[String]) -> anyhow::Result<Box<dyn QueryVec
             cfg.num_envs,
         )?)),
         [one] => Ok(Box::new(
-            hardline_client::RemoteVecEnv::make(one, &cfg.env, &cfg.env_config, cfg.num_envs)
-                .with_context(|| format!("making {} on {one}", cfg.env))?,
+            hardline_client::RemoteVecEnv::make_with(
+                one,
+                &options,
+                &cfg.env,
+                &cfg.env_config,
+                cfg.num_envs,
+            )
+            .with_context(|| format!("making {} on {one}", cfg.env))?,
         )),
         many => {
             // Spread the instances over the servers as evenly as possible, in order.
@@ -300,8 +356,14 @@ fn make_env(cfg: &Config, servers: &[String]) -> anyhow::Result<Box<dyn QueryVec
             for (k, url) in many.iter().enumerate() {
                 let n = cfg.num_envs / many.len() + usize::from(k < cfg.num_envs % many.len());
                 parts.push(Box::new(
-                    hardline_client::RemoteVecEnv::make(url, &cfg.env, &cfg.env_config, n)
-                        .with_context(|| format!("making {} on {url}", cfg.env))?,
+                    hardline_client::RemoteVecEnv::make_with(
+                        url,
+                        &options,
+                        &cfg.env,
+                        &cfg.env_config,
+                        n,
+                    )
+                    .with_context(|| format!("making {} on {url}", cfg.env))?,
                 ));
             }
             Ok(Box::new(ConcatVecEnv::new(parts)?))
@@ -324,7 +386,7 @@ fn train(args: TrainArgs) -> anyhow::Result<()> {
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from(format!("runs/{}-{}-{}", cfg.env, cfg.algo, cfg.seed)));
-    let env = make_env(&cfg, &args.server)?;
+    let env = make_env(&cfg, &args.server, &args.tls)?;
     let epochs = cfg.epochs();
     let total = cfg.steps;
     let mut trainer = Trainer::new(cfg, env)?;
@@ -437,7 +499,7 @@ fn compare(args: CompareArgs) -> anyhow::Result<()> {
     cfg.num_envs = args.num_envs;
     set_threads(cfg.threads);
     let servers: Vec<String> = args.server.into_iter().collect();
-    let mut env = make_env(&cfg, &servers)?;
+    let mut env = make_env(&cfg, &servers, &args.tls)?;
     let spec = env.spec().clone();
     let nets = args
         .runs
@@ -525,7 +587,7 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
     cfg.num_envs = args.num_envs;
     set_threads(cfg.threads);
     let servers: Vec<String> = args.server.into_iter().collect();
-    let mut env = make_env(&cfg, &servers)?;
+    let mut env = make_env(&cfg, &servers, &args.tls)?;
     let spec = env.spec().clone();
     let mut loaded = None;
     if args.policy == PolicyArg::Net {
