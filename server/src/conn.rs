@@ -11,7 +11,8 @@
 //! inside the connection's task, which already holds its slot: the handshake must finish within
 //! `header_timeout`, so a peer that starts one and never finishes it holds a slot no longer than
 //! a silent plaintext peer. A client that speaks plaintext to a TLS listener is told so in
-//! plaintext (HTTP 400 or GOAWAY) instead of getting a TLS alert it cannot read.
+//! plaintext (HTTP 400, or INVALID_ARGUMENT on each gRPC call) instead of getting a TLS alert
+//! it cannot read.
 
 use std::convert::Infallible;
 use std::future::Future;
@@ -77,6 +78,11 @@ const MAX_REFUSING: usize = 64;
 
 /// How long a refusal, or a connection told to close for idling, may take to finish.
 const CLOSE_GRACE: Duration = Duration::from_secs(1);
+
+/// What a plaintext client of a TLS listener is told (printable ASCII without `%`, so it needs
+/// no escaping as a `grpc-message`).
+const PLAINTEXT_TO_TLS: &str =
+    "this server speaks TLS only: connect with https:// (and the server's CA)";
 
 /// The first byte of every TLS connection: a handshake record (RFC 8446 §5.1).
 const TLS_HANDSHAKE_RECORD: u8 = 0x16;
@@ -218,7 +224,7 @@ where
             "400 Bad Request",
             "INVALID_ARGUMENT",
             0x1u32, // PROTOCOL_ERROR: not retryable as sent
-            "this server speaks TLS only: connect with https:// (and the server's CA)".to_string(),
+            PLAINTEXT_TO_TLS.to_string(),
         ),
     };
     let bytes = match protocol {
@@ -307,7 +313,10 @@ async fn handshake(
         Ok(Ok(Ok(tls))) => Some(tls),
         Ok(Ok(Err(plaintext))) => {
             tracing::debug!("refused a connection: plaintext on a TLS listener");
-            refuse(plaintext, protocol, Refusal::PlaintextToTls).await;
+            match protocol {
+                Protocol::Http1 => refuse(plaintext, protocol, Refusal::PlaintextToTls).await,
+                Protocol::Http2 => refuse_grpc_calls(plaintext).await,
+            }
             None
         }
         Ok(Err(e)) => {
@@ -318,6 +327,33 @@ async fn handshake(
             tracing::debug!("closing a connection: no TLS handshake within the header timeout");
             None
         }
+    }
+}
+
+/// Answers every gRPC call a plaintext HTTP/2 client sends within [`CLOSE_GRACE`] with
+/// INVALID_ARGUMENT "speaks TLS only", then closes. A GOAWAY before any stream, as for the
+/// connection cap, would be retried at once and forever by gRPC clients that retry refused
+/// streams transparently (grpc-core does, till the call's deadline); a status on the call is
+/// final and says why.
+async fn refuse_grpc_calls(stream: TcpStream) {
+    let answer = hyper::service::service_fn(|_request: Request<Incoming>| async {
+        let response = Response::builder()
+            .header("content-type", "application/grpc")
+            .header("grpc-status", "3") // INVALID_ARGUMENT: not retryable as sent
+            .header("grpc-message", PLAINTEXT_TO_TLS)
+            .body(http_body_util::Empty::<Bytes>::new());
+        Ok::<_, axum::http::Error>(response?)
+    });
+    let conn = hyper::server::conn::http2::Builder::new(TokioExecutor::new())
+        .timer(TokioTimer::new())
+        .serve_connection(TokioIo::new(stream), answer);
+    let mut conn = std::pin::pin!(conn);
+    if tokio::time::timeout(CLOSE_GRACE, conn.as_mut())
+        .await
+        .is_err()
+    {
+        conn.as_mut().graceful_shutdown();
+        let _ = tokio::time::timeout(CLOSE_GRACE, conn).await;
     }
 }
 

@@ -239,10 +239,12 @@ fn plaintext_clients_of_a_tls_server_fail_cleanly_and_others_are_served() {
         "{body}"
     );
 
-    // gRPC in plaintext is refused at once (GOAWAY), not left hanging.
+    // gRPC in plaintext gets a final status on its call (not a GOAWAY, which gRPC clients
+    // may retry transparently until their deadline).
     let e = grpc_call(&format!("http://{}", server.grpc), None)
         .err()
         .expect("a plaintext gRPC client is refused");
+    assert_eq!(e.code, Code::InvalidArgument, "{e}");
     assert!(e.message.contains("speaks TLS only"), "{e}");
 
     // Meanwhile TLS clients are served on both listeners.
