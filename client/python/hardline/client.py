@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import json
+import os
 import queue
 import threading
 from dataclasses import dataclass
-from typing import Any, Optional, Sequence
+from typing import Any, Optional, Sequence, Union
 
 import grpc
 import numpy as np
@@ -161,13 +162,53 @@ class _Session:
         self._requests.put(_END)
 
 
-class Client:
-    """A connection to one env-server, e.g. ``Client("127.0.0.1:50051")``."""
+Pem = Union[bytes, str, "os.PathLike[str]"]
 
-    def __init__(self, target: str = "127.0.0.1:50051", token: Optional[str] = None):
+
+def _pem(value: Optional[Pem]) -> Optional[bytes]:
+    """PEM bytes as given, or read from a path."""
+    if value is None or isinstance(value, bytes):
+        return value
+    with open(value, "rb") as f:
+        return f.read()
+
+
+class Client:
+    """A connection to one env-server, e.g. ``Client("127.0.0.1:50051")``.
+
+    A server started with ``--tls-cert`` is reached with ``Client("https://host:port")``
+    (``grpc.ssl_channel_credentials``): ``ca_cert`` is the CA its certificate must chain to
+    (default: gRPC's trusted roots), ``client_cert`` and ``client_key`` the certificate to show
+    a server with ``--tls-client-ca`` (mutual TLS), ``server_name`` the name to check the
+    certificate against when it is not the target's host. Each PEM argument is bytes or a path.
+    With any of them a bare ``host:port`` is reached over TLS; an ``http://`` target with them
+    is refused.
+    """
+
+    def __init__(self, target: str = "127.0.0.1:50051", token: Optional[str] = None, *,
+                 ca_cert: Optional[Pem] = None, client_cert: Optional[Pem] = None,
+                 client_key: Optional[Pem] = None, server_name: Optional[str] = None):
         self.target = target
         options = [("grpc.max_receive_message_length", 256 << 20), ("grpc.max_send_message_length", 256 << 20)]
-        self._channel = grpc.insecure_channel(target, options=options)
+        tls_settings = any(v is not None for v in (ca_cert, client_cert, client_key, server_name))
+        if (client_cert is None) != (client_key is None):
+            raise ValueError("client_cert and client_key come together: give both or neither")
+        if target.startswith("http://"):
+            if tls_settings:
+                raise ValueError(f"{target!r} is plaintext but TLS settings were given: use https://")
+            address, secure = target[len("http://"):], False
+        elif target.startswith("https://"):
+            address, secure = target[len("https://"):], True
+        else:
+            address, secure = target, tls_settings
+        if secure:
+            credentials = grpc.ssl_channel_credentials(
+                root_certificates=_pem(ca_cert), private_key=_pem(client_key), certificate_chain=_pem(client_cert))
+            if server_name is not None:
+                options.append(("grpc.ssl_target_name_override", server_name))
+            self._channel = grpc.secure_channel(address, credentials, options=options)
+        else:
+            self._channel = grpc.insecure_channel(address, options=options)
         if token is not None:
             self._channel = grpc.intercept_channel(self._channel, _BearerToken(token))
         self._stub = rpc.EnvServiceStub(self._channel)
