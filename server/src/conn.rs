@@ -337,12 +337,11 @@ async fn handshake(
 /// final and says why.
 async fn refuse_grpc_calls(stream: TcpStream) {
     let answer = hyper::service::service_fn(|_request: Request<Incoming>| async {
-        let response = Response::builder()
+        Response::builder()
             .header("content-type", "application/grpc")
             .header("grpc-status", "3") // INVALID_ARGUMENT: not retryable as sent
             .header("grpc-message", PLAINTEXT_TO_TLS)
-            .body(http_body_util::Empty::<Bytes>::new());
-        Ok::<_, axum::http::Error>(response?)
+            .body(http_body_util::Empty::<Bytes>::new())
     });
     let conn = hyper::server::conn::http2::Builder::new(TokioExecutor::new())
         .timer(TokioTimer::new())
