@@ -1,12 +1,14 @@
 //! The run config: the run's own keys at the top, then one table per part of the learner
 //! (`[on_policy]`, `[ppo]`, `[lagrange]`, `[pid_lag]`, `[trust_region]`, `[cpo]`,
-//! `[pg_penalty]`, `[off_policy]`, `[sac]`, `[sac_lag]`). An algorithm reads the tables it names in its registry entry
-//! ([`crate::algo::REGISTRY`]); the others are kept in `config.json` but unused.
+//! `[pg_penalty]`, `[off_policy]`, `[sac]`, `[sac_lag]`, `[ddpg]`, `[td3]`, `[ddpg_lag]`). An
+//! algorithm reads the tables it names in its registry entry ([`crate::algo::REGISTRY`]); the
+//! others are kept in `config.json` but unused.
 //!
 //! Defaults follow OmniSafe's on-policy configs (`omnisafe/configs/on-policy/{PPO,PPOLag,
 //! CPPOPID,TRPO,CPO}.yaml`, summarised with their sources in `docs/algorithms.md`) except
 //! where a key's comment says otherwise; the off-policy tables follow OmniSafe's
-//! `configs/off-policy/{SAC,SACLag}.yaml` and Stable-Baselines3's `SAC` (§1.1, §SAC).
+//! `configs/off-policy/{SAC,SACLag,DDPG,TD3,DDPGLag,TD3Lag}.yaml` and Stable-Baselines3's `SAC`
+//! (§1.1, §SAC, §TD3 and §DDPG).
 
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
@@ -45,7 +47,10 @@ pub struct Config {
     pub pg_penalty: PgPenaltyConfig,
     pub off_policy: OffPolicyConfig,
     pub sac: SacConfig,
-    pub sac_lag: SacLagConfig,
+    pub sac_lag: OffPolicyLagConfig,
+    pub ddpg: DdpgConfig,
+    pub td3: Td3Config,
+    pub ddpg_lag: OffPolicyLagConfig,
 }
 
 impl Default for Config {
@@ -69,7 +74,10 @@ impl Default for Config {
             pg_penalty: PgPenaltyConfig::default(),
             off_policy: OffPolicyConfig::default(),
             sac: SacConfig::default(),
-            sac_lag: SacLagConfig::default(),
+            sac_lag: OffPolicyLagConfig::default(),
+            ddpg: DdpgConfig::default(),
+            td3: Td3Config::default(),
+            ddpg_lag: OffPolicyLagConfig::default(),
         }
     }
 }
@@ -293,7 +301,8 @@ pub struct OffPolicyConfig {
     /// Minibatch of each gradient step (OmniSafe and SB3 256).
     pub batch_size: usize,
     /// Env steps of uniform random actions, without updates, before learning starts (OmniSafe
-    /// `start_learning_steps` 10000 for SAC; SB3 `learning_starts` 100).
+    /// `start_learning_steps` 10000 for SAC and 25000 for DDPG and TD3, as Fujimoto's
+    /// `start_timesteps`; SB3 `learning_starts` 100). One default for the family: SAC's.
     pub warmup_steps: u64,
     /// Env steps between updates (OmniSafe `update_cycle` 1, SB3 `train_freq` 1).
     pub update_every: usize,
@@ -356,12 +365,15 @@ impl Default for SacConfig {
     }
 }
 
-/// `[sac_lag]`: SAC-Lag's multiplier (OmniSafe `SACLag.yaml` `lagrange_cfgs`: λ_init 0.001,
-/// λ_lr 1e-5 with Adam, `warmup_epochs` 100), updated at every update from the mean cost of
-/// the last `window` episodes (OmniSafe's `EpCost` window, `window_lens` 10).
+/// `[sac_lag]` and `[ddpg_lag]`: the multipliers of the off-policy Lagrangians, `sac-lag`'s
+/// and those of `ddpg-lag` and `td3-lag` (OmniSafe `SACLag.yaml`, `DDPGLag.yaml` and
+/// `TD3Lag.yaml`, the same `lagrange_cfgs` in all three: λ_init 0.001, λ_lr 1e-5 with Adam,
+/// `warmup_epochs` 100), updated at every update from the mean cost of the last `window`
+/// episodes (OmniSafe's `EpCost` window, `window_lens` 10) by
+/// [`crate::lagrange::OffPolicyMultipliers`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
-pub struct SacLagConfig {
+pub struct OffPolicyLagConfig {
     pub lambda_init: f64,
     pub lambda_lr: f64,
     pub optimizer: LagrangeOptimizer,
@@ -370,7 +382,7 @@ pub struct SacLagConfig {
     pub window: usize,
 }
 
-impl Default for SacLagConfig {
+impl Default for OffPolicyLagConfig {
     fn default() -> Self {
         Self {
             lambda_init: 0.001,
@@ -378,6 +390,49 @@ impl Default for SacLagConfig {
             optimizer: LagrangeOptimizer::Adam,
             warmup_epochs: 100,
             window: 10,
+        }
+    }
+}
+
+/// `[ddpg]`: the deterministic actor's exploration, read by `ddpg`, `td3` and their
+/// Lagrangians (OmniSafe `DDPG.yaml` and `TD3.yaml`: `exploration_noise` 0.1; Fujimoto et al.
+/// 2018 `expl_noise` 0.1).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DdpgConfig {
+    /// σ of the Gaussian noise added to μ(s) while collecting, in the actor's `[−1, 1]` units
+    /// (a fraction of each action dimension's half-range).
+    pub exploration_noise: f64,
+}
+
+impl Default for DdpgConfig {
+    fn default() -> Self {
+        Self {
+            exploration_noise: 0.1,
+        }
+    }
+}
+
+/// `[td3]`: what TD3 adds to DDPG, read by `td3` and `td3-lag` (OmniSafe `TD3.yaml`:
+/// `policy_delay` 2, `policy_noise` 0.2, `policy_noise_clip` 0.5; the same in Fujimoto et al.
+/// 2018, `policy_freq`, `policy_noise`, `noise_clip`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Td3Config {
+    /// Critic steps per actor step; the targets move with the actor.
+    pub policy_delay: usize,
+    /// σ of the target policy smoothing noise, in `[−1, 1]` units.
+    pub policy_noise: f64,
+    /// The smoothing noise is clipped to ±this before it is added.
+    pub noise_clip: f64,
+}
+
+impl Default for Td3Config {
+    fn default() -> Self {
+        Self {
+            policy_delay: 2,
+            policy_noise: 0.2,
+            noise_clip: 0.5,
         }
     }
 }
@@ -430,6 +485,15 @@ impl Config {
         );
         anyhow::ensure!(self.sac.alpha_init > 0.0, "sac.alpha_init must be > 0");
         anyhow::ensure!(self.sac_lag.window >= 1, "sac_lag.window must be ≥ 1");
+        anyhow::ensure!(self.ddpg_lag.window >= 1, "ddpg_lag.window must be ≥ 1");
+        anyhow::ensure!(self.td3.policy_delay >= 1, "td3.policy_delay must be ≥ 1");
+        for (key, v) in [
+            ("ddpg.exploration_noise", self.ddpg.exploration_noise),
+            ("td3.policy_noise", self.td3.policy_noise),
+            ("td3.noise_clip", self.td3.noise_clip),
+        ] {
+            anyhow::ensure!(v.is_finite() && v >= 0.0, "{key} must be finite and ≥ 0");
+        }
         anyhow::ensure!(
             !entry.constrained || !self.constraints.is_empty(),
             "{} needs a constraint (--cost-limit or constraints = [...])",

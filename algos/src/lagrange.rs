@@ -1,4 +1,6 @@
-//! Lagrange-multiplier updates: the gradient (Adam) form of PPO-Lag and the PID form.
+//! Lagrange-multiplier updates: the gradient (Adam) form of PPO-Lag and the PID form, one per
+//! constrained channel ([`ChannelMultipliers`]), and the off-policy Lagrangians' schedule of
+//! them ([`OffPolicyMultipliers`]).
 
 use std::collections::VecDeque;
 
@@ -230,8 +232,13 @@ impl<M: Multiplier> ChannelMultipliers<M> {
     /// Steps every multiplier from its channel's mean cost over the episodes that ended; a
     /// channel with no ended episode keeps its λ.
     pub fn update(&mut self, episodes: &crate::rollout::EpisodeStats) {
+        self.update_from(|c| episodes.mean_cost(c));
+    }
+
+    /// Steps every multiplier from `cost(channel)`; a channel whose cost is `None` keeps its λ.
+    pub fn update_from(&mut self, cost: impl Fn(usize) -> Option<f64>) {
         for (c, m) in &mut self.0 {
-            if let Some(cost) = episodes.mean_cost(*c) {
+            if let Some(cost) = cost(*c) {
                 m.update(cost);
             }
         }
@@ -245,5 +252,81 @@ impl<M: Multiplier> ChannelMultipliers<M> {
     /// λ per constraint, in order.
     pub fn values(&self) -> Vec<f64> {
         self.0.iter().map(|(_, m)| m.value()).collect()
+    }
+}
+
+/// The cost vectors of the last `window` episodes that ended (OmniSafe's `Metrics/EpCost`
+/// logger window, `window_lens`).
+#[derive(Debug, Clone)]
+pub struct RecentEpisodeCosts {
+    window: usize,
+    costs: VecDeque<Vec<f64>>,
+}
+
+impl RecentEpisodeCosts {
+    pub fn new(window: usize) -> Self {
+        Self {
+            window,
+            costs: VecDeque::new(),
+        }
+    }
+
+    /// Adds the episodes that ended, dropping the oldest beyond the window.
+    pub fn extend(&mut self, episodes: &crate::rollout::EpisodeStats) {
+        for ep in &episodes.costs {
+            self.costs.push_back(ep.clone());
+            if self.costs.len() > self.window {
+                self.costs.pop_front();
+            }
+        }
+    }
+
+    /// The mean cost of `channel` over the window; `None` before any episode ended.
+    pub fn mean(&self, channel: usize) -> Option<f64> {
+        (!self.costs.is_empty())
+            .then(|| self.costs.iter().map(|ep| ep[channel]).sum::<f64>() / self.costs.len() as f64)
+    }
+}
+
+/// The multipliers of the off-policy Lagrangians (OmniSafe `sac_lag.py`, `ddpg_lag.py`,
+/// `td3_lag.py`): a [`Lagrange`] λ_c per constrained channel, stepped at every update from the
+/// mean cost of the last `window` episodes once more than `warmup_epochs` epochs have passed
+/// (OmniSafe: `if self._epoch > warmup_epochs`). `docs/algorithms.md` §SAC-Lag and §DDPG-Lag.
+#[derive(Debug, Clone)]
+pub struct OffPolicyMultipliers {
+    multipliers: ChannelMultipliers<Lagrange>,
+    recent: RecentEpisodeCosts,
+    warmup_epochs: usize,
+}
+
+impl OffPolicyMultipliers {
+    pub fn new(
+        constraints: &crate::constraint::Constraints,
+        cfg: &crate::config::OffPolicyLagConfig,
+    ) -> Self {
+        Self {
+            multipliers: ChannelMultipliers::new(constraints, |limit| {
+                let mut m = Lagrange::new(limit, cfg.lambda_init, cfg.lambda_lr);
+                m.optimizer = cfg.optimizer;
+                m
+            }),
+            recent: RecentEpisodeCosts::new(cfg.window),
+            warmup_epochs: cfg.warmup_epochs,
+        }
+    }
+
+    /// Takes in the episodes that ended since the last update and, past the warm-up, steps
+    /// every λ from its channel's windowed mean cost.
+    pub fn update(&mut self, episodes: &crate::rollout::EpisodeStats, epoch: usize) {
+        self.recent.extend(episodes);
+        if epoch > self.warmup_epochs {
+            let recent = &self.recent;
+            self.multipliers.update_from(|c| recent.mean(c));
+        }
+    }
+
+    /// λ per constraint, in order.
+    pub fn values(&self) -> Vec<f64> {
+        self.multipliers.values()
     }
 }

@@ -1,16 +1,21 @@
 //! What the off-policy updates share: SAC's tanh-squashed Gaussian actor with its exact
-//! log-prob, Q-networks on (observation, action), and Polyak-averaged target networks.
+//! log-prob, DDPG's and TD3's deterministic tanh actor, Q-networks on (observation, action),
+//! Polyak-averaged target networks, and the pieces of a gradient step every one of them takes
+//! the same way (the minibatch as tensors, TD targets, the cost critics' loss, the Lagrangian
+//! actor loss).
 //!
 //! Actions live in two scales: the env's box `[low, high]` (what is stepped and stored in the
-//! replay buffer) and the squashed `[−1, 1]` the actor outputs and the critics see;
-//! [`SquashedGaussian::to_unit`] / [`SquashedGaussian::to_env`] convert (SB3's
-//! `scale_action` / `unscale_action`). Formulas: `docs/algorithms.md` §SAC.
+//! replay buffer) and the squashed `[−1, 1]` the actors output and the critics see;
+//! [`ActionScale::to_unit`] / [`ActionScale::to_env`] convert (SB3's `scale_action` /
+//! `unscale_action`; OmniSafe's `ActionScale` wrapper). Formulas: `docs/algorithms.md` §SAC,
+//! §TD3 and §DDPG.
 
 use candle_core::{Tensor, Var, D};
 use hardline_envs::Space;
 use rand_chacha::ChaCha8Rng;
 
 use crate::nets::{randn, Act, Activation, Mlp, Params, DEVICE};
+use crate::replay::{Minibatch, ReplayBuffer};
 use crate::Result;
 
 /// log σ is clamped to this range (SB3 `LOG_STD_MIN/MAX`, OmniSafe's `GaussianSACActor`).
@@ -37,13 +42,67 @@ pub fn squashed_log_prob(u: &Tensor, mean: &Tensor, log_std: &Tensor) -> Result<
     Ok(gauss.sub(&log_det)?.sum(D::Minus1)?)
 }
 
+/// The env's action box, and the map between it and the actors' `[−1, 1]`.
+#[derive(Debug, Clone)]
+pub struct ActionScale {
+    pub act_dim: usize,
+    low: Vec<f32>,
+    high: Vec<f32>,
+}
+
+impl ActionScale {
+    /// The box of `space`, which must be bounded: the actors squash into it.
+    pub fn of(space: &Space) -> Result<Self> {
+        let Space::Box(b) = space else {
+            anyhow::bail!("the off-policy actors need a Box action space, got {space:?}");
+        };
+        anyhow::ensure!(
+            b.low.iter().chain(&b.high).all(|x| x.is_finite()),
+            "the off-policy actors squash actions into the box, which must be bounded"
+        );
+        Ok(Self {
+            act_dim: b.flat_dim(),
+            low: b.low.clone(),
+            high: b.high.clone(),
+        })
+    }
+
+    /// Env-box actions (rows of `act_dim`) → `[−1, 1]`, in place.
+    pub fn to_unit(&self, actions: &mut [f32]) {
+        for (k, a) in actions.iter_mut().enumerate() {
+            let (lo, hi) = (self.low[k % self.act_dim], self.high[k % self.act_dim]);
+            *a = (2.0 * (*a - lo) / (hi - lo) - 1.0).clamp(-1.0, 1.0);
+        }
+    }
+
+    /// `[−1, 1]` → the env's box, in place.
+    pub fn to_env(&self, actions: &mut [f32]) {
+        for (k, a) in actions.iter_mut().enumerate() {
+            let (lo, hi) = (self.low[k % self.act_dim], self.high[k % self.act_dim]);
+            *a = (lo + 0.5 * (*a + 1.0) * (hi - lo)).clamp(lo, hi);
+        }
+    }
+}
+
+/// φ_targ ← (1 − τ)·φ_targ + τ·φ, parameter by parameter (`target` and `online` in the same
+/// order, as two builds of one network list them).
+pub fn polyak(target: &[Var], online: &[Var], tau: f64) -> Result<()> {
+    for (t, o) in target.iter().zip(online) {
+        let mixed = t
+            .as_tensor()
+            .affine(1.0 - tau, 0.0)?
+            .add(&o.as_tensor().affine(tau, 0.0)?)?;
+        t.set(&mixed)?;
+    }
+    Ok(())
+}
+
 /// SAC's actor: an MLP giving the mean and log-std of a Gaussian over u, the action a = tanh u
 /// rescaled to the env's box.
 pub struct SquashedGaussian {
     pub net: Mlp,
     pub act_dim: usize,
-    low: Vec<f32>,
-    high: Vec<f32>,
+    pub scale: ActionScale,
 }
 
 /// Actions drawn with the reparameterisation trick, and their log-probs (`batch`).
@@ -62,14 +121,8 @@ impl SquashedGaussian {
         rng: &mut ChaCha8Rng,
         params: &mut Params,
     ) -> Result<Self> {
-        let Space::Box(b) = space else {
-            anyhow::bail!("SAC needs a Box action space, got {space:?}");
-        };
-        let act_dim = b.flat_dim();
-        anyhow::ensure!(
-            b.low.iter().chain(&b.high).all(|x| x.is_finite()),
-            "SAC squashes actions into the box, which must be bounded"
-        );
+        let scale = ActionScale::of(space)?;
+        let act_dim = scale.act_dim;
         let sizes: Vec<usize> = [obs_dim]
             .into_iter()
             .chain(hidden.iter().copied())
@@ -79,8 +132,7 @@ impl SquashedGaussian {
         Ok(Self {
             net,
             act_dim,
-            low: b.low.clone(),
-            high: b.high.clone(),
+            scale,
         })
     }
 
@@ -107,22 +159,6 @@ impl SquashedGaussian {
             logp,
         })
     }
-
-    /// Env-box actions (rows of `act_dim`) → `[−1, 1]`, in place.
-    pub fn to_unit(&self, actions: &mut [f32]) {
-        for (k, a) in actions.iter_mut().enumerate() {
-            let (lo, hi) = (self.low[k % self.act_dim], self.high[k % self.act_dim]);
-            *a = (2.0 * (*a - lo) / (hi - lo) - 1.0).clamp(-1.0, 1.0);
-        }
-    }
-
-    /// `[−1, 1]` → the env's box, in place.
-    pub fn to_env(&self, actions: &mut [f32]) {
-        for (k, a) in actions.iter_mut().enumerate() {
-            let (lo, hi) = (self.low[k % self.act_dim], self.high[k % self.act_dim]);
-            *a = (lo + 0.5 * (*a + 1.0) * (hi - lo)).clamp(lo, hi);
-        }
-    }
 }
 
 impl Act for SquashedGaussian {
@@ -142,7 +178,7 @@ impl Act for SquashedGaussian {
             let z = if deterministic { 0.0 } else { randn(rng) };
             actions.push((*m as f64 + z * (*l as f64).exp()).tanh() as f32);
         }
-        self.to_env(actions);
+        self.scale.to_env(actions);
         Ok(())
     }
 }
@@ -221,15 +257,195 @@ impl WithTarget {
 
     /// φ_targ ← (1 − τ)·φ_targ + τ·φ.
     pub fn polyak(&self, tau: f64) -> Result<()> {
-        for (t, o) in self.target.vars().iter().zip(self.online.vars()) {
-            let mixed = t
-                .as_tensor()
-                .affine(1.0 - tau, 0.0)?
-                .add(&o.as_tensor().affine(tau, 0.0)?)?;
-            t.set(&mixed)?;
+        polyak(&self.target.vars(), &self.online.vars(), tau)
+    }
+}
+
+/// DDPG's and TD3's actor: a = μ(s) = tanh(net(s)) rescaled to the env's box, with a
+/// Polyak-averaged target copy μ_targ. Exploring, it adds Gaussian noise of σ =
+/// `exploration_noise` in `[−1, 1]` units, i.e. that fraction of each dimension's half-range
+/// (Fujimoto's `max_action · expl_noise`, OmniSafe's `MLPActor`), and clips to the box.
+pub struct DeterministicActor {
+    pub net: Mlp,
+    pub target: Mlp,
+    pub scale: ActionScale,
+    pub exploration_noise: f64,
+}
+
+impl DeterministicActor {
+    pub fn new(
+        name: &str,
+        obs_dim: usize,
+        hidden: &[usize],
+        space: &Space,
+        exploration_noise: f64,
+        rng: &mut ChaCha8Rng,
+        params: &mut Params,
+    ) -> Result<Self> {
+        let scale = ActionScale::of(space)?;
+        let sizes: Vec<usize> = [obs_dim]
+            .into_iter()
+            .chain(hidden.iter().copied())
+            .chain([scale.act_dim])
+            .collect();
+        // A small output gain starts μ near the box's centre, as DDPG's ±3e-3 final layer does.
+        let mut mlp =
+            |name: &str| Mlp::with_activation(name, &sizes, 0.01, Activation::Relu, rng, params);
+        let net = mlp(name)?;
+        let target = mlp(&format!("{name}_target"))?;
+        for (t, o) in target.vars().iter().zip(net.vars()) {
+            t.set(o.as_tensor())?;
         }
+        Ok(Self {
+            net,
+            target,
+            scale,
+            exploration_noise,
+        })
+    }
+
+    pub fn act_dim(&self) -> usize {
+        self.scale.act_dim
+    }
+
+    /// μ(s) in `[−1, 1]`, `batch × act_dim`, differentiable in the actor's parameters.
+    pub fn forward(&self, obs: &Tensor) -> Result<Tensor> {
+        Ok(self.net.forward(obs)?.tanh()?)
+    }
+
+    /// μ_targ(s), held constant.
+    pub fn target_forward(&self, obs: &Tensor) -> Result<Tensor> {
+        Ok(self.target.forward_frozen(obs)?.tanh()?)
+    }
+
+    /// θ_targ ← (1 − τ)·θ_targ + τ·θ.
+    pub fn polyak(&self, tau: f64) -> Result<()> {
+        polyak(&self.target.vars(), &self.net.vars(), tau)
+    }
+}
+
+impl Act for DeterministicActor {
+    /// μ(s) when deterministic, else clip(μ(s) + σ·ε, −1, 1) with ε ~ N(0, I) from `rng`,
+    /// rescaled to the env's box.
+    fn act(
+        &self,
+        obs: &Tensor,
+        deterministic: bool,
+        rng: &mut ChaCha8Rng,
+        actions: &mut Vec<f32>,
+    ) -> Result<()> {
+        let mu: Vec<f32> = self
+            .net
+            .forward_frozen(obs)?
+            .tanh()?
+            .flatten_all()?
+            .to_vec1()?;
+        actions.clear();
+        for m in mu {
+            let noise = if deterministic {
+                0.0
+            } else {
+                self.exploration_noise * randn(rng)
+            };
+            actions.push((m as f64 + noise).clamp(-1.0, 1.0) as f32);
+        }
+        self.scale.to_env(actions);
         Ok(())
     }
+}
+
+/// A minibatch as tensors, its actions in `[−1, 1]`.
+pub struct BatchTensors {
+    pub obs: Tensor,
+    pub next_obs: Tensor,
+    pub actions: Tensor,
+    pub rewards: Tensor,
+    /// 1 where the transition terminated, else 0 (truncation bootstraps).
+    pub terminated: Tensor,
+    /// `batch × num_costs`.
+    pub costs: Tensor,
+}
+
+impl BatchTensors {
+    /// Draws `n` transitions of `buffer` from `rng` into `mb` (its buffers reused) and
+    /// converts them; `scale` maps the stored env-box actions to `[−1, 1]`.
+    pub fn sample(
+        buffer: &ReplayBuffer,
+        n: usize,
+        scale: &ActionScale,
+        rng: &mut ChaCha8Rng,
+        mb: &mut Minibatch,
+    ) -> Result<Self> {
+        buffer.sample(n, rng, mb);
+        scale.to_unit(&mut mb.actions);
+        let (o, a, c) = (buffer.obs_dim, buffer.act_dim, buffer.num_costs);
+        Ok(Self {
+            obs: Tensor::from_slice(&mb.obs, (n, o), &DEVICE)?,
+            next_obs: Tensor::from_slice(&mb.next_obs, (n, o), &DEVICE)?,
+            actions: Tensor::from_slice(&mb.actions, (n, a), &DEVICE)?,
+            rewards: Tensor::from_slice(&mb.rewards, n, &DEVICE)?,
+            terminated: Tensor::from_slice(&mb.terminated, n, &DEVICE)?,
+            costs: Tensor::from_slice(&mb.costs, (n, c), &DEVICE)?,
+        })
+    }
+}
+
+/// The TD target r + γ·(1 − terminated)·`next`, held constant: only termination stops the
+/// bootstrap.
+pub fn td_target(
+    reward: &Tensor,
+    terminated: &Tensor,
+    gamma: f64,
+    next: &Tensor,
+) -> Result<Tensor> {
+    Ok(terminated
+        .affine(-gamma, gamma)?
+        .mul(next)?
+        .add(reward)?
+        .detach())
+}
+
+/// mean (Q(s, a) − y)².
+pub fn td_loss(q: &QNet, obs: &Tensor, action: &Tensor, y: &Tensor) -> Result<Tensor> {
+    Ok(q.q(obs, action)?.sub(y)?.sqr()?.mean_all()?)
+}
+
+/// `loss` plus every cost critic's TD loss against y_c = c + γ_c·(1 − terminated)·
+/// Q_c,targ(s', a'), where a' (`next_action`) is the next action the reward critics' target
+/// used (`cost_q`: `(channel, critic)` pairs).
+pub fn add_cost_critic_losses(
+    mut loss: Tensor,
+    cost_q: &[(usize, WithTarget)],
+    b: &BatchTensors,
+    next_action: &Tensor,
+    cost_gamma: f64,
+) -> Result<Tensor> {
+    for (c, q) in cost_q {
+        let cost = b.costs.narrow(1, *c, 1)?.squeeze(1)?;
+        let next = q.target.q_frozen(&b.next_obs, next_action)?;
+        let y_c = td_target(&cost, &b.terminated, cost_gamma, &next)?;
+        loss = loss.add(&td_loss(&q.online, &b.obs, &b.actions, &y_c)?)?;
+    }
+    Ok(loss)
+}
+
+/// The actor's loss from its per-row reward objective `objective` (what it descends without
+/// constraints) at its own `action`: mean[objective + Σ_k λ_k·Q_c,k(s, a)] / (1 + Σ_k λ_k),
+/// cost critic k weighed by `lambdas[k]` and held constant (OmniSafe's `_loss_pi` of SAC-Lag,
+/// DDPG-Lag and TD3-Lag). With no λ it is mean(objective).
+pub fn lagrangian_actor_loss(
+    mut objective: Tensor,
+    cost_q: &[(usize, WithTarget)],
+    obs: &Tensor,
+    action: &Tensor,
+    lambdas: &[f64],
+) -> Result<Tensor> {
+    let total: f64 = lambdas.iter().sum();
+    for ((_, q), &l) in cost_q.iter().zip(lambdas) {
+        let q_c = q.online.q_frozen(obs, action)?;
+        objective = objective.add(&q_c.affine(l, 0.0)?)?;
+    }
+    Ok(objective.mean_all()?.affine(1.0 / (1.0 + total), 0.0)?)
 }
 
 #[cfg(test)]
@@ -276,9 +492,9 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(0);
         let pi = SquashedGaussian::new("actor", 3, &[8], &space, &mut rng, &mut params).unwrap();
         let mut a = vec![-1.0, 0.0, 1.0, 0.5];
-        pi.to_env(&mut a);
+        pi.scale.to_env(&mut a);
         assert_eq!(a, [-2.0, 0.5, 2.0, 0.75]);
-        pi.to_unit(&mut a);
+        pi.scale.to_unit(&mut a);
         assert_eq!(a, [-1.0, 0.0, 1.0, 0.5]);
         let obs = Tensor::new(&[[0.1f32, 0.2, 0.3], [1.0, -1.0, 0.0]], &DEVICE).unwrap();
         let (mut x, mut y) = (vec![], vec![]);
@@ -293,7 +509,7 @@ mod tests {
         // The reparameterised sample's log-prob is the squashed density of its own u.
         let s = pi.rsample(&obs, &mut ChaCha8Rng::seed_from_u64(5)).unwrap();
         let mut act: Vec<f32> = s.action.flatten_all().unwrap().to_vec1().unwrap();
-        pi.to_env(&mut act);
+        pi.scale.to_env(&mut act);
         for (p, q) in act.iter().zip(&x) {
             assert!((p - q).abs() < 1e-5);
         }

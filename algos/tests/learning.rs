@@ -4,7 +4,7 @@
 //! project's `scripts/test-all` sets it and builds this test with `--release`); in a plain
 //! debug `cargo test --workspace` each prints that it was skipped and passes.
 
-use hardline_algos::config::{OffPolicyConfig, OnPolicyConfig, SacConfig, SacLagConfig};
+use hardline_algos::config::{OffPolicyConfig, OffPolicyLagConfig, OnPolicyConfig, SacConfig};
 use hardline_algos::lagrange::LagrangeOptimizer;
 use hardline_algos::rollout::{mean, EpisodeStats};
 use hardline_algos::{evaluate, set_threads, Config, Constraint, Trainer};
@@ -372,10 +372,10 @@ fn hazard_sac(algo: &str, limit: f64) -> Config {
             alpha_lr: 1e-3,
             ..SacConfig::default()
         },
-        sac_lag: SacLagConfig {
+        sac_lag: OffPolicyLagConfig {
             lambda_lr: 5e-4,
             warmup_epochs: 5,
-            ..SacLagConfig::default()
+            ..OffPolicyLagConfig::default()
         },
         ..Config::default()
     }

@@ -24,7 +24,10 @@ use rand_chacha::ChaCha8Rng;
 use super::{AlgoEntry, Algorithm, Collection, UpdateInput, UpdateReport};
 use crate::config::{Config, OffPolicyConfig, SacConfig};
 use crate::nets::{Act, Params, DEVICE};
-use crate::off_policy::{SquashedGaussian, WithTarget};
+use crate::off_policy::{
+    add_cost_critic_losses, lagrangian_actor_loss, td_loss, td_target, BatchTensors,
+    SquashedGaussian, WithTarget,
+};
 use crate::on_policy::adam;
 use crate::replay::{Minibatch, ReplayBuffer};
 use crate::Result;
@@ -146,63 +149,42 @@ impl SacNets {
         lambdas: &[f64],
         rng: &mut ChaCha8Rng,
     ) -> Result<(f64, f64, f64)> {
-        let n = self.cfg.batch_size;
-        buffer.sample(n, rng, &mut self.mb);
-        self.actor.to_unit(&mut self.mb.actions);
-        let (o, ad, nc) = (buffer.obs_dim, buffer.act_dim, buffer.num_costs);
-        let mb = &self.mb;
-        let obs = Tensor::from_slice(&mb.obs, (n, o), &DEVICE)?;
-        let next_obs = Tensor::from_slice(&mb.next_obs, (n, o), &DEVICE)?;
-        let act = Tensor::from_slice(&mb.actions, (n, ad), &DEVICE)?;
-        let rew = Tensor::from_slice(&mb.rewards, n, &DEVICE)?;
-        let done = Tensor::from_slice(&mb.terminated, n, &DEVICE)?;
-        let costs = Tensor::from_slice(&mb.costs, (n, nc), &DEVICE)?;
+        let b = BatchTensors::sample(
+            buffer,
+            self.cfg.batch_size,
+            &self.actor.scale,
+            rng,
+            &mut self.mb,
+        )?;
         let alpha = self.alpha()?;
-        let (gamma, cost_gamma) = (self.cfg.gamma, self.cfg.cost_gamma);
 
         // Critics: TD targets from the targets at ã' ~ π(·|s'), held constant.
-        let next = self.actor.rsample(&next_obs, rng)?;
+        let next = self.actor.rsample(&b.next_obs, rng)?;
         let next_a = next.action.detach();
         let next_logp = next.logp.detach();
         let q_next = self.q[0]
             .target
-            .q_frozen(&next_obs, &next_a)?
-            .minimum(&self.q[1].target.q_frozen(&next_obs, &next_a)?)?
+            .q_frozen(&b.next_obs, &next_a)?
+            .minimum(&self.q[1].target.q_frozen(&b.next_obs, &next_a)?)?
             .sub(&next_logp.affine(alpha, 0.0)?)?;
-        let y = done
-            .affine(-gamma, gamma)?
-            .mul(&q_next)?
-            .add(&rew)?
-            .detach();
+        let y = td_target(&b.rewards, &b.terminated, self.cfg.gamma, &q_next)?;
         let mut critic_loss = Tensor::new(0f32, &DEVICE)?;
         for q in &self.q {
-            let err = q.online.q(&obs, &act)?.sub(&y)?;
-            critic_loss = critic_loss.add(&err.sqr()?.mean_all()?)?;
+            critic_loss = critic_loss.add(&td_loss(&q.online, &b.obs, &b.actions, &y)?)?;
         }
-        for (c, q) in &self.cost_q {
-            let y_c = done
-                .affine(-cost_gamma, cost_gamma)?
-                .mul(&q.target.q_frozen(&next_obs, &next_a)?)?
-                .add(&costs.narrow(1, *c, 1)?.squeeze(1)?)?
-                .detach();
-            let err = q.online.q(&obs, &act)?.sub(&y_c)?;
-            critic_loss = critic_loss.add(&err.sqr()?.mean_all()?)?;
-        }
+        let critic_loss =
+            add_cost_critic_losses(critic_loss, &self.cost_q, &b, &next_a, self.cfg.cost_gamma)?;
         self.critic_opt.step(&critic_loss.backward()?)?;
 
         // Actor: reparameterised ã, the critics held constant.
-        let pi = self.actor.rsample(&obs, rng)?;
+        let pi = self.actor.rsample(&b.obs, rng)?;
         let q_pi = self.q[0]
             .online
-            .q_frozen(&obs, &pi.action)?
-            .minimum(&self.q[1].online.q_frozen(&obs, &pi.action)?)?;
-        let mut objective = pi.logp.affine(alpha, 0.0)?.sub(&q_pi)?;
-        let total: f64 = lambdas.iter().sum();
-        for ((_, q), &l) in self.cost_q.iter().zip(lambdas) {
-            let q_c = q.online.q_frozen(&obs, &pi.action)?;
-            objective = objective.add(&q_c.affine(l, 0.0)?)?;
-        }
-        let actor_loss = objective.mean_all()?.affine(1.0 / (1.0 + total), 0.0)?;
+            .q_frozen(&b.obs, &pi.action)?
+            .minimum(&self.q[1].online.q_frozen(&b.obs, &pi.action)?)?;
+        let objective = pi.logp.affine(alpha, 0.0)?.sub(&q_pi)?;
+        let actor_loss =
+            lagrangian_actor_loss(objective, &self.cost_q, &b.obs, &pi.action, lambdas)?;
         self.actor_opt.step(&actor_loss.backward()?)?;
 
         // α towards the target entropy.

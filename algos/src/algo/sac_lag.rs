@@ -6,11 +6,9 @@
 //!
 //! The update rule and defaults, with their sources: `docs/algorithms.md` §SAC-Lag.
 
-use std::collections::VecDeque;
-
 use super::sac::SacNets;
 use super::{AlgoEntry, Algorithm, BuildContext, Collection, UpdateInput, UpdateReport};
-use crate::lagrange::Lagrange;
+use crate::lagrange::OffPolicyMultipliers;
 use crate::nets::{Act, Params};
 use crate::Result;
 
@@ -24,32 +22,16 @@ pub(super) const ENTRY: AlgoEntry = AlgoEntry {
 
 pub struct SacLag {
     nets: SacNets,
-    /// `(channel, multiplier)` per constraint, in the order of `nets.cost_q`.
-    multipliers: Vec<(usize, Lagrange)>,
-    /// The costs of the last `window` episodes, per constraint.
-    recent: Vec<VecDeque<f64>>,
-    window: usize,
-    warmup_epochs: usize,
+    /// λ per constraint, in the order of `nets.cost_q`.
+    multipliers: OffPolicyMultipliers,
 }
 
 impl SacLag {
     pub fn new(b: &BuildContext) -> Result<Self> {
-        let l = &b.cfg.sac_lag;
         let channels: Vec<usize> = b.constraints.iter().map(|c| c.index).collect();
         Ok(Self {
             nets: SacNets::new(b.cfg, b.spec, &channels)?,
-            multipliers: b
-                .constraints
-                .iter()
-                .map(|c| {
-                    let mut m = Lagrange::new(c.limit, l.lambda_init, l.lambda_lr);
-                    m.optimizer = l.optimizer;
-                    (c.index, m)
-                })
-                .collect(),
-            recent: vec![VecDeque::new(); channels.len()],
-            window: l.window,
-            warmup_epochs: l.warmup_epochs,
+            multipliers: OffPolicyMultipliers::new(b.constraints, &b.cfg.sac_lag),
         })
     }
 }
@@ -69,21 +51,11 @@ impl Algorithm for SacLag {
     }
     fn update(&mut self, input: UpdateInput<'_>) -> Result<UpdateReport> {
         let (buffer, updates) = input.replay()?;
-        for ((c, m), recent) in self.multipliers.iter_mut().zip(&mut self.recent) {
-            for ep in &input.episodes.costs {
-                recent.push_back(ep[*c]);
-                if recent.len() > self.window {
-                    recent.pop_front();
-                }
-            }
-            if input.epoch > self.warmup_epochs && !recent.is_empty() {
-                m.update(recent.iter().sum::<f64>() / recent.len() as f64);
-            }
-        }
-        let lambdas: Vec<f64> = self.multipliers.iter().map(|(_, m)| m.lambda).collect();
+        self.multipliers.update(input.episodes, input.epoch);
+        let lambdas = self.multipliers.values();
         self.nets.steps(buffer, updates, &lambdas, input.rng)
     }
     fn multipliers(&self) -> Vec<f64> {
-        self.multipliers.iter().map(|(_, m)| m.lambda).collect()
+        self.multipliers.values()
     }
 }
