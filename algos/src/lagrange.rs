@@ -173,6 +173,50 @@ mod tests {
         assert!(adam[..3].iter().all(|&l| l == 0.0), "{adam:?}");
     }
 
+    /// λ holds through the warm-up epochs, then follows the mean of the last `window`
+    /// episodes only: here the old expensive episodes have left the window, so λ falls.
+    #[test]
+    fn off_policy_multipliers_wait_for_the_warm_up_and_read_the_last_window() {
+        let spec = hardline_envs::Registry::builtin()
+            .make("hazard-point-v0", &serde_json::Value::Null)
+            .unwrap()
+            .spec()
+            .clone();
+        let constraints = crate::constraint::Constraints::resolve(
+            &[crate::constraint::Constraint::on_channel(0, 2.0)],
+            &spec,
+        )
+        .unwrap();
+        let cfg = crate::config::OffPolicyLagConfig {
+            lambda_init: 0.5,
+            lambda_lr: 0.1,
+            optimizer: LagrangeOptimizer::Sgd,
+            warmup_epochs: 1,
+            window: 3,
+        };
+        let mut m = OffPolicyMultipliers::new(&constraints, &cfg);
+        let episodes = |costs: &[f64]| crate::rollout::EpisodeStats {
+            returns: vec![0.0; costs.len()],
+            costs: costs.iter().map(|&c| vec![c]).collect(),
+            lengths: vec![1; costs.len()],
+            successes: vec![false; costs.len()],
+            collisions: vec![false; costs.len()],
+        };
+        for epoch in 0..=1 {
+            m.update(&episodes(&[10.0, 10.0]), epoch);
+            assert_eq!(m.values(), [0.5], "epoch {epoch} is in the warm-up");
+        }
+        // Window: 10, 10, 1 → mean 7, violation 5: λ = 0.5 + 0.1·5.
+        m.update(&episodes(&[1.0]), 2);
+        assert!((m.values()[0] - 1.0).abs() < 1e-12, "{:?}", m.values());
+        // Window: 1, 0, 0 → mean 1/3 < 2: λ falls by 0.1·(5/3).
+        m.update(&episodes(&[0.0, 0.0]), 2);
+        assert!((m.values()[0] - (1.0 - 0.1 * 5.0 / 3.0)).abs() < 1e-12);
+        // No new episode: λ steps again from the same window (OmniSafe reads the logger's).
+        m.update(&episodes(&[]), 3);
+        assert!((m.values()[0] - (1.0 - 0.2 * 5.0 / 3.0)).abs() < 1e-12);
+    }
+
     #[test]
     fn pid_settles_with_less_cost_overshoot_than_pure_integral() {
         let mut pid = PidLagrange::new(5.0, 0.1, 0.01, 0.01, 0.0);

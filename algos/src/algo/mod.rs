@@ -20,22 +20,29 @@ use crate::rollout::{EpisodeStats, Rollout};
 use crate::Result;
 
 mod cpo;
+mod ddpg;
+mod ddpg_lag;
 mod pg_penalty;
 mod pid_lag;
 mod ppo;
 mod ppo_lag;
 mod sac;
 mod sac_lag;
+mod td3;
+mod td3_lag;
 mod trpo;
 mod trpo_lag;
 
 pub use cpo::{cpo_step, Cpo};
+pub use ddpg::{Ddpg, DeterministicNets, DeterministicOptions};
+pub use ddpg_lag::DdpgLag;
 pub use pg_penalty::{penalty, PgPenalty};
 pub use pid_lag::PidLag;
 pub use ppo::{clipped_passes, Ppo, PpoParams};
 pub use ppo_lag::PpoLag;
 pub use sac::{Sac, SacNets};
 pub use sac_lag::SacLag;
+pub use td3::{smooth, smoothed};
 pub use trpo::{natural_gradient_step, NaturalGradientStats, Trpo, TrpoParams};
 pub use trpo_lag::TrpoLag;
 
@@ -178,6 +185,10 @@ pub const REGISTRY: &[AlgoEntry] = &[
     pg_penalty::ENTRY,
     sac::ENTRY,
     sac_lag::ENTRY,
+    td3::ENTRY,
+    td3_lag::ENTRY,
+    ddpg::ENTRY,
+    ddpg_lag::ENTRY,
 ];
 
 /// The entry named `name`; an unknown name is an error that lists the known ones.
