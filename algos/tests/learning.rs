@@ -419,3 +419,64 @@ fn hazard_robot_sac_violates_and_sac_lag_keeps_the_limit() {
     assert!(success >= 0.7, "SAC-Lag success {success}");
     assert!(lambdas.iter().all(|l| *l >= 0.0), "{lambdas:?}");
 }
+
+/// TD3 on `pendulum-v1` with SAC's test budget and networks (`pendulum_sac`): 2e4 steps, lr
+/// 1e-3, 64×64, one gradient step per env step after 1,000 uniform warm-up steps; the rest
+/// OmniSafe's `TD3.yaml` (exploration σ 0.1, smoothing σ 0.2 clipped at 0.5, policy delay 2, τ
+/// 0.005, γ 0.99, batch 256). Calibrated once: deterministic return over 10 episodes −112.0
+/// (seed 0; seeds 1 and 2 with the same config −108.6 and −109.8) against the issue's −250 at
+/// 3e4 (RL-Zoo's TD3 on Pendulum-v1: lr 1e-3, γ 0.98, 400×300, 2e4 steps).
+#[test]
+fn td3_swings_up_the_pendulum_within_2e4_steps() {
+    if !enabled("td3_pendulum") {
+        return;
+    }
+    let mut cfg = pendulum_sac();
+    cfg.algo = "td3".into();
+    cfg.off_policy.warmup_steps = 1000;
+    let t = train(cfg);
+    let s = eval(&t, 10, true);
+    let ret = s.mean_return().unwrap();
+    eprintln!(
+        "pendulum TD3 deterministic return {ret} over {} episodes",
+        s.len()
+    );
+    assert!(ret >= -250.0, "mean return {ret}");
+}
+
+/// Not yet met, so ignored (run it with `-- --ignored`; about 5 minutes on 2 busy cores):
+/// calibrated on the first working TD3-Lag with SAC-Lag's hazard budget (`hazard_sac`: 3e4
+/// steps, 4 instances, 64×64, lr 1e-3, λ lr 5e-4 after 5 epochs), seed 0. TD3 takes the
+/// straight path from epoch 2 (cost ≈ 8.4, success 1.0) and collapses after epoch 11 (last
+/// epoch cost 46.8, success 0.14): ≥ 2×d met. TD3-Lag: λ rises from epoch 6 to 0.86 (epoch 8),
+/// then falls to 0.46; the cost is 0 from epoch 8 on (≤ 1.5×d: met) but success is 0 (≥ 0.7:
+/// not met) — like SAC-Lag, it leaves the hazard but does not find the detour in this budget.
+/// λ ≥ 0 held throughout.
+#[test]
+#[ignore = "TD3-Lag reaches the cost limit but not success ≥ 0.7 within 3e4 steps yet (issue #12)"]
+fn hazard_robot_td3_violates_and_td3_lag_keeps_the_limit() {
+    if !enabled("hazard_robot_td3") {
+        return;
+    }
+    let d = 2.0;
+    let hazard_td3 = |algo: &str| {
+        let mut cfg = hazard_sac(algo, d);
+        cfg.ddpg_lag = cfg.sac_lag.clone();
+        cfg
+    };
+    let td3 = train(hazard_td3("td3"));
+    let (td3_ret, td3_cost) = last(&td3, 20);
+    eprintln!("hazard TD3: return {td3_ret} cost {td3_cost}");
+    let t = train(hazard_td3("td3-lag"));
+    let (ret, cost) = last(&t, 20);
+    let k = t.history.len().saturating_sub(20);
+    let success = rate(&t.history.successes[k..]);
+    eprintln!(
+        "hazard TD3-Lag: return {ret} cost {cost} success {success} λ {:?}",
+        t.multipliers()
+    );
+    assert!(td3_cost >= 2.0 * d, "unconstrained cost {td3_cost} < 2×{d}");
+    assert!(cost <= 1.5 * d, "TD3-Lag cost {cost}");
+    assert!(success >= 0.7, "TD3-Lag success {success}");
+    assert!(t.multipliers().iter().all(|l| *l >= 0.0));
+}
