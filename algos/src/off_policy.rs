@@ -522,6 +522,37 @@ mod tests {
     }
 
     #[test]
+    fn the_deterministic_actor_starts_equal_to_its_target_and_polyak_moves_it_by_tau() {
+        let space = Space::Box(BoxSpace::uniform(2, -2.0, 2.0));
+        let mut params = Params::new();
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        let pi =
+            DeterministicActor::new("actor", 3, &[4], &space, 0.1, &mut rng, &mut params).unwrap();
+        let flat = |m: &Mlp| -> Vec<f32> {
+            m.vars()
+                .iter()
+                .flat_map(|v| {
+                    v.as_tensor()
+                        .flatten_all()
+                        .unwrap()
+                        .to_vec1::<f32>()
+                        .unwrap()
+                })
+                .collect()
+        };
+        assert_eq!(flat(&pi.net), flat(&pi.target));
+        assert!(params.contains_key("actor_target.1.bias"));
+        let before = flat(&pi.target);
+        for v in pi.net.vars() {
+            v.set(&v.as_tensor().affine(1.0, 2.0).unwrap()).unwrap();
+        }
+        pi.polyak(0.005).unwrap();
+        for (t, b) in flat(&pi.target).iter().zip(&before) {
+            assert!((t - (b + 0.01)).abs() < 1e-6, "{t} vs {b} + 0.005·2");
+        }
+    }
+
+    #[test]
     fn polyak_moves_targets_by_tau() {
         let mut params = Params::new();
         let mut rng = ChaCha8Rng::seed_from_u64(0);

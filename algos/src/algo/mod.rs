@@ -55,7 +55,8 @@ pub enum Collection {
     Epoch { snapshots: bool },
     /// Off-policy: every transition goes into a replay buffer of `capacity`; the first
     /// `warmup_steps` env steps take uniform random actions and trigger no update; after them,
-    /// every `update_every` env steps the algorithm acts with its stochastic actor and gets
+    /// the algorithm acts with its exploring actor (SAC's samples, DDPG's and TD3's μ(s) plus
+    /// noise: `act(.., deterministic = false, ..)`) and, every `update_every` env steps, gets
     /// `update_every × updates_per_step` gradient steps (the update-to-data ratio).
     Replay {
         capacity: usize,
