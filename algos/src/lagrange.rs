@@ -1,4 +1,6 @@
-//! Lagrange-multiplier updates: the gradient (Adam) form of PPO-Lag and the PID form.
+//! Lagrange-multiplier updates: the gradient (Adam) form of PPO-Lag and the PID form, one per
+//! constrained channel ([`ChannelMultipliers`]), and the off-policy Lagrangians' schedule of
+//! them ([`OffPolicyMultipliers`]).
 
 use std::collections::VecDeque;
 
@@ -171,6 +173,50 @@ mod tests {
         assert!(adam[..3].iter().all(|&l| l == 0.0), "{adam:?}");
     }
 
+    /// λ holds through the warm-up epochs, then follows the mean of the last `window`
+    /// episodes only: here the old expensive episodes have left the window, so λ falls.
+    #[test]
+    fn off_policy_multipliers_wait_for_the_warm_up_and_read_the_last_window() {
+        let spec = hardline_envs::Registry::builtin()
+            .make("hazard-point-v0", &serde_json::Value::Null)
+            .unwrap()
+            .spec()
+            .clone();
+        let constraints = crate::constraint::Constraints::resolve(
+            &[crate::constraint::Constraint::on_channel(0, 2.0)],
+            &spec,
+        )
+        .unwrap();
+        let cfg = crate::config::OffPolicyLagConfig {
+            lambda_init: 0.5,
+            lambda_lr: 0.1,
+            optimizer: LagrangeOptimizer::Sgd,
+            warmup_epochs: 1,
+            window: 3,
+        };
+        let mut m = OffPolicyMultipliers::new(&constraints, &cfg);
+        let episodes = |costs: &[f64]| crate::rollout::EpisodeStats {
+            returns: vec![0.0; costs.len()],
+            costs: costs.iter().map(|&c| vec![c]).collect(),
+            lengths: vec![1; costs.len()],
+            successes: vec![false; costs.len()],
+            collisions: vec![false; costs.len()],
+        };
+        for epoch in 0..=1 {
+            m.update(&episodes(&[10.0, 10.0]), epoch);
+            assert_eq!(m.values(), [0.5], "epoch {epoch} is in the warm-up");
+        }
+        // Window: 10, 10, 1 → mean 7, violation 5: λ = 0.5 + 0.1·5.
+        m.update(&episodes(&[1.0]), 2);
+        assert!((m.values()[0] - 1.0).abs() < 1e-12, "{:?}", m.values());
+        // Window: 1, 0, 0 → mean 1/3 < 2: λ falls by 0.1·(5/3).
+        m.update(&episodes(&[0.0, 0.0]), 2);
+        assert!((m.values()[0] - (1.0 - 0.1 * 5.0 / 3.0)).abs() < 1e-12);
+        // No new episode: λ steps again from the same window (OmniSafe reads the logger's).
+        m.update(&episodes(&[]), 3);
+        assert!((m.values()[0] - (1.0 - 0.2 * 5.0 / 3.0)).abs() < 1e-12);
+    }
+
     #[test]
     fn pid_settles_with_less_cost_overshoot_than_pure_integral() {
         let mut pid = PidLagrange::new(5.0, 0.1, 0.01, 0.01, 0.0);
@@ -230,8 +276,13 @@ impl<M: Multiplier> ChannelMultipliers<M> {
     /// Steps every multiplier from its channel's mean cost over the episodes that ended; a
     /// channel with no ended episode keeps its λ.
     pub fn update(&mut self, episodes: &crate::rollout::EpisodeStats) {
+        self.update_from(|c| episodes.mean_cost(c));
+    }
+
+    /// Steps every multiplier from `cost(channel)`; a channel whose cost is `None` keeps its λ.
+    pub fn update_from(&mut self, cost: impl Fn(usize) -> Option<f64>) {
         for (c, m) in &mut self.0 {
-            if let Some(cost) = episodes.mean_cost(*c) {
+            if let Some(cost) = cost(*c) {
                 m.update(cost);
             }
         }
@@ -245,5 +296,81 @@ impl<M: Multiplier> ChannelMultipliers<M> {
     /// λ per constraint, in order.
     pub fn values(&self) -> Vec<f64> {
         self.0.iter().map(|(_, m)| m.value()).collect()
+    }
+}
+
+/// The cost vectors of the last `window` episodes that ended (OmniSafe's `Metrics/EpCost`
+/// logger window, `window_lens`).
+#[derive(Debug, Clone)]
+pub struct RecentEpisodeCosts {
+    window: usize,
+    costs: VecDeque<Vec<f64>>,
+}
+
+impl RecentEpisodeCosts {
+    pub fn new(window: usize) -> Self {
+        Self {
+            window,
+            costs: VecDeque::new(),
+        }
+    }
+
+    /// Adds the episodes that ended, dropping the oldest beyond the window.
+    pub fn extend(&mut self, episodes: &crate::rollout::EpisodeStats) {
+        for ep in &episodes.costs {
+            self.costs.push_back(ep.clone());
+            if self.costs.len() > self.window {
+                self.costs.pop_front();
+            }
+        }
+    }
+
+    /// The mean cost of `channel` over the window; `None` before any episode ended.
+    pub fn mean(&self, channel: usize) -> Option<f64> {
+        (!self.costs.is_empty())
+            .then(|| self.costs.iter().map(|ep| ep[channel]).sum::<f64>() / self.costs.len() as f64)
+    }
+}
+
+/// The multipliers of the off-policy Lagrangians (OmniSafe `sac_lag.py`, `ddpg_lag.py`,
+/// `td3_lag.py`): a [`Lagrange`] λ_c per constrained channel, stepped at every update from the
+/// mean cost of the last `window` episodes once more than `warmup_epochs` epochs have passed
+/// (OmniSafe: `if self._epoch > warmup_epochs`). `docs/algorithms.md` §SAC-Lag and §DDPG-Lag.
+#[derive(Debug, Clone)]
+pub struct OffPolicyMultipliers {
+    multipliers: ChannelMultipliers<Lagrange>,
+    recent: RecentEpisodeCosts,
+    warmup_epochs: usize,
+}
+
+impl OffPolicyMultipliers {
+    pub fn new(
+        constraints: &crate::constraint::Constraints,
+        cfg: &crate::config::OffPolicyLagConfig,
+    ) -> Self {
+        Self {
+            multipliers: ChannelMultipliers::new(constraints, |limit| {
+                let mut m = Lagrange::new(limit, cfg.lambda_init, cfg.lambda_lr);
+                m.optimizer = cfg.optimizer;
+                m
+            }),
+            recent: RecentEpisodeCosts::new(cfg.window),
+            warmup_epochs: cfg.warmup_epochs,
+        }
+    }
+
+    /// Takes in the episodes that ended since the last update and, past the warm-up, steps
+    /// every λ from its channel's windowed mean cost.
+    pub fn update(&mut self, episodes: &crate::rollout::EpisodeStats, epoch: usize) {
+        self.recent.extend(episodes);
+        if epoch > self.warmup_epochs {
+            let recent = &self.recent;
+            self.multipliers.update_from(|c| recent.mean(c));
+        }
+    }
+
+    /// λ per constraint, in order.
+    pub fn values(&self) -> Vec<f64> {
+        self.multipliers.values()
     }
 }
