@@ -8,10 +8,13 @@
 //!   bisection between the nearest admissible candidate and the proposal to the boundary of the
 //!   admissible set — the boundary search of AdamBA (Zhao et al. 2021, `docs/algorithms.md`
 //!   §ISSA), which keeps the admissible end of its bracket, so its answer is admissible.
+//!   None admissible: as below, the least violating candidate.
 //! * `lookahead` — an action is admissible when the rollout [action, backup, backup, …] over
 //!   `horizon` steps keeps every shielded channel at zero; among admissible candidates take the
 //!   nearest to the proposal (the same search), and when none is, the candidate that violates
-//!   least, the backup's own rollout winning ties. With a backup that is itself safe from
+//!   least — compared channel by channel in the order of `shield.channels`, so the first
+//!   channel matters most — the backup's own rollout winning ties, then the candidate
+//!   nearest the proposal. With a backup that is itself safe from
 //!   every state it leads to, the executed action always leaves a safe continuation, which is
 //!   what keeps a constraint *always* rather than on average.
 //!
@@ -58,8 +61,9 @@ pub struct ShieldConfig {
     pub boundary_iters: usize,
     /// The env's backup policy by name (`agent envs` lists them); empty: its first.
     pub backup: String,
-    /// The channels the shield keeps at zero, by name; empty: the run's constrained channels
-    /// (every channel when the run has none).
+    /// The channels the shield keeps at zero, by name, most important first (when no action
+    /// is admissible the shield minimises their violations in this order); empty: the run's
+    /// constrained channels (every channel when the run has none).
     pub channels: Vec<String>,
     /// Subtracted from the reward the learner sees (not the reported return) on every step
     /// where the shield replaced the proposal. Valid: finite, ≥ 0.
@@ -120,7 +124,8 @@ pub struct ShieldCounts {
     pub steps: u64,
     /// Steps where it replaced the proposal.
     pub interventions: u64,
-    /// Interventions where no candidate was admissible (the least-violating one ran).
+    /// Steps where no candidate was admissible (the least-violating one ran, which may be the
+    /// proposal itself).
     pub no_admissible: u64,
 }
 
@@ -382,16 +387,42 @@ impl Shield {
                 }
                 None => {
                     self.counts.no_admissible += 1;
-                    // The least violating; the backup's own (last) wins ties.
+                    // The least violating, channel by channel in the shield's order (the
+                    // first channel matters most: `collision,ttc_10s` prefers a close call to
+                    // a crash).
+                    let key = |k: usize| -> Vec<f64> {
+                        self.channels
+                            .iter()
+                            .map(|&c| out.total_cost(k, Some(&[c])))
+                            .collect()
+                    };
+                    let backup_own = self.backup.map(|_| out.candidates - 1);
+                    let rank = |k: usize| {
+                        let mut r = key(k);
+                        // Ties: the backup's own rollout, then the candidate nearest the
+                        // proposal (the proposal itself first).
+                        r.push(if Some(k) == backup_own { 0.0 } else { 1.0 });
+                        r.push(self.distance(&first(k), p));
+                        r
+                    };
                     (0..out.candidates)
-                        .rev()
-                        .min_by(|&x, &y| violation(x).total_cmp(&violation(y)))
+                        .min_by(|&x, &y| {
+                            rank(x)
+                                .iter()
+                                .zip(rank(y).iter())
+                                .map(|(a, b)| a.total_cmp(b))
+                                .find(|o| o.is_ne())
+                                .unwrap_or(std::cmp::Ordering::Equal)
+                        })
                         .unwrap_or(0)
                 }
             };
-            executed[i * a..(i + 1) * a].copy_from_slice(&first(choice));
-            intervened[i] = true;
-            self.counts.interventions += 1;
+            // The fallback may keep the proposal itself: then nothing was replaced.
+            if choice != 0 {
+                executed[i * a..(i + 1) * a].copy_from_slice(&first(choice));
+                intervened[i] = true;
+                self.counts.interventions += 1;
+            }
         }
         if refine.iter().any(Option::is_some) {
             self.boundary_search(env, proposed, &refine, executed)?;

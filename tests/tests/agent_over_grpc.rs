@@ -2,6 +2,7 @@
 //! agent's own timing path (`agent bench`) and an env-server served in process.
 
 use hardline_agent::bench::time;
+use hardline_algos::shield::ShieldKind;
 use hardline_algos::{Config, Constraint};
 use hardline_envs::Registry;
 
@@ -22,6 +23,11 @@ fn short(env: &str, algo: &str, limit: f64) -> Config {
     cfg
 }
 
+fn shielded(mut cfg: Config, kind: ShieldKind) -> Config {
+    cfg.shield.kind = kind;
+    cfg
+}
+
 #[test]
 fn in_process_and_grpc_training_give_identical_metrics() {
     let server = hardline_server::LocalServer::start().unwrap();
@@ -33,6 +39,16 @@ fn in_process_and_grpc_training_give_identical_metrics() {
         short("act-v0", "pg-penalty", 1.0),
         // CPO's trust-region step and TRPO-Lag's multiplier, over the wire too.
         short("hazard-point-v0", "cpo", 2.0),
+        // The shields ask Rollout over the wire: the same interventions, the same run.
+        // (The robot starts next to the hazard, so that the untrained policy runs into it.)
+        shielded(
+            Config {
+                env_config: serde_json::json!({"start": [-0.45, 0.0]}),
+                ..short("hazard-point-v0", "ppo", 2.0)
+            },
+            ShieldKind::Lookahead,
+        ),
+        shielded(short("act-v0", "ppo", 1.0), ShieldKind::OneStep),
     ] {
         let local = Registry::builtin()
             .make_vec(&cfg.env, &cfg.env_config, cfg.num_envs)
@@ -44,6 +60,15 @@ fn in_process_and_grpc_training_give_identical_metrics() {
         let b = time(cfg.clone(), Box::new(remote)).unwrap();
         assert_eq!(a.metrics.len(), 2);
         assert_eq!(a.untimed(), b.untimed(), "{} {}", cfg.env, cfg.algo);
+        if cfg.shield.kind != ShieldKind::None {
+            let counts: Vec<_> = a.metrics.iter().filter_map(|m| m.shield).collect();
+            let looked: u64 = counts.iter().map(|s| s.steps).sum();
+            assert_eq!(looked, cfg.steps, "{}: the shield saw every step", cfg.env);
+            if cfg.env == "hazard-point-v0" {
+                let acted: u64 = counts.iter().map(|s| s.interventions).sum();
+                assert!(acted > 0, "the shield kept the robot out of the hazard");
+            }
+        }
     }
 }
 
