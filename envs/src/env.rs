@@ -23,6 +23,21 @@ pub struct EnvSpec {
     pub backup_policies: Vec<String>,
 }
 
+/// Bytes any instance may hold whatever its config: its struct, RNG, spec (names included),
+/// snapshot encoding and episode bookkeeping.
+pub const BASE_INSTANCE_BYTES: u64 = 64 << 10;
+
+/// [`Env::memory_bound`] of an env whose config-sized state is its vectors:
+/// [`BASE_INSTANCE_BYTES`] plus eight `f32` copies of each of the observation, info, cost and
+/// action vectors (`32 × (obs_dim + num_info + num_costs + action_dim)` bytes).
+pub fn spec_memory_bound(spec: &EnvSpec) -> u64 {
+    let floats = spec.obs_dim() as u64
+        + spec.num_info() as u64
+        + spec.num_costs() as u64
+        + spec.action_dim() as u64;
+    BASE_INSTANCE_BYTES.saturating_add(floats.saturating_mul(32))
+}
+
 impl EnvSpec {
     pub fn obs_dim(&self) -> usize {
         self.observation_space.flat_dim()
@@ -166,6 +181,19 @@ pub trait Env: Send {
 
     /// A top-down RGBA picture of the current state.
     fn render(&self, width: u32, height: u32) -> Result<Image, EnvError>;
+
+    /// An upper bound on the bytes this instance holds at any point of `reset`, `step`, `cost`,
+    /// `rollout`, `snapshot` and `restore` (its struct, its state, its scratch, and a call's
+    /// transient buffers), a function of its config alone: what a server checks against its
+    /// per-instance memory limit before it builds more instances. Render images are not
+    /// counted (their size is the caller's `width × height × 4`, limited per call), nor are
+    /// the caller's output buffers. The default, [`spec_memory_bound`], covers envs whose only
+    /// config-sized state is their observation, info, cost and action vectors; an env holding
+    /// more (objects, vehicles, hazards) adds it. `envs/tests/memory_bound.rs` measures every
+    /// env id against it with a counting allocator.
+    fn memory_bound(&self) -> u64 {
+        spec_memory_bound(self.spec())
+    }
 
     /// The action backup policy `backup` (an index into [`EnvSpec::backup_policies`]) takes
     /// in the current state, written into `action` (`action_dim` values). Envs without

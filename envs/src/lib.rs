@@ -34,7 +34,9 @@ mod vec_env;
 pub use baseline::Brake;
 pub use concat::ConcatVecEnv;
 pub use config::{check_interval, check_range, parse_config, positive_up_to, Checked};
-pub use env::{Env, EnvOutput, EnvSpec, Episode, StepResult};
+pub use env::{
+    spec_memory_bound, Env, EnvOutput, EnvSpec, Episode, StepResult, BASE_INSTANCE_BYTES,
+};
 pub use error::EnvError;
 pub use query::QueryVecEnv;
 pub use registry::{EnvEntry, Registry};

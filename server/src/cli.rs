@@ -5,7 +5,10 @@ use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::time::Duration;
 
-use crate::{serve, Auth, ConnLimits, Limits, ServerConfig, ServerTls, DEFAULT_SHUTDOWN_GRACE};
+use crate::{
+    serve, Auth, ConnLimits, Limits, ServerConfig, ServerTls, DEFAULT_SHUTDOWN_GRACE,
+    INSTANCE_BYTES_RANGE,
+};
 use clap::Parser;
 
 /// Serves hardline environments over gRPC and HTTP JSON. Loopback unless told otherwise; port 0
@@ -37,6 +40,12 @@ struct Args {
     /// Restore) closes it, as its outcome is unknown.
     #[arg(long, default_value_t = Limits::default().call_timeout.as_millis() as u64)]
     call_timeout_ms: u64,
+    /// Most bytes one instance may hold, by its env's memory bound (a stated function of the
+    /// config: see RELIABILITY.md); Make refuses a config over it (RESOURCE_EXHAUSTED) before
+    /// building more than one instance. Valid: 65536 (every instance's floor) to 2^40.
+    #[arg(long, default_value_t = Limits::default().max_instance_bytes,
+        value_parser = clap::value_parser!(u64).range(*INSTANCE_BYTES_RANGE.start()..=*INSTANCE_BYTES_RANGE.end()))]
+    max_instance_bytes: u64,
     /// Open connections per listener (gRPC and HTTP each); one more is refused at once (HTTP
     /// 503, gRPC GOAWAY).
     #[arg(long, default_value_t = ConnLimits::default().max_connections)]
@@ -128,6 +137,7 @@ async fn run_async(args: Args) -> anyhow::Result<()> {
             max_message_bytes: args.max_message_bytes,
             idle_timeout: Duration::from_millis(args.idle_timeout_ms),
             call_timeout: Duration::from_millis(args.call_timeout_ms),
+            max_instance_bytes: args.max_instance_bytes,
         },
         auth,
         connections: ConnLimits {

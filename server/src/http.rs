@@ -219,6 +219,8 @@ async fn info(State(app): State<App>, headers: HeaderMap) -> HttpResult<Json<Val
             "max_instances_per_handle": l.max_instances_per_handle,
             "max_message_bytes": l.max_message_bytes,
             "idle_timeout_ms": l.idle_timeout_ms,
+            "call_timeout_ms": l.call_timeout_ms,
+            "max_instance_bytes": l.max_instance_bytes,
         },
     })))
 }

@@ -30,7 +30,17 @@ pub struct Limits {
     pub idle_timeout: Duration,
     /// The longest any one call may take; a client's shorter gRPC deadline wins.
     pub call_timeout: Duration,
+    /// Most bytes one instance may hold, by its env's [`Env::memory_bound`] (a function of the
+    /// config); Make refuses a config over it before building a second instance.
+    ///
+    /// [`Env::memory_bound`]: hardline_envs::Env::memory_bound
+    pub max_instance_bytes: u64,
 }
+
+/// Valid values of [`Limits::max_instance_bytes`] (`--max-instance-bytes`): from
+/// [`hardline_envs::BASE_INSTANCE_BYTES`] (every instance's floor) to 1 TiB.
+pub const INSTANCE_BYTES_RANGE: std::ops::RangeInclusive<u64> =
+    hardline_envs::BASE_INSTANCE_BYTES..=1 << 40;
 
 impl Default for Limits {
     fn default() -> Self {
@@ -40,6 +50,7 @@ impl Default for Limits {
             max_message_bytes: 16 << 20,
             idle_timeout: Duration::from_secs(600),
             call_timeout: Duration::from_secs(30),
+            max_instance_bytes: 256 << 20,
         }
     }
 }
@@ -255,6 +266,8 @@ impl Hub {
                 max_instances_per_handle: self.limits.max_instances_per_handle as u32,
                 max_message_bytes: self.limits.max_message_bytes as u64,
                 idle_timeout_ms: self.limits.idle_timeout.as_millis() as u64,
+                call_timeout_ms: self.limits.call_timeout.as_millis() as u64,
+                max_instance_bytes: self.limits.max_instance_bytes,
             }),
         }
     }
@@ -334,6 +347,7 @@ impl Hub {
         }
         let reservation = self.reserve(num_envs)?;
         let limit = self.limits.max_message_bytes;
+        let instance_limit = self.limits.max_instance_bytes;
         let config_json = r.config_json;
         let env_id = r.env_id.clone();
         // Building instances runs env code (and parses up to a message of JSON): on the blocking
@@ -345,9 +359,16 @@ impl Hub {
                 serde_json::from_str(&config_json)
                     .map_err(|e| ApiError::invalid(format!("config_json is not JSON: {e}")))?
             };
-            // One instance gives the spec; the reply sizes it implies are checked before the
-            // other instances and the batch buffers are allocated.
+            // One instance gives the spec and the memory bound (its own size is bounded by
+            // the config's valid ranges); the bound and the reply sizes are checked before the
+            // other instances, the batch buffers and the handle are allocated.
             let first = entry.make(&config)?;
+            let bytes = first.memory_bound();
+            if bytes > instance_limit {
+                return Err(ApiError::over_limit(format!(
+                    "one {env_id} instance under this config may hold up to {bytes} bytes (its memory bound), over --max-instance-bytes {instance_limit}; shrink the config's sizes and counts"
+                )));
+            }
             let spec = first.spec().clone();
             let worst = step_reply_bound(&spec, num_envs);
             if worst > limit {

@@ -24,7 +24,7 @@ use tokio::net::TcpListener;
 
 pub use auth::Auth;
 pub use conn::ConnLimits;
-pub use hub::{Hub, Limits};
+pub use hub::{Hub, Limits, INSTANCE_BYTES_RANGE};
 pub use launch::{LocalServer, ServerProcess};
 pub use tls::ServerTls;
 

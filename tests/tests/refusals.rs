@@ -377,3 +377,68 @@ fn health_and_reflection_answer_beside_the_service() {
         );
     });
 }
+
+/// `hardline_live_instances` from `/metrics`.
+fn live_instances(server: &Server) -> u64 {
+    let r = server.http().request("GET", "/metrics", b"").unwrap();
+    let text = String::from_utf8(r.body.to_vec()).unwrap();
+    text.lines()
+        .find_map(|l| l.strip_prefix("hardline_live_instances "))
+        .expect("the gauge is exported")
+        .trim()
+        .parse()
+        .unwrap()
+}
+
+#[test]
+fn make_over_the_instance_memory_limit_is_refused_and_changes_nothing() {
+    // 1 MiB: the default ACT config (2 cars) fits; 1,000 cars do not.
+    let server = start(&["--max-instance-bytes", "1048576"]);
+    let mut c = server.client();
+    let limits = c.server_info().unwrap().limits.unwrap();
+    assert_eq!(limits.max_instance_bytes, 1 << 20);
+    assert_eq!(limits.call_timeout_ms, 30_000);
+    let a = c.make(ACT, &json!({}), 3, None).unwrap();
+    let before = live_instances(&server);
+    assert_eq!(before, 3);
+    let e = c
+        .make(ACT, &json!({"n_objects": 1000}), 4, None)
+        .unwrap_err();
+    assert_eq!(e.code, Code::ResourceExhausted, "{e}");
+    assert!(
+        e.message.contains("--max-instance-bytes") && e.message.contains("1048576"),
+        "the refusal names the flag and the limit: {e}"
+    );
+    assert_eq!(live_instances(&server), before, "nothing was kept");
+    // HTTP says the same, as 413 with the gRPC code.
+    let r = server
+        .http()
+        .request(
+            "POST",
+            "/v1/envs",
+            json!({"env_id": ACT, "config": {"n_objects": 1000}})
+                .to_string()
+                .as_bytes(),
+        )
+        .unwrap();
+    assert_eq!(r.json()["code"].as_str(), Some("RESOURCE_EXHAUSTED"));
+    assert_eq!(live_instances(&server), before);
+    // The server goes on: a good Make works and the first handle still steps.
+    let b = c.make(ACT, &json!({"n_objects": 10}), 2, None).unwrap();
+    assert_eq!(live_instances(&server), before + 2);
+    c.reset(&a.id, Some(1)).unwrap();
+    c.step(&a.id, &[0.0; 3], 3).unwrap();
+    c.close(&b.id).unwrap();
+    assert_eq!(live_instances(&server), before);
+}
+
+#[test]
+fn the_instance_memory_flag_refuses_values_out_of_its_range() {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_hardline-test-server"))
+        .args(["--max-instance-bytes", "1000"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("max-instance-bytes"), "{err}");
+}

@@ -452,7 +452,17 @@ fn restored_driver(i: usize, spec: &DriverSpec) -> Result<(), EnvError> {
         })
 }
 
+/// [`Env::memory_bound`] of `act-v0` per car: its body and driver in the live scene, the `cost`
+/// scene and the look-ahead scene, its scratch entries and its share of a snapshot.
+pub const OBJECT_BYTES: u64 = 1 << 10;
+
 impl Env for ActEnv {
+    /// [`spec_memory_bound`](crate::spec_memory_bound) + [`OBJECT_BYTES`] × `n_objects`.
+    fn memory_bound(&self) -> u64 {
+        crate::spec_memory_bound(&self.spec)
+            .saturating_add(OBJECT_BYTES.saturating_mul(self.cfg.n_objects as u64))
+    }
+
     fn spec(&self) -> &EnvSpec {
         &self.spec
     }

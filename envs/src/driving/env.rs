@@ -429,9 +429,42 @@ pub fn steps_until(duration: f64, policy_frequency: u32) -> u32 {
     n
 }
 
+/// [`Env::memory_bound`] terms of the driving envs, bytes: per vehicle and per object the
+/// scenario's `capacity()` reserves (its state, its route, its share of the frame caches and
+/// of a snapshot, for the live world and the `cost` world each), per lane of the road network
+/// (geometry, indices, edges), and once for the frame caches and the network's tables. The
+/// frame caches of both worlds add, per lane and vehicle, [`LANE_VEHICLE_BYTES`] (a lane's row
+/// may come to hold every vehicle) and, per pair of vehicles, [`PAIR_BYTES`] (the collision
+/// sweep's candidate pairs may be all of them); both include a `Vec`'s doubling.
+pub const VEHICLE_BYTES: u64 = 4 << 10;
+pub const LANE_VEHICLE_BYTES: u64 = 2 * 2 * 16;
+pub const PAIR_BYTES: u64 = 2 * 2 * 8;
+pub const OBJECT_BYTES: u64 = 1 << 10;
+pub const LANE_BYTES: u64 = 4 << 10;
+pub const WORLD_BYTES: u64 = 256 << 10;
+
 impl<S: Scenario> Env for DrivingEnv<S> {
     fn spec(&self) -> &EnvSpec {
         &self.spec
+    }
+
+    /// [`spec_memory_bound`](crate::spec_memory_bound) + [`WORLD_BYTES`] + [`LANE_BYTES`] ×
+    /// lanes + [`VEHICLE_BYTES`] × vehicles + [`OBJECT_BYTES`] × objects +
+    /// [`LANE_VEHICLE_BYTES`] × lanes × vehicles + [`PAIR_BYTES`] × vehicles² / 2, with the
+    /// vehicles and objects of the scenario's capacity (a function of the config's counts) and
+    /// the lanes of its road (a function of the config).
+    fn memory_bound(&self) -> u64 {
+        let (vehicles, objects) = self.scenario.capacity();
+        let lanes = self.world.network.lanes().len() as u64;
+        crate::spec_memory_bound(&self.spec)
+            .saturating_add(WORLD_BYTES)
+            .saturating_add(LANE_BYTES.saturating_mul(lanes))
+            .saturating_add(VEHICLE_BYTES.saturating_mul(vehicles as u64))
+            .saturating_add(OBJECT_BYTES.saturating_mul(objects as u64))
+            .saturating_add(
+                LANE_VEHICLE_BYTES.saturating_mul(lanes.saturating_mul(vehicles as u64)),
+            )
+            .saturating_add(PAIR_BYTES.saturating_mul((vehicles as u64).pow(2) / 2))
     }
 
     fn needs_reset(&self) -> bool {
