@@ -126,7 +126,9 @@ class Handle:
 def _error(e: grpc.RpcError) -> HardlineError:
     code = e.code() if callable(getattr(e, "code", None)) else grpc.StatusCode.UNKNOWN
     details = e.details() if callable(getattr(e, "details", None)) else str(e)
-    if code == grpc.StatusCode.UNAVAILABLE:
+    if code == grpc.StatusCode.UNAVAILABLE and "too many connections" in details:
+        details = f"the server refused the connection, it is at its connection limit ({details}); retry later"
+    elif code == grpc.StatusCode.UNAVAILABLE:
         details = f"lost connection to the server ({details}); its handles are reclaimed after the idle timeout"
     return HardlineError(code, details)
 
@@ -204,7 +206,12 @@ class Client:
                  ca_cert: Optional[Pem] = None, client_cert: Optional[Pem] = None,
                  client_key: Optional[Pem] = None, server_name: Optional[str] = None):
         self.target = target
-        options = [("grpc.max_receive_message_length", 256 << 20), ("grpc.max_send_message_length", 256 << 20)]
+        options = [("grpc.max_receive_message_length", 256 << 20), ("grpc.max_send_message_length", 256 << 20),
+                   # No transparent retries: a server at its --max-connections answers a new
+                   # connection with GOAWAY (REFUSED_STREAM), which gRPC would otherwise retry
+                   # in a tight reconnect loop until the call's deadline (forever without one).
+                   # The call fails at once with UNAVAILABLE instead; the next call reconnects.
+                   ("grpc.enable_retries", 0)]
         tls_settings = any(v is not None for v in (ca_cert, client_cert, client_key, server_name))
         if (client_cert is None) != (client_key is None):
             raise ValueError("client_cert and client_key come together: give both or neither")

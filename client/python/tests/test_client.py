@@ -96,3 +96,53 @@ def test_lost_connection_raises_a_clear_error(server_bin_args):
         c.reset(h)
     assert e.value.code == grpc.StatusCode.UNAVAILABLE
     assert "lost connection" in e.value.message
+
+
+def test_a_server_at_its_connection_limit_fails_the_call_fast(server_bin_args):
+    """``--max-connections`` 1, held by another channel: the server answers the client's new
+    connection with GOAWAY (REFUSED_STREAM). The call fails at once with UNAVAILABLE naming the
+    limit (gRPC's transparent retry would spin reconnecting, with no deadline forever), and the
+    same client is served once the slot is free."""
+    import threading
+    import time
+
+    from hardline.v1 import env_pb2 as pb, env_pb2_grpc as rpc
+
+    proc, grpc_addr, _ = server_bin_args("--max-connections", "1")
+    # Its own subchannel pool, so that the client below cannot share its connection.
+    holder = grpc.insecure_channel(grpc_addr, options=[("grpc.use_local_subchannel_pool", 1)])
+    rpc.EnvServiceStub(holder).ServerInfo(pb.ServerInfoRequest(), timeout=10)
+    c = hardline.Client(grpc_addr)
+    outcome = {}
+
+    def call():
+        try:
+            c.server_info()
+            outcome["served"] = True
+        except HardlineError as e:
+            outcome["error"] = e
+
+    try:
+        t0 = time.monotonic()
+        t = threading.Thread(target=call, daemon=True)
+        t.start()
+        t.join(timeout=10)
+        assert not t.is_alive(), "the call was still retrying after 10 s"
+        assert time.monotonic() - t0 < 5
+        assert "error" in outcome, outcome
+        assert outcome["error"].code == grpc.StatusCode.UNAVAILABLE
+        assert "connection limit" in outcome["error"].message, outcome["error"].message
+        holder.close()
+        deadline = time.monotonic() + 15
+        while True:
+            try:
+                assert c.server_info().protocol_version.startswith("1.")
+                break
+            except HardlineError:
+                assert time.monotonic() < deadline, "never served after the slot was freed"
+                time.sleep(0.2)
+    finally:
+        c.close()
+        holder.close()
+        proc.terminate()
+        proc.wait(timeout=10)
