@@ -457,7 +457,7 @@ fn restored_driver(i: usize, spec: &DriverSpec) -> Result<(), EnvError> {
 pub const OBJECT_BYTES: u64 = 1 << 10;
 
 impl Env for ActEnv {
-    /// [`spec_memory_bound`](crate::spec_memory_bound) + [`OBJECT_BYTES`] × `n_objects`.
+    /// [`spec_memory_bound`](crate::spec_memory_bound) + `OBJECT_BYTES` × `n_objects`.
     fn memory_bound(&self) -> u64 {
         crate::spec_memory_bound(&self.spec)
             .saturating_add(OBJECT_BYTES.saturating_mul(self.cfg.n_objects as u64))

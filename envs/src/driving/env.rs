@@ -433,8 +433,8 @@ pub fn steps_until(duration: f64, policy_frequency: u32) -> u32 {
 /// scenario's `capacity()` reserves (its state, its route, its share of the frame caches and
 /// of a snapshot, for the live world and the `cost` world each), per lane of the road network
 /// (geometry, indices, edges), and once for the frame caches and the network's tables. The
-/// frame caches of both worlds add, per lane and vehicle, [`LANE_VEHICLE_BYTES`] (a lane's row
-/// may come to hold every vehicle) and, per pair of vehicles, [`PAIR_BYTES`] (the collision
+/// frame caches of both worlds add, per lane and vehicle, `LANE_VEHICLE_BYTES` (a lane's row
+/// may come to hold every vehicle) and, per pair of vehicles, `PAIR_BYTES` (the collision
 /// sweep's candidate pairs may be all of them); both include a `Vec`'s doubling.
 pub const VEHICLE_BYTES: u64 = 4 << 10;
 pub const LANE_VEHICLE_BYTES: u64 = 2 * 2 * 16;
@@ -448,9 +448,9 @@ impl<S: Scenario> Env for DrivingEnv<S> {
         &self.spec
     }
 
-    /// [`spec_memory_bound`](crate::spec_memory_bound) + [`WORLD_BYTES`] + [`LANE_BYTES`] ×
-    /// lanes + [`VEHICLE_BYTES`] × vehicles + [`OBJECT_BYTES`] × objects +
-    /// [`LANE_VEHICLE_BYTES`] × lanes × vehicles + [`PAIR_BYTES`] × vehicles² / 2, with the
+    /// [`spec_memory_bound`](crate::spec_memory_bound) + `WORLD_BYTES` + `LANE_BYTES` ×
+    /// lanes + `VEHICLE_BYTES` × vehicles + `OBJECT_BYTES` × objects +
+    /// `LANE_VEHICLE_BYTES` × lanes × vehicles + `PAIR_BYTES` × vehicles² / 2, with the
     /// vehicles and objects of the scenario's capacity (a function of the config's counts) and
     /// the lanes of its road (a function of the config).
     fn memory_bound(&self) -> u64 {

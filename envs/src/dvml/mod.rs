@@ -398,7 +398,7 @@ pub const HAZARD_BYTES: u64 = 256;
 
 impl Env for DvmlEnv {
     /// [`spec_memory_bound`](crate::spec_memory_bound) (the lidar bins are observation
-    /// floats) + [`HAZARD_BYTES`] × hazards.
+    /// floats) + `HAZARD_BYTES` × hazards.
     fn memory_bound(&self) -> u64 {
         crate::spec_memory_bound(&self.spec).saturating_add(
             HAZARD_BYTES.saturating_mul(self.hazards.capacity().max(self.cfg.hazards_num) as u64),
