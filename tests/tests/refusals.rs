@@ -398,6 +398,13 @@ fn make_over_the_instance_memory_limit_is_refused_and_changes_nothing() {
     let limits = c.server_info().unwrap().limits.unwrap();
     assert_eq!(limits.max_instance_bytes, 1 << 20);
     assert_eq!(limits.call_timeout_ms, 30_000);
+    let info = server
+        .http()
+        .request("GET", "/v1/info", b"")
+        .unwrap()
+        .json();
+    assert_eq!(info["limits"]["max_instance_bytes"], 1 << 20);
+    assert_eq!(info["limits"]["call_timeout_ms"], 30_000);
     let a = c.make(ACT, &json!({}), 3, None).unwrap();
     let before = live_instances(&server);
     assert_eq!(before, 3);
