@@ -370,18 +370,18 @@ impl Shield {
             }
             let p = &proposed[i * a..(i + 1) * a];
             // Candidate k's first action (the backup's own one is candidate `candidates`).
-            let first = |k: usize| out.action_at(k, 0).to_vec();
+            let first = |k: usize| out.action_at(k, 0);
             let admissible =
                 (1..out.candidates)
                     .filter(|&k| violation(k) <= 0.0)
                     .min_by(|&x, &y| {
-                        self.distance(&first(x), p)
-                            .total_cmp(&self.distance(&first(y), p))
+                        self.distance(first(x), p)
+                            .total_cmp(&self.distance(first(y), p))
                     });
             let choice = match admissible {
                 Some(k) => {
                     if matches!(self.actions, Actions::Box { .. }) && self.cfg.boundary_iters > 0 {
-                        refine[i] = Some(first(k));
+                        refine[i] = Some(first(k).to_vec());
                     }
                     k
                 }
@@ -389,37 +389,29 @@ impl Shield {
                     self.counts.no_admissible += 1;
                     // The least violating, channel by channel in the shield's order (the
                     // first channel matters most: `collision,ttc_10s` prefers a close call to
-                    // a crash).
-                    let key = |k: usize| -> Vec<f64> {
-                        self.channels
-                            .iter()
-                            .map(|&c| out.total_cost(k, Some(&[c])))
-                            .collect()
-                    };
+                    // a crash); ties: the backup's own rollout, then the candidate nearest the
+                    // proposal (the proposal itself first).
                     let backup_own = self.backup.map(|_| out.candidates - 1);
-                    let rank = |k: usize| {
-                        let mut r = key(k);
-                        // Ties: the backup's own rollout, then the candidate nearest the
-                        // proposal (the proposal itself first).
-                        r.push(if Some(k) == backup_own { 0.0 } else { 1.0 });
-                        r.push(self.distance(&first(k), p));
-                        r
-                    };
-                    (0..out.candidates)
-                        .min_by(|&x, &y| {
-                            rank(x)
+                    let ranks: Vec<Vec<f64>> = (0..out.candidates)
+                        .map(|k| {
+                            let mut r: Vec<f64> = self
+                                .channels
                                 .iter()
-                                .zip(rank(y).iter())
-                                .map(|(a, b)| a.total_cmp(b))
-                                .find(|o| o.is_ne())
-                                .unwrap_or(std::cmp::Ordering::Equal)
+                                .map(|&c| out.total_cost(k, Some(&[c])))
+                                .collect();
+                            r.push(if Some(k) == backup_own { 0.0 } else { 1.0 });
+                            r.push(self.distance(first(k), p));
+                            r
                         })
+                        .collect();
+                    (0..out.candidates)
+                        .min_by(|&x, &y| lexicographic(&ranks[x], &ranks[y]))
                         .unwrap_or(0)
                 }
             };
             // The fallback may keep the proposal itself: then nothing was replaced.
             if choice != 0 {
-                executed[i * a..(i + 1) * a].copy_from_slice(&first(choice));
+                executed[i * a..(i + 1) * a].copy_from_slice(first(choice));
                 intervened[i] = true;
                 self.counts.interventions += 1;
             }
@@ -480,6 +472,15 @@ impl Shield {
         }
         Ok(())
     }
+}
+
+/// `a` against `b` element by element, the first difference deciding.
+fn lexicographic(a: &[f64], b: &[f64]) -> std::cmp::Ordering {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| x.total_cmp(y))
+        .find(|o| o.is_ne())
+        .unwrap_or(std::cmp::Ordering::Equal)
 }
 
 #[cfg(test)]

@@ -302,22 +302,19 @@ impl RemoteVecEnv {
         if !flags_ok || r.lengths.len() != m * k || r.lengths.iter().any(|&l| l as usize > h) {
             return Err(malformed("rollout flags or lengths"));
         }
-        for (field, width, what) in [
-            (&r.actions, a, "actions"),
-            (&r.rewards, 1, "rewards"),
-            (&r.costs, c, "costs"),
-            (&r.infos, i, "infos"),
-        ] {
-            fill(field, steps * width, &mut decoded, what)?;
+        type Field = fn(&mut RolloutOutcome) -> &mut Vec<f32>;
+        let fields: [(&Option<pb::Tensor>, usize, &str, Field); 4] = [
+            (&r.actions, a, "actions", |o| &mut o.actions),
+            (&r.rewards, 1, "rewards", |o| &mut o.rewards),
+            (&r.costs, c, "costs", |o| &mut o.costs),
+            (&r.infos, i, "infos", |o| &mut o.info),
+        ];
+        for (tensor, width, what, field) in fields {
+            fill(tensor, steps * width, &mut decoded, what)?;
             let per_plan = k * h * width;
             for (p, out) in outs.iter_mut().enumerate() {
                 let part = &decoded[p * per_plan..(p + 1) * per_plan];
-                let dst = match what {
-                    "actions" => &mut out.actions,
-                    "rewards" => &mut out.rewards,
-                    "costs" => &mut out.costs,
-                    _ => &mut out.info,
-                };
+                let dst = field(out);
                 dst.clear();
                 dst.extend_from_slice(part);
             }

@@ -159,10 +159,7 @@ pub fn check_plan(spec: &EnvSpec, plan: &RolloutPlan<'_>) -> Result<(), EnvError
     }
     if let Some(b) = plan.backup {
         if b >= spec.backup_policies.len() {
-            return Err(EnvError::InvalidArgument(format!(
-                "backup policy {b} does not exist: {} has {:?}",
-                spec.id, spec.backup_policies
-            )));
+            return Err(no_backup(spec, b));
         }
     }
     let a = spec.action_dim();

@@ -1,39 +1,11 @@
-#![allow(unsafe_code)] // a counting global allocator
 //! `dvml-v0` and `dvml-hallway-v0` allocate nothing in `step` or `cost` once reset: a counting
 //! global allocator (this test binary's own) watches every call on this thread.
-
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 
 use hardline_envs::{EnvOutput, Registry};
 use serde_json::json;
 
-struct Counting;
-
-thread_local! {
-    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.with(|c| c.set(c.get() + 1));
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.with(|c| c.set(c.get() + 1));
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
-
-fn allocations() -> usize {
-    ALLOCATIONS.with(|c| c.get())
-}
+mod common;
+use common::counting::{allocations, set_allocations};
 
 #[test]
 fn step_and_cost_do_not_allocate_after_reset() {
@@ -97,7 +69,7 @@ fn step_and_cost_do_not_allocate_after_reset() {
                 )
                 .unwrap();
                 resets += 1;
-                ALLOCATIONS.with(|c| c.set(paused));
+                set_allocations(paused);
             }
         }
         assert_eq!(

@@ -1,40 +1,12 @@
-#![allow(unsafe_code)] // a counting global allocator
 //! `Env::rollout` allocates nothing on the envs that fork their state (`act-v0`, `dvml-*`, the
 //! test envs) once the outcome buffers have grown: a counting global allocator (this test
 //! binary's own) watches every call on this thread.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-
 use hardline_envs::{EnvOutput, Registry, RolloutOutcome, RolloutPlan};
 use serde_json::Value;
 
-struct Counting;
-
-thread_local! {
-    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.with(|c| c.set(c.get() + 1));
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.with(|c| c.set(c.get() + 1));
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
-
-fn allocations() -> usize {
-    ALLOCATIONS.with(|c| c.get())
-}
+mod common;
+use common::counting::allocations;
 
 #[test]
 fn rollout_does_not_allocate_once_warm() {

@@ -723,19 +723,15 @@ impl Hub {
         let mut rows = Vec::new();
         tensor::decode_into(&actions, &mut rows)
             .map_err(|e| ApiError::invalid(format!("actions: {e}")))?;
-        let backup = r.backup.map(|b| b as usize);
-        let include_backup = r.include_backup;
+        let shape = PlanShape {
+            values: per_plan * a,
+            candidates: k,
+            horizon: steps,
+            backup: r.backup.map(|b| b as usize),
+            include_backup: r.include_backup,
+        };
         for p in 0..m {
-            check_plan(
-                &spec,
-                &RolloutPlan {
-                    actions: &rows[p * per_plan * a..(p + 1) * per_plan * a],
-                    candidates: k,
-                    horizon: steps,
-                    backup,
-                    include_backup,
-                },
-            )?;
+            check_plan(&spec, &shape.plan(&rows, p))?;
         }
         let entry = *self.registry.get(&h.env_id)?;
         let config = h.config.clone();
@@ -753,13 +749,7 @@ impl Hub {
                         format!("the deadline passed after {p} of {m} plans; nothing changed"),
                     ));
                 }
-                let plan = RolloutPlan {
-                    actions: &rows[p * per_plan * a..(p + 1) * per_plan * a],
-                    candidates: k,
-                    horizon: steps,
-                    backup,
-                    include_backup,
-                };
+                let plan = shape.plan(&rows, p);
                 match (snapshots.get(p), s.probe.as_mut()) {
                     (Some(snapshot), Some(probe)) => {
                         probe.restore(snapshot)?;
@@ -991,6 +981,29 @@ impl Drop for InFlight<'_> {
             .lock()
             .expect("in-flight lock")
             .remove(&self.seq);
+    }
+}
+
+/// What every plan of one Rollout request shares; plan `p` is its `p`-th run of action values.
+#[derive(Clone, Copy)]
+struct PlanShape {
+    /// Action values per plan.
+    values: usize,
+    candidates: usize,
+    horizon: usize,
+    backup: Option<usize>,
+    include_backup: bool,
+}
+
+impl PlanShape {
+    fn plan<'a>(&self, rows: &'a [f32], p: usize) -> RolloutPlan<'a> {
+        RolloutPlan {
+            actions: &rows[p * self.values..(p + 1) * self.values],
+            candidates: self.candidates,
+            horizon: self.horizon,
+            backup: self.backup,
+            include_backup: self.include_backup,
+        }
     }
 }
 
