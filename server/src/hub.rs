@@ -750,12 +750,13 @@ impl Hub {
                     ));
                 }
                 let plan = shape.plan(&rows, p);
-                match (snapshots.get(p), s.probe.as_mut()) {
-                    (Some(snapshot), Some(probe)) => {
+                match (snapshots.get(p), s.probe.as_mut(), indices.get(p)) {
+                    (Some(snapshot), Some(probe), _) => {
                         probe.restore(snapshot)?;
                         probe.rollout(&plan, &mut out)?;
                     }
-                    _ => s.envs.envs_mut()[indices[p]].rollout(&plan, &mut out)?,
+                    (_, _, Some(&i)) => s.envs.envs_mut()[i].rollout(&plan, &mut out)?,
+                    _ => return Err(ApiError::new(Code::Internal, "a plan without a source")),
                 }
                 reply.push(&out);
             }
