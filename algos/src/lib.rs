@@ -12,7 +12,8 @@
 //! * [`off_policy`] — what the off-policy updates share (the tanh-squashed Gaussian actor,
 //!   Q-networks, Polyak targets); [`replay`] — the replay buffer and its collector step.
 //! * [`nets`] — candle MLPs (orthogonal init, seeded), Gaussian / categorical actor, critics,
-//!   safetensors checkpoints; [`gae`], [`normalize`], [`rollout`] — the on-policy collector.
+//!   safetensors checkpoints; [`fastnet`] — the same MLPs on flat `f32` buffers (forward, exact
+//!   backward, fused Adam) for the on-policy updates and the collector; [`gae`], [`normalize`], [`rollout`] — the on-policy collector.
 //! * [`shield`] — hard constraints for any learner: the one-step and lookahead shields
 //!   between policy and env, in training and evaluation.
 //! * [`certify`] — proving a violation unavoidable: branch and bound over the env's
@@ -29,6 +30,7 @@ pub mod certify;
 pub mod config;
 pub mod constraint;
 pub mod eval;
+pub mod fastnet;
 pub mod flat;
 pub mod gae;
 pub mod lagrange;

@@ -145,6 +145,11 @@ impl Mlp {
         &self.layers
     }
 
+    /// The nonlinearity between its layers.
+    pub fn activation(&self) -> Activation {
+        self.activation
+    }
+
     pub fn vars(&self) -> Vec<Var> {
         self.layers
             .iter()
@@ -297,49 +302,21 @@ impl Actor {
         actions: &mut Vec<f32>,
     ) -> Result<(Vec<f32>, Vec<f32>)> {
         let dist = self.dist(obs)?;
-        let out: Vec<Vec<f32>> = dist.out.to_vec2()?;
-        actions.clear();
-        let mut logp = Vec::with_capacity(out.len());
-        match &self.head {
-            Head::Gaussian { log_std } => {
-                let ls: Vec<f32> = log_std.as_tensor().flatten_all()?.to_vec1()?;
-                for row in &out {
-                    let mut lp = 0.0f64;
-                    for (mu, l) in row.iter().zip(&ls) {
-                        let z = if deterministic { 0.0 } else { randn(rng) };
-                        actions.push((*mu as f64 + z * (*l as f64).exp()) as f32);
-                        lp += -0.5 * z * z - *l as f64 - LOG_SQRT_2PI;
-                    }
-                    logp.push(lp as f32);
-                }
-            }
-            Head::Categorical { .. } => {
-                for row in &out {
-                    let max = row.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
-                    let exps: Vec<f64> = row.iter().map(|x| ((x - max) as f64).exp()).collect();
-                    let total: f64 = exps.iter().sum();
-                    let k = if deterministic {
-                        (0..row.len())
-                            .max_by(|&a, &b| row[a].total_cmp(&row[b]))
-                            .unwrap_or(0)
-                    } else {
-                        let mut u = rng.random::<f64>() * total;
-                        let mut k = row.len() - 1;
-                        for (i, e) in exps.iter().enumerate() {
-                            if u < *e {
-                                k = i;
-                                break;
-                            }
-                            u -= e;
-                        }
-                        k
-                    };
-                    actions.push(k as f32);
-                    logp.push((exps[k] / total).ln() as f32);
-                }
-            }
-        }
-        Ok((logp, out.into_iter().flatten().collect()))
+        let width = dist.out.dim(1)?;
+        let out: Vec<f32> = dist.out.flatten_all()?.to_vec1()?;
+        let log_std: Option<Vec<f32>> = match &self.head {
+            Head::Gaussian { log_std } => Some(log_std.as_tensor().flatten_all()?.to_vec1()?),
+            Head::Categorical { .. } => None,
+        };
+        let logp = crate::fastnet::sample_rows(
+            &out,
+            width,
+            log_std.as_deref(),
+            deterministic,
+            rng,
+            actions,
+        );
+        Ok((logp, out))
     }
 }
 
