@@ -29,9 +29,9 @@ use crate::Result;
 /// tanh in `f32` that autovectorises (no branches, no libm call): the Cephes `tanhf` scheme
 /// (S. L. Moshier, Cephes Math Library, `tanhf.c` and `expf.c`: an odd polynomial below
 /// |x| = 0.625, 1 − 2/(e^{2|x|} + 1) above, with Cephes' `expf` range reduction and polynomial),
-/// both branches computed and one selected. Max error against libm's `tanh` in `f64`, measured
-/// by `tanh_matches_libm` over every 97th `f32` in [−10, 10]: under 3 ulp (about 2·10⁻⁷
-/// relative). NaN in, NaN out; ±1 beyond |x| ≈ 9.
+/// both branches computed and one selected. Max error against libm's `tanh` in `f64` (correctly
+/// rounded to `f32`), measured by `tanh_matches_libm` over every 97th `f32` in [−10, 10]: 1 ulp
+/// (the test allows 3). NaN in, NaN out; ±1 beyond |x| ≈ 9.
 #[inline(always)]
 pub fn tanh(x: f32) -> f32 {
     let a = x.abs();
@@ -812,6 +812,90 @@ impl Policy {
             }
         }
         (v, cv)
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Training
+
+/// Reusable row buffers of a minibatch step.
+#[derive(Debug, Clone, Default)]
+pub struct Rows {
+    pub x: Vec<f32>,
+    pub out: Vec<f32>,
+    pub d_out: Vec<f32>,
+    pub a: Vec<f32>,
+    pub b: Vec<f32>,
+    pub c: Vec<f32>,
+    pub logp: Vec<f32>,
+}
+
+impl Rows {
+    /// `dst ← src[idx]`, rows of `width`.
+    pub fn gather(dst: &mut Vec<f32>, src: &[f32], width: usize, idx: &[u32]) {
+        dst.clear();
+        for &i in idx {
+            let i = i as usize;
+            dst.extend_from_slice(&src[i * width..(i + 1) * width]);
+        }
+    }
+}
+
+/// An [`ActorCritic`]'s actor and critics in two flat vectors (each with its gradient), their
+/// layouts, and the tape and buffers of their passes: what an on-policy update trains on.
+/// [`pull_actor`](Self::pull_actor) / [`pull_critics`](Self::pull_critics) before an update,
+/// [`push_actor`](Self::push_actor) / [`push_critics`](Self::push_critics) after it.
+pub struct FlatNets {
+    pub actor: FlatActor,
+    /// The reward critic, then one per cost channel, in [`ActorCritic::critic_vars`] order.
+    pub critics: Vec<Dense>,
+    pub actor_p: FlatParams,
+    pub critic_p: FlatParams,
+    pub tape: Tape,
+    pub rows: Rows,
+}
+
+impl FlatNets {
+    pub fn of(ac: &ActorCritic) -> Result<Self> {
+        let mut critics = vec![];
+        let mut at = 0;
+        for net in std::iter::once(&ac.value).chain(&ac.cost_values) {
+            let d = Dense::of(net, at);
+            at += d.len();
+            critics.push(d);
+        }
+        Ok(Self {
+            actor: FlatActor::of(&ac.actor),
+            critics,
+            actor_p: FlatParams::new(ac.actor.vars())?,
+            critic_p: FlatParams::new(ac.critic_vars())?,
+            tape: Tape::default(),
+            rows: Rows::default(),
+        })
+    }
+
+    pub fn pull_actor(&mut self) -> Result<()> {
+        self.actor_p.pull()
+    }
+    pub fn pull_critics(&mut self) -> Result<()> {
+        self.critic_p.pull()
+    }
+    pub fn push_actor(&self) -> Result<()> {
+        self.actor_p.push()
+    }
+    pub fn push_critics(&self) -> Result<()> {
+        self.critic_p.push()
+    }
+
+    /// The actor's raw outputs on `obs` rows (`rows × obs_dim`), into `self.rows.out`.
+    pub fn actor_forward(&mut self, obs: &[f32]) {
+        let rows = obs.len() / self.actor.net.input().max(1);
+        let out = self
+            .actor
+            .net
+            .forward(&self.actor_p.data, obs, rows, &mut self.tape);
+        self.rows.out.clear();
+        self.rows.out.extend_from_slice(out);
     }
 }
 

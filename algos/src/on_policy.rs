@@ -1,28 +1,37 @@
 //! What every on-policy update shares: the actor-critic with its optimisers, the combined
 //! advantage of the Lagrangian methods, the epoch's tensors, and critic fitting.
+//!
+//! The minibatch steps run on [`crate::fastnet`]'s flat `f32` copies of the networks (exact
+//! gradients, fused Adam); the candle forms of the losses ([`critic_loss`], [`kl_entropy`],
+//! [`clip_grad_norm`]) stay as the reference those steps are tested against, and for the
+//! trust-region methods' Fisher-vector products.
 
 use candle_core::{backprop::GradStore, Tensor, Var};
-use candle_nn::{AdamW, Optimizer, ParamsAdamW};
+use candle_nn::{AdamW, ParamsAdamW};
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 
 use crate::config::OnPolicyConfig;
+use crate::fastnet::{Adam, FlatNets, Rows};
 use crate::gae::standardize;
 use crate::nets::{ActionKind, ActorCritic, DEVICE};
 use crate::rollout::{Advantages, Rollout};
 use crate::Result;
 use hardline_envs::EnvSpec;
 
+/// Adam's parameters: candle's AdamW defaults with weight decay 0 (its default is 0.01).
+pub fn adam_params(lr: f64) -> ParamsAdamW {
+    ParamsAdamW {
+        lr,
+        weight_decay: 0.0,
+        ..Default::default()
+    }
+}
+
 /// Adam: candle's AdamW with weight decay 0 (its default is 0.01).
 pub fn adam(vars: Vec<Var>, lr: f64) -> Result<AdamW> {
-    Ok(AdamW::new(
-        vars,
-        ParamsAdamW {
-            lr,
-            weight_decay: 0.0,
-            ..Default::default()
-        },
-    )?)
+    use candle_nn::Optimizer;
+    Ok(AdamW::new(vars, adam_params(lr))?)
 }
 
 /// Scales `grads` of `vars` so that their global L2 norm is at most `max_norm`; returns the
@@ -61,6 +70,23 @@ pub struct UpdateData {
     /// `B × num_costs`.
     pub cost_ret: Option<Tensor>,
     pub len: usize,
+    /// The same data as plain rows, for the flat minibatch steps.
+    pub host: HostData,
+}
+
+/// [`UpdateData`] as plain row-major `f32` (actions of a categorical head as indices).
+pub struct HostData {
+    pub obs: Vec<f32>,
+    pub obs_dim: usize,
+    pub actions: Vec<f32>,
+    pub logp_old: Vec<f32>,
+    pub dist_old: Vec<f32>,
+    pub log_std_old: Option<Vec<f32>>,
+    pub adv: Vec<f32>,
+    pub ret: Vec<f32>,
+    /// `B × num_costs`.
+    pub cost_ret: Vec<f32>,
+    pub num_costs: usize,
 }
 
 impl UpdateData {
@@ -78,21 +104,36 @@ impl UpdateData {
         } else {
             Tensor::from_slice(&r.actions, (b, r.act_dim), &DEVICE)?
         };
+        let nc = cost_ret.len();
+        let mut cost_rows = vec![0.0f32; b * nc];
+        for (c, col) in cost_ret.iter().enumerate() {
+            for (k, v) in col.iter().enumerate() {
+                cost_rows[k * nc + c] = *v;
+            }
+        }
         let cost_ret = if cost_ret.is_empty() {
             None
         } else {
-            let nc = cost_ret.len();
-            let mut m = vec![0.0f32; b * nc];
-            for (c, col) in cost_ret.iter().enumerate() {
-                for (k, v) in col.iter().enumerate() {
-                    m[k * nc + c] = *v;
-                }
-            }
-            Some(Tensor::from_vec(m, (b, nc), &DEVICE)?)
+            Some(Tensor::from_slice(&cost_rows, (b, nc), &DEVICE)?)
         };
         let log_std_old = match &ac.actor.head {
             crate::nets::Head::Gaussian { log_std } => Some(log_std.as_tensor().detach().copy()?),
             crate::nets::Head::Categorical { .. } => None,
+        };
+        let host = HostData {
+            obs: r.obs.clone(),
+            obs_dim: r.obs_dim,
+            actions: r.actions.clone(),
+            logp_old: r.logp.clone(),
+            dist_old: r.dist.clone(),
+            log_std_old: match &log_std_old {
+                Some(t) => Some(t.flatten_all()?.to_vec1()?),
+                None => None,
+            },
+            adv: adv.to_vec(),
+            ret: ret.to_vec(),
+            cost_ret: cost_rows,
+            num_costs: nc,
         };
         Ok(Self {
             obs: Tensor::from_slice(&r.obs, (b, r.obs_dim), &DEVICE)?,
@@ -104,6 +145,7 @@ impl UpdateData {
             ret: Tensor::from_slice(ret, b, &DEVICE)?,
             cost_ret,
             len: b,
+            host,
         })
     }
 }
@@ -117,6 +159,80 @@ pub fn kl_entropy(ac: &ActorCritic, d: &UpdateData) -> Result<(f64, f64)> {
         .to_scalar::<f32>()? as f64;
     let ent = dist.entropy()?.mean_all()?.to_scalar::<f32>()? as f64;
     Ok((kl, ent))
+}
+
+/// [`kl_entropy`] on the flat actor: mean KL(old‖π) and entropy over all of `d`.
+pub fn flat_kl_entropy(f: &mut FlatNets, d: &UpdateData) -> (f64, f64) {
+    let h = &d.host;
+    f.actor_forward(&h.obs);
+    let (p, out) = (&f.actor_p.data, &f.rows.out);
+    let kl = f
+        .actor
+        .kl_from(p, out, &h.dist_old, h.log_std_old.as_deref());
+    let ent = f.actor.entropy(p, out, 0.0, &mut [], &mut []);
+    (kl, ent)
+}
+
+/// One Adam step of the critics on the rows `idx` of `d`: [`critic_loss`]'s loss (each
+/// critic's MSE plus `norm_coef` × the squared L2 norm of their weights), its exact gradient on
+/// the flat critics, clipped to `max_grad_norm`. Returns the loss.
+pub fn critic_step(
+    f: &mut FlatNets,
+    opt: &mut Adam,
+    d: &UpdateData,
+    idx: &[u32],
+    p: &CriticFit,
+) -> f64 {
+    let h = &d.host;
+    let rows = idx.len();
+    let FlatNets {
+        critics,
+        critic_p,
+        tape,
+        rows: buf,
+        ..
+    } = f;
+    Rows::gather(&mut buf.x, &h.obs, h.obs_dim, idx);
+    critic_p.grad.fill(0.0);
+    let mut loss = 0.0f64;
+    for (c, net) in critics.iter().enumerate() {
+        // Targets: the return, then cost channel c − 1.
+        buf.a.clear();
+        if c == 0 {
+            buf.a.extend(idx.iter().map(|&i| h.ret[i as usize]));
+        } else {
+            let nc = h.num_costs;
+            buf.a
+                .extend(idx.iter().map(|&i| h.cost_ret[i as usize * nc + c - 1]));
+        }
+        let v = net.forward(&critic_p.data, &buf.x, rows, tape);
+        // L_c = mean (v − y)²; ∂L_c/∂v = 2(v − y)/B.
+        buf.d_out.clear();
+        let mut sq = 0.0f32;
+        for (v, y) in v.iter().zip(&buf.a) {
+            let e = v - y;
+            sq += e * e;
+            buf.d_out.push(2.0 * e / rows as f32);
+        }
+        loss += (sq / rows as f32) as f64;
+        net.backward(&critic_p.data, &buf.x, tape, &buf.d_out, &mut critic_p.grad);
+    }
+    if p.norm_coef > 0.0 {
+        let coef = p.norm_coef as f32;
+        for net in critics.iter() {
+            for w in net.weights() {
+                let mut sq = 0.0f32;
+                for (g, x) in critic_p.grad[w.clone()].iter_mut().zip(&critic_p.data[w]) {
+                    sq += x * x;
+                    *g += 2.0 * coef * x;
+                }
+                loss += (coef * sq) as f64;
+            }
+        }
+    }
+    critic_p.clip_grad_norm(p.max_grad_norm);
+    opt.step(&mut critic_p.data, &critic_p.grad);
+    loss
 }
 
 /// Critic loss on the rows `idx`: MSE of the reward critic and every cost critic, plus the
@@ -164,36 +280,33 @@ impl CriticFit {
     }
 }
 
-/// Fits the critics: `passes` shuffled passes of minibatch Adam steps.
+/// Fits the critics: `passes` shuffled passes of minibatch Adam steps ([`critic_step`]).
 pub fn fit_critics(
-    ac: &ActorCritic,
-    opt: &mut AdamW,
+    nets: &mut Networks,
     d: &UpdateData,
     p: &CriticFit,
     rng: &mut ChaCha8Rng,
 ) -> Result<f64> {
-    let vars = ac.critic_vars();
+    nets.flat.pull_critics()?;
     let mut order: Vec<u32> = (0..d.len as u32).collect();
     let mut last = 0.0;
     for _ in 0..p.passes {
         order.shuffle(rng);
         for chunk in order.chunks(p.minibatch) {
-            let idx = Tensor::from_slice(chunk, chunk.len(), &DEVICE)?;
-            let loss = critic_loss(ac, d, &idx, p.norm_coef)?;
-            let mut grads = loss.backward()?;
-            clip_grad_norm(&mut grads, &vars, p.max_grad_norm)?;
-            opt.step(&grads)?;
-            last = loss.to_scalar::<f32>()? as f64;
+            last = critic_step(&mut nets.flat, &mut nets.critic_opt, d, chunk, p);
         }
     }
+    nets.flat.push_critics()?;
     Ok(last)
 }
 
-/// The actor-critic of an on-policy algorithm and the Adam optimisers of its two parts.
+/// The actor-critic of an on-policy algorithm, its flat copy the minibatch steps train, and
+/// the Adam optimisers of its two parts (over the flat parameters).
 pub struct Networks {
     pub ac: ActorCritic,
-    pub actor_opt: AdamW,
-    pub critic_opt: AdamW,
+    pub flat: FlatNets,
+    pub actor_opt: Adam,
+    pub critic_opt: Adam,
     actor_lr: f64,
     lr_decay: bool,
 }
@@ -209,10 +322,12 @@ impl Networks {
             cfg.log_std_init,
             seed,
         )?;
-        let actor_opt = adam(ac.actor.vars(), cfg.actor_lr)?;
-        let critic_opt = adam(ac.critic_vars(), cfg.critic_lr)?;
+        let flat = FlatNets::of(&ac)?;
+        let actor_opt = Adam::new(flat.actor_p.data.len(), adam_params(cfg.actor_lr));
+        let critic_opt = Adam::new(flat.critic_p.data.len(), adam_params(cfg.critic_lr));
         Ok(Self {
             ac,
+            flat,
             actor_opt,
             critic_opt,
             actor_lr: cfg.actor_lr,

@@ -3,8 +3,9 @@
 use hardline_envs::{Batch, EnvSpec, QueryVecEnv, VecEnv};
 use rand_chacha::ChaCha8Rng;
 
+use crate::fastnet::Policy;
 use crate::gae::gae;
-use crate::nets::{matrix, ActorCritic};
+use crate::nets::ActorCritic;
 use crate::normalize::RunningNorm;
 use crate::shield::Shield;
 use crate::Result;
@@ -193,22 +194,6 @@ impl Collector {
         self.scratch_obs.clone()
     }
 
-    /// Values (reward critic, then each cost critic) of normalised observation rows.
-    fn values(ac: &ActorCritic, obs: &[f32], obs_dim: usize) -> Result<(Vec<f32>, Vec<f32>)> {
-        let x = matrix(obs, obs_dim)?;
-        let v: Vec<f32> = ac.value.forward(&x)?.flatten_all()?.to_vec1()?;
-        let rows = v.len();
-        let nc = ac.cost_values.len();
-        let mut cv = vec![0.0; rows * nc];
-        for (c, net) in ac.cost_values.iter().enumerate() {
-            let vals: Vec<f32> = net.forward(&x)?.flatten_all()?.to_vec1()?;
-            for (i, val) in vals.into_iter().enumerate() {
-                cv[i * nc + c] = val;
-            }
-        }
-        Ok((v, cv))
-    }
-
     /// Adds the last step's rewards and costs to the running episodes and moves every episode
     /// that ended (`has_final`) into `stats`.
     pub fn account_episodes(&mut self, stats: &mut EpisodeStats) {
@@ -273,16 +258,17 @@ impl Collector {
             last_values: vec![],
             last_cost_values: vec![],
         };
+        // The networks as plain f32 (fixed for the epoch): a 16-row step costs its arithmetic.
+        let mut nets = Policy::of(ac)?;
         for step in 0..t {
             if snapshots {
                 r.snapshots.extend(env.snapshots()?);
             }
             let raw = self.batch.obs.clone();
             let obs = self.normalized(&raw, true);
-            let x = matrix(&obs, o)?;
-            let (logp, dist) = ac.actor.sample(&x, false, rng, &mut self.actions)?;
+            let (logp, dist) = nets.sample(&obs, false, rng, &mut self.actions);
             r.dist_width = dist.len() / n;
-            let (v, cv) = Self::values(ac, &obs, o)?;
+            let (v, cv) = nets.values(&obs);
             let proposed = std::mem::take(&mut self.actions);
             self.step_shielded(env, &proposed)?;
             self.actions = proposed;
@@ -316,7 +302,7 @@ impl Collector {
                 if let Some(norm) = &self.norm {
                     norm.apply(&mut rows);
                 }
-                let (fv, fcv) = Self::values(ac, &rows, o)?;
+                let (fv, fcv) = nets.values(&rows);
                 for (k, &i) in trunc.iter().enumerate() {
                     r.final_values[step * n + i] = fv[k];
                     r.final_cost_values[(step * n + i) * nc..(step * n + i + 1) * nc]
@@ -327,7 +313,7 @@ impl Collector {
         }
         let raw = self.batch.obs.clone();
         let obs = self.normalized(&raw, false);
-        let (lv, lcv) = Self::values(ac, &obs, o)?;
+        let (lv, lcv) = nets.values(&obs);
         r.last_values = lv;
         r.last_cost_values = lcv;
         Ok(r)

@@ -38,7 +38,7 @@ pub use ddpg::{Ddpg, DeterministicNets, DeterministicOptions};
 pub use ddpg_lag::DdpgLag;
 pub use pg_penalty::{penalty, PgPenalty};
 pub use pid_lag::PidLag;
-pub use ppo::{clipped_passes, Ppo, PpoParams};
+pub use ppo::{actor_step, candle_actor_loss, candle_step, clipped_passes, Ppo, PpoParams};
 pub use ppo_lag::PpoLag;
 pub use sac::{Sac, SacNets};
 pub use sac_lag::SacLag;

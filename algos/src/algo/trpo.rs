@@ -176,13 +176,7 @@ pub(super) fn finish(
     cfg: &OnPolicyConfig,
     rng: &mut rand_chacha::ChaCha8Rng,
 ) -> Result<UpdateReport> {
-    let critic_loss = fit_critics(
-        &nets.ac,
-        &mut nets.critic_opt,
-        data,
-        &CriticFit::of(cfg),
-        rng,
-    )?;
+    let critic_loss = fit_critics(nets, data, &CriticFit::of(cfg), rng)?;
     Ok(UpdateReport {
         kl: step.kl,
         entropy: step.entropy,
