@@ -78,9 +78,20 @@ fn exp_pos(y: f32) -> f32 {
 
 fn activate(act: Activation, h: &mut [f32]) {
     match act {
-        Activation::Tanh => h.iter_mut().for_each(|x| *x = tanh(*x)),
+        Activation::Tanh => {
+            if simd::fma() {
+                simd::tanh_avx2(h)
+            } else {
+                tanh_slice(h)
+            }
+        }
         Activation::Relu => h.iter_mut().for_each(|x| *x = x.max(0.0)),
     }
+}
+
+#[inline(always)]
+fn tanh_slice(h: &mut [f32]) {
+    h.iter_mut().for_each(|x| *x = tanh(*x));
 }
 
 /// `d ← d ⊙ act′` given the activation's output `h`.
@@ -97,81 +108,135 @@ fn activate_backward(act: Activation, h: &[f32], d: &mut [f32]) {
 // ---------------------------------------------------------------------------------------------
 // Matrix products
 
-/// Columns per register block of [`matmul`]: two SSE (one AVX) vectors of accumulators per row.
-const NR: usize = 8;
-/// Rows per register block.
+/// Rows per register block of [`matmul`].
 const MR: usize = 4;
 
-/// `c (m×n) = a (m×k) · b (k×n)`, or `+=` when `accumulate`; all row-major and contiguous.
-/// Register-blocked (`MR × NR` accumulators over the whole k loop) so that the compiler keeps
-/// the block in vector registers; columns past the last full block, and products narrower than
-/// a block (the 1- or 2-wide heads), go through dot products with a transposed `b`.
+/// How [`matmul`] reads `a`: as stored (`m × k`), or transposed (stored `k × m`, read as its
+/// transpose — the `inputᵀ · d` of a weight gradient, without copying the input).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum A {
+    AsIs,
+    Transposed,
+}
+
+/// `c (m×n) = a (m×k) · b (k×n)` (or `aᵀ · b`, see [`A`]), or `+=` when `accumulate`; all
+/// row-major and contiguous. Register-blocked (`MR × NR` accumulators over the whole k loop)
+/// so that the compiler keeps the block in vector registers; columns past the last full
+/// block, and products narrower than a block (the 1- or 2-wide heads), go through dot
+/// products of transposed copies. On CPUs with AVX2 and FMA the same code runs compiled for
+/// them (16-column blocks of fused multiply-adds), else as SSE2 (8 columns, multiply then add).
 pub fn matmul(
     a: &[f32],
+    how: A,
     b: &[f32],
     c: &mut [f32],
     (m, k, n): (usize, usize, usize),
     accumulate: bool,
     scratch: &mut Vec<f32>,
 ) {
-    debug_assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= m * n);
+    assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= m * n);
     let (a, b, c) = (&a[..m * k], &b[..k * n], &mut c[..m * n]);
     if !accumulate {
         c.fill(0.0);
     }
+    if simd::fma() {
+        simd::matmul_avx2(a, how, b, c, (m, k, n), scratch)
+    } else {
+        matmul_acc::<8, false>(a, how, b, c, (m, k, n), scratch)
+    }
+}
+
+/// `c += a · b`, `NR` columns per block, fused multiply-adds when `FMA`.
+#[inline(always)]
+fn matmul_acc<const NR: usize, const FMA: bool>(
+    a: &[f32],
+    how: A,
+    b: &[f32],
+    c: &mut [f32],
+    (m, k, n): (usize, usize, usize),
+    scratch: &mut Vec<f32>,
+) {
     let nb = n / NR * NR;
     if nb > 0 {
         let mut i0 = 0;
         while i0 + MR <= m {
             for j0 in (0..nb).step_by(NR) {
-                block::<MR>(a, b, c, i0, j0, k, n);
+                match how {
+                    A::AsIs => block::<MR, NR, FMA, false>(a, b, c, i0, j0, (m, k, n)),
+                    A::Transposed => block::<MR, NR, FMA, true>(a, b, c, i0, j0, (m, k, n)),
+                }
             }
             i0 += MR;
         }
         for i in i0..m {
             for j0 in (0..nb).step_by(NR) {
-                block::<1>(a, b, c, i, j0, k, n);
+                match how {
+                    A::AsIs => block::<1, NR, FMA, false>(a, b, c, i, j0, (m, k, n)),
+                    A::Transposed => block::<1, NR, FMA, true>(a, b, c, i, j0, (m, k, n)),
+                }
             }
         }
     }
     if nb < n {
-        // The remaining columns, transposed so that each is a contiguous dot product.
+        // The remaining columns: rows of a (as is) against columns of b, both contiguous.
         let w = n - nb;
-        scratch.clear();
-        scratch.resize(w * k, 0.0);
+        let (at, bt) = {
+            let need = w * k + if how == A::Transposed { m * k } else { 0 };
+            if scratch.len() < need {
+                scratch.resize(need, 0.0);
+            }
+            scratch.split_at_mut(w * k)
+        };
         for kk in 0..k {
             for j in 0..w {
-                scratch[j * k + kk] = b[kk * n + nb + j];
+                at[j * k + kk] = b[kk * n + nb + j];
             }
         }
+        let rows: &[f32] = match how {
+            A::AsIs => a,
+            A::Transposed => {
+                transpose_into(a, k, m, &mut bt[..m * k]);
+                &bt[..m * k]
+            }
+        };
         for i in 0..m {
-            let row = &a[i * k..(i + 1) * k];
+            let row = &rows[i * k..(i + 1) * k];
             for j in 0..w {
-                c[i * n + nb + j] += dot(row, &scratch[j * k..(j + 1) * k]);
+                c[i * n + nb + j] += dot(row, &at[j * k..(j + 1) * k]);
             }
         }
     }
 }
 
-/// `c[i0..i0+R, j0..j0+NR] += a[i0..i0+R, :] · b[:, j0..j0+NR]`.
+/// `c[i0..i0+R, j0..j0+NR] += a[i0..i0+R, :] · b[:, j0..j0+NR]` (`a` read transposed when
+/// `AT`).
 #[inline(always)]
-fn block<const R: usize>(
+fn block<const R: usize, const NR: usize, const FMA: bool, const AT: bool>(
     a: &[f32],
     b: &[f32],
     c: &mut [f32],
     i0: usize,
     j0: usize,
-    k: usize,
-    n: usize,
+    (m, k, n): (usize, usize, usize),
 ) {
     let mut acc = [[0.0f32; NR]; R];
-    let rows: [&[f32]; R] = std::array::from_fn(|r| &a[(i0 + r) * k..(i0 + r + 1) * k]);
-    for (kk, brow) in b.chunks_exact(n).enumerate().take(k) {
-        let bv: &[f32; NR] = brow[j0..j0 + NR].try_into().expect("NR columns");
+    // Rows of `a` sliced to exactly k once, so that indexing them by kk < k needs no check.
+    let rows: [&[f32]; R] =
+        std::array::from_fn(|r| if AT { &[][..] } else { &a[(i0 + r) * k..][..k] });
+    for kk in 0..k {
+        let bv: &[f32; NR] = b[kk * n + j0..][..NR].try_into().expect("NR columns");
+        let av: [f32; R] = if AT {
+            a[kk * m + i0..][..R].try_into().expect("R rows")
+        } else {
+            std::array::from_fn(|r| rows[r][kk])
+        };
         for r in 0..R {
-            let av = rows[r][kk];
             for j in 0..NR {
-                acc[r][j] += av * bv[j];
+                acc[r][j] = if FMA {
+                    av[r].mul_add(bv[j], acc[r][j])
+                } else {
+                    acc[r][j] + av[r] * bv[j]
+                };
             }
         }
     }
@@ -184,6 +249,7 @@ fn block<const R: usize>(
 }
 
 /// A dot product in eight interleaved partial sums (so that it vectorises).
+#[inline(always)]
 fn dot(x: &[f32], y: &[f32]) -> f32 {
     let mut acc = [0.0f32; 8];
     let (xc, yc) = (x.chunks_exact(8), y.chunks_exact(8));
@@ -203,12 +269,87 @@ fn dot(x: &[f32], y: &[f32]) -> f32 {
 
 /// `dst (cols×rows) = srcᵀ` for a row-major `rows × cols` `src`.
 fn transpose(src: &[f32], rows: usize, cols: usize, dst: &mut Vec<f32>) {
-    dst.clear();
-    dst.resize(rows * cols, 0.0);
-    for r in 0..rows {
-        for c in 0..cols {
-            dst[c * rows + r] = src[r * cols + c];
+    if dst.len() != rows * cols {
+        dst.resize(rows * cols, 0.0);
+    }
+    transpose_into(src, rows, cols, dst);
+}
+
+#[inline(always)]
+fn transpose_into(src: &[f32], rows: usize, cols: usize, dst: &mut [f32]) {
+    for (r, row) in src.chunks_exact(cols).take(rows).enumerate() {
+        for (c, x) in row.iter().enumerate() {
+            dst[c * rows + r] = *x;
         }
+    }
+}
+
+/// The AVX2 + FMA builds of the kernels, chosen at run time.
+///
+/// The one `unsafe` of the crate's library code: calling a `#[target_feature]` function is
+/// only sound on a CPU that has the features, which [`fma`] checks first (std's cached
+/// `is_x86_feature_detected!`). Without it the kernels compile for the x86-64 baseline (SSE2),
+/// which leaves 2–4× of the arithmetic rate unused on every machine this project runs on.
+#[allow(unsafe_code)]
+mod simd {
+    use super::{matmul_acc, tanh_slice, A};
+
+    /// Whether this CPU runs the AVX2 + FMA kernels.
+    #[inline]
+    pub fn fma() -> bool {
+        #[cfg(target_arch = "x86_64")]
+        {
+            std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            false
+        }
+    }
+
+    pub fn matmul_avx2(
+        a: &[f32],
+        how: A,
+        b: &[f32],
+        c: &mut [f32],
+        dims: (usize, usize, usize),
+        scratch: &mut Vec<f32>,
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            #[target_feature(enable = "avx2,fma")]
+            fn run(
+                a: &[f32],
+                how: A,
+                b: &[f32],
+                c: &mut [f32],
+                dims: (usize, usize, usize),
+                scratch: &mut Vec<f32>,
+            ) {
+                matmul_acc::<16, true>(a, how, b, c, dims, scratch)
+            }
+            assert!(fma());
+            // SAFETY: the CPU has AVX2 and FMA (checked just above).
+            unsafe { run(a, how, b, c, dims, scratch) }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        matmul_acc::<8, false>(a, how, b, c, dims, scratch)
+    }
+
+    pub fn tanh_avx2(h: &mut [f32]) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            #[target_feature(enable = "avx2,fma")]
+            fn run(h: &mut [f32]) {
+                tanh_slice(h)
+            }
+            assert!(fma());
+            // SAFETY: the CPU has AVX2 and FMA (checked just above).
+            unsafe { run(h) }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        tanh_slice(h)
     }
 }
 
@@ -426,7 +567,15 @@ impl Dense {
             for _ in 0..rows {
                 out.extend_from_slice(&p[br.clone()]);
             }
-            matmul(input, &p[wr], out, (rows, n_in, n_out), true, &mut tape.s);
+            matmul(
+                input,
+                A::AsIs,
+                &p[wr],
+                out,
+                (rows, n_in, n_out),
+                true,
+                &mut tape.s,
+            );
             if i + 1 < layers {
                 activate(self.activation, out);
             }
@@ -453,9 +602,9 @@ impl Dense {
                 gb.iter_mut().zip(row).for_each(|(g, d)| *g += d);
             }
             // Weight: inputᵀ · d.
-            transpose(&input[..rows * n_in], rows, n_in, &mut tape.t);
             matmul(
-                &tape.t,
+                &input[..rows * n_in],
+                A::Transposed,
                 &d,
                 &mut g[wr.clone()],
                 (n_in, rows, n_out),
@@ -465,10 +614,10 @@ impl Dense {
             if i > 0 {
                 // Into the layer below: d · Wᵀ, through the activation.
                 transpose(&p[wr], n_in, n_out, &mut tape.t);
-                d_prev.clear();
                 d_prev.resize(rows * n_in, 0.0);
                 matmul(
                     &d,
+                    A::AsIs,
                     &tape.t,
                     &mut d_prev,
                     (rows, n_out, n_in),
@@ -978,7 +1127,21 @@ mod tests {
             let (a, b) = (random(m * k, &mut rng), random(k * n, &mut rng));
             let mut c = random(m * n, &mut rng);
             let c0 = c.clone();
-            matmul(&a, &b, &mut c, (m, k, n), true, &mut s);
+            matmul(&a, A::AsIs, &b, &mut c, (m, k, n), true, &mut s);
+            // The baseline (SSE2) build of the kernels, whatever this CPU has.
+            let mut c3 = c0.clone();
+            matmul_acc::<8, false>(&a, A::AsIs, &b, &mut c3, (m, k, n), &mut s);
+            for (x, y) in c.iter().zip(&c3) {
+                assert!((x - y).abs() < 1e-4, "baseline {m}×{k}×{n}");
+            }
+            // aᵀ·b from a stored transposed.
+            let mut at = vec![0.0; m * k];
+            transpose_into(&a, m, k, &mut at);
+            let mut c2 = c0.clone();
+            matmul(&at, A::Transposed, &b, &mut c2, (m, k, n), true, &mut s);
+            for (x, y) in c.iter().zip(&c2) {
+                assert!((x - y).abs() < 1e-4, "transposed {m}×{k}×{n}");
+            }
             for i in 0..m {
                 for j in 0..n {
                     let want = c0[i * n + j] as f64
