@@ -37,8 +37,8 @@ pub fn tanh(x: f32) -> f32 {
     let a = x.abs();
     let z = x * x;
     let small =
-        ((((-5.704_988_7e-3 * z + 2.063_908_9e-2) * z - 5.373_971_6e-2) * z + 1.333_144_2e-1) * z
-            - 3.333_328_2e-1)
+        ((((-5.704_988_7e-3 * z + 2.063_909e-2) * z - 5.373_971_6e-2) * z + 1.333_144_2e-1) * z
+            - 3.333_328e-1)
             * z
             * x
             + x;
@@ -66,7 +66,7 @@ fn exp_pos(y: f32) -> f32 {
         * r
         + 1.666_666_5e-1)
         * r
-        + 5.000_000_1e-1)
+        + 5e-1)
         * r
         * r
         + r
@@ -108,9 +108,6 @@ fn activate_backward(act: Activation, h: &[f32], d: &mut [f32]) {
 // ---------------------------------------------------------------------------------------------
 // Matrix products
 
-/// Rows per register block of [`matmul`].
-const MR: usize = 4;
-
 /// How [`matmul`] reads `a`: as stored (`m × k`), or transposed (stored `k × m`, read as its
 /// transpose — the `inputᵀ · d` of a weight gradient, without copying the input).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -124,7 +121,7 @@ pub enum A {
 /// so that the compiler keeps the block in vector registers; columns past the last full
 /// block, and products narrower than a block (the 1- or 2-wide heads), go through dot
 /// products of transposed copies. On CPUs with AVX2 and FMA the same code runs compiled for
-/// them (16-column blocks of fused multiply-adds), else as SSE2 (8 columns, multiply then add).
+/// them (6 × 16 blocks of fused multiply-adds), else as SSE2 (4 × 8, multiply then add).
 pub fn matmul(
     a: &[f32],
     how: A,
@@ -142,13 +139,15 @@ pub fn matmul(
     if simd::fma() {
         simd::matmul_avx2(a, how, b, c, (m, k, n), scratch)
     } else {
-        matmul_acc::<8, false>(a, how, b, c, (m, k, n), scratch)
+        matmul_acc::<4, 8, false>(a, how, b, c, (m, k, n), scratch)
     }
 }
 
-/// `c += a · b`, `NR` columns per block, fused multiply-adds when `FMA`.
+/// `c += a · b` in blocks of `MR` rows (then 4, then 1 for the rows left) × `NR` columns,
+/// fused multiply-adds when `FMA`. Every element sums its k products in order, whatever the
+/// block, so the block shape changes no result.
 #[inline(always)]
-fn matmul_acc<const NR: usize, const FMA: bool>(
+fn matmul_acc<const MR: usize, const NR: usize, const FMA: bool>(
     a: &[f32],
     how: A,
     b: &[f32],
@@ -160,21 +159,15 @@ fn matmul_acc<const NR: usize, const FMA: bool>(
     if nb > 0 {
         let mut i0 = 0;
         while i0 + MR <= m {
-            for j0 in (0..nb).step_by(NR) {
-                match how {
-                    A::AsIs => block::<MR, NR, FMA, false>(a, b, c, i0, j0, (m, k, n)),
-                    A::Transposed => block::<MR, NR, FMA, true>(a, b, c, i0, j0, (m, k, n)),
-                }
-            }
+            row_block::<MR, NR, FMA>(a, how, b, c, i0, nb, (m, k, n));
             i0 += MR;
         }
+        if MR > 4 && i0 + 4 <= m {
+            row_block::<4, NR, FMA>(a, how, b, c, i0, nb, (m, k, n));
+            i0 += 4;
+        }
         for i in i0..m {
-            for j0 in (0..nb).step_by(NR) {
-                match how {
-                    A::AsIs => block::<1, NR, FMA, false>(a, b, c, i, j0, (m, k, n)),
-                    A::Transposed => block::<1, NR, FMA, true>(a, b, c, i, j0, (m, k, n)),
-                }
-            }
+            row_block::<1, NR, FMA>(a, how, b, c, i, nb, (m, k, n));
         }
     }
     if nb < n {
@@ -204,6 +197,26 @@ fn matmul_acc<const NR: usize, const FMA: bool>(
             for j in 0..w {
                 c[i * n + nb + j] += dot(row, &at[j * k..(j + 1) * k]);
             }
+        }
+    }
+}
+
+/// Rows `i0..i0+R` of `c`, columns `0..nb`, block by block. (Inlined all the way down, so
+/// that under [`simd`] the multiply-adds compile to FMA instructions, not calls.)
+#[inline(always)]
+fn row_block<const R: usize, const NR: usize, const FMA: bool>(
+    a: &[f32],
+    how: A,
+    b: &[f32],
+    c: &mut [f32],
+    i0: usize,
+    nb: usize,
+    dims: (usize, usize, usize),
+) {
+    for j0 in (0..nb).step_by(NR) {
+        match how {
+            A::AsIs => block::<R, NR, FMA, false>(a, b, c, i0, j0, dims),
+            A::Transposed => block::<R, NR, FMA, true>(a, b, c, i0, j0, dims),
         }
     }
 }
@@ -327,14 +340,15 @@ mod simd {
                 dims: (usize, usize, usize),
                 scratch: &mut Vec<f32>,
             ) {
-                matmul_acc::<16, true>(a, how, b, c, dims, scratch)
+                // 6 × 16: twelve accumulators, two columns and a broadcast in sixteen registers.
+                matmul_acc::<6, 16, true>(a, how, b, c, dims, scratch)
             }
             assert!(fma());
             // SAFETY: the CPU has AVX2 and FMA (checked just above).
             unsafe { run(a, how, b, c, dims, scratch) }
         }
         #[cfg(not(target_arch = "x86_64"))]
-        matmul_acc::<8, false>(a, how, b, c, dims, scratch)
+        matmul_acc::<4, 8, false>(a, how, b, c, dims, scratch)
     }
 
     pub fn tanh_avx2(h: &mut [f32]) {
@@ -1130,7 +1144,7 @@ mod tests {
             matmul(&a, A::AsIs, &b, &mut c, (m, k, n), true, &mut s);
             // The baseline (SSE2) build of the kernels, whatever this CPU has.
             let mut c3 = c0.clone();
-            matmul_acc::<8, false>(&a, A::AsIs, &b, &mut c3, (m, k, n), &mut s);
+            matmul_acc::<4, 8, false>(&a, A::AsIs, &b, &mut c3, (m, k, n), &mut s);
             for (x, y) in c.iter().zip(&c3) {
                 assert!((x - y).abs() < 1e-4, "baseline {m}×{k}×{n}");
             }
