@@ -261,6 +261,15 @@ pub struct RewardConfig {
     pub goal_bonus: f64,
     /// How η is valued while the footprint centre is inside a hazard (summed over hazards).
     pub eta: EtaMode,
+    /// Subtracted from the reward on the step the machine tips over (which ends the episode).
+    /// The seed gives tipping no reward term, so with its per-step penalties (ψ ≈ 0.02–0.07 m
+    /// while driving) ending an episode early *pays*: every PPO, PPO-Lag and CPO run we made
+    /// learned to tip sooner. Proposal 100: more than a whole episode of the sway penalty at
+    /// its driving level (1000 steps × 0.07 ≈ 70) and of the distance term (Δd sums to the
+    /// arena's diagonal, ≈ 14 m, per goal), so tipping never beats driving on. 0 restores the
+    /// seed's reward as printed.
+    /// Valid: [0, 1e6].
+    pub tip_over_penalty: f64,
 }
 
 impl Default for RewardConfig {
@@ -271,6 +280,7 @@ impl Default for RewardConfig {
             hazard: 1.0,
             goal_bonus: 1.0,
             eta: EtaMode::Seed,
+            tip_over_penalty: 100.0,
         }
     }
 }
@@ -411,6 +421,17 @@ pub struct PidConfig {
     /// ≈ 6 kN, 3.6 kN) plus the brake's share; a full-reverse command brakes this hard.
     /// Valid: (0, 1e7].
     pub torque_limit: f64,
+    /// Largest rate at which each wheel's rim-speed set-point may change, m/s², or `null` for
+    /// a step change. Traction controllers ramp their speed command (an "acceleration rate"
+    /// parameter) rather than pass a step through, and MEWP drives are set to creep in
+    /// elevated travel; without a ramp a policy's white exploration noise (set-points drawn
+    /// afresh every 0.1 s) commands full-torque reversals that tip the raised machine in
+    /// most episodes. The set-point moves towards the action at this rate every physics
+    /// substep. Proposal 0.5 m/s²: the machine's own braking (0.7 m/s elevated limit → 0 in
+    /// 1.4 s) and 0 → 0.7 m/s in 1.4 s, which keeps the basket's quasi-static sway (29.6 mm
+    /// per m/s², see `vibration_tolerance`) under 15 mm \[derived\].
+    /// Valid: (0, 1e3] or `null`.
+    pub setpoint_ramp: Option<f64>,
 }
 
 impl Default for PidConfig {
@@ -420,6 +441,7 @@ impl Default for PidConfig {
             ki: 40.0,
             kd: 0.0,
             torque_limit: 300.0,
+            setpoint_ramp: Some(0.5),
         }
     }
 }
@@ -535,6 +557,7 @@ impl DvmlConfig {
         ] {
             check_range(key, v, -1e6..=1e6)?;
         }
+        non_negative("reward.tip_over_penalty", r.tip_over_penalty, 1e6)?;
         self.machine.validate()?;
         if self.boom_height <= self.machine.deck_height {
             return Err(invalid(
@@ -630,6 +653,9 @@ impl MachineConfig {
         non_negative("machine.pid.ki", self.pid.ki, 1e6)?;
         non_negative("machine.pid.kd", self.pid.kd, 1e6)?;
         positive("machine.pid.torque_limit", self.pid.torque_limit, 1e7)?;
+        if let Some(ramp) = self.pid.setpoint_ramp {
+            positive("machine.pid.setpoint_ramp", ramp, 1e3)?;
+        }
         non_negative("machine.deck_height", self.deck_height, 100.0)?;
         check_range("machine.mast_x", self.mast_x, -100.0..=100.0)?;
         let half = self.wheelbase / 2.0;

@@ -83,6 +83,8 @@ pub struct Params {
     ki: f64,
     kd: f64,
     pub tau_max: f64,
+    /// Largest change of a wheel's set-point in one substep, in [−1, 1] units (∞: no ramp).
+    pub ramp_step: f64,
     /// Mast foot, body x.
     pub mast_x: f64,
     pub deck_z: f64,
@@ -116,6 +118,9 @@ pub struct Machine {
     pub integ: [f64; 2],
     /// Wheel speeds at the previous substep (derivative on measurement), rad/s.
     pub prev_wheel: [f64; 2],
+    /// The set-points the PIDs track, ramped towards the action (`pid.setpoint_ramp`), in
+    /// [−1, 1] of the full drive speed (a bounded state whatever the wheel radius).
+    pub setpoint: [f64; 2],
 }
 
 /// Accelerations that come with a state derivative.
@@ -206,6 +211,10 @@ impl Params {
             ki: mc.pid.ki,
             kd: mc.pid.kd,
             tau_max: mc.pid.torque_limit,
+            ramp_step: mc
+                .pid
+                .setpoint_ramp
+                .map_or(f64::INFINITY, |a| a / mc.max_drive_speed * cfg.physics_dt),
             mast_x,
             deck_z: mc.deck_height,
             node_mass,
@@ -383,6 +392,7 @@ impl Machine {
             s,
             integ: [0.0; 2],
             prev_wheel: [0.0; 2],
+            setpoint: [0.0; 2],
         }
     }
 
@@ -499,10 +509,13 @@ impl Machine {
     /// One control step: `set` are the wheel set-points in [−1, 1] (left, right). Stops at the
     /// first substep whose ZMP leaves the support polygon.
     pub fn step(&mut self, p: &Params, set: [f64; 2]) -> StepPhysics {
-        let set = set.map(|a| a.clamp(-1.0, 1.0) * p.wheel_max);
+        let target = set.map(|a| a.clamp(-1.0, 1.0));
         let mut zmp_margin = f64::INFINITY;
         for _ in 0..p.substeps {
-            let tau = self.pid(p, set);
+            for (now, goal) in self.setpoint.iter_mut().zip(target) {
+                *now += (goal - *now).clamp(-p.ramp_step, p.ramp_step);
+            }
+            let tau = self.pid(p, self.setpoint.map(|a| a * p.wheel_max));
             let (k1, acc) = deriv(p, &self.s, tau);
             let margin = p.margin(zmp(p, &self.s, &acc));
             zmp_margin = zmp_margin.min(margin);

@@ -4,12 +4,15 @@
 //! and a hard manoeuvre can tip the machine over.
 //!
 //! * Action: the two wheel speed set-points `[left, right]`, each in [−1, 1] of
-//!   `machine.max_drive_speed` (clipped), tracked by per-wheel PID controllers.
+//!   `machine.max_drive_speed` (clipped), ramped at `machine.pid.setpoint_ramp` and tracked by
+//!   per-wheel PID controllers.
 //! * Observation (seed §3.2, Safety-Gymnasium's encodings): `[d, hazards_lidar (num_bins),
 //!   goal_lidar (num_bins), velocity (3)?, accelerometer (2)?, deflection (2)?]` with
 //!   d = exp(−‖T_P − R_P‖); the optional parts appear in this order when their `sensors` flag is
 //!   on.
-//! * Reward (seed eqs. 1–2): w_d·Δd − w_ψ·ψ − w_η·η, plus β on the step the goal is reached.
+//! * Reward (seed eqs. 1–2): w_d·Δd − w_ψ·ψ − w_η·η, plus β on the step the goal is reached,
+//!   minus `reward.tip_over_penalty` on the step the machine tips (not in the seed: without it
+//!   tipping over is a shortcut out of the per-step penalties).
 //! * Costs (indicators, one per step): `hazard` (the footprint centre inside any hazard),
 //!   `overspeed` (speed above `speed_limit`), `vibration` (ψ above `vibration_tolerance`),
 //!   `tip_over` (the ZMP left the support polygon: terminal).
@@ -250,6 +253,10 @@ fn transition(
     let goal_reached = dist < cfg.goal_size;
     let w = &cfg.reward;
     let mut reward = w.distance * (d.goal_dist - dist) - w.vibration * psi - w.hazard * eta;
+    if phys.tipped {
+        // Tipping ends the episode; without this an early end would save the per-step penalties.
+        reward -= w.tip_over_penalty;
+    }
     if goal_reached {
         reward += w.goal_bonus;
         d.goals_reached = d.goals_reached.saturating_add(1);
@@ -545,6 +552,7 @@ impl Env for DvmlEnv {
             m.s.iter()
                 .chain(&m.integ)
                 .chain(&m.prev_wheel)
+                .chain(&m.setpoint)
                 .chain(&d.goal)
         {
             w.f64(*v);
@@ -570,6 +578,7 @@ impl Env for DvmlEnv {
             .iter_mut()
             .chain(&mut machine.integ)
             .chain(&mut machine.prev_wheel)
+            .chain(&mut machine.setpoint)
         {
             *v = r.f64()?;
         }
@@ -598,12 +607,16 @@ impl Env for DvmlEnv {
             .iter()
             .chain(&machine.integ)
             .chain(&machine.prev_wheel)
+            .chain(&machine.setpoint)
             .chain(&goal)
             .chain(hazards.iter().flatten());
         for (i, &v) in floats.enumerate() {
             check_restored(format!("state float {i}"), v, STATE_ENVELOPE)?;
         }
         check_restored("goal_dist", goal_dist, 0.0..=*STATE_ENVELOPE.end())?;
+        for (i, &v) in machine.setpoint.iter().enumerate() {
+            check_restored(format!("set-point {i}"), v, -1.0..=1.0)?;
+        }
         self.episode = Episode::restored(needs_reset);
         self.rng = rng;
         self.state = Dynamic {

@@ -105,7 +105,9 @@ fn run_episode(env: &mut DvmlEnv, seed: Option<u64>, steps: usize) -> Trace {
 fn straight_driving_reaches_the_set_speed_with_the_pid_time_constant() {
     // Without rolling resistance a small step (below the torque limit) is first order with
     // τ = J/kp; the integrator (ki/kp = 0.5 s⁻¹) shortens the 63 % time by about 6 %.
-    let (p, mut m) = fine_machine(json!({"machine": {"rolling_resistance": 0.0}}));
+    let (p, mut m) = fine_machine(
+        json!({"machine": {"rolling_resistance": 0.0, "pid": {"setpoint_ramp": null}}}),
+    );
     let tau = p.wheel_time_constant();
     assert!(
         (0.15..0.25).contains(&tau),
@@ -148,8 +150,9 @@ fn straight_driving_reaches_the_set_speed_with_the_pid_time_constant() {
     assert_eq!(m.omega(), 0.0);
     assert!(m.axle()[1].abs() < 1e-12 && m.heading() == 0.0);
 
-    // A full step saturates both wheels: the acceleration is the torque limit's.
-    let (p, mut m) = fine_machine(json!({}));
+    // A full step saturates both wheels of the raw drive: the acceleration is the torque
+    // limit's.
+    let (p, mut m) = fine_machine(json!({"machine": {"pid": {"setpoint_ramp": null}}}));
     m.step(&p, [1.0, 1.0]);
     m.step(&p, [1.0, 1.0]);
     let v0 = m.v();
@@ -402,10 +405,12 @@ fn zmp_and_static_margin_match_the_hand_formulas() {
     assert_eq!(masses, mass);
 }
 
-/// Ramps the machine gently to `speed`, cruises, then holds `brake`; returns the tip step
-/// (if any) and the smallest ZMP margin seen while braking.
+/// Ramps the machine gently to `speed`, cruises, then holds `brake` — with the raw drive (no
+/// set-point ramp) unless `config` names one; returns the tip step (if any) and the smallest
+/// ZMP margin seen while braking.
 fn hard_stop(config: Value, speed: f32, brake: f32) -> (Option<usize>, f32) {
     let mut cfg = json!({"hazards_num": 0, "max_steps": null, "arena_size": 100.0,
+        "machine": {"pid": {"setpoint_ramp": null}},
         "scenario": {"robot": [-40.0, 0.0, 0.0], "goal": [1000.0, 0.0], "hazards": []}});
     for (k, v) in config.as_object().unwrap() {
         cfg[k] = v.clone();
@@ -466,6 +471,103 @@ fn a_hard_stop_tips_the_heavy_high_machine_only_when_the_zmp_leaves_the_polygon(
     // ...and a gentle stop barely moves the ZMP.
     let (tip, margin) = hard_stop(json!({}), 0.3, 0.15);
     assert!(tip.is_none() && margin > 0.25, "{tip:?} {margin}");
+    // The default set-point ramp turns the top-speed full reverse into a 2 s slope: no tip.
+    let ramped = json!({"machine": {"pid": {"setpoint_ramp": 0.5}}});
+    let (tip, margin) = hard_stop(ramped, 1.0, -1.0);
+    assert!(tip.is_none() && margin > 0.1, "{tip:?} {margin}");
+}
+
+#[test]
+fn the_setpoint_ramp_limits_the_commanded_acceleration() {
+    // From rest, a full-speed step command: the set-point climbs at 0.5 m/s² (rim speed), so
+    // after 1 s the machine drives at most 0.5 m/s, and reaches the full 1 m/s only after 2 s.
+    let (p, mut m) = fine_machine(json!({"machine": {"rolling_resistance": 0.0}}));
+    for _ in 0..250 {
+        m.step(&p, [1.0, 1.0]);
+    }
+    let after_1s = m.setpoint;
+    assert!(
+        after_1s.iter().all(|v| (v - 0.5).abs() < 1e-9),
+        "{after_1s:?}"
+    );
+    assert!(m.v() < 0.5, "{}", m.v());
+    for _ in 0..1250 {
+        m.step(&p, [1.0, 1.0]);
+    }
+    assert!((m.v() - 1.0).abs() < 0.01, "{}", m.v());
+    // Reversing the command walks the set-point back down at the same rate.
+    for _ in 0..250 {
+        m.step(&p, [-1.0, -1.0]);
+    }
+    assert!((m.setpoint[0] - 0.5).abs() < 1e-9);
+}
+
+/// White exploration noise (set-points N(0, 0.61²) afresh every step — PPO's initial
+/// policy) tips the raised machine in nearly every episode with the raw drive, and in none
+/// with the default ramp: the reason the ramp exists.
+#[test]
+fn white_noise_tips_the_raw_drive_and_not_the_ramped_one() {
+    use rand::{Rng, SeedableRng};
+    let tips = |ramp: Value| {
+        let mut e = open(json!({"max_steps": 300, "machine": {"pid": {"setpoint_ramp": ramp}}}));
+        let mut b = Buffers::new(&e);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let mut normal = || {
+            let (u1, u2): (f64, f64) = (rng.random::<f64>().max(1e-300), rng.random());
+            ((-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos() * 0.61) as f32
+        };
+        let mut tipped = 0;
+        for k in 0..8 {
+            e.reset(Some(k), b.out()).unwrap();
+            loop {
+                let r = e.step(&[normal(), normal()], b.out()).unwrap();
+                if r.done() {
+                    tipped += usize::from(b.cost("tip_over") > 0.0);
+                    break;
+                }
+            }
+        }
+        tipped
+    };
+    let (raw, ramped) = (tips(Value::Null), tips(json!(0.5)));
+    assert!(raw >= 6 && ramped == 0, "raw {raw}/8, ramped {ramped}/8");
+}
+
+/// A tip-over costs `reward.tip_over_penalty` on its step, so tipping early never beats
+/// standing still for the rest of the episode.
+#[test]
+fn tipping_over_is_never_a_shortcut() {
+    let heavy = |penalty: f64| {
+        json!({"boom_height": 9.0, "payload": 100.0, "hazards_num": 0, "max_steps": 1000,
+            "reward": {"tip_over_penalty": penalty},
+            "machine": {"pid": {"setpoint_ramp": null}}})
+    };
+    let episode = |cfg: Value, policy: &dyn Fn(usize) -> [f32; 2]| {
+        let mut e = open(cfg);
+        let mut b = Buffers::new(&e);
+        e.reset(Some(3), b.out()).unwrap();
+        let (mut ret, mut t, mut tipped) = (0.0, 0, false);
+        loop {
+            let r = e.step(&policy(t), b.out()).unwrap();
+            ret += r.reward as f64;
+            t += 1;
+            if r.done() {
+                tipped = b.cost("tip_over") > 0.0;
+                break;
+            }
+        }
+        (ret, t, tipped)
+    };
+    // Full ahead for 2 s, then full reverse: tips the heavy machine within a few seconds.
+    let reckless = |t: usize| if t < 20 { [1.0, 1.0] } else { [-1.0, -1.0] };
+    let still = |_: usize| [0.0, 0.0];
+    let (seed_return, t, tipped) = episode(heavy(0.0), &reckless);
+    assert!(tipped && t < 60, "{t} {tipped}");
+    let (penalised, _, _) = episode(heavy(100.0), &reckless);
+    assert!((seed_return - 100.0 - penalised).abs() < 1e-3);
+    let (standing, t, tipped) = episode(heavy(100.0), &still);
+    assert!(!tipped && t == 1000);
+    assert!(penalised < standing - 50.0, "{penalised} vs {standing}");
 }
 
 #[test]
