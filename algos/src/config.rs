@@ -120,6 +120,14 @@ pub struct OnPolicyConfig {
     /// (A_r − Σλ·A_c)/(1 + Σλ), so that λ keeps the units of the constraint (λ* = 1 on
     /// `bandit-v0`); OmniSafe standardises A_r and centres A_c separately.
     pub standardize_adv: bool,
+    /// At an epoch's end, count every episode still running with the return, cost and length
+    /// it has so far (and restart its sums: its rest counts as another episode), as OmniSafe's
+    /// on-policy adapter logs every environment at `epoch_end`. Needed when an epoch is
+    /// shorter than an episode — 16 `dvml-v0` instances × 1,250 steps against its 1,000-step
+    /// episodes leave most epochs without an ended episode, so no cost to compare with the
+    /// limit and λ frozen. `false` (the default): the metrics and the multipliers see only the
+    /// episodes that ended in the epoch, which measures whole episodes when epochs are long.
+    pub count_unfinished: bool,
 }
 
 impl Default for OnPolicyConfig {
@@ -142,6 +150,7 @@ impl Default for OnPolicyConfig {
             obs_normalize: true,
             reward_scale: 1.0,
             standardize_adv: true,
+            count_unfinished: false,
         }
     }
 }

@@ -114,11 +114,38 @@ impl EvalStats {
             "length": bootstrap_mean(&lengths),
             "success_rate": has("success").then(|| rate(&s.successes)).flatten(),
             "collision_rate": has("collision").then(|| rate(&s.collisions)).flatten(),
+            "task": self.task_report(spec),
             "min_ttc": spread(&self.min_ttc),
             "min_distance": spread(&self.min_distance),
             "shield_interventions": self.interventions,
             "intervention_share": self.interventions.map(|k| k as f64 / self.steps.max(1) as f64),
         })
+    }
+
+    /// Each of the spec's task metrics by info key: a rate with its Wilson interval, or a mean
+    /// with its bootstrap interval.
+    pub fn task_report(&self, spec: &EnvSpec) -> Value {
+        let metrics = spec
+            .task_metrics
+            .iter()
+            .filter(|m| spec.info_index(&m.key).is_some());
+        let mut out = serde_json::Map::new();
+        for (i, m) in metrics.enumerate() {
+            let values = self.task_values(i);
+            let summary = if m.rate {
+                let hits = values.iter().filter(|v| **v > 0.5).count();
+                json!(wilson(hits, values.len()))
+            } else {
+                json!(bootstrap_mean(&values))
+            };
+            out.insert(m.key.clone(), summary);
+        }
+        Value::Object(out)
+    }
+
+    /// Each episode's value of the spec's task metric `m` (in `task_metrics` order).
+    pub fn task_values(&self, m: usize) -> Vec<f64> {
+        self.episodes.task.iter().map(|t| t[m]).collect()
     }
 
     /// Each episode's cost on `channel`.
@@ -152,6 +179,13 @@ pub fn compare(a: &EvalStats, b: &EvalStats, spec: &EnvSpec) -> Result<Value> {
             .then(|| paired(&flags(&a.episodes.successes), &flags(&b.episodes.successes))),
         "collision_rate": has("collision")
             .then(|| paired(&flags(&a.episodes.collisions), &flags(&b.episodes.collisions))),
+        "task": spec
+            .task_metrics
+            .iter()
+            .filter(|m| spec.info_index(&m.key).is_some())
+            .enumerate()
+            .map(|(i, m)| (m.key.clone(), json!(paired(&a.task_values(i), &b.task_values(i)))))
+            .collect::<serde_json::Map<_, _>>(),
     }))
 }
 
@@ -329,6 +363,7 @@ pub fn run_traced(
     let key = |k: &str| spec.info_keys.iter().position(|x| x == k);
     let (success, collision) = (key("success"), key("collision"));
     let (ttc_key, dist_key) = (key("min_ttc"), key("min_distance"));
+    let task_keys = crate::rollout::task_keys(&spec);
     let mut out = EvalStats {
         violating_steps: vec![0; nc],
         interventions: shield.as_ref().map(|_| 0),
@@ -347,6 +382,7 @@ pub fn run_traced(
         let mut len = vec![0u32; n];
         let mut closest = vec![(f64::INFINITY, f64::INFINITY); n];
         let mut ended: Vec<Option<(bool, bool)>> = vec![None; n];
+        let mut task = vec![vec![]; n];
         let mut traces = vec![EpisodeTrace::default(); if record { n } else { 0 }];
         // Instances past `counted` play nothing that counts: they are done from the start.
         let mut playing = counted;
@@ -394,6 +430,7 @@ pub fn run_traced(
                     closest[i].1 = low(closest[i].1, info[k]);
                 }
                 if batch.has_final[i] {
+                    task[i] = crate::rollout::task_values(&task_keys, info);
                     ended[i] = Some((
                         success.is_some_and(|k| info[k] > 0.5),
                         collision.is_some_and(|k| info[k] > 0.5),
@@ -410,6 +447,7 @@ pub fn run_traced(
             e.lengths.push(len[i]);
             e.successes.push(succeeded);
             e.collisions.push(collided);
+            e.task.push(std::mem::take(&mut task[i]));
             if ttc_key.is_some() {
                 out.min_ttc.push(closest[i].0);
             }
@@ -637,6 +675,44 @@ mod tests {
             s["low"].as_f64().unwrap() <= s["value"].as_f64().unwrap(),
             "{r}"
         );
+    }
+
+    /// Each env's task metrics are reported by name: DVML's goals reached as a mean with its
+    /// interval (and no success or collision rate), act-v0's success and collision as rates.
+    #[test]
+    fn task_metrics_are_reported_by_name() {
+        let reg = Registry::builtin();
+        let mut dvml = reg
+            .make_vec("dvml-v0", &json!({"max_steps": 60}), 3)
+            .unwrap();
+        let spec = dvml.spec().clone();
+        let ac = ActorCritic::new(
+            spec.obs_dim(),
+            crate::nets::ActionKind::of(&spec.action_space).unwrap(),
+            spec.num_costs(),
+            &[8],
+            0.0,
+            2,
+        )
+        .unwrap();
+        let net = Policy::Net {
+            actor: &ac.actor,
+            norm: None,
+            deterministic: false,
+        };
+        let s = run(&net, &mut dvml, 5, 1).unwrap();
+        let r = s.report(&spec);
+        assert!(r["success_rate"].is_null() && r["collision_rate"].is_null());
+        let goals = &r["task"]["goals_reached"];
+        assert!(goals["value"].as_f64().unwrap() >= 0.0, "{r}");
+        assert_eq!(s.task_values(0).len(), 5);
+        let mut act = reg.make_vec("act-v0", &Value::Null, 4).unwrap();
+        let s = run(&Policy::Brake, &mut act, 12, 0).unwrap();
+        let r = s.report(act.spec());
+        assert_eq!(r["task"]["success"], r["success_rate"], "{r}");
+        assert_eq!(r["task"]["collision"], r["collision_rate"], "{r}");
+        let same = compare(&s, &s, act.spec()).unwrap();
+        assert_eq!(same["task"]["success"]["p_value"], 1.0, "{same}");
     }
 
     /// A policy compared with itself on the same episodes differs by exactly nothing (a paired

@@ -201,6 +201,7 @@ mod tests {
             lengths: vec![1; costs.len()],
             successes: vec![false; costs.len()],
             collisions: vec![false; costs.len()],
+            ..Default::default()
         };
         for epoch in 0..=1 {
             m.update(&episodes(&[10.0, 10.0]), epoch);

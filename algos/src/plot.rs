@@ -209,6 +209,8 @@ mod tests {
             ep_len: 40.0,
             success_rate: 0.5,
             collision_rate: 0.1,
+            task: Default::default(),
+            unfinished_episodes: 0,
             multipliers: vec![0.1 * x],
             kl: 0.01,
             entropy: 1.0,

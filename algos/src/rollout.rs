@@ -18,6 +18,11 @@ pub struct EpisodeStats {
     pub lengths: Vec<u32>,
     pub successes: Vec<bool>,
     pub collisions: Vec<bool>,
+    /// `[episode][metric]`: the final info's value of each of the spec's `task_metrics`.
+    pub task: Vec<Vec<f64>>,
+    /// How many of these episodes were still running when the epoch ended and are counted
+    /// with what they had so far ([`Collector::close_unfinished`]).
+    pub unfinished: usize,
 }
 
 impl EpisodeStats {
@@ -40,10 +45,39 @@ impl EpisodeStats {
         self.lengths.extend_from_slice(&other.lengths);
         self.successes.extend_from_slice(&other.successes);
         self.collisions.extend_from_slice(&other.collisions);
+        self.task.extend_from_slice(&other.task);
+        self.unfinished += other.unfinished;
+    }
+    /// The mean of task metric `m` over the episodes (a rate for a flag metric).
+    pub fn task_mean(&self, m: usize) -> Option<f64> {
+        mean(&self.task.iter().map(|t| t[m]).collect::<Vec<_>>())
     }
     pub fn clear(&mut self) {
         *self = Self::default();
     }
+}
+
+/// Each task metric's info index and whether it is a flag; a key the spec's info lacks is
+/// skipped (an env's own tests check that its task metrics name info keys).
+pub fn task_keys(spec: &EnvSpec) -> Vec<(usize, bool)> {
+    spec.task_metrics
+        .iter()
+        .filter_map(|m| Some((spec.info_index(&m.key)?, m.rate)))
+        .collect()
+}
+
+/// An episode's task metric values from its final info (flags as 0 or 1).
+pub fn task_values(keys: &[(usize, bool)], info: &[f32]) -> Vec<f64> {
+    keys.iter()
+        .map(|&(k, rate)| {
+            let v = info[k] as f64;
+            if rate {
+                f64::from(u8::from(v > 0.5))
+            } else {
+                v
+            }
+        })
+        .collect()
 }
 
 pub fn mean(x: &[f64]) -> Option<f64> {
@@ -91,6 +125,8 @@ pub struct Collector {
     ep_len: Vec<u32>,
     success_key: Option<usize>,
     collision_key: Option<usize>,
+    /// Per task metric of the spec: its info key's index and whether it is a flag.
+    task_keys: Vec<(usize, bool)>,
     scratch_obs: Vec<f32>,
     actions: Vec<f32>,
     /// Multiplies the rewards the critic and the advantages see (metrics stay unscaled).
@@ -119,6 +155,7 @@ impl Collector {
             ep_len: vec![0; num_envs],
             success_key: key("success"),
             collision_key: key("collision"),
+            task_keys: task_keys(spec),
             scratch_obs: vec![],
             actions: vec![],
             reward_scale: 1.0,
@@ -230,10 +267,37 @@ impl Collector {
                 stats
                     .collisions
                     .push(self.collision_key.is_some_and(|k| info[k] > 0.5));
+                stats.task.push(task_values(&self.task_keys, info));
                 self.ep_return[i] = 0.0;
                 self.ep_cost[i].fill(0.0);
                 self.ep_len[i] = 0;
             }
+        }
+    }
+
+    /// Counts every episode still running as if it had ended now, with the return, cost and
+    /// length it has so far and its task metrics read from the latest info, and restarts its
+    /// running sums — OmniSafe's accounting at an epoch's end (`OnPolicyAdapter.rollout`
+    /// logs `EpRet` / `EpCost` / `EpLen` of every environment when `epoch_end` and then
+    /// `_reset_log`s it), so that an epoch shorter than an episode still measures its cost.
+    /// The episode goes on in the env; its rest is counted as another episode when it ends.
+    pub fn close_unfinished(&mut self, stats: &mut EpisodeStats) {
+        let b = &self.batch;
+        for i in 0..b.num_envs {
+            if self.ep_len[i] == 0 {
+                continue;
+            }
+            let info = b.info_row(i);
+            stats.returns.push(self.ep_return[i]);
+            stats.costs.push(self.ep_cost[i].clone());
+            stats.lengths.push(self.ep_len[i]);
+            stats.successes.push(false);
+            stats.collisions.push(false);
+            stats.task.push(task_values(&self.task_keys, info));
+            stats.unfinished += 1;
+            self.ep_return[i] = 0.0;
+            self.ep_cost[i].fill(0.0);
+            self.ep_len[i] = 0;
         }
     }
 

@@ -23,7 +23,8 @@ use crate::shield::{Shield, ShieldCounts};
 use crate::Result;
 
 /// One line of `metrics.jsonl`. Means are over the episodes that ended in the epoch (`null`
-/// when none did).
+/// when none did), and with `on_policy.count_unfinished` over those cut by the epoch's end
+/// too; a metric the env does not have is `null`.
 #[derive(Debug, Clone, Serialize)]
 pub struct EpochMetrics {
     pub epoch: usize,
@@ -35,6 +36,10 @@ pub struct EpochMetrics {
     pub ep_len: f64,
     pub success_rate: f64,
     pub collision_rate: f64,
+    /// The mean of each of the spec's task metrics (a rate for a flag), by info key.
+    pub task: BTreeMap<String, f64>,
+    /// How many of `episodes` were cut by the epoch's end (`on_policy.count_unfinished`).
+    pub unfinished_episodes: usize,
     /// λ per constrained channel, after this epoch's update (empty for `ppo`).
     pub multipliers: Vec<f64>,
     /// On-policy only (`null` off-policy).
@@ -78,6 +83,8 @@ pub struct Trainer {
     pub env_steps: u64,
     /// Every episode that ended so far.
     pub history: EpisodeStats,
+    /// Whether the "no episode ended" warning has been printed.
+    warned_empty: bool,
     /// Off-policy: the replay buffer (made at the first epoch), the env steps since the last
     /// update and the episodes that ended since then.
     pub replay: Option<ReplayBuffer>,
@@ -158,6 +165,7 @@ impl Trainer {
             epoch: 0,
             env_steps: 0,
             history: EpisodeStats::default(),
+            warned_empty: false,
             replay: None,
             pending_steps: 0,
             pending_episodes: EpisodeStats::default(),
@@ -197,6 +205,17 @@ impl Trainer {
                     &mut stats,
                     snapshots,
                 )?;
+                if self.cfg.on_policy.count_unfinished {
+                    self.collector.close_unfinished(&mut stats);
+                } else if stats.is_empty() && !self.constraints.is_empty() && !self.warned_empty {
+                    self.warned_empty = true;
+                    eprintln!(
+                        "warning: no episode ended in epoch {} ({} steps per instance): the \
+                         multipliers keep their value until one does; set \
+                         on_policy.count_unfinished = true or lengthen the epoch",
+                        self.epoch, t
+                    );
+                }
                 let steps = (t * self.cfg.num_envs) as u64;
                 self.env_steps += steps;
                 let update_start = Instant::now();
@@ -225,9 +244,19 @@ impl Trainer {
         let rollout_time = start.elapsed().as_secs_f64() - update_time;
 
         let nc = self.env.spec().num_costs();
-        let rate = |v: &[bool]| {
-            mean(&v.iter().map(|&b| b as u8 as f64).collect::<Vec<_>>()).unwrap_or(f64::NAN)
+        let spec = self.env.spec();
+        let has = |k: &str| spec.info_index(k).is_some();
+        let rate = |k: &str, v: &[bool]| {
+            let share = mean(&v.iter().map(|&b| b as u8 as f64).collect::<Vec<_>>());
+            share.filter(|_| has(k)).unwrap_or(f64::NAN)
         };
+        let task = spec
+            .task_metrics
+            .iter()
+            .filter(|m| has(&m.key))
+            .enumerate()
+            .map(|(i, m)| (m.key.clone(), stats.task_mean(i).unwrap_or(f64::NAN)))
+            .collect();
         let m = EpochMetrics {
             epoch: self.epoch,
             env_steps: self.env_steps,
@@ -238,8 +267,10 @@ impl Trainer {
                 .collect(),
             ep_len: mean(&stats.lengths.iter().map(|&l| l as f64).collect::<Vec<_>>())
                 .unwrap_or(f64::NAN),
-            success_rate: rate(&stats.successes),
-            collision_rate: rate(&stats.collisions),
+            success_rate: rate("success", &stats.successes),
+            collision_rate: rate("collision", &stats.collisions),
+            task,
+            unfinished_episodes: stats.unfinished,
             multipliers: self.multipliers(),
             kl: u.kl,
             entropy: u.entropy,
@@ -451,4 +482,91 @@ pub fn evaluate(
         deterministic,
     };
     Ok(crate::eval::run(&policy, env, episodes, seed)?.episodes)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::OnPolicyConfig;
+    use crate::constraint::Constraint;
+    use hardline_envs::Registry;
+    use serde_json::json;
+
+    fn short_epochs(count_unfinished: bool) -> Trainer {
+        // 4 instances × 40 steps per epoch against 150-step episodes.
+        let cfg = Config {
+            env: "hazard-point-v0".into(),
+            algo: "ppo-lag".into(),
+            constraints: vec![Constraint::on_channel(0, 5.0)],
+            steps: 1600,
+            num_envs: 4,
+            on_policy: OnPolicyConfig {
+                steps_per_epoch: 160,
+                update_iters: 1,
+                minibatch: 80,
+                hidden: vec![8],
+                count_unfinished,
+                ..OnPolicyConfig::default()
+            },
+            ..Config::default()
+        };
+        let env = Registry::builtin()
+            .make_vec(&cfg.env, &serde_json::Value::Null, cfg.num_envs)
+            .unwrap();
+        Trainer::new(cfg, Box::new(env)).unwrap()
+    }
+
+    /// With `count_unfinished` every epoch measures its episodes — each of its steps belongs
+    /// to exactly one counted (whole or cut) episode — and the multiplier moves from the first
+    /// epoch; without it, epochs shorter than an episode end with nothing counted.
+    #[test]
+    fn unfinished_episodes_are_counted_at_the_epoch_end_when_asked() {
+        let mut counted = short_epochs(true);
+        let mut plain = short_epochs(false);
+        let first = counted.epoch().unwrap();
+        assert_eq!(first.episodes, 4);
+        assert_eq!(first.unfinished_episodes, 4);
+        let mut lengths = 0.0;
+        for m in std::iter::once(first).chain((1..10).map(|_| counted.epoch().unwrap())) {
+            assert!(m.episodes >= 4, "{m:?}");
+            assert!(m.ep_cost[0].is_finite() && m.ep_len.is_finite());
+            lengths += m.ep_len * m.episodes as f64;
+        }
+        assert!((lengths - 1600.0).abs() < 1e-6, "{lengths}");
+        let m = plain.epoch().unwrap();
+        assert_eq!((m.episodes, m.unfinished_episodes), (0, 0));
+        assert!(m.ep_cost[0].is_nan());
+        // The task metric (hazard-point's success) is named, and null without episodes.
+        assert!(m.task.contains_key("success") && m.task["success"].is_nan());
+        let line = serde_json::to_value(&m).unwrap();
+        assert_eq!(line["task"], json!({"success": null}));
+    }
+
+    /// A metric the env does not have is null in metrics.jsonl (cartpole has no success).
+    #[test]
+    fn metrics_an_env_lacks_are_null() {
+        let cfg = Config {
+            env: "cartpole-v1".into(),
+            algo: "ppo".into(),
+            steps: 2000,
+            num_envs: 2,
+            on_policy: OnPolicyConfig {
+                steps_per_epoch: 1000,
+                update_iters: 1,
+                minibatch: 500,
+                hidden: vec![8],
+                ..OnPolicyConfig::default()
+            },
+            ..Config::default()
+        };
+        let env = Registry::builtin()
+            .make_vec(&cfg.env, &serde_json::Value::Null, cfg.num_envs)
+            .unwrap();
+        let mut t = Trainer::new(cfg, Box::new(env)).unwrap();
+        let m = t.epoch().unwrap();
+        assert!(m.episodes > 0);
+        let line = serde_json::to_value(&m).unwrap();
+        assert!(line["success_rate"].is_null() && line["collision_rate"].is_null());
+        assert_eq!(line["task"], json!({}));
+    }
 }

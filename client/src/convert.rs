@@ -30,6 +30,14 @@ pub fn spec_from_pb(s: &pb::EnvSpec) -> Result<EnvSpec, ClientError> {
         reward_range: (s.reward_min, s.reward_max),
         max_episode_steps: s.max_episode_steps,
         backup_policies: s.backup_policies.clone(),
+        task_metrics: s
+            .task_metrics
+            .iter()
+            .map(|m| hardline_envs::TaskMetric {
+                key: m.info_key.clone(),
+                rate: m.rate,
+            })
+            .collect(),
     })
 }
 

@@ -21,6 +21,36 @@ pub struct EnvSpec {
     /// The named controllers [`Env::backup_action`] computes and a [`RolloutPlan`] can follow
     /// after its first action (`brake`, `stop`, …); empty when the env has none.
     pub backup_policies: Vec<String>,
+    /// What an episode achieved, read from its final info: each names an info key, and a
+    /// `rate` metric is a 0/1 flag (success, collision) reported as a share of episodes, the
+    /// others (goals reached) as a mean. Empty when the env has no task beyond its reward.
+    pub task_metrics: Vec<TaskMetric>,
+}
+
+/// One task metric of an [`EnvSpec`].
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct TaskMetric {
+    /// The info key whose value in an episode's final info is the episode's outcome.
+    pub key: String,
+    /// The value is a 0/1 flag (counted as set when above 0.5).
+    pub rate: bool,
+}
+
+impl TaskMetric {
+    /// A flag reported as a share of episodes.
+    pub fn rate(key: &str) -> Self {
+        Self {
+            key: key.into(),
+            rate: true,
+        }
+    }
+    /// A value reported as a mean over episodes.
+    pub fn mean(key: &str) -> Self {
+        Self {
+            key: key.into(),
+            rate: false,
+        }
+    }
 }
 
 /// Bytes any instance may hold whatever its config: its struct, RNG, spec (names included),
@@ -50,6 +80,10 @@ impl EnvSpec {
     }
     pub fn num_info(&self) -> usize {
         self.info_keys.len()
+    }
+    /// The index of an info key.
+    pub fn info_index(&self, key: &str) -> Option<usize> {
+        self.info_keys.iter().position(|k| k == key)
     }
 
     /// Gymnasium's `TimeLimit` rule for envs that count steps: an episode that did not

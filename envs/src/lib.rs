@@ -35,7 +35,8 @@ pub use baseline::Brake;
 pub use concat::ConcatVecEnv;
 pub use config::{check_interval, check_range, parse_config, positive_up_to, Checked};
 pub use env::{
-    spec_memory_bound, Env, EnvOutput, EnvSpec, Episode, StepResult, BASE_INSTANCE_BYTES,
+    spec_memory_bound, Env, EnvOutput, EnvSpec, Episode, StepResult, TaskMetric,
+    BASE_INSTANCE_BYTES,
 };
 pub use error::EnvError;
 pub use query::QueryVecEnv;

@@ -16,6 +16,14 @@ pub fn spec_to_pb(spec: &EnvSpec) -> pb::EnvSpec {
         obs_dim: spec.obs_dim() as u32,
         action_dim: spec.action_dim() as u32,
         backup_policies: spec.backup_policies.clone(),
+        task_metrics: spec
+            .task_metrics
+            .iter()
+            .map(|m| pb::TaskMetric {
+                info_key: m.key.clone(),
+                rate: m.rate,
+            })
+            .collect(),
     }
 }
 

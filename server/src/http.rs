@@ -710,5 +710,6 @@ fn spec_json(s: &pb::EnvSpec) -> Value {
         "obs_dim": s.obs_dim,
         "action_dim": s.action_dim,
         "backup_policies": s.backup_policies,
+        "task_metrics": s.task_metrics.iter().map(|m| json!({"info_key": m.info_key, "rate": m.rate})).collect::<Vec<_>>(),
     })
 }

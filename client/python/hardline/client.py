@@ -84,6 +84,8 @@ class Spec:
     obs_dim: int
     action_dim: int
     backup_policies: tuple = ()
+    # (info key, is a 0/1 rate) per task metric, read from an episode's final info.
+    task_metrics: tuple = ()
 
     @staticmethod
     def from_pb(s: pb.EnvSpec) -> "Spec":
@@ -98,6 +100,7 @@ class Spec:
             obs_dim=s.obs_dim,
             action_dim=s.action_dim,
             backup_policies=tuple(s.backup_policies),
+            task_metrics=tuple((m.info_key, m.rate) for m in s.task_metrics),
         )
 
 

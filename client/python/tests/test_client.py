@@ -44,6 +44,7 @@ def test_rollout_answers_what_if_and_changes_nothing(server):
     with hardline.Client(server) as c:
         h = c.make("act-v0", {"n_objects": 4}, num_envs=2, seed=5)
         assert h.spec.backup_policies == ("brake",)
+        assert h.spec.task_metrics == (("success", True), ("collision", True))
         c.reset(h)
         before = c.snapshot(h, 1)
         firsts = np.array([[[2.0], [0.0], [-2.0]]], dtype=np.float32)  # one plan, K = 3

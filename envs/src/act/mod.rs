@@ -313,6 +313,10 @@ fn spec(cfg: &ActConfig) -> EnvSpec {
         reward_range: ((worst - shaping) as f32, 1000.0),
         max_episode_steps: if cfg.act_compat { None } else { cfg.max_steps },
         backup_policies: vec!["brake".into()],
+        task_metrics: vec![
+            crate::TaskMetric::rate("success"),
+            crate::TaskMetric::rate("collision"),
+        ],
     }
 }
 

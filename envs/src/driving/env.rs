@@ -345,6 +345,10 @@ impl<S: Scenario> DrivingEnv<S> {
         }
         info_keys.extend(scenario.detail_keys());
         info_keys.push("min_ttc".into());
+        let mut task_metrics = vec![crate::TaskMetric::rate("crashed")];
+        if info_keys.iter().any(|k| k == "is_success") {
+            task_metrics.insert(0, crate::TaskMetric::rate("is_success"));
+        }
         let spec = EnvSpec {
             id: scenario.id().into(),
             observation_space: scenario.observation_space(),
@@ -354,6 +358,7 @@ impl<S: Scenario> DrivingEnv<S> {
             reward_range: scenario.reward_range(),
             max_episode_steps: Some(steps_until(base.duration, base.policy_frequency)),
             backup_policies: vec!["brake".into()],
+            task_metrics,
         };
         let fingerprint =
             fingerprint(&serde_json::to_vec(scenario.config()).expect("config serialises"));

@@ -358,6 +358,8 @@ fn spec(id: &str, cfg: &DvmlConfig) -> EnvSpec {
         reward_range: (f32::NEG_INFINITY, f32::INFINITY),
         max_episode_steps: cfg.max_steps,
         backup_policies: vec!["stop".into()],
+        // Tip-overs are the `tip_over` cost channel (at most 1 per episode: it is terminal).
+        task_metrics: vec![crate::TaskMetric::mean("goals_reached")],
     }
 }
 

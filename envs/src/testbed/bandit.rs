@@ -55,6 +55,7 @@ impl Model for Bandit {
             reward_range: (-self.limit, self.limit),
             max_episode_steps: Some(1),
             backup_policies: vec![],
+            task_metrics: vec![],
         }
     }
 

@@ -71,6 +71,7 @@ impl Model for CartPole {
             reward_range: (1.0, 1.0),
             max_episode_steps: Some(self.max_steps),
             backup_policies: vec![],
+            task_metrics: vec![],
         }
     }
 

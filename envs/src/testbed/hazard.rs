@@ -180,6 +180,7 @@ impl Model for HazardPoint {
             ),
             max_episode_steps: Some(self.cfg.max_steps),
             backup_policies: vec!["stop".into()],
+            task_metrics: vec![crate::TaskMetric::rate("success")],
         }
     }
 

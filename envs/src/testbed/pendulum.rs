@@ -74,6 +74,7 @@ impl Model for Pendulum {
             reward_range: (-max_cost as f32, 0.0),
             max_episode_steps: Some(self.max_steps),
             backup_policies: vec![],
+            task_metrics: vec![],
         }
     }
 
