@@ -46,7 +46,8 @@ enum Command {
     Algos,
 }
 
-/// TLS towards `--server` env-servers that serve it (`env-server --tls-cert`).
+/// How to reach `--server` env-servers: TLS towards those that serve it (`env-server
+/// --tls-cert`), and a bearer token for those that ask for one (`--auth-tokens`).
 #[derive(clap::Args, Clone, Default)]
 struct ServerTlsArgs {
     /// The CA certificate (PEM) the servers' certificates must chain to, trusted instead of the
@@ -62,6 +63,10 @@ struct ServerTlsArgs {
     /// The private key (PEM) of `--tls-cert`. Needs `--tls-cert`.
     #[arg(long, value_name = "PEM", requires = "tls_cert")]
     tls_key: Option<PathBuf>,
+    /// Bearer token for servers started with `--auth-tokens` (sent with every call); from
+    /// the environment as HARDLINE_TOKEN, as a Kubernetes Secret provides it.
+    #[arg(long, env = "HARDLINE_TOKEN", hide_env_values = true, value_name = "TOKEN")]
+    token: Option<String>,
 }
 
 impl ServerTlsArgs {
@@ -78,7 +83,10 @@ impl ServerTlsArgs {
                 )
             })
             .transpose()?;
-        Ok(hardline_client::ConnectOptions { token: None, tls })
+        Ok(hardline_client::ConnectOptions {
+            token: self.token.clone(),
+            tls,
+        })
     }
 }
 
@@ -114,8 +122,10 @@ struct TrainArgs {
     #[arg(long = "set")]
     set: Vec<String>,
     /// Train on instances of env-server(s) instead of in process; repeat to spread the
-    /// instances over several servers. `http://host:port`, `https://host:port` (TLS), or
-    /// `host:port` (plaintext, or TLS with `--tls-ca`).
+    /// instances over several servers. `http://host:port`, `https://host:port` (TLS),
+    /// `host:port` (plaintext, or TLS with `--tls-ca`), or `dns:///name:port`: every address
+    /// of the name is a server (a Kubernetes headless Service has one per pod; with TLS each
+    /// certificate must carry the name).
     #[arg(long)]
     server: Vec<String>,
     #[command(flatten)]
@@ -369,48 +379,31 @@ fn make_env(
     servers: &[String],
     tls: &ServerTlsArgs,
 ) -> anyhow::Result<Box<dyn QueryVecEnv>> {
-    let options = tls.connect_options()?;
-    match servers {
-        [] => Ok(Box::new(Registry::builtin().make_vec(
+    if servers.is_empty() {
+        return Ok(Box::new(Registry::builtin().make_vec(
             &cfg.env,
             &cfg.env_config,
             cfg.num_envs,
-        )?)),
-        [one] => Ok(Box::new(
-            hardline_client::RemoteVecEnv::make_with(
-                one,
-                &options,
-                &cfg.env,
-                &cfg.env_config,
-                cfg.num_envs,
-            )
-            .with_context(|| format!("making {} on {one}", cfg.env))?,
-        )),
-        many => {
-            // Spread the instances over the servers as evenly as possible, in order.
-            anyhow::ensure!(
-                cfg.num_envs >= many.len(),
-                "{} instances cannot be spread over {} servers",
-                cfg.num_envs,
-                many.len()
-            );
-            let mut parts: Vec<Box<dyn QueryVecEnv>> = vec![];
-            for (k, url) in many.iter().enumerate() {
-                let n = cfg.num_envs / many.len() + usize::from(k < cfg.num_envs % many.len());
-                parts.push(Box::new(
-                    hardline_client::RemoteVecEnv::make_with(
-                        url,
-                        &options,
-                        &cfg.env,
-                        &cfg.env_config,
-                        n,
-                    )
-                    .with_context(|| format!("making {} on {url}", cfg.env))?,
-                ));
-            }
-            Ok(Box::new(ConcatVecEnv::new(parts)?))
-        }
+        )?));
     }
+    // Every server of every target (a `dns:` name counts once per address), the instances
+    // spread as evenly as possible, in order.
+    let mut parts = hardline_client::RemoteVecEnv::make_spread(
+        servers,
+        &tls.connect_options()?,
+        &hardline_client::discovery::SystemResolver,
+        &cfg.env,
+        &cfg.env_config,
+        cfg.num_envs,
+    )?;
+    if parts.len() == 1 {
+        return Ok(Box::new(parts.remove(0)));
+    }
+    let parts = parts
+        .into_iter()
+        .map(|p| Box::new(p) as Box<dyn QueryVecEnv>)
+        .collect();
+    Ok(Box::new(ConcatVecEnv::new(parts)?))
 }
 
 fn fmt(v: f64) -> String {

@@ -6,13 +6,18 @@
 //! * [`RemoteVecEnv`] — a handle on the server behind the same [`VecEnv`](hardline_envs::VecEnv) trait in-process
 //!   envs implement, so training code cannot tell them apart.
 //! * [`http`] — a minimal HTTP/1.1 JSON client for probes, tests and benchmarks.
+//! * [`discovery`] — `dns:///host:port` targets: every env-server behind a DNS name.
+//! * [`health`] — `env-health`, the gRPC health probe of the container images.
 //!
 //! Endpoints are `http://host:port` or, for a server with `--tls-cert`, `https://host:port`;
 //! [`ClientTls`] in [`ConnectOptions`] names the CA to trust and a client certificate for
-//! mutual TLS.
+//! mutual TLS. `dns:///host:port` names every server behind a DNS name
+//! ([`discovery::resolve_servers`]; [`RemoteVecEnv::make_spread`] spreads instances over them).
 
 mod blocking;
 mod convert;
+pub mod discovery;
+pub mod health;
 pub mod http;
 mod remote;
 mod tls;
@@ -149,32 +154,15 @@ impl Client {
     }
 
     /// Connects with a token and TLS settings. With `options.tls` a bare `host:port` is
-    /// reached over TLS, and an `http://` endpoint is refused.
+    /// reached over TLS, and an `http://` endpoint is refused. A `dns:///host:port` endpoint
+    /// connects to the first of the name's addresses that answers (gRPC's `pick_first`; a
+    /// handle lives on one server, so one client talks to one); to use every server behind a
+    /// name, [`discovery::resolve_servers`] lists them.
     pub async fn connect_with(
         endpoint: &str,
         options: &ConnectOptions,
     ) -> Result<Self, ClientError> {
-        let url = tls::endpoint_url(endpoint, options.tls.as_ref())?;
-        let bad_endpoint = |e: &dyn std::fmt::Display| {
-            ClientError::new(
-                tonic::Code::InvalidArgument,
-                format!("bad endpoint `{endpoint}`: {e}"),
-            )
-        };
-        let mut channel = Channel::from_shared(url.clone())
-            .map_err(|e| bad_endpoint(&e))?
-            .tcp_nodelay(true);
-        // An https:// endpoint without settings trusts the platform's roots.
-        let settings = match &options.tls {
-            Some(settings) => Some(settings.clone()),
-            None => url.starts_with("https://").then(ClientTls::default),
-        };
-        if let Some(settings) = &settings {
-            channel = channel
-                .tls_config(tls::tonic_config(settings))
-                .map_err(|e| bad_endpoint(&e))?;
-        }
-        let channel = channel.connect().await?;
+        let channel = channel(endpoint, options).await?;
         let token = match options.token.as_deref() {
             Some(t) => Some(format!("Bearer {t}").parse().map_err(|_| {
                 ClientError::new(
@@ -350,6 +338,63 @@ impl Client {
             next_id: 0,
         })
     }
+}
+
+/// A connected gRPC channel to `endpoint` (as [`Client::connect_with`] takes it), for the
+/// client and for other services on the same port (the health probe, `env-health`).
+pub async fn channel(endpoint: &str, options: &ConnectOptions) -> Result<Channel, ClientError> {
+    let Some(dns) = discovery::parse_dns(endpoint)? else {
+        return channel_to(endpoint, options).await;
+    };
+    let addrs = discovery::resolve_dns(endpoint, &dns, &discovery::SystemResolver)?;
+    let name = dns
+        .host
+        .parse::<std::net::IpAddr>()
+        .is_err()
+        .then_some(dns.host);
+    let mut failures = vec![];
+    for addr in addrs {
+        let server = discovery::ServerEndpoint {
+            endpoint: addr.to_string(),
+            server_name: name.clone(),
+            target: endpoint.to_string(),
+        };
+        match channel_to(&server.endpoint, &server.options(options)).await {
+            Ok(channel) => return Ok(channel),
+            Err(e) => failures.push(format!("{addr}: {}", e.message)),
+        }
+    }
+    Err(ClientError::new(
+        tonic::Code::Unavailable,
+        format!(
+            "no address of `{endpoint}` answered: {}",
+            failures.join("; ")
+        ),
+    ))
+}
+
+async fn channel_to(endpoint: &str, options: &ConnectOptions) -> Result<Channel, ClientError> {
+    let url = tls::endpoint_url(endpoint, options.tls.as_ref())?;
+    let bad_endpoint = |e: &dyn std::fmt::Display| {
+        ClientError::new(
+            tonic::Code::InvalidArgument,
+            format!("bad endpoint `{endpoint}`: {e}"),
+        )
+    };
+    let mut channel = Channel::from_shared(url.clone())
+        .map_err(|e| bad_endpoint(&e))?
+        .tcp_nodelay(true);
+    // An https:// endpoint without settings trusts the platform's roots.
+    let settings = match &options.tls {
+        Some(settings) => Some(settings.clone()),
+        None => url.starts_with("https://").then(ClientTls::default),
+    };
+    if let Some(settings) = &settings {
+        channel = channel
+            .tls_config(tls::tonic_config(settings))
+            .map_err(|e| bad_endpoint(&e))?;
+    }
+    Ok(channel.connect().await?)
 }
 
 pub(crate) fn make_request(

@@ -46,6 +46,45 @@ impl RemoteVecEnv {
         Ok(Self { client, handle })
     }
 
+    /// `num_envs` instances spread over every server of `targets` (as
+    /// [`discovery::resolve_servers`](crate::discovery::resolve_servers) lists them, so a
+    /// `dns:///name:port` target counts once per address of its name): one handle per server,
+    /// as even as possible, in the servers' order. Instance `i` of the result (the handles
+    /// side by side) is the same instance `i` whatever the servers: part `k` starts at the sum
+    /// of the earlier parts' sizes. A failure names the server (and the name it came from).
+    pub fn make_spread(
+        targets: &[String],
+        options: &ConnectOptions,
+        resolver: &dyn crate::discovery::Resolve,
+        env_id: &str,
+        config: &Value,
+        num_envs: usize,
+    ) -> Result<Vec<Self>, ClientError> {
+        let servers = crate::discovery::resolve_servers(targets, resolver)?;
+        let sizes = crate::discovery::spread(num_envs, servers.len())?;
+        servers
+            .iter()
+            .zip(sizes)
+            .map(|(server, n)| {
+                Self::make_with(
+                    &server.endpoint,
+                    &server.options(options),
+                    env_id,
+                    config,
+                    n,
+                )
+                .map_err(|e| ClientError {
+                    code: e.code,
+                    message: format!(
+                        "making {n} × {env_id} on {}: {}",
+                        server.describe(),
+                        e.message
+                    ),
+                })
+            })
+            .collect()
+    }
+
     /// Wraps a handle made with `client`.
     pub fn new(client: BlockingClient, handle: RemoteHandle) -> Self {
         Self { client, handle }

@@ -112,8 +112,22 @@ impl ServerProcess {
     /// Starts `binary` with `--grpc-addr 127.0.0.1:0 --http-addr 127.0.0.1:0` and `extra_args`,
     /// and waits for the line it prints with the bound addresses.
     pub fn start(binary: &Path, extra_args: &[&str]) -> anyhow::Result<Self> {
+        Self::start_on(binary, [127, 0, 0, 1].into(), 0, extra_args)
+    }
+
+    /// [`ServerProcess::start`] with gRPC on `ip:grpc_port` (0: a free port) and HTTP on a
+    /// free port of `ip`: several servers on one port of different loopback addresses
+    /// (127.0.0.2, `::1`) stand for the pods behind one name.
+    pub fn start_on(
+        binary: &Path,
+        ip: std::net::IpAddr,
+        grpc_port: u16,
+        extra_args: &[&str],
+    ) -> anyhow::Result<Self> {
+        let grpc = SocketAddr::new(ip, grpc_port).to_string();
+        let http = SocketAddr::new(ip, 0).to_string();
         let mut child = Command::new(binary)
-            .args(["--grpc-addr", "127.0.0.1:0", "--http-addr", "127.0.0.1:0"])
+            .args(["--grpc-addr", &grpc, "--http-addr", &http])
             .args(extra_args)
             .env("RUST_LOG", "warn")
             .stdout(Stdio::piped())
