@@ -26,9 +26,9 @@ services:
       - train
       - --env=cartpole-v1
       - --algo=ppo
-      - --steps=8192
+      - --steps=4096
       - --num-envs=8
-      - --set=on_policy.steps_per_epoch=2048
+      - --set=on_policy.steps_per_epoch=512
       - --server=http://env-a:50051
       - --server=http://env-b:50051
       - --out=/runs/cartpole-ppo

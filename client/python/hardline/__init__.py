@@ -5,9 +5,12 @@
 * :mod:`hardline.gym` — ``make`` (a ``gymnasium.Env``), ``make_vec`` (a
   ``gymnasium.vector.VectorEnv`` with same-step autoreset) and ``SafeEnv`` (Safety-Gymnasium's
   six-tuple ``step``).
+* :func:`resolve` — the servers behind ``dns:///host:port`` (a Kubernetes headless Service),
+  one ``ip:port`` per address, to spread instances over.
 """
 
 from hardline.client import Client, Handle, HardlineError, Rollout, Spec
+from hardline.discovery import resolve
 
-__all__ = ["Client", "Handle", "HardlineError", "Rollout", "Spec"]
+__all__ = ["Client", "Handle", "HardlineError", "Rollout", "Spec", "resolve"]
 __version__ = "0.1.0"

@@ -11,8 +11,10 @@ ROOT = pathlib.Path(__file__).resolve().parents[3]
 
 def start_server(*args):
     binary = os.environ.get("HARDLINE_ENV_SERVER", str(ROOT / "target" / "debug" / "env-server"))
+    # Loopback on free ports unless the caller names the addresses.
+    defaults = [] if "--grpc-addr" in args else ["--grpc-addr", "127.0.0.1:0", "--http-addr", "127.0.0.1:0"]
     proc = subprocess.Popen(
-        [binary, "--grpc-addr", "127.0.0.1:0", "--http-addr", "127.0.0.1:0", *args],
+        [binary, *defaults, *args],
         stdout=subprocess.PIPE,
         text=True,
         env={**os.environ, "RUST_LOG": "warn"},
