@@ -65,7 +65,12 @@ struct ServerTlsArgs {
     tls_key: Option<PathBuf>,
     /// Bearer token for servers started with `--auth-tokens` (sent with every call); from
     /// the environment as HARDLINE_TOKEN, as a Kubernetes Secret provides it.
-    #[arg(long, env = "HARDLINE_TOKEN", hide_env_values = true, value_name = "TOKEN")]
+    #[arg(
+        long,
+        env = "HARDLINE_TOKEN",
+        hide_env_values = true,
+        value_name = "TOKEN"
+    )]
     token: Option<String>,
 }
 

@@ -147,8 +147,7 @@ pub fn run(argv: impl Iterator<Item = String>) -> ExitCode {
     let answer = loop {
         let answer =
             runtime.block_on(async { tokio::time::timeout(args.timeout, check(&args)).await });
-        if matches!(answer, Ok(Ok(ServingStatus::Serving)))
-            || std::time::Instant::now() >= deadline
+        if matches!(answer, Ok(Ok(ServingStatus::Serving))) || std::time::Instant::now() >= deadline
         {
             break answer;
         }
@@ -199,7 +198,9 @@ mod tests {
             args(&["--wait-ms", "1500"]).unwrap().wait,
             Duration::from_millis(1500)
         );
-        assert!(args(&["--wait-ms", "-1"]).unwrap_err().contains("--wait-ms"));
+        assert!(args(&["--wait-ms", "-1"])
+            .unwrap_err()
+            .contains("--wait-ms"));
         assert!(args(&["--service"]).unwrap_err().contains("needs a value"));
         assert!(args(&["--bogus"]).unwrap_err().contains("--bogus"));
         assert!(args(&["a:1", "b:2"])
