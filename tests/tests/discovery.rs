@@ -104,7 +104,7 @@ fn one_name_spreads_instances_over_every_server_behind_it() {
         ])
     };
     let e = RemoteVecEnv::make_spread(
-        &[target.clone()],
+        std::slice::from_ref(&target),
         &ConnectOptions::default(),
         &with_dead_pod,
         "cartpole-v1",
