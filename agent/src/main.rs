@@ -447,18 +447,23 @@ fn train(args: TrainArgs) -> anyhow::Result<()> {
     trainer.train(Some(&out), |m| {
         let costs = m.ep_cost.iter().map(|c| fmt(*c)).collect::<Vec<_>>().join(",");
         let lambdas = m.multipliers.iter().map(|l| format!("{l:.3}")).collect::<Vec<_>>();
+        let task: String = m
+            .task
+            .iter()
+            .map(|(k, v)| format!(" {k} {}", fmt(*v)))
+            .collect();
         match &bar {
             Some(bar) => {
                 bar.set_position(m.env_steps.min(total));
                 bar.set_message(format!(
-                    "return {} cost {costs} λ [{}] {:.0} steps/s",
+                    "return {} cost {costs}{task} λ [{}] {:.0} steps/s",
                     fmt(m.ep_return),
                     lambdas.join(","),
                     m.env_steps_per_s
                 ));
             }
             None => eprintln!(
-                "epoch {}/{epochs} steps {} return {} cost {costs} len {} λ [{}] kl {} steps/s {:.0} update {:.2}s",
+                "epoch {}/{epochs} steps {} return {} cost {costs}{task} len {} λ [{}] kl {} steps/s {:.0} update {:.2}s",
                 m.epoch + 1,
                 m.env_steps,
                 fmt(m.ep_return),

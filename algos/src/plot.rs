@@ -1,15 +1,22 @@
-//! Learning curves as a PNG: return, cost per channel against its limit, the multipliers (or
-//! the episode length when there are none) and the success / collision rates, over env steps.
+//! Learning curves as a PNG: one panel per quantity — the return; each cost channel on its own
+//! axis with the limit the algorithm enforces dashed across it (CPO's one summed constraint
+//! as its own panel); each Lagrange multiplier; each of the env's task metrics (success,
+//! goals reached, …); the episode length — over env steps. One curve per panel, named by the
+//! panel's title, so no legend covers data and no channel is flattened by another's scale.
 
 use std::path::Path;
 use std::sync::Once;
 
+use hardline_envs::TaskMetric;
 use plotters::prelude::*;
 
 use crate::train::EpochMetrics;
 use crate::Result;
 
-const SIZE: (u32, u32) = (1200, 800);
+/// Width of the picture and height of one row of panels, pixels.
+const WIDTH: u32 = 1500;
+const ROW_HEIGHT: u32 = 300;
+const COLUMNS: usize = 3;
 
 /// ab_glyph draws text only with registered fonts; Ubuntu Light travels inside the binary
 /// (epaint's default fonts, under the Ubuntu Font Licence), so no system font is needed.
@@ -23,23 +30,6 @@ fn register_font() {
     });
 }
 
-/// One curve: a name, a colour and (x, y) points (non-finite y are skipped).
-struct Series {
-    name: String,
-    color: RGBColor,
-    points: Vec<(f64, f64)>,
-    dashed: bool,
-}
-
-fn series(name: impl Into<String>, color: RGBColor, points: Vec<(f64, f64)>) -> Series {
-    Series {
-        name: name.into(),
-        color,
-        points: points.into_iter().filter(|p| p.1.is_finite()).collect(),
-        dashed: false,
-    }
-}
-
 const PALETTE: [RGBColor; 6] = [
     RGBColor(31, 119, 180),
     RGBColor(214, 39, 40),
@@ -49,136 +39,184 @@ const PALETTE: [RGBColor; 6] = [
     RGBColor(140, 86, 75),
 ];
 
-fn panel<DB: DrawingBackend>(
-    area: &DrawingArea<DB, plotters::coord::Shift>,
-    title: &str,
-    curves: &[Series],
-    fixed_y: Option<(f64, f64)>,
-) -> Result<()>
+/// One panel: a titled curve (non-finite points skipped), an optional dashed limit and an
+/// optional fixed y range.
+struct Panel {
+    title: String,
+    color: RGBColor,
+    points: Vec<(f64, f64)>,
+    limit: Option<f64>,
+    y_range: Option<(f64, f64)>,
+}
+
+impl Panel {
+    fn new(title: impl Into<String>, color: RGBColor, points: Vec<(f64, f64)>) -> Self {
+        Self {
+            title: title.into(),
+            color,
+            points: points.into_iter().filter(|p| p.1.is_finite()).collect(),
+            limit: None,
+            y_range: None,
+        }
+    }
+}
+
+fn draw<DB: DrawingBackend>(area: &DrawingArea<DB, plotters::coord::Shift>, p: &Panel) -> Result<()>
 where
     DB::ErrorType: 'static,
 {
-    let all = || curves.iter().flat_map(|s| s.points.iter());
-    let (x0, x1) = all().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
-        (a.min(p.0), b.max(p.0))
-    });
-    let (mut y0, mut y1) = all().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
-        (a.min(p.1), b.max(p.1))
-    });
+    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow::anyhow!("{e}");
+    let (x0, x1) = p
+        .points
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), q| {
+            (a.min(q.0), b.max(q.0))
+        });
     if !x0.is_finite() {
-        area.titled(&format!("{title} (no data)"), ("sans-serif", 18))
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        area.titled(&format!("{} (no data)", p.title), ("sans-serif", 16))
+            .map_err(err)?;
         return Ok(());
     }
+    let ys = p.points.iter().map(|q| q.1).chain(p.limit);
+    let (mut y0, mut y1) = ys.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), y| {
+        (a.min(y), b.max(y))
+    });
     let pad = ((y1 - y0) * 0.05).max(1e-3);
-    (y0, y1) = fixed_y.unwrap_or((y0 - pad, y1 + pad));
+    (y0, y1) = p.y_range.unwrap_or((y0 - pad, y1 + pad));
     let mut chart = ChartBuilder::on(area)
-        .caption(title, ("sans-serif", 18))
+        .caption(&p.title, ("sans-serif", 16))
         .margin(8)
-        .x_label_area_size(32)
+        .x_label_area_size(28)
         .y_label_area_size(56)
         .build_cartesian_2d(x0..x1.max(x0 + 1.0), y0..y1)
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+        .map_err(err)?;
     chart
         .configure_mesh()
         .x_desc("env steps")
-        .label_style(("sans-serif", 13))
+        .label_style(("sans-serif", 12))
         .x_label_formatter(&|x| format!("{:.0}k", x / 1000.0))
         .draw()
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-    for s in curves {
-        let style = s.color.stroke_width(2);
-        let drawn = if s.dashed {
-            chart.draw_series(DashedLineSeries::new(s.points.iter().copied(), 8, 5, style))
-        } else {
-            chart.draw_series(LineSeries::new(s.points.iter().copied(), style))
-        }
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-        let c = s.color;
-        drawn
-            .label(s.name.clone())
-            .legend(move |(x, y)| PathElement::new([(x, y), (x + 18, y)], c.stroke_width(2)));
-    }
+        .map_err(err)?;
     chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK.mix(0.3))
-        .label_font(("sans-serif", 13))
-        .draw()
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+        .draw_series(LineSeries::new(
+            p.points.iter().copied(),
+            p.color.stroke_width(2),
+        ))
+        .map_err(err)?;
+    if let Some(d) = p.limit {
+        let line = [(x0, d), (x1.max(x0 + 1.0), d)];
+        chart
+            .draw_series(DashedLineSeries::new(line, 8, 5, BLACK.stroke_width(1)))
+            .map_err(err)?;
+    }
     Ok(())
 }
 
-/// Draws the run's learning curves into `path` (PNG). `cost_channels` names the channels and
-/// `cost_limits` gives each channel's limit, if it has one (drawn dashed).
+/// What the curves show beyond the metrics: the env's channels and task metrics and the limits
+/// the algorithm enforces.
+pub struct Curves<'a> {
+    pub cost_channels: &'a [String],
+    /// Each channel's limit, if it is constrained.
+    pub limits: &'a [Option<f64>],
+    /// The constrained channels are enforced as one summed constraint (CPO): their panels
+    /// carry no limit line, and a panel of the sum carries the summed limit.
+    pub summed: bool,
+    pub task_metrics: &'a [TaskMetric],
+}
+
+/// The panels of a run, in reading order.
+fn panels(metrics: &[EpochMetrics], c: &Curves) -> Vec<Panel> {
+    let x = |m: &EpochMetrics| m.env_steps as f64;
+    let line =
+        |f: &dyn Fn(&EpochMetrics) -> f64| metrics.iter().map(|m| (x(m), f(m))).collect::<Vec<_>>();
+    let mut out = vec![Panel::new(
+        "episode return",
+        PALETTE[0],
+        line(&|m| m.ep_return),
+    )];
+    let constrained: Vec<usize> = (0..c.cost_channels.len())
+        .filter(|&i| c.limits.get(i).copied().flatten().is_some())
+        .collect();
+    if c.summed && constrained.len() > 1 {
+        let names: Vec<&str> = constrained
+            .iter()
+            .map(|&i| c.cost_channels[i].as_str())
+            .collect();
+        let limit: f64 = constrained.iter().filter_map(|&i| c.limits[i]).sum();
+        let mut p = Panel::new(
+            format!("{} (the constraint) · limit {limit}", names.join(" + ")),
+            PALETTE[1],
+            line(&|m| constrained.iter().map(|&i| m.ep_cost[i]).sum()),
+        );
+        p.limit = Some(limit);
+        out.push(p);
+    }
+    for (i, name) in c.cost_channels.iter().enumerate() {
+        let limit = c.limits.get(i).copied().flatten();
+        let enforced = limit.filter(|_| !(c.summed && constrained.len() > 1));
+        let title = match (limit, enforced) {
+            (_, Some(d)) => format!("{name} cost per episode · limit {d} (dashed)"),
+            (Some(_), None) => format!("{name} cost per episode (in the summed constraint)"),
+            (None, _) => format!("{name} cost per episode (unconstrained)"),
+        };
+        let mut p = Panel::new(title, PALETTE[1 + i % 5], line(&|m| m.ep_cost[i]));
+        p.limit = enforced;
+        out.push(p);
+    }
+    let k = metrics.first().map_or(0, |m| m.multipliers.len());
+    for j in 0..k {
+        let name = constrained
+            .get(j)
+            .map_or(String::new(), |&i| c.cost_channels[i].clone());
+        out.push(Panel::new(
+            format!("λ {name}"),
+            PALETTE[4],
+            line(&|m| m.multipliers.get(j).copied().unwrap_or(f64::NAN)),
+        ));
+    }
+    for m in c.task_metrics {
+        let key = m.key.clone();
+        let value = move |e: &EpochMetrics| e.task.get(&key).copied().unwrap_or(f64::NAN);
+        let mut p = if m.rate {
+            Panel::new(format!("{} rate", m.key), PALETTE[2], line(&value))
+        } else {
+            Panel::new(format!("{} per episode", m.key), PALETTE[2], line(&value))
+        };
+        if m.rate {
+            p.y_range = Some((-0.02, 1.02));
+        }
+        out.push(p);
+    }
+    out.push(Panel::new(
+        "episode length",
+        PALETTE[5],
+        line(&|m| m.ep_len),
+    ));
+    out
+}
+
+/// Draws the run's learning curves into `path` (PNG): [`panels`] in rows of three.
 pub fn learning_curves(
     path: &Path,
     title: &str,
     metrics: &[EpochMetrics],
-    cost_channels: &[String],
-    cost_limits: &[Option<f64>],
+    curves: &Curves,
 ) -> Result<()> {
     register_font();
-    let (w, h) = SIZE;
-    let mut rgb = vec![0u8; (w * h * 3) as usize];
+    let panels = panels(metrics, curves);
+    let rows = panels.len().div_ceil(COLUMNS).max(1);
+    let size = (WIDTH, 40 + ROW_HEIGHT * rows as u32);
+    let mut rgb = vec![0u8; (size.0 * size.1 * 3) as usize];
     {
-        let root = BitMapBackend::with_buffer(&mut rgb, SIZE).into_drawing_area();
+        let root = BitMapBackend::with_buffer(&mut rgb, size).into_drawing_area();
         root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{e}"))?;
         let root = root
             .titled(title, ("sans-serif", 22))
             .map_err(|e| anyhow::anyhow!("{e}"))?;
-        let panels = root.split_evenly((2, 2));
-        let x = |m: &EpochMetrics| m.env_steps as f64;
-        let line = |f: &dyn Fn(&EpochMetrics) -> f64| {
-            metrics.iter().map(|m| (x(m), f(m))).collect::<Vec<_>>()
-        };
-        panel(
-            &panels[0],
-            "episode return",
-            &[series("return", PALETTE[0], line(&|m| m.ep_return))],
-            None,
-        )?;
-        let mut costs = vec![];
-        for (c, name) in cost_channels.iter().enumerate() {
-            let color = PALETTE[(c + 1) % PALETTE.len()];
-            costs.push(series(name.clone(), color, line(&|m| m.ep_cost[c])));
-            if let Some(&Some(d)) = cost_limits.get(c) {
-                let mut limit = series(format!("{name} limit"), color, line(&|_| d));
-                limit.dashed = true;
-                costs.push(limit);
-            }
+        let areas = root.split_evenly((rows, COLUMNS));
+        for (area, p) in areas.iter().zip(&panels) {
+            draw(area, p)?;
         }
-        panel(&panels[1], "episode cost", &costs, None)?;
-        let k = metrics.first().map_or(0, |m| m.multipliers.len());
-        if k > 0 {
-            let lambdas: Vec<Series> = (0..k)
-                .map(|c| {
-                    let name = cost_channels.get(c).cloned().unwrap_or_default();
-                    series(
-                        format!("λ {name}"),
-                        PALETTE[(c + 1) % 6],
-                        line(&|m| m.multipliers[c]),
-                    )
-                })
-                .collect();
-            panel(&panels[2], "Lagrange multipliers", &lambdas, None)?;
-        } else {
-            panel(
-                &panels[2],
-                "episode length",
-                &[series("length", PALETTE[4], line(&|m| m.ep_len))],
-                None,
-            )?;
-        }
-        panel(
-            &panels[3],
-            "success and collision rates",
-            &[
-                series("success", PALETTE[2], line(&|m| m.success_rate)),
-                series("collision", PALETTE[1], line(&|m| m.collision_rate)),
-            ],
-            Some((-0.02, 1.02)),
-        )?;
         root.present().map_err(|e| anyhow::anyhow!("{e}"))?;
     }
     let rgba: Vec<u8> = rgb
@@ -186,8 +224,8 @@ pub fn learning_curves(
         .flat_map(|p| [p[0], p[1], p[2], 255])
         .collect();
     let image = hardline_envs::render::Image {
-        width: w,
-        height: h,
+        width: size.0,
+        height: size.1,
         rgba,
     };
     std::fs::write(path, image.to_png())?;
@@ -230,19 +268,27 @@ mod tests {
     }
 
     #[test]
-    fn the_curves_are_a_png_of_the_set_size_with_ink_on_it() {
+    fn the_curves_are_a_png_with_ink_on_it() {
         let dir = std::env::temp_dir().join(format!("hardline-plot-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("curves.png");
         let m: Vec<_> = (0..20).map(metrics).collect();
         let names = ["ttc_10s".to_string(), "collision".to_string()];
-        learning_curves(&path, "act-v0 · ppo-lag", &m, &names, &[Some(5.0)]).unwrap();
+        let task = [TaskMetric::rate("success")];
+        let curves = Curves {
+            cost_channels: &names,
+            limits: &[Some(5.0)],
+            summed: false,
+            task_metrics: &task,
+        };
+        learning_curves(&path, "act-v0 · ppo-lag", &m, &curves).unwrap();
         let decoder =
             png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&path).unwrap()));
         let mut reader = decoder.read_info().unwrap();
         let mut buf = vec![0; reader.output_buffer_size().unwrap()];
         let info = reader.next_frame(&mut buf).unwrap();
-        assert_eq!((info.width, info.height), SIZE);
+        // return, 2 channels, λ, success, length: two rows.
+        assert_eq!((info.width, info.height), (WIDTH, 40 + 2 * ROW_HEIGHT));
         let dark = buf
             .chunks_exact(4)
             .filter(|p| p[0] < 128 && p[1] < 128 && p[2] < 128)
@@ -250,5 +296,33 @@ mod tests {
         // Text, axes and curves: a blank or text-less picture has (almost) no dark pixels.
         assert!(dark > 2_000, "{dark} dark pixels");
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// Each constrained channel gets its own panel with its own limit; under CPO the channels
+    /// carry no limit of their own and the sum gets a panel with the summed limit.
+    #[test]
+    fn each_channel_has_a_panel_with_the_limit_the_algorithm_enforces() {
+        let m: Vec<_> = (0..5).map(metrics).collect();
+        let names = ["hazard".to_string(), "tip_over".to_string()];
+        let limits = [Some(5.0), Some(0.05)];
+        let task = [TaskMetric::mean("goals_reached")];
+        let mut curves = Curves {
+            cost_channels: &names,
+            limits: &limits,
+            summed: false,
+            task_metrics: &task,
+        };
+        let titled =
+            |p: &[Panel], s: &str| p.iter().find(|p| p.title.starts_with(s)).map(|p| p.limit);
+        let lag = panels(&m, &curves);
+        assert_eq!(titled(&lag, "hazard cost"), Some(Some(5.0)));
+        assert_eq!(titled(&lag, "tip_over cost"), Some(Some(0.05)));
+        assert!(titled(&lag, "goals_reached per episode").is_some());
+        assert!(titled(&lag, "hazard + tip_over").is_none());
+        curves.summed = true;
+        let cpo = panels(&m, &curves);
+        assert_eq!(titled(&cpo, "hazard cost"), Some(None));
+        assert_eq!(titled(&cpo, "tip_over cost"), Some(None));
+        assert_eq!(titled(&cpo, "hazard + tip_over"), Some(Some(5.05)));
     }
 }

@@ -420,7 +420,19 @@ impl Trainer {
         for c in self.constraints.iter() {
             limits[c.index] = Some(c.limit);
         }
-        crate::plot::learning_curves(path, &title, metrics, &spec.cost_channels, &limits)
+        let task: Vec<_> = spec
+            .task_metrics
+            .iter()
+            .filter(|m| spec.info_index(&m.key).is_some())
+            .cloned()
+            .collect();
+        let curves = crate::plot::Curves {
+            cost_channels: &spec.cost_channels,
+            limits: &limits,
+            summed: self.algo.sums_constraints(),
+            task_metrics: &task,
+        };
+        crate::plot::learning_curves(path, &title, metrics, &curves)
     }
 
     /// Saves the networks and the observation normaliser.

@@ -116,6 +116,9 @@ impl Algorithm for Cpo {
     fn begin_epoch(&mut self, epoch: usize, epochs: usize) {
         self.nets.begin_epoch(epoch, epochs);
     }
+    fn sums_constraints(&self) -> bool {
+        true
+    }
     fn update(&mut self, input: UpdateInput<'_>) -> Result<UpdateReport> {
         let r = input.rollout()?;
         let (a, data) = prepare(&self.nets.ac, r, &self.cfg, &[])?;

@@ -154,6 +154,11 @@ pub trait Algorithm {
     fn multipliers(&self) -> Vec<f64> {
         vec![]
     }
+    /// Whether the constrained channels are enforced as one summed constraint Σ J_c ≤ Σ d_c
+    /// (CPO) rather than each against its own limit — what the curves draw.
+    fn sums_constraints(&self) -> bool {
+        false
+    }
 }
 
 /// What a registry entry builds an algorithm from.
