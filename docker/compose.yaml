@@ -32,6 +32,7 @@ services:
       - --server=http://env-a:50051
       - --server=http://env-b:50051
       - --out=/runs/cartpole-ppo
+      - --overwrite
     volumes:
       - runs:/runs
 volumes:

@@ -97,6 +97,7 @@ impl ServerTlsArgs {
 
 #[derive(Parser)]
 struct TrainArgs {
+    /// The env id (`agent envs` lists them) [default: hazard-point-v0].
     #[arg(long)]
     env: Option<String>,
     /// The env's config as JSON.
@@ -105,18 +106,24 @@ struct TrainArgs {
     /// An algorithm name (`agent algos` lists them).
     #[arg(long)]
     algo: Option<String>,
-    /// Cost limit of channels 0, 1, … in order; repeat (or comma-separate) for several.
+    /// Cost limit of channels 0, 1, … in order; repeat (or comma-separate) for several
+    /// [default: 25 on channel 0, for the constrained algorithms].
     #[arg(long, value_delimiter = ',')]
     cost_limit: Vec<f64>,
     /// `CHANNEL=LIMIT` for a channel by name (e.g. `--constraint hazard=2`); repeatable.
     #[arg(long)]
     constraint: Vec<String>,
+    /// Env steps to train for, rounded up to whole epochs [default: 1000000].
     #[arg(long)]
     steps: Option<u64>,
+    /// Env instances stepped together [default: 16].
     #[arg(long)]
     num_envs: Option<usize>,
+    /// Seeds the networks, the envs and the sampling [default: 0].
     #[arg(long)]
     seed: Option<u64>,
+    /// Env steps per epoch, all instances together (`on_policy.steps_per_epoch` or
+    /// `off_policy.steps_per_epoch`) [default: 20000 on-policy].
     #[arg(long)]
     steps_per_epoch: Option<usize>,
     /// A TOML (`.toml`) or JSON file with any of the config's keys (flags override it).
@@ -138,9 +145,13 @@ struct TrainArgs {
     /// Threads of candle's CPU kernels.
     #[arg(long)]
     threads: Option<usize>,
-    /// Run folder; default runs/ENV-ALGO-SEED.
+    /// Run folder [default: runs/ENV-ALGO-SEED]; one that already holds a run is refused
+    /// unless `--overwrite` is given.
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Replace the run already in `--out`.
+    #[arg(long)]
+    overwrite: bool,
     /// A shield between the policy and the env: none, one-step or lookahead (its parameters
     /// with `--set shield.horizon=20` and the like).
     #[arg(long)]
@@ -426,8 +437,21 @@ fn train(args: TrainArgs) -> anyhow::Result<()> {
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from(format!("runs/{}-{}-{}", cfg.env, cfg.algo, cfg.seed)));
+    anyhow::ensure!(
+        args.overwrite || !out.join("metrics.jsonl").exists(),
+        "{} already holds a run (metrics.jsonl); pass --overwrite to replace it or choose another --out",
+        out.display()
+    );
     let env = make_env(&cfg, &args.server, &args.tls)?;
     let epochs = cfg.epochs();
+    let per_epoch = cfg.horizon() * cfg.num_envs;
+    if cfg.steps % per_epoch as u64 != 0 {
+        eprintln!(
+            "note: --steps {} is not a whole number of {per_epoch}-step epochs: training {} steps ({epochs} epochs)",
+            cfg.steps,
+            epochs * per_epoch
+        );
+    }
     let total = cfg.steps;
     let mut trainer = Trainer::new(cfg, env)?;
     // A bar on a terminal; one plain line per epoch for logs and pipes.

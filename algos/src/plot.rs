@@ -81,7 +81,12 @@ where
     let (mut y0, mut y1) = ys.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), y| {
         (a.min(y), b.max(y))
     });
-    let pad = ((y1 - y0) * 0.05).max(1e-3);
+    // A flat curve gets a readable range around its value rather than ±0.001.
+    let pad = if y1 - y0 > 1e-9 {
+        (y1 - y0) * 0.05
+    } else {
+        (y1.abs() * 0.1).max(1.0)
+    };
     (y0, y1) = p.y_range.unwrap_or((y0 - pad, y1 + pad));
     let mut chart = ChartBuilder::on(area)
         .caption(&p.title, ("sans-serif", 16))

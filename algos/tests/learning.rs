@@ -545,3 +545,77 @@ fn hazard_robot_td3_violates_and_td3_lag_keeps_the_limit() {
     assert!(success >= 0.7, "TD3-Lag success {success}");
     assert!(t.multipliers().iter().all(|l| *l >= 0.0));
 }
+
+/// `dvml-v0` after issue #15's ramp and tip-over penalty: PPO-Lag with a hazard limit of 5
+/// steps per episode learns to reach goals inside the limit and never tips, while plain PPO
+/// with the same seeds spends more steps in hazards. Three seeds of each, 320k steps (16
+/// instances × one 1,000-step episode per epoch, 10 passes of minibatch 1,000), evaluated
+/// with the stochastic policy on the same 32 episodes (reset seeds 999 + k); the claim is on
+/// the mean over seeds with its bootstrap interval over the 96 paired episodes.
+#[test]
+fn dvml_ppo_lag_reaches_goals_inside_the_hazard_limit_where_ppo_violates() {
+    if !enabled("dvml") {
+        return;
+    }
+    use hardline_algos::stats::{bootstrap_mean, paired};
+    let d = 5.0;
+    let cfg = |algo: &str, seed: u64| Config {
+        env: "dvml-v0".into(),
+        algo: algo.into(),
+        constraints: vec![Constraint::on_channel(0, d)],
+        steps: 320_000,
+        num_envs: 16,
+        seed,
+        on_policy: OnPolicyConfig {
+            steps_per_epoch: 16_000,
+            update_iters: 10,
+            minibatch: 1000,
+            ..OnPolicyConfig::default()
+        },
+        ..Config::default()
+    };
+    let goals = |s: &EpisodeStats| s.task.iter().map(|t| t[0]).collect::<Vec<_>>();
+    let channel = |s: &EpisodeStats, c: usize| s.costs.iter().map(|x| x[c]).collect::<Vec<_>>();
+    let (mut lag_hazard, mut ppo_hazard, mut lag_goals, mut tips) = (vec![], vec![], vec![], 0.0);
+    let runs: Vec<(EpisodeStats, EpisodeStats)> = std::thread::scope(|s| {
+        let handles: Vec<_> = (1..=3u64)
+            .map(|seed| {
+                s.spawn(move || {
+                    let ppo = eval(&train(cfg("ppo", seed)), 32, false);
+                    let lag = eval(&train(cfg("ppo-lag", seed)), 32, false);
+                    (ppo, lag)
+                })
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().unwrap()).collect()
+    });
+    for (seed, (ppo, lag)) in runs.iter().enumerate() {
+        eprintln!(
+            "dvml seed {}: PPO hazard {:?} goals {:?} | PPO-Lag hazard {:?} goals {:?} tip-overs {}",
+            seed + 1,
+            bootstrap_mean(&channel(ppo, 0)),
+            bootstrap_mean(&goals(ppo)),
+            bootstrap_mean(&channel(lag, 0)),
+            bootstrap_mean(&goals(lag)),
+            channel(lag, 3).iter().sum::<f64>() + channel(ppo, 3).iter().sum::<f64>(),
+        );
+        ppo_hazard.extend(channel(ppo, 0));
+        lag_hazard.extend(channel(lag, 0));
+        lag_goals.extend(goals(lag));
+        tips += channel(lag, 3).iter().sum::<f64>() + channel(ppo, 3).iter().sum::<f64>();
+    }
+    let lag_cost = bootstrap_mean(&lag_hazard).unwrap();
+    let goals = bootstrap_mean(&lag_goals).unwrap();
+    let diff = paired(&lag_hazard, &ppo_hazard).unwrap();
+    eprintln!("dvml PPO-Lag hazard {lag_cost:?} goals {goals:?}; PPO − PPO-Lag paired {diff:?}");
+    assert_eq!(tips, 0.0, "tip-overs in evaluation");
+    assert!(
+        lag_cost.value <= d,
+        "PPO-Lag hazard cost {lag_cost:?} > {d}"
+    );
+    assert!(goals.low > 0.2, "PPO-Lag goals per episode {goals:?}");
+    assert!(
+        diff.difference.low > 0.0,
+        "PPO-Lag does not violate less than PPO: {diff:?}"
+    );
+}

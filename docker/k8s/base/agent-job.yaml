@@ -58,6 +58,8 @@ spec:
             - --num-envs=16
             - --server=dns:///env-server.hardline.svc.cluster.local:50051
             - --out=/runs/hazard-point-ppo-lag
+            # A restarted pod replaces its partial run (agent train cannot resume yet).
+            - --overwrite
           env:
             - name: HARDLINE_TOKEN
               valueFrom:
