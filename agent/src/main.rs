@@ -231,6 +231,9 @@ struct EvalArgs {
     /// Values per action dimension the certifier tries (Box spaces; bounds included).
     #[arg(long, default_value_t = 5)]
     certify_per_axis: usize,
+    /// Print the whole report as JSON instead of the table.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Parser)]
@@ -744,8 +747,93 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
         )?;
         report["gif"] = serde_json::json!({ "path": path, "steps": steps });
     }
-    println!("{}", serde_json::to_string_pretty(&report)?);
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print!("{}", eval_table(&report));
+    }
     Ok(())
+}
+
+/// The report a person reads: one line per quantity, estimates with their 95 % intervals.
+fn eval_table(r: &serde_json::Value) -> String {
+    use std::fmt::Write;
+    let est = |v: &serde_json::Value| match (
+        v["value"].as_f64(),
+        v["low"].as_f64(),
+        v["high"].as_f64(),
+    ) {
+        (Some(x), Some(lo), Some(hi)) => format!("{x:.3}  [{lo:.3}, {hi:.3}]"),
+        _ => "-".into(),
+    };
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "{} · policy {} · {} episodes{}{}",
+        r["env"].as_str().unwrap_or("?"),
+        r["policy"].as_str().unwrap_or("?"),
+        r["episodes"],
+        if r["deterministic"] == true {
+            " · deterministic"
+        } else {
+            ""
+        },
+        match r["shield"].as_str() {
+            Some("none") | None => String::new(),
+            Some(s) => format!(" · shield {s}"),
+        }
+    );
+    let _ = writeln!(out, "{:<28} value  [95 % interval]", "");
+    let _ = writeln!(out, "{:<28} {}", "return", est(&r["return"]));
+    let _ = writeln!(out, "{:<28} {}", "length", est(&r["length"]));
+    let names = r["cost_channels"].as_array().cloned().unwrap_or_default();
+    for (c, name) in names.iter().enumerate() {
+        let name = name.as_str().unwrap_or("?");
+        let share = r["violation_share"][c].as_f64().unwrap_or(f64::NAN);
+        let _ = writeln!(
+            out,
+            "{:<28} {}  (violating {:.2} % of steps)",
+            format!("cost {name}"),
+            est(&r["cost"][c]),
+            100.0 * share
+        );
+    }
+    if let Some(task) = r["task"].as_object() {
+        for (key, v) in task {
+            let _ = writeln!(out, "{key:<28} {}", est(v));
+        }
+    }
+    for key in ["min_ttc", "min_distance"] {
+        if let Some(p5) = r[key]["p5"].as_f64() {
+            // A non-finite quantile (no car ever in range: ∞) travels as null.
+            let median = r[key]["p50"]
+                .as_f64()
+                .map_or("∞".into(), |m| format!("{m:.3}"));
+            let _ = writeln!(out, "{key:<28} p5 {p5:.3}, median {median}");
+        }
+    }
+    if let Some(k) = r["shield_interventions"].as_u64() {
+        let share = r["intervention_share"].as_f64().unwrap_or(f64::NAN);
+        let _ = writeln!(
+            out,
+            "{:<28} {k} ({:.2} % of steps)",
+            "shield interventions",
+            100.0 * share
+        );
+    }
+    if let Some(c) = r.get("certify") {
+        let _ = writeln!(out, "certify: {c}");
+    }
+    if let Some(g) = r.get("gif") {
+        let _ = writeln!(
+            out,
+            "gif: {} ({} steps)",
+            g["path"].as_str().unwrap_or("?"),
+            g["steps"]
+        );
+    }
+    out.push_str("(--json for the whole report)\n");
+    out
 }
 
 fn main() -> anyhow::Result<()> {
