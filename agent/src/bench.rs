@@ -44,8 +44,16 @@ impl Timing {
 
 pub fn time(cfg: Config, env: Box<dyn QueryVecEnv>) -> Result<Timing> {
     let start = Instant::now();
+    let (id, epochs) = (cfg.env.clone(), cfg.epochs());
     let mut t = Trainer::new(cfg, env)?;
-    let metrics = t.train(None, |_| {})?;
+    // Progress on stderr (the table goes to stdout): a run can take minutes.
+    let metrics = t.train(None, |m| {
+        eprintln!(
+            "  {id}: epoch {}/{epochs}, {:.1} s so far",
+            m.epoch + 1,
+            start.elapsed().as_secs_f64()
+        );
+    })?;
     let wall_s = start.elapsed().as_secs_f64();
     let epochs = metrics.len().max(1) as f64;
     Ok(Timing {
@@ -88,8 +96,10 @@ pub fn run(o: &Options) -> Result<()> {
         cfg.on_policy.steps_per_epoch = o.steps_per_epoch;
         cfg.shield.kind = o.shield;
         let local = Registry::builtin().make_vec(id, &cfg.env_config, o.num_envs)?;
+        eprintln!("{id} in process");
         let a = time(cfg.clone(), Box::new(local))?;
         let remote = hardline_client::RemoteVecEnv::make(&url, id, &cfg.env_config, o.num_envs)?;
+        eprintln!("{id} over gRPC");
         let b = time(cfg, Box::new(remote))?;
         let same = if a.untimed() == b.untimed() {
             "yes"
