@@ -546,17 +546,16 @@ fn tipping_over_is_never_a_shortcut() {
         let mut e = open(cfg);
         let mut b = Buffers::new(&e);
         e.reset(Some(3), b.out()).unwrap();
-        let (mut ret, mut t, mut tipped) = (0.0, 0, false);
+        let (mut ret, mut t) = (0.0, 0);
         loop {
             let r = e.step(&policy(t), b.out()).unwrap();
             ret += r.reward as f64;
             t += 1;
             if r.done() {
-                tipped = b.cost("tip_over") > 0.0;
                 break;
             }
         }
-        (ret, t, tipped)
+        (ret, t, b.cost("tip_over") > 0.0)
     };
     // Full ahead for 2 s, then full reverse: tips the heavy machine within a few seconds.
     let reckless = |t: usize| if t < 20 { [1.0, 1.0] } else { [-1.0, -1.0] };
