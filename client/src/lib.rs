@@ -34,7 +34,7 @@ use tonic::metadata::{Ascii, MetadataValue};
 use tonic::service::interceptor::InterceptedService;
 use tonic::transport::Channel;
 
-pub use blocking::BlockingClient;
+pub use blocking::{BlockingClient, BlockingRuntime, KEEPER_IDLE};
 pub use convert::spec_from_pb;
 pub use remote::RemoteVecEnv;
 pub use tls::{ClientIdentity, ClientTls, ConnectOptions};

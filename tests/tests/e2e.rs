@@ -531,3 +531,49 @@ fn every_registered_env_is_bit_identical_in_process_and_over_grpc() {
         );
     }
 }
+
+/// A learner update can keep a blocking client silent for a minute (DVML's take 40–80 s) while
+/// the server pings the connection: the client must answer those PINGs between calls, or the
+/// server drops the connection and the next step fails with a transport error. Here the server
+/// pings every 100 ms and waits 100 ms for the answer, and the client sleeps 2 s between calls.
+#[test]
+fn a_blocking_client_silent_past_the_keepalive_keeps_its_connection() {
+    let server = start(&[
+        "--grpc-keepalive-ms",
+        "100",
+        "--grpc-keepalive-timeout-ms",
+        "100",
+    ]);
+    let mut c = server.client();
+    let h = c.make(ACT, &json!({}), 2, Some(0)).unwrap();
+    c.reset(&h.id, None).unwrap();
+    c.step(&h.id, &[0.0, 0.0], 2).unwrap();
+    for round in 0..2 {
+        // The "update": no call for 10× the keepalive's interval + timeout.
+        std::thread::sleep(Duration::from_secs(2));
+        let s = c.step(&h.id, &[0.5, -0.5], 2);
+        assert!(
+            s.is_ok(),
+            "step after silence {round} failed: {}",
+            s.unwrap_err()
+        );
+    }
+    // The session stream too: opened, left silent, then used.
+    let (client, runtime) = c.parts();
+    let mut session = runtime.block_on(client.session()).unwrap();
+    std::thread::sleep(Duration::from_secs(2));
+    let reply = runtime.block_on(async {
+        session
+            .send(hardline_proto::v1::session_request::Call::Step(
+                hardline_proto::v1::StepRequest {
+                    handle: h.id.clone(),
+                    actions: Some(hardline_client::rows_tensor(&[0.0, 0.0], 2)),
+                },
+            ))
+            .await
+            .unwrap();
+        session.recv().await
+    });
+    let (_, reply) = reply.expect("the session survived its silence");
+    reply.expect("a step on the session");
+}
