@@ -4,10 +4,13 @@
 //! cargo build --release -p hardline-server -p hardline-client
 //! target/release/env-bench [--env act-v0] [--config '{}'] [--seconds 2] [--runs 3]
 //!                          [--batch 64] [--window 8] [--grpc ADDR --http ADDR]
+//!                          [--modes floor,inproc,unary,batched,session,http]
 //! ```
 //!
 //! Without `--grpc`/`--http` it starts the `env-server` binary that sits next to its own
-//! executable on free loopback ports. Each figure is the median of `--runs` runs.
+//! executable on free loopback ports. Each figure is the median of `--runs` runs. `--modes`
+//! picks the groups of rows to measure (all by default); `floor` is a 64-byte TCP ping-pong
+//! between two threads of this process on loopback, the round trip no transport can beat.
 
 use std::net::SocketAddr;
 use std::time::{Duration, Instant};
@@ -28,6 +31,15 @@ struct Args {
     window: usize,
     grpc: Option<String>,
     http: Option<SocketAddr>,
+    modes: Vec<String>,
+}
+
+const MODES: [&str; 6] = ["floor", "inproc", "unary", "batched", "session", "http"];
+
+impl Args {
+    fn wants(&self, mode: &str) -> bool {
+        self.modes.iter().any(|m| m == mode)
+    }
 }
 
 fn parse_args() -> Result<Args, String> {
@@ -40,6 +52,7 @@ fn parse_args() -> Result<Args, String> {
         window: 8,
         grpc: None,
         http: None,
+        modes: MODES.map(String::from).into(),
     };
     let mut it = std::env::args().skip(1);
     while let Some(flag) = it.next() {
@@ -56,6 +69,12 @@ fn parse_args() -> Result<Args, String> {
             "--window" => a.window = num(v()?)? as usize,
             "--grpc" => a.grpc = Some(v()?),
             "--http" => a.http = Some(v()?.parse().map_err(|e| format!("--http: {e}"))?),
+            "--modes" => {
+                a.modes = v()?.split(',').map(str::to_string).collect();
+                if let Some(m) = a.modes.iter().find(|m| !MODES.contains(&m.as_str())) {
+                    return Err(format!("--modes: unknown mode {m} (known: {MODES:?})"));
+                }
+            }
             other => return Err(format!("unknown flag {other}")),
         }
     }
@@ -179,6 +198,13 @@ fn run() -> Result<(), String> {
     );
     let mut rows = Vec::new();
 
+    if a.wants("floor") {
+        let mut pingpong = PingPong::start().map_err(|x| e(&x))?;
+        rows.push(measure("loopback TCP ping-pong", 1, 1, runs, || {
+            timed(s, 1, true, |_| pingpong.round_trip())
+        }));
+    }
+
     // In process: one instance through the Env trait, and a VecEnv of `batch`.
     let mut env = registry.make(&a.env, &a.config).map_err(|x| e(&x))?;
     let spec = env.spec().clone();
@@ -199,29 +225,32 @@ fn run() -> Result<(), String> {
     let singles: Vec<Vec<f32>> = (0..17)
         .map(|t| spec.action_space.cycled_actions(t, 1))
         .collect();
-    rows.push(measure("in-process Env", 1, 1, runs, || {
-        timed(s, 1, false, |t| {
-            let r = env
-                .step(
-                    &singles[t % 17],
-                    EnvOutput {
-                        obs: &mut obs,
-                        costs: &mut costs,
-                        info: &mut info,
-                    },
-                )
-                .unwrap();
-            if r.done() {
-                env.reset(
-                    None,
-                    EnvOutput {
-                        obs: &mut obs,
-                        costs: &mut costs,
-                        info: &mut info,
-                    },
-                )
-                .unwrap();
-            }
+    let inproc = a.wants("inproc");
+    rows.extend(inproc.then(|| {
+        measure("in-process Env", 1, 1, runs, || {
+            timed(s, 1, false, |t| {
+                let r = env
+                    .step(
+                        &singles[t % 17],
+                        EnvOutput {
+                            obs: &mut obs,
+                            costs: &mut costs,
+                            info: &mut info,
+                        },
+                    )
+                    .unwrap();
+                if r.done() {
+                    env.reset(
+                        None,
+                        EnvOutput {
+                            obs: &mut obs,
+                            costs: &mut costs,
+                            info: &mut info,
+                        },
+                    )
+                    .unwrap();
+                }
+            })
         })
     }));
     let mut vec_env = registry.make_vec(&a.env, &a.config, n).map_err(|x| e(&x))?;
@@ -230,9 +259,11 @@ fn run() -> Result<(), String> {
     let actions: Vec<Vec<f32>> = (0..17)
         .map(|t| spec.action_space.cycled_actions(t, n))
         .collect();
-    rows.push(measure("in-process VecEnv", n, 1, runs, || {
-        timed(s, n, false, |t| {
-            vec_env.step(&actions[t % 17], &mut batch).unwrap()
+    rows.extend(inproc.then(|| {
+        measure("in-process VecEnv", n, 1, runs, || {
+            timed(s, n, false, |t| {
+                vec_env.step(&actions[t % 17], &mut batch).unwrap()
+            })
         })
     }));
 
@@ -242,18 +273,22 @@ fn run() -> Result<(), String> {
         .make(&a.env, &a.config, 1, Some(0))
         .map_err(|x| e(&x))?;
     client.reset(&one.id, None).map_err(|x| e(&x))?;
-    rows.push(measure("gRPC unary Step", 1, 1, runs, || {
-        timed(s, 1, true, |t| {
-            drop(client.step(&one.id, &singles[t % 17], 1).unwrap())
+    rows.extend(a.wants("unary").then(|| {
+        measure("gRPC unary Step", 1, 1, runs, || {
+            timed(s, 1, true, |t| {
+                drop(client.step(&one.id, &singles[t % 17], 1).unwrap())
+            })
         })
     }));
     let many = client
         .make(&a.env, &a.config, n, Some(0))
         .map_err(|x| e(&x))?;
     client.reset(&many.id, None).map_err(|x| e(&x))?;
-    rows.push(measure("gRPC unary Step, batched", n, 1, runs, || {
-        timed(s, n, true, |t| {
-            drop(client.step(&many.id, &actions[t % 17], n).unwrap())
+    rows.extend(a.wants("batched").then(|| {
+        measure("gRPC unary Step, batched", n, 1, runs, || {
+            timed(s, n, true, |t| {
+                drop(client.step(&many.id, &actions[t % 17], n).unwrap())
+            })
         })
     }));
 
@@ -274,7 +309,7 @@ fn run() -> Result<(), String> {
             vec![many.id.clone(), second.id.clone()],
         ),
     ];
-    for (mode, instances, handles) in modes {
+    for (mode, instances, handles) in modes.into_iter().filter(|_| a.wants("session")) {
         rows.push(measure(mode, instances, w, runs, || {
             runtime.block_on(session_run(
                 async_client.clone(),
@@ -311,15 +346,51 @@ fn run() -> Result<(), String> {
     let bodies: Vec<Vec<u8>> = (0..17)
         .map(|t| json!({"actions": [singles[t]]}).to_string().into_bytes())
         .collect();
-    rows.push(measure("HTTP JSON step", 1, 1, runs, || {
-        timed(s, 1, true, |t| {
-            let r = h.request("POST", &path, &bodies[t % 17]).unwrap();
-            assert_eq!(r.status, 200);
+    rows.extend(a.wants("http").then(|| {
+        measure("HTTP JSON step", 1, 1, runs, || {
+            timed(s, 1, true, |t| {
+                let r = h.request("POST", &path, &bodies[t % 17]).unwrap();
+                assert_eq!(r.status, 200);
+            })
         })
     }));
 
     print_table(&rows);
     Ok(())
+}
+
+/// The floor: 64 bytes to an echo thread and back over loopback TCP (Nagle off on both ends).
+struct PingPong {
+    stream: std::net::TcpStream,
+    buf: [u8; 64],
+}
+
+impl PingPong {
+    fn start() -> std::io::Result<Self> {
+        use std::io::{Read, Write};
+        let listener = std::net::TcpListener::bind("127.0.0.1:0")?;
+        let addr = listener.local_addr()?;
+        std::thread::spawn(move || {
+            let Ok((mut peer, _)) = listener.accept() else {
+                return;
+            };
+            let _ = peer.set_nodelay(true);
+            let mut buf = [0u8; 64];
+            while peer.read_exact(&mut buf).is_ok() && peer.write_all(&buf).is_ok() {}
+        });
+        let stream = std::net::TcpStream::connect(addr)?;
+        stream.set_nodelay(true)?;
+        Ok(Self {
+            stream,
+            buf: [7; 64],
+        })
+    }
+
+    fn round_trip(&mut self) {
+        use std::io::{Read, Write};
+        self.stream.write_all(&self.buf).unwrap();
+        self.stream.read_exact(&mut self.buf).unwrap();
+    }
 }
 
 /// Keeps `window` Step requests in flight on one Session stream for `seconds`, spread round-robin
