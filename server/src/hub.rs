@@ -58,6 +58,14 @@ impl Default for Limits {
 /// Most candidate actions one Cost call may score.
 const MAX_CANDIDATES: usize = 1 << 16;
 
+/// Env work this short runs on the I/O thread that received the call instead of the blocking
+/// pool: handing it to a pool thread and back costs two thread wake-ups (tens of microseconds
+/// on a busy or halted vCPU), far more than a microsecond env step. Only Steps qualify — their
+/// cost is set by the handle (its env and instance count), not by the request — and only while
+/// every recent Step of the handle was this short, so an I/O thread is held for about this long
+/// at most (an outlier, e.g. an expensive auto-reset, sends the next Steps back to the pool).
+pub(crate) const INLINE_WORK: Duration = Duration::from_micros(50);
+
 /// Default render size, pixels.
 const DEFAULT_RENDER_SIDE: u32 = 600;
 
@@ -98,6 +106,9 @@ struct Handle {
     /// Set when the handle leaves the registry; a call that was waiting for its lock then
     /// answers NOT_FOUND instead of running.
     closed: AtomicBool,
+    /// A decaying maximum of the env work one Step of this handle took, nanoseconds
+    /// (`u64::MAX` until the first): under [`INLINE_WORK`] the next Step runs inline.
+    step_work_ns: AtomicU64,
     state: Arc<tokio::sync::Mutex<HandleState>>,
 }
 
@@ -401,6 +412,7 @@ impl Hub {
             spec_pb: spec_pb.clone(),
             last_used_ms: AtomicU64::new(self.now_ms()),
             closed: AtomicBool::new(false),
+            step_work_ns: AtomicU64::new(u64::MAX),
             state: Arc::new(tokio::sync::Mutex::new(HandleState {
                 _reservation: reservation,
                 batch,
@@ -440,6 +452,7 @@ impl Hub {
         handle: &Arc<Handle>,
         deadline: Instant,
         access: Access,
+        estimate: Option<&AtomicU64>,
         work: F,
     ) -> Result<T, ApiError>
     where
@@ -477,10 +490,33 @@ impl Hub {
             abandoned: stop.abandoned.clone(),
             answered: false,
         };
-        let outcome = run_blocking(&self.env_work, deadline, move || {
-            work(&mut guard, &worker_stop)
-        })
-        .await;
+        let inline =
+            estimate.is_some_and(|e| e.load(Ordering::Relaxed) <= INLINE_WORK.as_nanos() as u64);
+        let timed = move || {
+            let started = Instant::now();
+            let result = work(&mut guard, &worker_stop);
+            (result, started.elapsed())
+        };
+        let outcome = if inline {
+            // The work is microseconds: run it here; a panic still retires the handle.
+            std::panic::catch_unwind(std::panic::AssertUnwindSafe(timed))
+                .map_err(|p| Abandoned::Panicked(panic_message(p.as_ref())))
+        } else {
+            run_blocking(&self.env_work, deadline, timed).await
+        };
+        let outcome = outcome.map(|(result, took)| {
+            if let Some(estimate) = estimate {
+                let took = took.as_nanos().min(u64::MAX as u128 - 1) as u64;
+                let before = estimate.load(Ordering::Relaxed);
+                let decayed = if before == u64::MAX {
+                    0
+                } else {
+                    before - before / 8
+                };
+                estimate.store(took.max(decayed), Ordering::Relaxed);
+            }
+            result
+        });
         watch.answered = true;
         drop(watch);
         match outcome {
@@ -519,7 +555,7 @@ impl Hub {
     ) -> Result<pb::ResetResponse, ApiError> {
         let h = self.handle(caller, &r.handle)?;
         let (n, o, k) = (h.num_envs, h.spec.obs_dim(), h.spec.num_info());
-        self.with_state(&h, deadline, Access::Write, move |s, _| {
+        self.with_state(&h, deadline, Access::Write, None, move |s, _| {
             let seed = r.seed.or(s.pending_seed);
             s.envs.reset(seed, &mut s.batch)?;
             s.pending_seed = None;
@@ -549,33 +585,39 @@ impl Hub {
             .actions
             .ok_or_else(|| ApiError::invalid("actions are missing"))?;
         let response = self
-            .with_state(&h, deadline, Access::Write, move |s, _| {
-                decode_rows(&actions, n, a, "actions", &mut s.actions)?;
-                s.envs.step(&s.actions, &mut s.batch)?;
-                let b = &s.batch;
-                let final_indices: Vec<u32> = (0..n)
-                    .filter(|&i| b.has_final[i])
-                    .map(|i| i as u32)
-                    .collect();
-                let mut final_obs = Vec::with_capacity(final_indices.len() * o);
-                let mut final_info = Vec::with_capacity(final_indices.len() * k);
-                for &i in &final_indices {
-                    final_obs.extend_from_slice(b.final_obs_row(i as usize));
-                    final_info.extend_from_slice(b.final_info_row(i as usize));
-                }
-                let m = final_indices.len();
-                Ok(pb::StepResponse {
-                    observations: Some(tensor::encode(&[n, o], &b.obs)),
-                    rewards: Some(tensor::encode(&[n], &b.rewards)),
-                    costs: Some(tensor::encode(&[n, c], &b.costs)),
-                    terminated: b.terminated.clone(),
-                    truncated: b.truncated.clone(),
-                    infos: Some(tensor::encode(&[n, k], &b.info)),
-                    final_indices,
-                    final_observations: Some(tensor::encode(&[m, o], &final_obs)),
-                    final_infos: Some(tensor::encode(&[m, k], &final_info)),
-                })
-            })
+            .with_state(
+                &h,
+                deadline,
+                Access::Write,
+                Some(&h.step_work_ns),
+                move |s, _| {
+                    decode_rows(&actions, n, a, "actions", &mut s.actions)?;
+                    s.envs.step(&s.actions, &mut s.batch)?;
+                    let b = &s.batch;
+                    let final_indices: Vec<u32> = (0..n)
+                        .filter(|&i| b.has_final[i])
+                        .map(|i| i as u32)
+                        .collect();
+                    let mut final_obs = Vec::with_capacity(final_indices.len() * o);
+                    let mut final_info = Vec::with_capacity(final_indices.len() * k);
+                    for &i in &final_indices {
+                        final_obs.extend_from_slice(b.final_obs_row(i as usize));
+                        final_info.extend_from_slice(b.final_info_row(i as usize));
+                    }
+                    let m = final_indices.len();
+                    Ok(pb::StepResponse {
+                        observations: Some(tensor::encode(&[n, o], &b.obs)),
+                        rewards: Some(tensor::encode(&[n], &b.rewards)),
+                        costs: Some(tensor::encode(&[n, c], &b.costs)),
+                        terminated: b.terminated.clone(),
+                        truncated: b.truncated.clone(),
+                        infos: Some(tensor::encode(&[n, k], &b.info)),
+                        final_indices,
+                        final_observations: Some(tensor::encode(&[m, o], &final_obs)),
+                        final_infos: Some(tensor::encode(&[m, k], &final_info)),
+                    })
+                },
+            )
             .await?;
         self.metrics.add_steps(&h.env_id, n as u64);
         Ok(response)
@@ -616,7 +658,7 @@ impl Hub {
         let index = check_index(r.index, h.num_envs)?;
         let entry = *self.registry.get(&h.env_id)?;
         let config = h.config.clone();
-        self.with_state(&h, deadline, Access::Read, move |s, stop| {
+        self.with_state(&h, deadline, Access::Read, None, move |s, stop| {
             let mut costs = vec![0.0; m * c];
             let mut infos = vec![0.0; m * k];
             if !r.snapshots.is_empty() && s.probe.is_none() {
@@ -736,7 +778,7 @@ impl Hub {
         let entry = *self.registry.get(&h.env_id)?;
         let config = h.config.clone();
         let snapshots = r.snapshots;
-        self.with_state(&h, deadline, Access::Read, move |s, stop| {
+        self.with_state(&h, deadline, Access::Read, None, move |s, stop| {
             if from_snapshots && s.probe.is_none() {
                 s.probe = Some(entry.make(&config)?);
             }
@@ -773,7 +815,7 @@ impl Hub {
     ) -> Result<pb::SnapshotResponse, ApiError> {
         let h = self.handle(caller, &r.handle)?;
         let index = check_index(r.index, h.num_envs)?;
-        self.with_state(&h, deadline, Access::Read, move |s, _| {
+        self.with_state(&h, deadline, Access::Read, None, move |s, _| {
             Ok(pb::SnapshotResponse {
                 snapshot: s.envs.envs_mut()[index].snapshot().into(),
             })
@@ -789,7 +831,7 @@ impl Hub {
     ) -> Result<pb::RestoreResponse, ApiError> {
         let h = self.handle(caller, &r.handle)?;
         let index = check_index(r.index, h.num_envs)?;
-        self.with_state(&h, deadline, Access::Write, move |s, _| {
+        self.with_state(&h, deadline, Access::Write, None, move |s, _| {
             s.envs.envs_mut()[index].restore(&r.snapshot)?;
             Ok(pb::RestoreResponse {})
         })
@@ -806,7 +848,7 @@ impl Hub {
         let index = check_index(r.index, h.num_envs)?;
         let side = |v: u32| if v == 0 { DEFAULT_RENDER_SIDE } else { v };
         let (width, height) = (side(r.width), side(r.height));
-        self.with_state(&h, deadline, Access::Read, move |s, _| {
+        self.with_state(&h, deadline, Access::Read, None, move |s, _| {
             let image = s.envs.envs_mut()[index].render(width, height)?;
             Ok(pb::RenderResponse {
                 png: image.to_png().into(),
@@ -955,6 +997,16 @@ async fn run_blocking<T: Send + 'static>(
         Ok(Err(e)) => Err(Abandoned::Panicked(e.to_string())),
         Err(_) => Err(Abandoned::Overran),
     }
+}
+
+/// What a panic said, as the blocking pool's join error would.
+fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
+    let text = payload
+        .downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| payload.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "a panic".into());
+    format!("panicked: {text}")
 }
 
 /// A call in the hub's in-flight table for as long as it is dispatched (also if its future is
