@@ -15,6 +15,7 @@
 //! ([`discovery::resolve_servers`]; [`RemoteVecEnv::make_spread`] spreads instances over them).
 
 mod blocking;
+mod coalesce;
 mod convert;
 pub mod discovery;
 pub mod health;
@@ -394,7 +395,7 @@ async fn channel_to(endpoint: &str, options: &ConnectOptions) -> Result<Channel,
             .tls_config(tls::tonic_config(settings))
             .map_err(|e| bad_endpoint(&e))?;
     }
-    Ok(channel.connect().await?)
+    Ok(channel.connect_with_connector(coalesce::Connector).await?)
 }
 
 pub(crate) fn make_request(
