@@ -439,7 +439,8 @@ impl Hub {
 
     /// Runs `work` on the handle's state, on tokio's blocking pool (never on an I/O thread, so
     /// no env call, however slow, stalls the transports, `/healthz` or other handles), within
-    /// `deadline`. Calls on one handle queue on its lock, so they run one at a time.
+    /// `deadline`. With `estimate` (Steps: the handle's decaying maximum of its work time) under
+    /// [`INLINE_WORK`], the work runs here instead, and its time updates the estimate. Calls on one handle queue on its lock, so they run one at a time.
     ///
     /// Past the deadline the call answers DEADLINE_EXCEEDED. Env work cannot be interrupted, so:
     /// a call still waiting for the lock never runs (nothing changed); a `Read` (Cost, Snapshot,
