@@ -6,6 +6,12 @@
 //! for one request. [`Coalesce`] keeps what is written until a flush, and lets the first flush
 //! of each batch of writes wait one turn of the runtime (the task wakes itself at once), so that
 //! the frames the other tasks queue in that turn go out in the same write.
+//!
+//! Only on a current-thread runtime (the [`BlockingClient`](crate::BlockingClient)'s), where
+//! that turn is this thread's own next task. On a multi-thread runtime a task that wakes itself
+//! also wakes an idle worker to look for work — on the server's side, where the same scheme was
+//! tried for replies, that cost more than the write it saved — so there writes pass straight
+//! through, as without the wrapper.
 
 use std::future::Future;
 use std::io;
@@ -27,15 +33,18 @@ pub(crate) struct Coalesce<T> {
     out: Vec<u8>,
     sent: usize,
     yielded: bool,
+    /// Whether to coalesce at all (else every call passes straight through).
+    enabled: bool,
 }
 
 impl<T> Coalesce<T> {
-    pub(crate) fn new(io: T) -> Self {
+    pub(crate) fn new(io: T, enabled: bool) -> Self {
         Self {
             io,
             out: Vec::new(),
             sent: 0,
             yielded: false,
+            enabled,
         }
     }
 }
@@ -73,6 +82,9 @@ impl<T: AsyncWrite + Unpin> AsyncWrite for Coalesce<T> {
         buf: &[u8],
     ) -> Poll<io::Result<usize>> {
         let me = &mut *self;
+        if !me.enabled {
+            return Pin::new(&mut me.io).poll_write(cx, buf);
+        }
         if me.out.len() + buf.len() > MAX_BUFFERED {
             ready!(me.poll_drain(cx))?;
             if buf.len() > MAX_BUFFERED {
@@ -130,7 +142,10 @@ impl tower::Service<Uri> for Connector {
             });
             let stream = TcpStream::connect((host, port)).await?;
             stream.set_nodelay(true)?;
-            Ok(TokioIo::new(Coalesce::new(stream)))
+            // The connection is driven by the runtime this runs on.
+            let current_thread = tokio::runtime::Handle::try_current()
+                .is_ok_and(|h| h.runtime_flavor() == tokio::runtime::RuntimeFlavor::CurrentThread);
+            Ok(TokioIo::new(Coalesce::new(stream, current_thread)))
         })
     }
 }
@@ -141,6 +156,21 @@ mod tests {
     use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
     #[test]
+    fn without_coalescing_writes_pass_straight_through() {
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .build()
+            .unwrap();
+        rt.block_on(async {
+            let (a, mut b) = tokio::io::duplex(1 << 10);
+            let mut a = Coalesce::new(a, false);
+            a.write_all(b"now").await.unwrap();
+            let mut got = [0u8; 3];
+            b.read_exact(&mut got).await.unwrap();
+            assert_eq!(&got, b"now");
+        });
+    }
+
+    #[test]
     fn writes_wait_for_a_flush_and_arrive_whole_and_in_order() {
         let rt = tokio::runtime::Builder::new_current_thread()
             .enable_all()
@@ -148,7 +178,7 @@ mod tests {
             .unwrap();
         rt.block_on(async {
             let (a, mut b) = tokio::io::duplex(1 << 20);
-            let mut a = Coalesce::new(a);
+            let mut a = Coalesce::new(a, true);
             a.write_all(b"headers ").await.unwrap();
             a.write_all(b"data").await.unwrap();
             // Nothing has left before the flush.
