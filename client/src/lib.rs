@@ -15,6 +15,7 @@
 //! ([`discovery::resolve_servers`]; [`RemoteVecEnv::make_spread`] spreads instances over them).
 
 mod blocking;
+mod coalesce;
 mod convert;
 pub mod discovery;
 pub mod health;
@@ -34,7 +35,7 @@ use tonic::metadata::{Ascii, MetadataValue};
 use tonic::service::interceptor::InterceptedService;
 use tonic::transport::Channel;
 
-pub use blocking::BlockingClient;
+pub use blocking::{BlockingClient, BlockingRuntime, KEEPER_IDLE};
 pub use convert::spec_from_pb;
 pub use remote::RemoteVecEnv;
 pub use tls::{ClientIdentity, ClientTls, ConnectOptions};
@@ -394,7 +395,7 @@ async fn channel_to(endpoint: &str, options: &ConnectOptions) -> Result<Channel,
             .tls_config(tls::tonic_config(settings))
             .map_err(|e| bad_endpoint(&e))?;
     }
-    Ok(channel.connect().await?)
+    Ok(channel.connect_with_connector(coalesce::Connector).await?)
 }
 
 pub(crate) fn make_request(
