@@ -200,7 +200,8 @@ fn panels(metrics: &[EpochMetrics], c: &Curves) -> Vec<Panel> {
     out
 }
 
-/// Draws the run's learning curves into `path` (PNG): [`panels`] in rows of three.
+/// Draws the run's learning curves into `path` (PNG): one panel per quantity (see the
+/// module doc) in rows of three.
 pub fn learning_curves(
     path: &Path,
     title: &str,
