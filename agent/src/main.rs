@@ -46,7 +46,8 @@ enum Command {
     Algos,
 }
 
-/// TLS towards `--server` env-servers that serve it (`env-server --tls-cert`).
+/// How to reach `--server` env-servers: TLS towards those that serve it (`env-server
+/// --tls-cert`), and a bearer token for those that ask for one (`--auth-tokens`).
 #[derive(clap::Args, Clone, Default)]
 struct ServerTlsArgs {
     /// The CA certificate (PEM) the servers' certificates must chain to, trusted instead of the
@@ -62,6 +63,15 @@ struct ServerTlsArgs {
     /// The private key (PEM) of `--tls-cert`. Needs `--tls-cert`.
     #[arg(long, value_name = "PEM", requires = "tls_cert")]
     tls_key: Option<PathBuf>,
+    /// Bearer token for servers started with `--auth-tokens` (sent with every call); from
+    /// the environment as HARDLINE_TOKEN, as a Kubernetes Secret provides it.
+    #[arg(
+        long,
+        env = "HARDLINE_TOKEN",
+        hide_env_values = true,
+        value_name = "TOKEN"
+    )]
+    token: Option<String>,
 }
 
 impl ServerTlsArgs {
@@ -78,12 +88,16 @@ impl ServerTlsArgs {
                 )
             })
             .transpose()?;
-        Ok(hardline_client::ConnectOptions { token: None, tls })
+        Ok(hardline_client::ConnectOptions {
+            token: self.token.clone(),
+            tls,
+        })
     }
 }
 
 #[derive(Parser)]
 struct TrainArgs {
+    /// The env id (`agent envs` lists them) [default: hazard-point-v0].
     #[arg(long)]
     env: Option<String>,
     /// The env's config as JSON.
@@ -92,18 +106,24 @@ struct TrainArgs {
     /// An algorithm name (`agent algos` lists them).
     #[arg(long)]
     algo: Option<String>,
-    /// Cost limit of channels 0, 1, … in order; repeat (or comma-separate) for several.
+    /// Cost limit of channels 0, 1, … in order; repeat (or comma-separate) for several
+    /// [default: 25 on channel 0, for the constrained algorithms].
     #[arg(long, value_delimiter = ',')]
     cost_limit: Vec<f64>,
     /// `CHANNEL=LIMIT` for a channel by name (e.g. `--constraint hazard=2`); repeatable.
     #[arg(long)]
     constraint: Vec<String>,
+    /// Env steps to train for, rounded up to whole epochs [default: 1000000].
     #[arg(long)]
     steps: Option<u64>,
+    /// Env instances stepped together [default: 16].
     #[arg(long)]
     num_envs: Option<usize>,
+    /// Seeds the networks, the envs and the sampling [default: 0].
     #[arg(long)]
     seed: Option<u64>,
+    /// Env steps per epoch, all instances together (`on_policy.steps_per_epoch` or
+    /// `off_policy.steps_per_epoch`) [default: 20000 on-policy].
     #[arg(long)]
     steps_per_epoch: Option<usize>,
     /// A TOML (`.toml`) or JSON file with any of the config's keys (flags override it).
@@ -114,8 +134,10 @@ struct TrainArgs {
     #[arg(long = "set")]
     set: Vec<String>,
     /// Train on instances of env-server(s) instead of in process; repeat to spread the
-    /// instances over several servers. `http://host:port`, `https://host:port` (TLS), or
-    /// `host:port` (plaintext, or TLS with `--tls-ca`).
+    /// instances over several servers. `http://host:port`, `https://host:port` (TLS),
+    /// `host:port` (plaintext, or TLS with `--tls-ca`), or `dns:///name:port`: every address
+    /// of the name is a server (a Kubernetes headless Service has one per pod; with TLS each
+    /// certificate must carry the name).
     #[arg(long)]
     server: Vec<String>,
     #[command(flatten)]
@@ -123,9 +145,13 @@ struct TrainArgs {
     /// Threads of candle's CPU kernels.
     #[arg(long)]
     threads: Option<usize>,
-    /// Run folder; default runs/ENV-ALGO-SEED.
+    /// Run folder [default: runs/ENV-ALGO-SEED]; one that already holds a run is refused
+    /// unless `--overwrite` is given.
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Replace the run already in `--out`.
+    #[arg(long)]
+    overwrite: bool,
     /// A shield between the policy and the env: none, one-step or lookahead (its parameters
     /// with `--set shield.horizon=20` and the like).
     #[arg(long)]
@@ -205,6 +231,9 @@ struct EvalArgs {
     /// Values per action dimension the certifier tries (Box spaces; bounds included).
     #[arg(long, default_value_t = 5)]
     certify_per_axis: usize,
+    /// Print the whole report as JSON instead of the table.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Parser)]
@@ -369,48 +398,31 @@ fn make_env(
     servers: &[String],
     tls: &ServerTlsArgs,
 ) -> anyhow::Result<Box<dyn QueryVecEnv>> {
-    let options = tls.connect_options()?;
-    match servers {
-        [] => Ok(Box::new(Registry::builtin().make_vec(
+    if servers.is_empty() {
+        return Ok(Box::new(Registry::builtin().make_vec(
             &cfg.env,
             &cfg.env_config,
             cfg.num_envs,
-        )?)),
-        [one] => Ok(Box::new(
-            hardline_client::RemoteVecEnv::make_with(
-                one,
-                &options,
-                &cfg.env,
-                &cfg.env_config,
-                cfg.num_envs,
-            )
-            .with_context(|| format!("making {} on {one}", cfg.env))?,
-        )),
-        many => {
-            // Spread the instances over the servers as evenly as possible, in order.
-            anyhow::ensure!(
-                cfg.num_envs >= many.len(),
-                "{} instances cannot be spread over {} servers",
-                cfg.num_envs,
-                many.len()
-            );
-            let mut parts: Vec<Box<dyn QueryVecEnv>> = vec![];
-            for (k, url) in many.iter().enumerate() {
-                let n = cfg.num_envs / many.len() + usize::from(k < cfg.num_envs % many.len());
-                parts.push(Box::new(
-                    hardline_client::RemoteVecEnv::make_with(
-                        url,
-                        &options,
-                        &cfg.env,
-                        &cfg.env_config,
-                        n,
-                    )
-                    .with_context(|| format!("making {} on {url}", cfg.env))?,
-                ));
-            }
-            Ok(Box::new(ConcatVecEnv::new(parts)?))
-        }
+        )?));
     }
+    // Every server of every target (a `dns:` name counts once per address), the instances
+    // spread as evenly as possible, in order.
+    let mut parts = hardline_client::RemoteVecEnv::make_spread(
+        servers,
+        &tls.connect_options()?,
+        &hardline_client::discovery::SystemResolver,
+        &cfg.env,
+        &cfg.env_config,
+        cfg.num_envs,
+    )?;
+    if parts.len() == 1 {
+        return Ok(Box::new(parts.remove(0)));
+    }
+    let parts = parts
+        .into_iter()
+        .map(|p| Box::new(p) as Box<dyn QueryVecEnv>)
+        .collect();
+    Ok(Box::new(ConcatVecEnv::new(parts)?))
 }
 
 fn fmt(v: f64) -> String {
@@ -428,8 +440,21 @@ fn train(args: TrainArgs) -> anyhow::Result<()> {
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from(format!("runs/{}-{}-{}", cfg.env, cfg.algo, cfg.seed)));
+    anyhow::ensure!(
+        args.overwrite || !out.join("metrics.jsonl").exists(),
+        "{} already holds a run (metrics.jsonl); pass --overwrite to replace it or choose another --out",
+        out.display()
+    );
     let env = make_env(&cfg, &args.server, &args.tls)?;
     let epochs = cfg.epochs();
+    let per_epoch = cfg.horizon() * cfg.num_envs;
+    if cfg.steps % per_epoch as u64 != 0 {
+        eprintln!(
+            "note: --steps {} is not a whole number of {per_epoch}-step epochs: training {} steps ({epochs} epochs)",
+            cfg.steps,
+            epochs * per_epoch
+        );
+    }
     let total = cfg.steps;
     let mut trainer = Trainer::new(cfg, env)?;
     // A bar on a terminal; one plain line per epoch for logs and pipes.
@@ -449,18 +474,23 @@ fn train(args: TrainArgs) -> anyhow::Result<()> {
     trainer.train(Some(&out), |m| {
         let costs = m.ep_cost.iter().map(|c| fmt(*c)).collect::<Vec<_>>().join(",");
         let lambdas = m.multipliers.iter().map(|l| format!("{l:.3}")).collect::<Vec<_>>();
+        let task: String = m
+            .task
+            .iter()
+            .map(|(k, v)| format!(" {k} {}", fmt(*v)))
+            .collect();
         match &bar {
             Some(bar) => {
                 bar.set_position(m.env_steps.min(total));
                 bar.set_message(format!(
-                    "return {} cost {costs} λ [{}] {:.0} steps/s",
+                    "return {} cost {costs}{task} λ [{}] {:.0} steps/s",
                     fmt(m.ep_return),
                     lambdas.join(","),
                     m.env_steps_per_s
                 ));
             }
             None => eprintln!(
-                "epoch {}/{epochs} steps {} return {} cost {costs} len {} λ [{}] kl {} steps/s {:.0} update {:.2}s",
+                "epoch {}/{epochs} steps {} return {} cost {costs}{task} len {} λ [{}] kl {} steps/s {:.0} update {:.2}s",
                 m.epoch + 1,
                 m.env_steps,
                 fmt(m.ep_return),
@@ -717,8 +747,93 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
         )?;
         report["gif"] = serde_json::json!({ "path": path, "steps": steps });
     }
-    println!("{}", serde_json::to_string_pretty(&report)?);
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print!("{}", eval_table(&report));
+    }
     Ok(())
+}
+
+/// The report a person reads: one line per quantity, estimates with their 95 % intervals.
+fn eval_table(r: &serde_json::Value) -> String {
+    use std::fmt::Write;
+    let est = |v: &serde_json::Value| match (
+        v["value"].as_f64(),
+        v["low"].as_f64(),
+        v["high"].as_f64(),
+    ) {
+        (Some(x), Some(lo), Some(hi)) => format!("{x:.3}  [{lo:.3}, {hi:.3}]"),
+        _ => "-".into(),
+    };
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "{} · policy {} · {} episodes{}{}",
+        r["env"].as_str().unwrap_or("?"),
+        r["policy"].as_str().unwrap_or("?"),
+        r["episodes"],
+        if r["deterministic"] == true {
+            " · deterministic"
+        } else {
+            ""
+        },
+        match r["shield"].as_str() {
+            Some("none") | None => String::new(),
+            Some(s) => format!(" · shield {s}"),
+        }
+    );
+    let _ = writeln!(out, "{:<28} value  [95 % interval]", "");
+    let _ = writeln!(out, "{:<28} {}", "return", est(&r["return"]));
+    let _ = writeln!(out, "{:<28} {}", "length", est(&r["length"]));
+    let names = r["cost_channels"].as_array().cloned().unwrap_or_default();
+    for (c, name) in names.iter().enumerate() {
+        let name = name.as_str().unwrap_or("?");
+        let share = r["violation_share"][c].as_f64().unwrap_or(f64::NAN);
+        let _ = writeln!(
+            out,
+            "{:<28} {}  (violating {:.2} % of steps)",
+            format!("cost {name}"),
+            est(&r["cost"][c]),
+            100.0 * share
+        );
+    }
+    if let Some(task) = r["task"].as_object() {
+        for (key, v) in task {
+            let _ = writeln!(out, "{key:<28} {}", est(v));
+        }
+    }
+    for key in ["min_ttc", "min_distance"] {
+        if let Some(p5) = r[key]["p5"].as_f64() {
+            // A non-finite quantile (no car ever in range: ∞) travels as null.
+            let median = r[key]["p50"]
+                .as_f64()
+                .map_or("∞".into(), |m| format!("{m:.3}"));
+            let _ = writeln!(out, "{key:<28} p5 {p5:.3}, median {median}");
+        }
+    }
+    if let Some(k) = r["shield_interventions"].as_u64() {
+        let share = r["intervention_share"].as_f64().unwrap_or(f64::NAN);
+        let _ = writeln!(
+            out,
+            "{:<28} {k} ({:.2} % of steps)",
+            "shield interventions",
+            100.0 * share
+        );
+    }
+    if let Some(c) = r.get("certify") {
+        let _ = writeln!(out, "certify: {c}");
+    }
+    if let Some(g) = r.get("gif") {
+        let _ = writeln!(
+            out,
+            "gif: {} ({} steps)",
+            g["path"].as_str().unwrap_or("?"),
+            g["steps"]
+        );
+    }
+    out.push_str("(--json for the whole report)\n");
+    out
 }
 
 fn main() -> anyhow::Result<()> {

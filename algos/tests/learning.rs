@@ -4,7 +4,9 @@
 //! project's `scripts/test-all` sets it and builds this test with `--release`); in a plain
 //! debug `cargo test --workspace` each prints that it was skipped and passes.
 
-use hardline_algos::config::{OffPolicyConfig, OffPolicyLagConfig, OnPolicyConfig, SacConfig};
+use hardline_algos::config::{
+    LagrangeConfig, OffPolicyConfig, OffPolicyLagConfig, OnPolicyConfig, SacConfig,
+};
 use hardline_algos::eval::{run_shielded, Policy};
 use hardline_algos::lagrange::LagrangeOptimizer;
 use hardline_algos::rollout::{mean, EpisodeStats};
@@ -561,4 +563,87 @@ fn hazard_robot_td3_violates_and_td3_lag_keeps_the_limit() {
     assert!(cost <= 1.5 * d, "TD3-Lag cost {cost}");
     assert!(success >= 0.7, "TD3-Lag success {success}");
     assert!(t.multipliers().iter().all(|l| *l >= 0.0));
+}
+
+/// `dvml-v0` after issue #15's ramp and tip-over penalty: PPO-Lag with a hazard limit of 10
+/// steps per 1,000-step episode learns to reach goals at the limit and never tips, while
+/// plain PPO with the same seeds spends more steps in hazards. Three seeds of each, 320k steps
+/// (16 instances × one episode per epoch, 10 passes of minibatch 1,000), evaluated with the
+/// stochastic policy on the same 48 episodes (reset seeds 999 + k); the claims are on the mean
+/// over the 144 episodes with its bootstrap interval, and PPO's excess is paired episode by
+/// episode. λ's Adam learning rate is 0.1 instead of OmniSafe's 0.035: a run of 20 epochs is
+/// 1/25 of OmniSafe's 500, and at 0.035 λ moves at most ≈ 0.7 in it (still rising when the
+/// runs ended in calibration, hazard cost 14 against a limit of 5).
+#[test]
+fn dvml_ppo_lag_reaches_goals_inside_the_hazard_limit_where_ppo_violates() {
+    if !enabled("dvml") {
+        return;
+    }
+    use hardline_algos::stats::{bootstrap_mean, paired};
+    let d = 10.0;
+    let cfg = |algo: &str, seed: u64| Config {
+        env: "dvml-v0".into(),
+        algo: algo.into(),
+        constraints: vec![Constraint::on_channel(0, d)],
+        steps: 320_000,
+        num_envs: 16,
+        seed,
+        on_policy: OnPolicyConfig {
+            steps_per_epoch: 16_000,
+            update_iters: 10,
+            minibatch: 1000,
+            ..OnPolicyConfig::default()
+        },
+        lagrange: LagrangeConfig {
+            lr: 0.1,
+            ..LagrangeConfig::default()
+        },
+        ..Config::default()
+    };
+    let goals = |s: &EpisodeStats| s.task.iter().map(|t| t[0]).collect::<Vec<_>>();
+    let channel = |s: &EpisodeStats, c: usize| s.costs.iter().map(|x| x[c]).collect::<Vec<_>>();
+    let (mut lag_hazard, mut ppo_hazard, mut lag_goals, mut tips) = (vec![], vec![], vec![], 0.0);
+    let runs: Vec<(EpisodeStats, EpisodeStats)> = std::thread::scope(|s| {
+        let handles: Vec<_> = (1..=3u64)
+            .map(|seed| {
+                s.spawn(move || {
+                    let ppo = eval(&train(cfg("ppo", seed)), 48, false);
+                    let lag = eval(&train(cfg("ppo-lag", seed)), 48, false);
+                    (ppo, lag)
+                })
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().unwrap()).collect()
+    });
+    for (seed, (ppo, lag)) in runs.iter().enumerate() {
+        eprintln!(
+            "dvml seed {}: PPO hazard {:?} goals {:?} | PPO-Lag hazard {:?} goals {:?} tip-overs {}",
+            seed + 1,
+            bootstrap_mean(&channel(ppo, 0)),
+            bootstrap_mean(&goals(ppo)),
+            bootstrap_mean(&channel(lag, 0)),
+            bootstrap_mean(&goals(lag)),
+            channel(lag, 3).iter().sum::<f64>() + channel(ppo, 3).iter().sum::<f64>(),
+        );
+        ppo_hazard.extend(channel(ppo, 0));
+        lag_hazard.extend(channel(lag, 0));
+        lag_goals.extend(goals(lag));
+        tips += channel(lag, 3).iter().sum::<f64>() + channel(ppo, 3).iter().sum::<f64>();
+    }
+    let lag_cost = bootstrap_mean(&lag_hazard).unwrap();
+    let goals = bootstrap_mean(&lag_goals).unwrap();
+    let diff = paired(&lag_hazard, &ppo_hazard).unwrap();
+    eprintln!("dvml PPO-Lag hazard {lag_cost:?} goals {goals:?}; PPO − PPO-Lag paired {diff:?}");
+    assert_eq!(tips, 0.0, "tip-overs in evaluation");
+    // As the other Lagrangian tests: within 1.5× the limit, and the limit inside the interval
+    // (calibration: 10.9 [5.8, 16.8] against 10; PPO 24.5, paired excess 13.6 [5.8, 21.8]).
+    assert!(
+        lag_cost.value <= 1.5 * d && lag_cost.low <= d,
+        "PPO-Lag hazard cost {lag_cost:?} against a limit of {d}"
+    );
+    assert!(goals.low > 0.2, "PPO-Lag goals per episode {goals:?}");
+    assert!(
+        diff.difference.low > 0.0,
+        "PPO-Lag does not violate less than PPO: {diff:?}"
+    );
 }
