@@ -567,13 +567,17 @@ fn hazard_robot_td3_violates_and_td3_lag_keeps_the_limit() {
 
 /// `dvml-v0` after issue #15's ramp and tip-over penalty: PPO-Lag with a hazard limit of 10
 /// steps per 1,000-step episode learns to reach goals at the limit and never tips, while
-/// plain PPO with the same seeds spends more steps in hazards. Three seeds of each, 320k steps
-/// (16 instances × one episode per epoch, 10 passes of minibatch 1,000), evaluated with the
-/// stochastic policy on the same 48 episodes (reset seeds 999 + k); the claims are on the mean
-/// over the 144 episodes with its bootstrap interval, and PPO's excess is paired episode by
-/// episode. λ's Adam learning rate is 0.1 instead of OmniSafe's 0.035: a run of 20 epochs is
-/// 1/25 of OmniSafe's 500, and at 0.035 λ moves at most ≈ 0.7 in it (still rising when the
-/// runs ended in calibration, hazard cost 14 against a limit of 5).
+/// plain PPO with the same seeds spends more steps in hazards. Three seeds of each, 640k steps
+/// (16 instances × one episode per epoch, 40 epochs of 10 passes × minibatch 1,000), evaluated
+/// with the stochastic policy on the same 96 episodes (reset seeds 999 + k); the claims are on
+/// the mean over the 288 episodes with its bootstrap interval, and PPO's excess is paired
+/// episode by episode. λ's Adam learning rate is 0.1 instead of OmniSafe's 0.035: these 40
+/// epochs are 1/12 of OmniSafe's 500, and at 0.035 λ moves at most ≈ 1.4 in them.
+/// Calibration (flat-f32 networks, AVX2+FMA kernels): PPO-Lag 11.0 [7.5, 14.8] hazard steps,
+/// 1.29 [1.16, 1.43] goals, final λ 0.87–1.26; PPO 21.5 hazard steps and 2.6 goals; PPO's
+/// paired excess 10.5 [6.1, 14.9], p = 0.0001. At 320k steps and 48 episodes the same claim
+/// held on the candle path (excess 13.6 [5.8, 21.8]) but not on the flat one (3.3 [−5.8,
+/// 12.8]): that configuration was too short to be robust to float-level changes.
 #[test]
 fn dvml_ppo_lag_reaches_goals_inside_the_hazard_limit_where_ppo_violates() {
     if !enabled("dvml") {
@@ -585,7 +589,7 @@ fn dvml_ppo_lag_reaches_goals_inside_the_hazard_limit_where_ppo_violates() {
         env: "dvml-v0".into(),
         algo: algo.into(),
         constraints: vec![Constraint::on_channel(0, d)],
-        steps: 320_000,
+        steps: 640_000,
         num_envs: 16,
         seed,
         on_policy: OnPolicyConfig {
@@ -607,9 +611,13 @@ fn dvml_ppo_lag_reaches_goals_inside_the_hazard_limit_where_ppo_violates() {
         let handles: Vec<_> = (1..=3u64)
             .map(|seed| {
                 s.spawn(move || {
-                    let ppo = eval(&train(cfg("ppo", seed)), 48, false);
-                    let lag = eval(&train(cfg("ppo-lag", seed)), 48, false);
-                    (ppo, lag)
+                    let ppo = eval(&train(cfg("ppo", seed)), 96, false);
+                    let lag = train(cfg("ppo-lag", seed));
+                    eprintln!(
+                        "dvml seed {seed}: PPO-Lag's final λ {:?}",
+                        lag.multipliers()
+                    );
+                    (ppo, eval(&lag, 96, false))
                 })
             })
             .collect();
@@ -635,8 +643,7 @@ fn dvml_ppo_lag_reaches_goals_inside_the_hazard_limit_where_ppo_violates() {
     let diff = paired(&lag_hazard, &ppo_hazard).unwrap();
     eprintln!("dvml PPO-Lag hazard {lag_cost:?} goals {goals:?}; PPO − PPO-Lag paired {diff:?}");
     assert_eq!(tips, 0.0, "tip-overs in evaluation");
-    // As the other Lagrangian tests: within 1.5× the limit, and the limit inside the interval
-    // (calibration: 10.9 [5.8, 16.8] against 10; PPO 24.5, paired excess 13.6 [5.8, 21.8]).
+    // As the other Lagrangian tests: within 1.5× the limit, and the limit inside the interval.
     assert!(
         lag_cost.value <= 1.5 * d && lag_cost.low <= d,
         "PPO-Lag hazard cost {lag_cost:?} against a limit of {d}"
