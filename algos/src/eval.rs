@@ -531,6 +531,12 @@ mod tests {
     use crate::nets::ActorCritic;
     use hardline_envs::{Registry, VecEnv};
 
+    /// An untrained actor-critic for `spec` with one hidden layer.
+    fn small_net(spec: &EnvSpec, hidden: usize, seed: u64) -> ActorCritic {
+        let kind = crate::nets::ActionKind::of(&spec.action_space).unwrap();
+        ActorCritic::new(spec.obs_dim(), kind, spec.num_costs(), &[hidden], 0.0, seed).unwrap()
+    }
+
     #[test]
     fn quantiles_put_infinity_last() {
         let x = [3.0, f64::INFINITY, 1.0, 2.0];
@@ -620,15 +626,7 @@ mod tests {
             .unwrap()
             .spec()
             .clone();
-        let ac = ActorCritic::new(
-            spec.obs_dim(),
-            crate::nets::ActionKind::of(&spec.action_space).unwrap(),
-            spec.num_costs(),
-            &[16],
-            0.0,
-            5,
-        )
-        .unwrap();
+        let ac = small_net(&spec, 16, 5);
         for deterministic in [false, true] {
             let net = Policy::Net {
                 actor: &ac.actor,
@@ -646,15 +644,7 @@ mod tests {
         let reg = Registry::builtin();
         let mut env = reg.make_vec("cartpole-v1", &Value::Null, 4).unwrap();
         let spec = env.spec().clone();
-        let ac = ActorCritic::new(
-            spec.obs_dim(),
-            crate::nets::ActionKind::of(&spec.action_space).unwrap(),
-            spec.num_costs(),
-            &[8],
-            0.0,
-            1,
-        )
-        .unwrap();
+        let ac = small_net(&spec, 8, 1);
         let net = Policy::Net {
             actor: &ac.actor,
             norm: None,
@@ -686,15 +676,7 @@ mod tests {
             .make_vec("dvml-v0", &json!({"max_steps": 60}), 3)
             .unwrap();
         let spec = dvml.spec().clone();
-        let ac = ActorCritic::new(
-            spec.obs_dim(),
-            crate::nets::ActionKind::of(&spec.action_space).unwrap(),
-            spec.num_costs(),
-            &[8],
-            0.0,
-            2,
-        )
-        .unwrap();
+        let ac = small_net(&spec, 8, 2);
         let net = Policy::Net {
             actor: &ac.actor,
             norm: None,
