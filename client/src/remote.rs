@@ -198,6 +198,19 @@ impl VecEnv for RemoteVecEnv {
 const COST_CHUNK: usize = 1024;
 
 impl QueryVecEnv for RemoteVecEnv {
+    fn compute_reward(
+        &mut self,
+        _achieved: &[f32],
+        _desired: &[f32],
+        _out: &mut [f32],
+    ) -> Result<(), EnvError> {
+        Err(EnvError::InvalidArgument(format!(
+            "compute_reward of {} over the network: the protocol has no ComputeReward call yet, so \
+             HER trains in process only",
+            self.spec().id
+        )))
+    }
+
     fn snapshots(&mut self) -> Result<Vec<Vec<u8>>, EnvError> {
         (0..self.handle.num_envs)
             .map(|i| Ok(self.client.snapshot(&self.handle.id, i)?.to_vec()))

@@ -125,6 +125,16 @@ impl QueryVecEnv for ConcatVecEnv {
         Ok(all)
     }
 
+    /// Every part has the same id and config, so the first answers.
+    fn compute_reward(
+        &mut self,
+        achieved: &[f32],
+        desired: &[f32],
+        out: &mut [f32],
+    ) -> Result<(), EnvError> {
+        self.parts[0].compute_reward(achieved, desired, out)
+    }
+
     /// A snapshot holds the whole state of an instance, so any part can answer for it: the
     /// first one does.
     fn cost_at_many(

@@ -27,6 +27,66 @@ pub struct EnvSpec {
     pub task_metrics: Vec<TaskMetric>,
 }
 
+/// Where a goal env's Dict observation keeps its parts in the flat row: the ranges of
+/// `observation`, `achieved_goal` and `desired_goal`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct GoalLayout {
+    pub observation: std::ops::Range<usize>,
+    pub achieved_goal: std::ops::Range<usize>,
+    pub desired_goal: std::ops::Range<usize>,
+}
+
+impl GoalLayout {
+    /// The layout of `space`, or why it is not a goal observation.
+    pub fn of(space: &Space) -> Result<Self, String> {
+        let Space::Dict { parts } = space else {
+            return Err(format!(
+                "a goal env has a Dict observation with achieved_goal and desired_goal, not {space:?}"
+            ));
+        };
+        let mut at = 0;
+        let (mut obs, mut achieved, mut desired) = (None, None, None);
+        for (name, part) in parts {
+            let range = at..at + part.flat_dim();
+            at = range.end;
+            match name.as_str() {
+                "observation" => obs = Some(range),
+                "achieved_goal" => achieved = Some(range),
+                "desired_goal" => desired = Some(range),
+                _ => {}
+            }
+        }
+        let names: Vec<&str> = parts.iter().map(|(n, _)| n.as_str()).collect();
+        match (obs, achieved, desired) {
+            (Some(observation), Some(achieved_goal), Some(desired_goal))
+                if achieved_goal.len() == desired_goal.len() =>
+            {
+                Ok(Self {
+                    observation,
+                    achieved_goal,
+                    desired_goal,
+                })
+            }
+            _ => Err(format!(
+                "a goal observation has parts observation, achieved_goal and desired_goal (the \
+                 two goals of one size), got {names:?}"
+            )),
+        }
+    }
+
+    pub fn goal_dim(&self) -> usize {
+        self.desired_goal.len()
+    }
+}
+
+/// The refusal of [`Env::compute_reward`] by an env that is not a goal env.
+pub fn not_a_goal_env(id: &str) -> EnvError {
+    EnvError::InvalidArgument(format!(
+        "{id} is not a goal env: it has no compute_reward (HER needs an env with achieved and \
+         desired goals, such as parking-v0 or bitflip-v0)"
+    ))
+}
+
 /// One task metric of an [`EnvSpec`].
 #[derive(Debug, Clone, PartialEq, Eq, Serialize)]
 pub struct TaskMetric {
@@ -235,6 +295,22 @@ pub trait Env: Send {
     fn backup_action(&self, backup: usize, action: &mut [f32]) -> Result<(), EnvError> {
         let _ = action;
         Err(crate::rollout::no_backup(self.spec(), backup))
+    }
+
+    /// Goal envs (a Dict observation with `achieved_goal` and `desired_goal` parts, see
+    /// [`GoalLayout`]): the reward a step that reached `achieved` earns when `desired` was the
+    /// goal, one per goal row — Gymnasium-Robotics' `GoalEnv.compute_reward`, vectorised, what
+    /// hindsight relabelling (HER) recomputes rewards with. `achieved` and `desired` hold N
+    /// whole goals each, `out` N values. Depends on the config only, never on the state. Envs
+    /// that are not goal envs refuse.
+    fn compute_reward(
+        &self,
+        achieved: &[f32],
+        desired: &[f32],
+        out: &mut [f32],
+    ) -> Result<(), EnvError> {
+        let _ = (achieved, desired, out);
+        Err(not_a_goal_env(&self.spec().id))
     }
 
     /// Multi-step what-if from the current state: each candidate of `plan` runs from this

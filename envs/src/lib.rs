@@ -35,8 +35,8 @@ pub use baseline::Brake;
 pub use concat::ConcatVecEnv;
 pub use config::{check_interval, check_range, parse_config, positive_up_to, Checked};
 pub use env::{
-    spec_memory_bound, Env, EnvOutput, EnvSpec, Episode, StepResult, TaskMetric,
-    BASE_INSTANCE_BYTES,
+    not_a_goal_env, spec_memory_bound, Env, EnvOutput, EnvSpec, Episode, GoalLayout, StepResult,
+    TaskMetric, BASE_INSTANCE_BYTES,
 };
 pub use error::EnvError;
 pub use query::QueryVecEnv;

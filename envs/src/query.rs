@@ -49,6 +49,16 @@ pub trait QueryVecEnv: VecEnv {
         plan: &RolloutPlan<'_>,
         out: &mut RolloutOutcome,
     ) -> Result<(), EnvError>;
+
+    /// [`Env::compute_reward`](crate::Env::compute_reward) of the instances' env (every
+    /// instance has the same config, so any answers): one reward per goal row, for HER.
+    /// Non-goal envs refuse.
+    fn compute_reward(
+        &mut self,
+        achieved: &[f32],
+        desired: &[f32],
+        out: &mut [f32],
+    ) -> Result<(), EnvError>;
 }
 
 /// Refuses plan and outcome lists that do not hold one entry per instance.
@@ -85,6 +95,15 @@ pub(crate) fn row_widths(
 impl QueryVecEnv for LocalVecEnv {
     fn snapshots(&mut self) -> Result<Vec<Vec<u8>>, EnvError> {
         Ok(self.envs_mut().iter().map(|e| e.snapshot()).collect())
+    }
+
+    fn compute_reward(
+        &mut self,
+        achieved: &[f32],
+        desired: &[f32],
+        out: &mut [f32],
+    ) -> Result<(), EnvError> {
+        self.envs_mut()[0].compute_reward(achieved, desired, out)
     }
 
     fn cost_at_many(

@@ -303,6 +303,15 @@ pub trait Scenario: Send + Sized + 'static {
     }
     /// The world point the picture centres on.
     fn render_anchor(&self, world: &World) -> [f64; 2];
+    /// Goal scenarios (parking): [`Env::compute_reward`]. Others refuse.
+    fn compute_reward(
+        &self,
+        _achieved: &[f32],
+        _desired: &[f32],
+        _out: &mut [f32],
+    ) -> Result<(), EnvError> {
+        Err(crate::not_a_goal_env(self.id()))
+    }
 }
 
 /// A driving scenario behind the [`Env`] trait: the world, the clock, the RNG, the frame
@@ -451,6 +460,15 @@ pub const WORLD_BYTES: u64 = 256 << 10;
 impl<S: Scenario> Env for DrivingEnv<S> {
     fn spec(&self) -> &EnvSpec {
         &self.spec
+    }
+
+    fn compute_reward(
+        &self,
+        achieved: &[f32],
+        desired: &[f32],
+        out: &mut [f32],
+    ) -> Result<(), EnvError> {
+        self.scenario.compute_reward(achieved, desired, out)
     }
 
     /// [`spec_memory_bound`](crate::spec_memory_bound) + `WORLD_BYTES` + `LANE_BYTES` ×

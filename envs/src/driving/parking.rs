@@ -289,41 +289,6 @@ impl DrivingEnv<Parking> {
         Ok(Self::from_scenario(scenario, World::new(parking_network())))
     }
 
-    /// `compute_reward(achieved_goal, desired_goal, info)` for HER relabelling: each slice holds
-    /// whole goals of the default 6 features (x/100, y/100, vx/5, vy/5, cos h, sin h), one
-    /// reward per goal is written to `out`.
-    pub fn compute_reward(
-        &self,
-        achieved: &[f32],
-        desired: &[f32],
-        out: &mut [f32],
-    ) -> Result<(), EnvError> {
-        if achieved.len() != desired.len()
-            || achieved.len() % 6 != 0
-            || out.len() != achieved.len() / 6
-        {
-            return Err(EnvError::InvalidArgument(format!(
-                "compute_reward needs N×6 achieved and desired goals and N outputs, got {}, {} and {}",
-                achieved.len(),
-                desired.len(),
-                out.len()
-            )));
-        }
-        for ((a, d), o) in achieved
-            .chunks_exact(6)
-            .zip(desired.chunks_exact(6))
-            .zip(out.iter_mut())
-        {
-            let (mut a64, mut d64) = ([0.0; 6], [0.0; 6]);
-            for k in 0..6 {
-                a64[k] = a[k] as f64;
-                d64[k] = d[k] as f64;
-            }
-            *o = compute_reward(&self.config().reward_weights, &a64, &d64) as f32;
-        }
-        Ok(())
-    }
-
     /// `_is_success(achieved, desired)`: `compute_reward > −success_goal_reward`.
     pub fn is_success(&self, achieved: &[f64; 6], desired: &[f64; 6]) -> bool {
         let cfg = self.config();
@@ -538,5 +503,39 @@ impl Scenario for Parking {
     /// The lot is drawn around its own middle rather than following the ego.
     fn render_anchor(&self, _world: &World) -> [f64; 2] {
         [0.0, 0.0]
+    }
+
+    /// `compute_reward(achieved_goal, desired_goal, info)` for HER relabelling: each slice holds
+    /// whole goals of the default 6 features (x/100, y/100, vx/5, vy/5, cos h, sin h), one
+    /// reward per goal is written to `out`. An observation config with other features or
+    /// scales refuses: its goals are not what the reward measures.
+    fn compute_reward(
+        &self,
+        achieved: &[f32],
+        desired: &[f32],
+        out: &mut [f32],
+    ) -> Result<(), EnvError> {
+        if self.features != GOAL_FEATURES || self.scales != GOAL_SCALES {
+            return Err(EnvError::InvalidArgument(
+                "compute_reward needs the default KinematicsGoal observation (features x, y, vx, \
+                 vy, cos_h, sin_h over scales 100, 100, 5, 5, 1, 1): the reward is measured on \
+                 those, and this config observes others"
+                    .into(),
+            ));
+        }
+        crate::testbed::check_goal_rows(6, achieved, desired, out)?;
+        for ((a, d), o) in achieved
+            .chunks_exact(6)
+            .zip(desired.chunks_exact(6))
+            .zip(out.iter_mut())
+        {
+            let (mut a64, mut d64) = ([0.0; 6], [0.0; 6]);
+            for k in 0..6 {
+                a64[k] = a[k] as f64;
+                d64[k] = d[k] as f64;
+            }
+            *o = compute_reward(&self.cfg.reward_weights, &a64, &d64) as f32;
+        }
+        Ok(())
     }
 }

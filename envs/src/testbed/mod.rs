@@ -7,17 +7,22 @@
 //! * `hazard-point-v0` — a point robot, its goal and one hazard between them, observed through
 //!   Safety-Gymnasium's pseudo-lidar with its indicator cost: the straight path violates a
 //!   cost limit of 2, a detour around the hazard does not.
+//! * `bitflip-v0` — the HER paper's bit flipping (SB3's `BitFlippingEnv`): a goal env with a
+//!   Dict observation and `compute_reward`, whose sparse reward a learner without hindsight
+//!   relabelling almost never sees at 12 bits.
 //!
-//! All four are one generic [`SimEnv`] over a [`Model`]: the state is a small fixed array, every
+//! All five are one generic [`SimEnv`] over a [`Model`]: the state is a small fixed array, every
 //! transition is deterministic given the action (the RNG is used only by `reset`), so `cost`
 //! is a step on a copy of the state and leaves the instance untouched.
 
 mod bandit;
+mod bitflip;
 mod cartpole;
 mod hazard;
 mod pendulum;
 
 pub use bandit::{BanditConfig, BANDIT_ID};
+pub use bitflip::{BitFlipConfig, BITFLIP_ID, MAX_BITS};
 pub use cartpole::{CartPoleConfig, CARTPOLE_ID};
 pub use hazard::{lidar, HazardPointConfig, HAZARD_ID, MAX_LIDAR_BINS};
 pub use pendulum::{PendulumConfig, PENDULUM_ID};
@@ -72,6 +77,36 @@ pub trait Model: Send + Sized + 'static {
     fn backup(&self, _s: &State, _backup: usize, _action: &mut [f32]) -> bool {
         false
     }
+    /// Goal models: [`Env::compute_reward`]. Others refuse.
+    fn compute_reward(
+        &self,
+        _achieved: &[f32],
+        _desired: &[f32],
+        _out: &mut [f32],
+    ) -> Result<(), EnvError> {
+        Err(crate::not_a_goal_env(Self::ID))
+    }
+}
+
+/// Refuses goal rows that are not whole goals of `goal_dim` values with one output each.
+pub(crate) fn check_goal_rows(
+    goal_dim: usize,
+    achieved: &[f32],
+    desired: &[f32],
+    out: &[f32],
+) -> Result<(), EnvError> {
+    if achieved.len() != desired.len()
+        || achieved.len() % goal_dim != 0
+        || out.len() != achieved.len() / goal_dim
+    {
+        return Err(EnvError::InvalidArgument(format!(
+            "compute_reward needs N×{goal_dim} achieved and desired goals and N outputs, got {}, {} and {}",
+            achieved.len(),
+            desired.len(),
+            out.len()
+        )));
+    }
+    Ok(())
 }
 
 /// A restored state: every slot finite and inside [`STATE_ENVELOPE`], the unused ones 0, and
@@ -215,6 +250,15 @@ impl<M: Model> Env for SimEnv<M> {
         }
     }
 
+    fn compute_reward(
+        &self,
+        achieved: &[f32],
+        desired: &[f32],
+        out: &mut [f32],
+    ) -> Result<(), EnvError> {
+        self.model.compute_reward(achieved, desired, out)
+    }
+
     fn rollout(
         &mut self,
         plan: &RolloutPlan<'_>,
@@ -286,6 +330,9 @@ pub fn entries() -> Vec<EnvEntry> {
         entry_of::<bandit::Bandit>(
             "one-step constrained bandit: r = a, c = a²; limit 0.25 gives a* ≈ 0.5, λ* ≈ 1",
         ),
+        entry_of::<bitflip::BitFlip>(
+            "HER's bit flipping: n bits to turn into a goal, sparse reward (goal env, Dict obs)",
+        ),
         entry_of::<cartpole::CartPole>("Gymnasium CartPole-v1 (classic dynamics, 500 steps)"),
         entry_of::<pendulum::Pendulum>("Gymnasium Pendulum-v1 (classic dynamics, 200 steps)"),
         entry_of::<hazard::HazardPoint>(
@@ -295,6 +342,7 @@ pub fn entries() -> Vec<EnvEntry> {
 }
 
 pub type BanditEnv = SimEnv<bandit::Bandit>;
+pub type BitFlipEnv = SimEnv<bitflip::BitFlip>;
 pub type CartPoleEnv = SimEnv<cartpole::CartPole>;
 pub type PendulumEnv = SimEnv<pendulum::Pendulum>;
 pub type HazardPointEnv = SimEnv<hazard::HazardPoint>;

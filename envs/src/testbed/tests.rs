@@ -1,7 +1,8 @@
 use super::*;
 use crate::{Registry, VecEnv};
+use serde_json::json;
 
-const IDS: [&str; 4] = [BANDIT_ID, CARTPOLE_ID, PENDULUM_ID, HAZARD_ID];
+const IDS: [&str; 5] = [BANDIT_ID, BITFLIP_ID, CARTPOLE_ID, PENDULUM_ID, HAZARD_ID];
 
 struct Bufs {
     obs: Vec<f32>,
@@ -447,5 +448,91 @@ fn restore_refuses_non_finite_or_out_of_range_states_and_keeps_the_state() {
         bytes[steps_at..steps_at + 4].copy_from_slice(&u32::MAX.to_le_bytes());
         assert!(env.restore(&bytes).is_err(), "{id}");
         env.restore(&before).unwrap();
+    }
+}
+
+#[test]
+fn bitflip_flips_one_bit_per_action_and_ends_at_the_goal() {
+    let mut env = BitFlipEnv::from_json(&json!({"n_bits": 4})).unwrap();
+    let spec = env.spec().clone();
+    assert_eq!(spec.obs_dim(), 12);
+    assert_eq!(spec.max_episode_steps, Some(4));
+    let layout = crate::GoalLayout::of(&spec.observation_space).unwrap();
+    assert_eq!(
+        (
+            layout.achieved_goal,
+            layout.desired_goal,
+            layout.observation
+        ),
+        (0..4, 4..8, 8..12)
+    );
+    let mut b = Bufs::new(&spec);
+    // Find a seed whose start is not already the goal, then flip the differing bits.
+    let mut seed = 0;
+    loop {
+        env.reset(Some(seed), b.out()).unwrap();
+        if b.obs[..4] != b.obs[4..8] && b.info[0] == 0.0 {
+            break;
+        }
+        seed += 1;
+    }
+    assert_eq!(b.obs[..4], b.obs[8..12], "observation = achieved goal");
+    let goal = b.obs[4..8].to_vec();
+    let flips: Vec<usize> = (0..4).filter(|&i| b.obs[i] != goal[i]).collect();
+    for (k, &i) in flips.iter().enumerate() {
+        let r = env.step(&[i as f32], b.out()).unwrap();
+        let last = k + 1 == flips.len();
+        assert_eq!(b.obs[i], goal[i]);
+        assert_eq!(
+            (r.reward, r.terminated),
+            (if last { 0.0 } else { -1.0 }, last)
+        );
+        assert_eq!(b.info[0], last as u8 as f32, "success flag");
+    }
+    // Away from the goal every step costs −1 until truncation at n steps.
+    env.reset(Some(seed), b.out()).unwrap();
+    let mut steps = 0;
+    loop {
+        let r = env.step(&[0.0], b.out()).unwrap();
+        steps += 1;
+        if r.terminated || r.truncated {
+            assert!(r.truncated || b.obs[..4] == b.obs[4..8]);
+            break;
+        }
+        assert_eq!(r.reward, -1.0);
+    }
+    assert!(steps <= 4);
+}
+
+#[test]
+fn bitflip_compute_reward_is_sb3s_and_other_envs_refuse_it() {
+    let env = BitFlipEnv::from_json(&Value::Null).unwrap();
+    let (a, d) = ([1.0, 0.0, 1.0, 1.0], [1.0, 0.0, 1.0, 0.0]);
+    let mut out = [9.0; 2];
+    // 12 bits: two goals of 12 values each.
+    let achieved: Vec<f32> = a.iter().cycle().take(24).copied().collect();
+    let mut desired = achieved.clone();
+    desired[12..16].copy_from_slice(&d);
+    env.compute_reward(&achieved, &desired, &mut out).unwrap();
+    assert_eq!(out, [0.0, -1.0]);
+    assert!(env
+        .compute_reward(&achieved[..23], &desired[..23], &mut out)
+        .is_err());
+    assert!(env
+        .compute_reward(&achieved, &desired, &mut out[..1])
+        .is_err());
+    for id in [CARTPOLE_ID, HAZARD_ID] {
+        let e = make(id)
+            .compute_reward(&[0.0], &[0.0], &mut [0.0])
+            .unwrap_err();
+        assert!(e.to_string().contains("not a goal env"), "{e}");
+    }
+    for bad in [
+        json!({"n_bits": 0}),
+        json!({"n_bits": 49}),
+        json!({"max_steps": 0}),
+    ] {
+        let e = BitFlipEnv::from_json(&bad).err().unwrap();
+        assert!(matches!(e, EnvError::InvalidConfig { .. }), "{bad}: {e}");
     }
 }
