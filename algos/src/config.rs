@@ -1,6 +1,6 @@
 //! The run config: the run's own keys at the top, then one table per part of the learner
 //! (`[on_policy]`, `[ppo]`, `[lagrange]`, `[pid_lag]`, `[trust_region]`, `[cpo]`,
-//! `[pg_penalty]`, `[off_policy]`, `[sac]`, `[sac_lag]`, `[ddpg]`, `[td3]`, `[ddpg_lag]`,
+//! `[pg_penalty]`, `[off_policy]`, `[sac]`, `[sac_lag]`, `[ddpg]`, `[td3]`, `[ddpg_lag]`, `[dqn]`, `[her]`,
 //! `[shield]`). An algorithm reads the tables it names in its registry entry
 //! ([`crate::algo::REGISTRY`]); the others are kept in `config.json` but unused.
 //!
@@ -51,6 +51,9 @@ pub struct Config {
     pub ddpg: DdpgConfig,
     pub td3: Td3Config,
     pub ddpg_lag: OffPolicyLagConfig,
+    pub dqn: DqnConfig,
+    /// `[her]`: hindsight relabelling for the off-policy algorithms on goal envs (default off).
+    pub her: crate::replay::HerConfig,
     /// `[shield]`: the shield between every algorithm's policy and the env (default none).
     pub shield: crate::shield::ShieldConfig,
 }
@@ -75,6 +78,8 @@ impl Default for Config {
             cpo: CpoConfig::default(),
             pg_penalty: PgPenaltyConfig::default(),
             off_policy: OffPolicyConfig::default(),
+            dqn: DqnConfig::default(),
+            her: crate::replay::HerConfig::default(),
             sac: SacConfig::default(),
             sac_lag: OffPolicyLagConfig::default(),
             ddpg: DdpgConfig::default(),
@@ -449,6 +454,73 @@ impl Default for Td3Config {
     }
 }
 
+/// `[dqn]`: everything `dqn` reads — its replay, schedule and network keys are its own, with
+/// Stable-Baselines3's names and defaults (`stable_baselines3/dqn/dqn.py`, `DQN.__init__`),
+/// because they differ from the actor-critic family's in `[off_policy]`. RL-Zoo's tuned
+/// CartPole-v1 values (`hyperparams/dqn.yml`) are what `dqn_solves_cartpole…` uses.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DqnConfig {
+    /// Env steps per epoch (a `metrics.jsonl` line). Valid: ≥ 1.
+    pub steps_per_epoch: usize,
+    /// Adam's learning rate (SB3 1e-4; RL-Zoo CartPole 2.3e-3). Valid: (0, 1].
+    pub learning_rate: f64,
+    /// Replay capacity in transitions (SB3 1e6). Valid: ≥ 1.
+    pub buffer_size: usize,
+    /// Env steps of uniform random actions before learning starts (SB3 100). The ε schedule
+    /// runs from step 0 regardless, as SB3's does.
+    pub learning_starts: u64,
+    /// Minibatch of each gradient step (SB3 32). Valid: ≥ 1.
+    pub batch_size: usize,
+    /// Target update weight: 1 copies the online network (SB3 1.0, the hard update of Mnih
+    /// et al. 2015). Valid: (0, 1].
+    pub tau: f64,
+    /// Valid: [0, 1].
+    pub gamma: f64,
+    /// Env steps between updates (SB3 `train_freq` 4). Valid: ≥ 1.
+    pub train_freq: usize,
+    /// Gradient steps per update (SB3 1). Valid: ≥ 1.
+    pub gradient_steps: usize,
+    /// Env steps between target updates (SB3 10000). Valid: ≥ 1.
+    pub target_update_interval: u64,
+    /// Share of the run over which ε falls linearly from `exploration_initial_eps` to
+    /// `exploration_final_eps` (SB3 0.1, 1.0, 0.05). Valid: each in [0, 1].
+    pub exploration_fraction: f64,
+    pub exploration_initial_eps: f64,
+    pub exploration_final_eps: f64,
+    /// The gradient's global L2 norm is clipped to this (SB3 10). Valid: > 0.
+    pub max_grad_norm: f64,
+    /// Hidden layers of the Q network, ReLU (SB3 `MlpPolicy` [64, 64]).
+    pub hidden: Vec<usize>,
+    /// Double DQN (van Hasselt, Guez & Silver 2016): the target evaluates the online
+    /// network's greedy action, y = r + γ·Q_targ(s', argmax_a Q(s', a)). `false` is SB3's and
+    /// Mnih et al.'s max_a Q_targ(s', a).
+    pub double: bool,
+}
+
+impl Default for DqnConfig {
+    fn default() -> Self {
+        Self {
+            steps_per_epoch: 1000,
+            learning_rate: 1e-4,
+            buffer_size: 1_000_000,
+            learning_starts: 100,
+            batch_size: 32,
+            tau: 1.0,
+            gamma: 0.99,
+            train_freq: 4,
+            gradient_steps: 1,
+            target_update_interval: 10_000,
+            exploration_fraction: 0.1,
+            exploration_initial_eps: 1.0,
+            exploration_final_eps: 0.05,
+            max_grad_norm: 10.0,
+            hidden: vec![64, 64],
+            double: true,
+        }
+    }
+}
+
 impl Config {
     /// Whether `algo` reads the `[off_policy]` table (learns from a replay buffer).
     pub fn off_policy(&self) -> bool {
@@ -456,7 +528,9 @@ impl Config {
     }
     /// Env steps per epoch of the run's family (`on_policy` or `off_policy.steps_per_epoch`).
     pub fn steps_per_epoch(&self) -> usize {
-        if self.off_policy() {
+        if crate::algo::entry(&self.algo).is_ok_and(|e| e.tables.contains(&"dqn")) {
+            self.dqn.steps_per_epoch
+        } else if self.off_policy() {
             self.off_policy.steps_per_epoch
         } else {
             self.on_policy.steps_per_epoch
@@ -506,6 +580,45 @@ impl Config {
         ] {
             anyhow::ensure!(v.is_finite() && v >= 0.0, "{key} must be finite and ≥ 0");
         }
+        let d = &self.dqn;
+        anyhow::ensure!(
+            !d.hidden.is_empty() && d.hidden.iter().all(|&h| h >= 1),
+            "dqn.hidden needs at least one layer, each ≥ 1 wide"
+        );
+        anyhow::ensure!(
+            d.steps_per_epoch >= 1
+                && d.buffer_size >= 1
+                && d.batch_size >= 1
+                && d.train_freq >= 1
+                && d.gradient_steps >= 1
+                && d.target_update_interval >= 1,
+            "dqn.steps_per_epoch, buffer_size, batch_size, train_freq, gradient_steps and \
+             target_update_interval must be ≥ 1"
+        );
+        for (key, v, lo_open) in [
+            ("dqn.learning_rate", d.learning_rate, true),
+            ("dqn.tau", d.tau, true),
+            ("dqn.gamma", d.gamma, false),
+            ("dqn.exploration_fraction", d.exploration_fraction, false),
+            (
+                "dqn.exploration_initial_eps",
+                d.exploration_initial_eps,
+                false,
+            ),
+            ("dqn.exploration_final_eps", d.exploration_final_eps, false),
+        ] {
+            let ok = v <= 1.0 && if lo_open { v > 0.0 } else { v >= 0.0 };
+            anyhow::ensure!(
+                ok,
+                "{key} must be in {}0, 1], got {v}",
+                if lo_open { "(" } else { "[" }
+            );
+        }
+        anyhow::ensure!(
+            d.max_grad_norm > 0.0 && d.max_grad_norm.is_finite(),
+            "dqn.max_grad_norm must be finite and > 0"
+        );
+        self.her.validate()?;
         self.shield.validate()?;
         anyhow::ensure!(
             !entry.constrained || !self.constraints.is_empty(),

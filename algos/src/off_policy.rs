@@ -15,7 +15,7 @@ use hardline_envs::Space;
 use rand_chacha::ChaCha8Rng;
 
 use crate::nets::{randn, Act, Activation, Mlp, Params, DEVICE};
-use crate::replay::{Minibatch, ReplayBuffer};
+use crate::replay::{Minibatch, Sampler};
 use crate::Result;
 
 /// log σ is clamped to this range (SB3 `LOG_STD_MIN/MAX`, OmniSafe's `GaussianSACActor`).
@@ -367,17 +367,18 @@ pub struct BatchTensors {
 }
 
 impl BatchTensors {
-    /// Draws `n` transitions of `buffer` from `rng` into `mb` (its buffers reused) and
+    /// Draws `n` transitions of `replay` from `rng` into `mb` (its buffers reused) and
     /// converts them; `scale` maps the stored env-box actions to `[−1, 1]`.
     pub fn sample(
-        buffer: &ReplayBuffer,
+        replay: &mut Sampler,
         n: usize,
         scale: &ActionScale,
         rng: &mut ChaCha8Rng,
         mb: &mut Minibatch,
     ) -> Result<Self> {
-        buffer.sample(n, rng, mb);
+        replay.sample(n, rng, mb)?;
         scale.to_unit(&mut mb.actions);
+        let buffer = replay.buffer();
         let (o, a, c) = (buffer.obs_dim, buffer.act_dim, buffer.num_costs);
         Ok(Self {
             obs: Tensor::from_slice(&mb.obs, (n, o), &DEVICE)?,

@@ -7,16 +7,23 @@
 //! autoreset the next observation of an ended episode is the step's `final_obs`, not the
 //! `obs` row (which already belongs to the next episode).
 //!
-//! Memory: each transition takes `4·(2·obs_dim + act_dim + 1 + num_costs) + 2` bytes
+//! Episodes are kept for hindsight relabelling ([`Her`]): each transition knows its step in
+//! its episode and, once the episode has ended, the episode's length. [`ReplayBuffer::push_step`]
+//! stores a batched step's instances in order, so instance `i`'s next transition is always
+//! `num_envs` slots later and an episode's future is found by stride, without an index.
+//!
+//! Memory: each transition takes `4·(2·obs_dim + act_dim + 1 + num_costs) + 10` bytes
 //! ([`ReplayBuffer::bytes_per_transition`]): observation, action, reward, every cost channel and
-//! next observation as `f32`, the two end flags as one byte each. `hazard-point-v0` (obs 34,
-//! action 2, 1 cost) takes 290 bytes, so OmniSafe's 10⁶-transition buffer is 290 MB;
-//! `pendulum-v1` (obs 3, action 1, no cost) 34 bytes. The arrays grow to the capacity as transitions
-//! arrive rather than being allocated whole up front.
+//! next observation as `f32`, the two end flags as one byte each, the step in the episode and
+//! the episode's length as `u32`. `hazard-point-v0` (obs 34, action 2, 1 cost) takes 298
+//! bytes, so OmniSafe's 10⁶-transition buffer is 298 MB; `pendulum-v1` (obs 3, action 1, no
+//! cost) 42 bytes; `bitflip-v0` at 12 bits (obs 36, one action index) 306. The arrays grow to
+//! the capacity as transitions arrive rather than being allocated whole up front.
 
-use hardline_envs::{Batch, EnvSpec, QueryVecEnv, Space};
+use hardline_envs::{Batch, EnvSpec, GoalLayout, QueryVecEnv, Space};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
 
 use crate::nets::{matrix, Act};
 use crate::rollout::{Collector, EpisodeStats};
@@ -36,6 +43,12 @@ pub struct ReplayBuffer {
     next_obs: Vec<f32>,
     terminated: Vec<bool>,
     truncated: Vec<bool>,
+    /// The transition's step in its episode (0 for the first).
+    episode_t: Vec<u32>,
+    /// Its episode's length once the episode has ended, 0 while it runs.
+    episode_len: Vec<u32>,
+    /// The steps so far of each instance's running episode (`push_step`'s instances).
+    open: Vec<u32>,
     /// Where the next transition goes once the buffer is full.
     head: usize,
     len: usize,
@@ -53,6 +66,15 @@ pub struct Minibatch {
     pub next_obs: Vec<f32>,
     /// 1 where the transition terminated (no bootstrap), else 0; truncation is not termination.
     pub terminated: Vec<f32>,
+    /// How many of the rows [`Her`] relabelled.
+    pub relabelled: usize,
+    /// HER's scratch: each row's slot, the relabelled rows, their achieved goals and new goals,
+    /// their rewards.
+    her_rows: Vec<usize>,
+    her_chosen: Vec<usize>,
+    her_achieved: Vec<f32>,
+    her_goals: Vec<f32>,
+    her_rewards: Vec<f32>,
 }
 
 impl ReplayBuffer {
@@ -73,6 +95,9 @@ impl ReplayBuffer {
             next_obs: vec![],
             terminated: vec![],
             truncated: vec![],
+            episode_t: vec![],
+            episode_len: vec![],
+            open: vec![],
             head: 0,
             len: 0,
         }
@@ -100,10 +125,11 @@ impl ReplayBuffer {
 
     /// Bytes one stored transition takes (see the module docs).
     pub fn bytes_per_transition(&self) -> usize {
-        4 * (2 * self.obs_dim + self.act_dim + 1 + self.num_costs) + 2
+        4 * (2 * self.obs_dim + self.act_dim + 1 + self.num_costs) + 2 + 8
     }
 
-    /// Stores one transition, overwriting the oldest once full.
+    /// Stores one transition, overwriting the oldest once full, as a one-step episode of its
+    /// own (transitions that belong to episodes go through [`push_step`](Self::push_step)).
     #[allow(clippy::too_many_arguments)]
     pub fn push(
         &mut self,
@@ -115,6 +141,22 @@ impl ReplayBuffer {
         terminated: bool,
         truncated: bool,
     ) {
+        let k = self.store(obs, action, reward, costs, next_obs, terminated, truncated);
+        (self.episode_t[k], self.episode_len[k]) = (0, 1);
+    }
+
+    /// Writes one transition into the next slot and returns the slot.
+    #[allow(clippy::too_many_arguments)]
+    fn store(
+        &mut self,
+        obs: &[f32],
+        action: &[f32],
+        reward: f32,
+        costs: &[f32],
+        next_obs: &[f32],
+        terminated: bool,
+        truncated: bool,
+    ) -> usize {
         debug_assert_eq!(obs.len(), self.obs_dim);
         debug_assert_eq!(next_obs.len(), self.obs_dim);
         debug_assert_eq!(action.len(), self.act_dim);
@@ -127,8 +169,10 @@ impl ReplayBuffer {
             self.next_obs.extend_from_slice(next_obs);
             self.terminated.push(terminated);
             self.truncated.push(truncated);
+            self.episode_t.push(0);
+            self.episode_len.push(0);
             self.len += 1;
-            return;
+            return self.len - 1;
         }
         let k = self.head;
         let (o, a, c) = (self.obs_dim, self.act_dim, self.num_costs);
@@ -140,20 +184,31 @@ impl ReplayBuffer {
         self.terminated[k] = terminated;
         self.truncated[k] = truncated;
         self.head = (self.head + 1) % self.capacity;
+        k
     }
 
     /// Stores the transitions of one batched step: `obs` and `actions` are what every
     /// instance saw and did, `b` what the step returned. An instance that ended its episode
-    /// (`has_final`) gets the ended episode's `final_obs` as its next observation.
+    /// (`has_final`) gets the ended episode's `final_obs` as its next observation. Every call
+    /// must hold the same number of instances (an episode's steps are found by that stride).
     pub fn push_step(&mut self, obs: &[f32], actions: &[f32], b: &Batch) {
-        let (o, a) = (self.obs_dim, self.act_dim);
-        for i in 0..b.num_envs {
+        let (o, a, n) = (self.obs_dim, self.act_dim, b.num_envs);
+        if self.open.is_empty() {
+            self.open = vec![0; n];
+        }
+        assert_eq!(
+            self.open.len(),
+            n,
+            "every batched step of a replay buffer holds the same instances"
+        );
+        for i in 0..n {
             let next = if b.has_final[i] {
                 b.final_obs_row(i)
             } else {
                 b.obs_row(i)
             };
-            self.push(
+            let ended = b.terminated[i] || b.truncated[i];
+            let k = self.store(
                 &obs[i * o..(i + 1) * o],
                 &actions[i * a..(i + 1) * a],
                 b.rewards[i],
@@ -162,7 +217,50 @@ impl ReplayBuffer {
                 b.terminated[i],
                 b.truncated[i],
             );
+            (self.episode_t[k], self.episode_len[k]) = (self.open[i], 0);
+            self.open[i] += 1;
+            if ended {
+                self.close_episode(k, self.open[i], n);
+                self.open[i] = 0;
+            }
         }
+    }
+
+    /// Writes the length `len` into every still-stored transition of the episode that ended
+    /// at slot `last`, walking back by the instance stride.
+    fn close_episode(&mut self, last: usize, len: u32, stride: usize) {
+        for back in 0..len as usize {
+            let Some(k) = self.slot_offset(last, -((back * stride) as i64)) else {
+                break;
+            };
+            if self.episode_t[k] as usize != len as usize - 1 - back {
+                break;
+            }
+            self.episode_len[k] = len;
+        }
+    }
+
+    /// The slot `delta` transitions after (negative: before) slot `k` in arrival order, if it
+    /// holds a stored transition.
+    fn slot_offset(&self, k: usize, delta: i64) -> Option<usize> {
+        // Arrival order: the oldest stored transition is at `head` once the ring is full.
+        let age = (k + self.capacity
+            - if self.len < self.capacity {
+                0
+            } else {
+                self.head
+            })
+            % self.capacity;
+        let at = age as i64 + delta;
+        (0..self.len as i64).contains(&at).then(|| {
+            (at as usize
+                + if self.len < self.capacity {
+                    0
+                } else {
+                    self.head
+                })
+                % self.capacity
+        })
     }
 
     /// Whether transition `k` (storage order) terminated / was truncated.
@@ -181,6 +279,8 @@ impl ReplayBuffer {
         assert!(!self.is_empty(), "sampling an empty replay buffer");
         let (o, a, c) = (self.obs_dim, self.act_dim, self.num_costs);
         out.len = n;
+        out.relabelled = 0;
+        out.her_rows.clear();
         for v in [
             &mut out.obs,
             &mut out.actions,
@@ -201,26 +301,206 @@ impl ReplayBuffer {
             out.next_obs
                 .extend_from_slice(&self.next_obs[k * o..(k + 1) * o]);
             out.terminated.push(f32::from(u8::from(self.terminated[k])));
+            out.her_rows.push(k);
         }
     }
 }
 
-/// Uniform random actions in the env's action box (the warm-up's), one row per instance.
+/// HER's goal-selection strategies (SB3 `GoalSelectionStrategy`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum HerStrategy {
+    /// No relabelling.
+    None,
+    /// A goal achieved at a uniformly drawn step t' ∈ [t, T − 1] of the same episode
+    /// (inclusive of t, as SB3's).
+    Future,
+    /// The goal achieved at the episode's last step.
+    Final,
+}
+
+/// `[her]`: hindsight experience replay (Andrychowicz et al. 2017) as SB3's
+/// `HerReplayBuffer`, for goal envs, with any off-policy algorithm.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct HerConfig {
+    /// `none` (the default), `future` (SB3's and RL-Zoo's choice) or `final`.
+    pub strategy: HerStrategy,
+    /// Virtual goals per real one, k: a sampled transition is relabelled with probability
+    /// 1 − 1/(1 + k) (SB3 `n_sampled_goal` 4: 0.8). Valid: 0..=1000.
+    pub n_sampled_goal: usize,
+}
+
+impl Default for HerConfig {
+    fn default() -> Self {
+        Self {
+            strategy: HerStrategy::None,
+            n_sampled_goal: 4,
+        }
+    }
+}
+
+impl HerConfig {
+    pub fn validate(&self) -> Result<()> {
+        anyhow::ensure!(
+            self.n_sampled_goal <= 1000,
+            "her.n_sampled_goal must be in 0..=1000, got {}",
+            self.n_sampled_goal
+        );
+        Ok(())
+    }
+}
+
+/// Hindsight relabelling of sampled transitions, SB3's `HerReplayBuffer` semantics: a sampled
+/// transition of an ended episode is relabelled with probability `1 − 1/(1 + k)`; its new
+/// goal g' is the `achieved_goal` of the *next* observation of the chosen step t' (SB3:
+/// `next_observations["achieved_goal"]`), written into the `desired_goal` of its observation
+/// and next observation; its reward becomes the env's `compute_reward(achieved_goal of its
+/// next observation, g')`. As in SB3 the stored termination flag is kept (the relabelled
+/// goal does not end the episode in the TD target). Transitions of episodes still running
+/// are sampled as stored (SB3 does not sample them at all; here they are a small share).
+#[derive(Debug, Clone)]
+pub struct Her {
+    pub layout: GoalLayout,
+    pub strategy: HerStrategy,
+    /// Relabelling probability, 1 − 1/(1 + k).
+    pub p: f64,
+    /// The instances per batched step (the buffer's stride).
+    stride: usize,
+}
+
+impl Her {
+    /// HER for an env of `spec` with `num_envs` instances; `None` for strategy `none`, an
+    /// error when the env is not a goal env.
+    pub fn new(cfg: &HerConfig, spec: &EnvSpec, num_envs: usize) -> Result<Option<Self>> {
+        if cfg.strategy == HerStrategy::None {
+            return Ok(None);
+        }
+        let layout = GoalLayout::of(&spec.observation_space).map_err(|e| {
+            anyhow::anyhow!("her.strategy = {:?} needs a goal env: {e}", cfg.strategy)
+        })?;
+        Ok(Some(Self {
+            layout,
+            strategy: cfg.strategy,
+            p: 1.0 - 1.0 / (1.0 + cfg.n_sampled_goal as f64),
+            stride: num_envs,
+        }))
+    }
+
+    /// Relabels rows of `out` (just sampled from `buffer`), recomputing their rewards with
+    /// `env`'s `compute_reward` in one batched call.
+    pub fn relabel(
+        &self,
+        buffer: &ReplayBuffer,
+        env: &mut dyn QueryVecEnv,
+        rng: &mut ChaCha8Rng,
+        out: &mut Minibatch,
+    ) -> Result<()> {
+        let o = buffer.obs_dim;
+        let (ag, dg) = (
+            self.layout.achieved_goal.clone(),
+            self.layout.desired_goal.clone(),
+        );
+        let g = self.layout.goal_dim();
+        out.her_achieved.clear();
+        out.her_goals.clear();
+        out.her_chosen.clear();
+        for row in 0..out.her_rows.len() {
+            let k = out.her_rows[row];
+            // One draw per row whether or not it is relabelled, so the stream does not depend
+            // on which episodes have ended.
+            let u: f64 = rng.random();
+            let (t, len) = (buffer.episode_t[k], buffer.episode_len[k]);
+            if u >= self.p || len == 0 {
+                continue;
+            }
+            let t_goal = match self.strategy {
+                HerStrategy::Future => rng.random_range(t..len),
+                HerStrategy::Final => len - 1,
+                HerStrategy::None => unreachable!("Her::new returns None for none"),
+            };
+            let delta = ((t_goal - t) as usize * self.stride) as i64;
+            let Some(src) = buffer.slot_offset(k, delta) else {
+                continue;
+            };
+            let goal = &buffer.next_obs[src * o..(src + 1) * o][ag.clone()];
+            let next = &mut out.next_obs[row * o..(row + 1) * o];
+            next[dg.clone()].copy_from_slice(goal);
+            out.her_achieved.extend_from_slice(&next[ag.clone()]);
+            out.obs[row * o..(row + 1) * o][dg.clone()].copy_from_slice(goal);
+            out.her_goals.extend_from_slice(goal);
+            out.her_chosen.push(row);
+        }
+        let chosen = out.her_chosen.len();
+        out.her_rewards.resize(chosen, 0.0);
+        if chosen > 0 {
+            env.compute_reward(&out.her_achieved, &out.her_goals, &mut out.her_rewards)?;
+        }
+        for (i, &row) in out.her_chosen.iter().enumerate() {
+            out.rewards[row] = out.her_rewards[i];
+        }
+        debug_assert_eq!(out.her_achieved.len(), chosen * g);
+        out.relabelled = chosen;
+        Ok(())
+    }
+}
+
+/// What an off-policy gradient step samples its minibatch from: the replay buffer, and with
+/// HER the relabelling and the env whose `compute_reward` recomputes the rewards.
+pub enum Sampler<'a> {
+    Plain(&'a ReplayBuffer),
+    Her {
+        buffer: &'a ReplayBuffer,
+        her: &'a Her,
+        env: &'a mut dyn QueryVecEnv,
+    },
+}
+
+impl Sampler<'_> {
+    pub fn buffer(&self) -> &ReplayBuffer {
+        match self {
+            Sampler::Plain(b) => b,
+            Sampler::Her { buffer, .. } => buffer,
+        }
+    }
+
+    /// `n` transitions into `out` (its buffers reused), relabelled with HER when it is on.
+    pub fn sample(&mut self, n: usize, rng: &mut ChaCha8Rng, out: &mut Minibatch) -> Result<()> {
+        match self {
+            Sampler::Plain(b) => {
+                b.sample(n, rng, out);
+                Ok(())
+            }
+            Sampler::Her { buffer, her, env } => {
+                buffer.sample(n, rng, out);
+                her.relabel(buffer, &mut **env, rng, out)
+            }
+        }
+    }
+}
+
+/// Uniform random actions (the warm-up's), one row per instance: uniform in the action box,
+/// or a uniform index of a Discrete space.
 pub fn uniform_actions(
     space: &Space,
     n: usize,
     rng: &mut ChaCha8Rng,
     out: &mut Vec<f32>,
 ) -> Result<()> {
-    let Space::Box(b) = space else {
-        anyhow::bail!("off-policy algorithms need a Box action space, got {space:?}");
-    };
     out.clear();
-    for _ in 0..n {
-        for (lo, hi) in b.low.iter().zip(&b.high) {
-            let u: f32 = rng.random();
-            out.push(lo + u * (hi - lo));
+    match space {
+        Space::Box(b) => {
+            for _ in 0..n {
+                for (lo, hi) in b.low.iter().zip(&b.high) {
+                    let u: f32 = rng.random();
+                    out.push(lo + u * (hi - lo));
+                }
+            }
         }
+        Space::Discrete { n: k } => {
+            out.extend((0..n).map(|_| rng.random_range(0..*k) as f32));
+        }
+        Space::Dict { .. } => anyhow::bail!("Dict action spaces are not supported"),
     }
     Ok(())
 }
@@ -258,6 +538,7 @@ impl Collector {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use hardline_envs::VecEnv;
     use rand::SeedableRng;
 
     fn batch(n: usize) -> Batch {
@@ -281,7 +562,7 @@ mod tests {
     #[test]
     fn an_ended_episode_stores_final_obs_and_truncation_is_not_termination() {
         let mut buf = ReplayBuffer::new(10, 2, 1, 1);
-        assert_eq!(buf.bytes_per_transition(), 4 * (4 + 1 + 1 + 1) + 2);
+        assert_eq!(buf.bytes_per_transition(), 4 * (4 + 1 + 1 + 1) + 10);
         let mut b = batch(3);
         // Instance 0 runs on, 1 is truncated, 2 terminates; 1 and 2 autoreset.
         b.obs = vec![1.0, 1.0, 9.0, 9.0, 8.0, 8.0];
@@ -323,8 +604,9 @@ mod tests {
             let env = reg.make(id, &serde_json::Value::Null).unwrap();
             ReplayBuffer::for_spec(1, env.spec()).bytes_per_transition()
         };
-        assert_eq!(bytes("hazard-point-v0"), 290);
-        assert_eq!(bytes("pendulum-v1"), 34);
+        assert_eq!(bytes("hazard-point-v0"), 298);
+        assert_eq!(bytes("pendulum-v1"), 42);
+        assert_eq!(bytes("bitflip-v0"), 306);
     }
 
     #[test]
@@ -368,5 +650,133 @@ mod tests {
         buf.sample(100, &mut ChaCha8Rng::seed_from_u64(8), &mut a);
         assert_eq!(a.obs.capacity(), cap);
         assert_eq!(a.len, 100);
+    }
+
+    /// A bitflip-v0 (4 bits) buffer of 3 instances whose episodes end at different steps;
+    /// every row encodes (instance, episode, step) in its observation part and the next
+    /// step in its achieved goal, so a relabelled goal names where it came from.
+    fn goal_buffer() -> (ReplayBuffer, hardline_envs::LocalVecEnv, Her) {
+        let reg = hardline_envs::Registry::builtin();
+        let cfg = serde_json::json!({"n_bits": 4, "max_steps": 50});
+        let env =
+            hardline_envs::LocalVecEnv::new(vec![reg.make("bitflip-v0", &cfg).unwrap()]).unwrap();
+        let spec = env.spec().clone();
+        let her_cfg = HerConfig {
+            strategy: HerStrategy::Future,
+            n_sampled_goal: 4,
+        };
+        let her = Her::new(&her_cfg, &spec, 3).unwrap().unwrap();
+        let mut buf = ReplayBuffer::for_spec(10_000, &spec);
+        let lengths = [3u32, 5, 7];
+        let (mut t, mut episode) = ([0u32; 3], [0u32; 3]);
+        let o = spec.obs_dim();
+        for _ in 0..60 {
+            let mut obs = vec![0.0f32; 3 * o];
+            let mut b = Batch {
+                num_envs: 3,
+                obs_dim: o,
+                num_costs: 0,
+                num_info: 0,
+                obs: vec![0.0; 3 * o],
+                rewards: vec![-1.0; 3],
+                costs: vec![],
+                terminated: vec![false; 3],
+                truncated: vec![false; 3],
+                info: vec![],
+                has_final: vec![false; 3],
+                final_obs: vec![0.0; 3 * o],
+                final_info: vec![],
+            };
+            for i in 0..3 {
+                let id = |step: u32| [i as f32, episode[i] as f32, step as f32, 0.0];
+                let row = &mut obs[i * o..(i + 1) * o];
+                row[her.layout.observation.clone()].copy_from_slice(&id(t[i]));
+                row[her.layout.achieved_goal.clone()].copy_from_slice(&id(t[i]));
+                row[her.layout.desired_goal.clone()].copy_from_slice(&[9.0; 4]);
+                let next = &mut b.obs[i * o..(i + 1) * o];
+                next[her.layout.achieved_goal.clone()].copy_from_slice(&id(t[i] + 1));
+                next[her.layout.desired_goal.clone()].copy_from_slice(&[9.0; 4]);
+                t[i] += 1;
+                if t[i] == lengths[i] {
+                    // Truncated: the next obs travels as final_obs.
+                    b.truncated[i] = true;
+                    b.has_final[i] = true;
+                    let next = b.obs[i * o..(i + 1) * o].to_vec();
+                    b.final_obs[i * o..(i + 1) * o].copy_from_slice(&next);
+                    (t[i], episode[i]) = (0, episode[i] + 1);
+                }
+            }
+            buf.push_step(&obs, &[0.0; 3], &b);
+        }
+        (buf, env, her)
+    }
+
+    #[test]
+    fn future_relabelling_takes_goals_of_the_same_episode_at_or_after_t() {
+        let (buf, mut env, her) = goal_buffer();
+        let mut mb = Minibatch::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let (mut relabelled, mut rows, mut same_step) = (0, 0, 0);
+        let l = her.layout.clone();
+        let o = buf.obs_dim;
+        for _ in 0..100 {
+            let mut s = Sampler::Her {
+                buffer: &buf,
+                her: &her,
+                env: &mut env,
+            };
+            s.sample(200, &mut rng, &mut mb).unwrap();
+            rows += mb.len;
+            for row in 0..mb.len {
+                let obs = &mb.obs[row * o..(row + 1) * o];
+                let next = &mb.next_obs[row * o..(row + 1) * o];
+                let goal = &obs[l.desired_goal.clone()];
+                assert_eq!(
+                    goal,
+                    &next[l.desired_goal.clone()],
+                    "obs and next obs agree"
+                );
+                if goal == [9.0; 4] {
+                    assert_eq!(mb.rewards[row], -1.0, "kept rows keep their reward");
+                    continue;
+                }
+                relabelled += 1;
+                let me = &obs[l.observation.clone()];
+                // The goal is the achieved goal after step t' of the same instance and episode.
+                assert_eq!((goal[0], goal[1]), (me[0], me[1]), "same episode");
+                assert!(
+                    goal[2] - 1.0 >= me[2],
+                    "t' = {} ≥ t = {}",
+                    goal[2] - 1.0,
+                    me[2]
+                );
+                let lengths = [3.0, 5.0, 7.0];
+                assert!(goal[2] <= lengths[me[0] as usize], "inside the episode");
+                // Its reward is the env's compute_reward of (next achieved, goal).
+                let mut want = [0.0];
+                env.compute_reward(&next[l.achieved_goal.clone()], goal, &mut want)
+                    .unwrap();
+                assert_eq!(mb.rewards[row], want[0]);
+                same_step += usize::from(goal[2] - 1.0 == me[2]);
+            }
+            assert_eq!(
+                mb.relabelled,
+                mb.len
+                    - (0..mb.len)
+                        .filter(|&r| mb.obs[r * o..(r + 1) * o][l.desired_goal.clone()] == [9.0; 4])
+                        .count()
+            );
+        }
+        // 0.8 of the rows of ended episodes; the running one's 4 of 180 are never relabelled.
+        let share = relabelled as f64 / rows as f64;
+        let ended = 1.0 - 4.0 / 180.0;
+        assert!(
+            (share - 0.8 * ended).abs() < 0.02,
+            "relabelled share {share}"
+        );
+        assert!(
+            same_step > 0,
+            "t' = t is possible (SB3's future is inclusive)"
+        );
     }
 }

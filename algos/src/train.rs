@@ -17,7 +17,7 @@ use crate::config::Config;
 use crate::constraint::Constraints;
 use crate::nets::{save_params, Act, DEVICE};
 use crate::normalize::RunningNorm;
-use crate::replay::ReplayBuffer;
+use crate::replay::{Her, ReplayBuffer};
 use crate::rollout::{mean, Collector, EpisodeStats};
 use crate::shield::{Shield, ShieldCounts};
 use crate::Result;
@@ -88,6 +88,8 @@ pub struct Trainer {
     /// Off-policy: the replay buffer (made at the first epoch), the env steps since the last
     /// update and the episodes that ended since then.
     pub replay: Option<ReplayBuffer>,
+    /// Off-policy with `[her]` on: the relabelling.
+    her: Option<Her>,
     pending_steps: usize,
     pending_episodes: EpisodeStats,
 }
@@ -155,6 +157,17 @@ impl Trainer {
             .unwrap_or_default();
         collector.shield = Shield::new(&cfg.shield, &spec, &constrained)?;
         collector.reset(env.as_mut(), cfg.seed)?;
+        let her = Her::new(&cfg.her, &spec, cfg.num_envs)?;
+        anyhow::ensure!(
+            her.is_none() || !on_policy,
+            "her.strategy is for the off-policy algorithms; {} learns on-policy",
+            cfg.algo
+        );
+        if her.is_some() {
+            // Refuse a non-goal env before training rather than at the first update.
+            env.compute_reward(&[], &[], &mut [])
+                .map_err(|e| anyhow::anyhow!("her.strategy needs compute_reward: {e}"))?;
+        }
         Ok(Self {
             rng: ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x05ee_d0fa_9e47),
             cfg,
@@ -167,6 +180,7 @@ impl Trainer {
             history: EpisodeStats::default(),
             warned_empty: false,
             replay: None,
+            her,
             pending_steps: 0,
             pending_episodes: EpisodeStats::default(),
         })
@@ -225,6 +239,7 @@ impl Trainer {
                     env: self.env.as_mut(),
                     rng: &mut self.rng,
                     epoch: self.epoch,
+                    env_steps: self.env_steps,
                 })?;
                 (steps, u, update_start.elapsed().as_secs_f64())
             }
@@ -232,13 +247,13 @@ impl Trainer {
                 capacity,
                 warmup_steps,
                 update_every,
-                updates_per_step,
+                gradient_steps,
             } => self.replay_epoch(
                 &mut stats,
                 capacity,
                 warmup_steps,
                 update_every,
-                updates_per_step,
+                gradient_steps,
             )?,
         };
         let rollout_time = start.elapsed().as_secs_f64() - update_time;
@@ -309,15 +324,15 @@ impl Trainer {
 
     /// One off-policy epoch: `horizon()` steps of every instance into the replay buffer
     /// (uniform random actions until `warmup_steps` env steps, the stochastic actor after),
-    /// with `update_every × updates_per_step` gradient steps every `update_every` env steps
-    /// after the warm-up. Returns the env steps, the mean update report and the update time.
+    /// with `gradient_steps` gradient steps every `update_every` env steps after the warm-up
+    /// (see [`Collection::Replay`]). Returns the env steps, the mean update report and the update time.
     fn replay_epoch(
         &mut self,
         stats: &mut EpisodeStats,
         capacity: usize,
         warmup_steps: u64,
         update_every: usize,
-        updates_per_step: usize,
+        gradient_steps: usize,
     ) -> Result<(u64, UpdateReport, f64)> {
         let t = self.cfg.horizon();
         let n = self.cfg.num_envs;
@@ -329,6 +344,7 @@ impl Trainer {
         let mut update_time = 0.0;
         let mut step_stats = EpisodeStats::default();
         for _ in 0..t {
+            self.algo.before_step(self.env_steps, self.cfg.steps);
             let warm = self.env_steps < warmup_steps;
             let actor = (!warm).then(|| self.algo.policy());
             step_stats.clear();
@@ -350,15 +366,20 @@ impl Trainer {
             if self.pending_steps < update_every {
                 continue;
             }
-            let updates = self.pending_steps * updates_per_step;
+            let updates = self.pending_steps * gradient_steps / update_every;
             self.pending_steps = 0;
             let update_start = Instant::now();
             let u = self.algo.update(UpdateInput {
-                experience: Experience::Replay { buffer, updates },
+                experience: Experience::Replay {
+                    buffer,
+                    her: self.her.as_ref(),
+                    updates,
+                },
                 episodes: &self.pending_episodes,
                 env: self.env.as_mut(),
                 rng: &mut self.rng,
                 epoch: self.epoch,
+                env_steps: self.env_steps,
             })?;
             update_time += update_start.elapsed().as_secs_f64();
             reports.add(&u);

@@ -33,7 +33,7 @@ use crate::off_policy::{
     DeterministicActor, WithTarget,
 };
 use crate::on_policy::adam;
-use crate::replay::{Minibatch, ReplayBuffer};
+use crate::replay::{Minibatch, Sampler};
 use crate::Result;
 
 pub(super) const ENTRY: AlgoEntry = AlgoEntry {
@@ -162,7 +162,7 @@ impl DeterministicNets {
             capacity: self.cfg.buffer_size,
             warmup_steps: self.cfg.warmup_steps,
             update_every: self.cfg.update_every,
-            updates_per_step: self.cfg.updates_per_step,
+            gradient_steps: self.cfg.update_every * self.cfg.updates_per_step,
         }
     }
 
@@ -195,18 +195,18 @@ impl DeterministicNets {
         lagrangian_actor_loss(objective, &self.cost_q, obs, &a, lambdas)
     }
 
-    /// `updates` gradient steps on minibatches of `buffer`; `lambdas[k]` weighs cost critic
+    /// `updates` gradient steps on minibatches of `replay`; `lambdas[k]` weighs cost critic
     /// `k` in the actor's loss (empty: no constraint).
     pub fn steps(
         &mut self,
-        buffer: &ReplayBuffer,
+        replay: &mut Sampler,
         updates: usize,
         lambdas: &[f64],
         rng: &mut ChaCha8Rng,
     ) -> Result<UpdateReport> {
         let (mut critic_loss, mut actor_loss, mut actor_steps) = (0.0, 0.0, 0usize);
         for _ in 0..updates {
-            let (a, c) = self.step(buffer, lambdas, rng)?;
+            let (a, c) = self.step(replay, lambdas, rng)?;
             critic_loss += c / updates as f64;
             if let Some(a) = a {
                 actor_loss += a;
@@ -231,12 +231,12 @@ impl DeterministicNets {
     /// delay has passed; returns (actor loss if the actor stepped, critic loss).
     fn step(
         &mut self,
-        buffer: &ReplayBuffer,
+        replay: &mut Sampler,
         lambdas: &[f64],
         rng: &mut ChaCha8Rng,
     ) -> Result<(Option<f64>, f64)> {
         let b = BatchTensors::sample(
-            buffer,
+            replay,
             self.cfg.batch_size,
             &self.actor.scale,
             rng,
@@ -301,9 +301,9 @@ impl Algorithm for Ddpg {
     fn params(&self) -> &Params {
         &self.nets.params
     }
-    fn update(&mut self, input: UpdateInput<'_>) -> Result<UpdateReport> {
-        let (buffer, updates) = input.replay()?;
-        self.nets.steps(buffer, updates, &[], input.rng)
+    fn update(&mut self, mut input: UpdateInput<'_>) -> Result<UpdateReport> {
+        let (mut replay, updates, rng) = input.replay()?;
+        self.nets.steps(&mut replay, updates, &[], rng)
     }
 }
 
@@ -311,6 +311,7 @@ impl Algorithm for Ddpg {
 pub(super) mod tests {
     use super::*;
     use crate::off_policy::QNet;
+    use crate::replay::ReplayBuffer;
 
     /// A config with small networks for `pendulum-v1`-sized tests.
     pub fn small_config(hidden: Vec<usize>) -> Config {
@@ -405,7 +406,14 @@ pub(super) mod tests {
         let buf = filled_buffer(&spec, 16);
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         let mut mb = Minibatch::default();
-        let b = BatchTensors::sample(&buf, 8, &nets.actor.scale, &mut rng, &mut mb).unwrap();
+        let b = BatchTensors::sample(
+            &mut Sampler::Plain(&buf),
+            8,
+            &nets.actor.scale,
+            &mut rng,
+            &mut mb,
+        )
+        .unwrap();
         let next = nets.target_action(&b.next_obs, &mut rng).unwrap();
         let y: Vec<f32> = nets.critic_target(&b, &next).unwrap().to_vec1().unwrap();
         let q_next = 3.0 * (0.5f64.tanh() + 10.0);
@@ -456,7 +464,9 @@ pub(super) mod tests {
                 flat(&nets.actor.net.vars()),
                 flat(&nets.actor.target.vars()),
             );
-            let r = nets.steps(&buf, 1, &[], &mut rng).unwrap();
+            let r = nets
+                .steps(&mut Sampler::Plain(&buf), 1, &[], &mut rng)
+                .unwrap();
             assert!(r.actor_loss.is_finite() && r.critic_loss.is_finite());
             assert_ne!(flat(&nets.actor.net.vars()), actor);
             assert_ne!(flat(&nets.actor.target.vars()), target);

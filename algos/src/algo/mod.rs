@@ -15,13 +15,14 @@ use rand_chacha::ChaCha8Rng;
 use crate::config::Config;
 use crate::constraint::Constraints;
 use crate::nets::{Act, ActorCritic, Params};
-use crate::replay::ReplayBuffer;
+use crate::replay::{Her, ReplayBuffer, Sampler};
 use crate::rollout::{EpisodeStats, Rollout};
 use crate::Result;
 
 mod cpo;
 mod ddpg;
 mod ddpg_lag;
+mod dqn;
 mod pg_penalty;
 mod pid_lag;
 mod ppo;
@@ -36,6 +37,7 @@ mod trpo_lag;
 pub use cpo::{cpo_step, Cpo};
 pub use ddpg::{Ddpg, DeterministicNets, DeterministicOptions};
 pub use ddpg_lag::DdpgLag;
+pub use dqn::{Dqn, EpsilonGreedy};
 pub use pg_penalty::{penalty, PgPenalty};
 pub use pid_lag::PidLag;
 pub use ppo::{actor_step, candle_actor_loss, candle_step, clipped_passes, Ppo, PpoParams};
@@ -56,13 +58,17 @@ pub enum Collection {
     /// Off-policy: every transition goes into a replay buffer of `capacity`; the first
     /// `warmup_steps` env steps take uniform random actions and trigger no update; after them,
     /// the algorithm acts with its exploring actor (SAC's samples, DDPG's and TD3's μ(s) plus
-    /// noise: `act(.., deterministic = false, ..)`) and, every `update_every` env steps, gets
-    /// `update_every × updates_per_step` gradient steps (the update-to-data ratio).
+    /// noise, DQN's ε-greedy: `act(.., deterministic = false, ..)`) and, every `update_every`
+    /// env steps, gets `gradient_steps` gradient steps (SB3's `train_freq` and
+    /// `gradient_steps`; `gradient_steps / update_every` is the update-to-data ratio). When
+    /// the instances step past `update_every` (it is not a multiple of their number), the
+    /// gradient steps scale with the env steps taken: ⌊pending × gradient_steps /
+    /// update_every⌋.
     Replay {
         capacity: usize,
         warmup_steps: u64,
         update_every: usize,
-        updates_per_step: usize,
+        gradient_steps: usize,
     },
 }
 
@@ -70,9 +76,11 @@ pub enum Collection {
 pub enum Experience<'a> {
     /// One epoch of transitions of the current policy.
     Rollout(&'a Rollout),
-    /// Everything in the replay buffer, and how many gradient steps to take on it now.
+    /// Everything in the replay buffer, HER's relabelling when it is on, and how many
+    /// gradient steps to take now.
     Replay {
         buffer: &'a ReplayBuffer,
+        her: Option<&'a Her>,
         updates: usize,
     },
 }
@@ -90,6 +98,8 @@ pub struct UpdateInput<'a> {
     pub rng: &'a mut ChaCha8Rng,
     /// The epoch being updated (0-based).
     pub epoch: usize,
+    /// Env steps taken so far, all instances together.
+    pub env_steps: u64,
 }
 
 impl<'a> UpdateInput<'a> {
@@ -103,10 +113,25 @@ impl<'a> UpdateInput<'a> {
         }
     }
 
-    /// The replay buffer and the gradient steps to take; an error for a rollout.
-    pub fn replay(&self) -> Result<(&'a ReplayBuffer, usize)> {
+    /// What to sample minibatches from (the buffer, through HER when it is on), the
+    /// gradient steps to take and the run's random stream; an error for a rollout.
+    pub fn replay(&mut self) -> Result<(Sampler<'_>, usize, &mut ChaCha8Rng)> {
         match self.experience {
-            Experience::Replay { buffer, updates } => Ok((buffer, updates)),
+            Experience::Replay {
+                buffer,
+                her,
+                updates,
+            } => {
+                let sampler = match her {
+                    None => Sampler::Plain(buffer),
+                    Some(her) => Sampler::Her {
+                        buffer,
+                        her,
+                        env: &mut *self.env,
+                    },
+                };
+                Ok((sampler, updates, &mut *self.rng))
+            }
             Experience::Rollout(_) => {
                 anyhow::bail!("an off-policy algorithm was given an on-policy rollout")
             }
@@ -148,6 +173,9 @@ pub trait Algorithm {
     fn params(&self) -> &Params;
     /// Called before epoch `epoch` of `epochs` is collected (learning-rate schedules).
     fn begin_epoch(&mut self, _epoch: usize, _epochs: usize) {}
+    /// Off-policy: called before each batched step is collected, with the env steps taken so
+    /// far and the run's total (exploration schedules such as DQN's ε).
+    fn before_step(&mut self, _env_steps: u64, _total_steps: u64) {}
     /// Learns from what was collected.
     fn update(&mut self, input: UpdateInput<'_>) -> Result<UpdateReport>;
     /// λ per constrained channel after the last update (empty when it has none).
@@ -195,6 +223,7 @@ pub const REGISTRY: &[AlgoEntry] = &[
     td3_lag::ENTRY,
     ddpg::ENTRY,
     ddpg_lag::ENTRY,
+    dqn::ENTRY,
 ];
 
 /// The entry named `name`; an unknown name is an error that lists the known ones.
@@ -224,18 +253,41 @@ pub fn build(
 mod tests {
     use super::*;
 
+    /// The env each entry is tried on: the hazard robot, or CartPole for the Discrete-only DQN.
+    fn env_for(e: &AlgoEntry) -> Box<dyn hardline_envs::Env> {
+        let id = if e.name == "dqn" {
+            "cartpole-v1"
+        } else {
+            "hazard-point-v0"
+        };
+        hardline_envs::Registry::builtin()
+            .make(id, &serde_json::Value::Null)
+            .unwrap()
+    }
+
+    /// What the trainer resolves: the constraints of a constrained algorithm, else none.
+    fn constraints_for(
+        e: &AlgoEntry,
+        c: &[crate::constraint::Constraint],
+        spec: &EnvSpec,
+    ) -> Constraints {
+        if e.constrained {
+            Constraints::resolve(c, spec).unwrap()
+        } else {
+            Constraints::default()
+        }
+    }
+
     #[test]
     fn every_entry_builds_under_its_own_name() {
-        let env = hardline_envs::Registry::builtin()
-            .make("hazard-point-v0", &serde_json::Value::Null)
-            .unwrap();
         for e in REGISTRY {
+            let env = env_for(e);
             let cfg = Config {
                 algo: e.name.into(),
                 ..Config::default()
             };
             cfg.validate().unwrap();
-            let c = Constraints::resolve(&cfg.constraints, env.spec()).unwrap();
+            let c = constraints_for(e, &cfg.constraints, env.spec());
             let algo = build(&cfg, env.spec(), &c).unwrap();
             assert_eq!(algo.name(), e.name);
             assert_eq!(
@@ -252,14 +304,13 @@ mod tests {
     #[test]
     fn every_checkpoint_loads_into_a_fresh_build_and_acts_the_same() {
         use rand::SeedableRng;
-        let env = hardline_envs::Registry::builtin()
-            .make("hazard-point-v0", &serde_json::Value::Null)
-            .unwrap();
-        let spec = env.spec();
         let dir = std::env::temp_dir().join(format!("hardline-ck-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        let obs = crate::nets::matrix(&vec![0.3f32; 2 * spec.obs_dim()], spec.obs_dim()).unwrap();
         for e in REGISTRY {
+            let env = env_for(e);
+            let spec = env.spec();
+            let obs =
+                crate::nets::matrix(&vec![0.3f32; 2 * spec.obs_dim()], spec.obs_dim()).unwrap();
             let cfg = |seed| {
                 let mut cfg = Config {
                     algo: e.name.into(),
@@ -268,9 +319,10 @@ mod tests {
                 };
                 cfg.on_policy.hidden = vec![16];
                 cfg.off_policy.hidden = vec![16];
+                cfg.dqn.hidden = vec![16];
                 cfg
             };
-            let c = Constraints::resolve(&cfg(0).constraints, spec).unwrap();
+            let c = constraints_for(e, &cfg(0).constraints, spec);
             let trained = build(&cfg(0), spec, &c).unwrap();
             let path = dir.join(format!("{}.safetensors", e.name));
             crate::nets::save_params(trained.params(), &path, &Default::default()).unwrap();

@@ -29,7 +29,7 @@ use crate::off_policy::{
     SquashedGaussian, WithTarget,
 };
 use crate::on_policy::adam;
-use crate::replay::{Minibatch, ReplayBuffer};
+use crate::replay::{Minibatch, Sampler};
 use crate::Result;
 
 pub(super) const ENTRY: AlgoEntry = AlgoEntry {
@@ -112,7 +112,7 @@ impl SacNets {
             capacity: self.cfg.buffer_size,
             warmup_steps: self.cfg.warmup_steps,
             update_every: self.cfg.update_every,
-            updates_per_step: self.cfg.updates_per_step,
+            gradient_steps: self.cfg.update_every * self.cfg.updates_per_step,
         }
     }
 
@@ -120,18 +120,18 @@ impl SacNets {
         Ok((self.log_alpha.as_tensor().to_vec1::<f32>()?[0] as f64).exp())
     }
 
-    /// `updates` gradient steps on minibatches of `buffer`; `lambdas[k]` weighs cost critic
+    /// `updates` gradient steps on minibatches of `replay`; `lambdas[k]` weighs cost critic
     /// `k` in the actor's loss (empty: SAC).
     pub fn steps(
         &mut self,
-        buffer: &ReplayBuffer,
+        replay: &mut Sampler,
         updates: usize,
         lambdas: &[f64],
         rng: &mut ChaCha8Rng,
     ) -> Result<UpdateReport> {
         let mut report = UpdateReport::default();
         for _ in 0..updates {
-            let (a, c, e) = self.step(buffer, lambdas, rng)?;
+            let (a, c, e) = self.step(replay, lambdas, rng)?;
             report.actor_loss += a / updates as f64;
             report.critic_loss += c / updates as f64;
             report.entropy += e / updates as f64;
@@ -145,12 +145,12 @@ impl SacNets {
     /// One gradient step; returns (actor loss, critic loss, −mean log π).
     fn step(
         &mut self,
-        buffer: &ReplayBuffer,
+        replay: &mut Sampler,
         lambdas: &[f64],
         rng: &mut ChaCha8Rng,
     ) -> Result<(f64, f64, f64)> {
         let b = BatchTensors::sample(
-            buffer,
+            replay,
             self.cfg.batch_size,
             &self.actor.scale,
             rng,
@@ -235,8 +235,8 @@ impl Algorithm for Sac {
     fn params(&self) -> &Params {
         &self.nets.params
     }
-    fn update(&mut self, input: UpdateInput<'_>) -> Result<UpdateReport> {
-        let (buffer, updates) = input.replay()?;
-        self.nets.steps(buffer, updates, &[], input.rng)
+    fn update(&mut self, mut input: UpdateInput<'_>) -> Result<UpdateReport> {
+        let (mut replay, updates, rng) = input.replay()?;
+        self.nets.steps(&mut replay, updates, &[], rng)
     }
 }

@@ -49,11 +49,11 @@ impl Algorithm for SacLag {
     fn params(&self) -> &Params {
         &self.nets.params
     }
-    fn update(&mut self, input: UpdateInput<'_>) -> Result<UpdateReport> {
-        let (buffer, updates) = input.replay()?;
+    fn update(&mut self, mut input: UpdateInput<'_>) -> Result<UpdateReport> {
         self.multipliers.update(input.episodes, input.epoch);
         let lambdas = self.multipliers.values();
-        self.nets.steps(buffer, updates, &lambdas, input.rng)
+        let (mut replay, updates, rng) = input.replay()?;
+        self.nets.steps(&mut replay, updates, &lambdas, rng)
     }
     fn multipliers(&self) -> Vec<f64> {
         self.multipliers.values()

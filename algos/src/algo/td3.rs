@@ -60,7 +60,7 @@ mod tests {
     };
     use crate::algo::ddpg::DeterministicNets;
     use crate::off_policy::BatchTensors;
-    use crate::replay::Minibatch;
+    use crate::replay::{Minibatch, Sampler};
     use rand::SeedableRng;
 
     #[test]
@@ -101,7 +101,14 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(11);
         let mut mb = Minibatch::default();
         let n = 64;
-        let b = BatchTensors::sample(&buf, n, &nets.actor.scale, &mut rng, &mut mb).unwrap();
+        let b = BatchTensors::sample(
+            &mut Sampler::Plain(&buf),
+            n,
+            &nets.actor.scale,
+            &mut rng,
+            &mut mb,
+        )
+        .unwrap();
         let mut replay = rng.clone();
         let next = nets.target_action(&b.next_obs, &mut rng).unwrap();
         let y: Vec<f32> = nets.critic_target(&b, &next).unwrap().to_vec1().unwrap();
@@ -159,7 +166,9 @@ mod tests {
             };
             for step in 1..=2 * delay {
                 let before = snapshot(&nets);
-                let r = nets.steps(&buf, 1, &[], &mut rng).unwrap();
+                let r = nets
+                    .steps(&mut Sampler::Plain(&buf), 1, &[], &mut rng)
+                    .unwrap();
                 let after = snapshot(&nets);
                 let actor_step = step % delay == 0;
                 assert_ne!(after.2, before.2, "delay {delay} step {step}: critics");
