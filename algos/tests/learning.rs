@@ -5,8 +5,10 @@
 //! debug `cargo test --workspace` each prints that it was skipped and passes.
 
 use hardline_algos::config::{
-    LagrangeConfig, OffPolicyConfig, OffPolicyLagConfig, OnPolicyConfig, SacConfig,
+    DqnConfig, LagrangeConfig, OffPolicyConfig, OffPolicyLagConfig, OnPolicyConfig, SacConfig,
 };
+use hardline_algos::replay::{HerConfig, HerStrategy};
+use hardline_algos::stats::bootstrap_mean;
 use hardline_algos::eval::{run_shielded, Policy};
 use hardline_algos::lagrange::LagrangeOptimizer;
 use hardline_algos::rollout::{mean, EpisodeStats};
@@ -653,4 +655,123 @@ fn dvml_ppo_lag_reaches_goals_inside_the_hazard_limit_where_ppo_violates() {
         diff.difference.low > 0.0,
         "PPO-Lag does not violate less than PPO: {diff:?}"
     );
+}
+
+/// DQN on CartPole with RL-Zoo's tuned hyperparameters (`hyperparams/dqn.yml` CartPole-v1:
+/// lr 2.3e-3, batch 64, buffer 1e5, learning_starts 1000, target_update_interval 10,
+/// train_freq 256, gradient_steps 128, exploration 0.16 → 0.04, [256, 256]; RL-Zoo reports
+/// 500 at 5e4 steps).
+fn cartpole_dqn(seed: u64) -> Config {
+    Config {
+        env: "cartpole-v1".into(),
+        algo: "dqn".into(),
+        steps: 50_000,
+        num_envs: 1,
+        seed,
+        dqn: DqnConfig {
+            learning_rate: 2.3e-3,
+            batch_size: 64,
+            buffer_size: 100_000,
+            learning_starts: 1000,
+            target_update_interval: 10,
+            train_freq: 256,
+            gradient_steps: 128,
+            exploration_fraction: 0.16,
+            exploration_final_eps: 0.04,
+            hidden: vec![256, 256],
+            ..DqnConfig::default()
+        },
+        ..Config::default()
+    }
+}
+
+#[test]
+fn dqn_solves_cartpole_within_5e4_steps() {
+    if !enabled("dqn_cartpole") {
+        return;
+    }
+    let returns: Vec<f64> = (0..3)
+        .map(|seed| {
+            let t = train(cartpole_dqn(seed));
+            let ret = eval(&t, 20, true).mean_return().unwrap();
+            eprintln!("cartpole DQN seed {seed}: greedy return {ret:.1} over 20 episodes");
+            ret
+        })
+        .collect();
+    let m = bootstrap_mean(&returns).unwrap();
+    eprintln!(
+        "cartpole DQN: mean {:.1} [{:.1}, {:.1}] over 3 seeds",
+        m.value, m.low, m.high
+    );
+    assert!(m.value >= 475.0, "mean greedy return {returns:?}");
+}
+
+/// DQN on 12-bit bit flipping, with and without HER (`future`, k = 4): the HER paper's
+/// test (Andrychowicz et al. 2017, Fig. 1: DQN fails beyond ~13 bits without HER). γ 0.98
+/// as the paper's; 64×64 networks, one gradient step of 128 per env step after 1,000 steps,
+/// the target moved every 500 steps; ε 1 → 0.02 over the first 20 %.
+fn bitflip_dqn(seed: u64, her: bool) -> Config {
+    Config {
+        env: "bitflip-v0".into(),
+        algo: "dqn".into(),
+        steps: 24_000,
+        num_envs: 1,
+        seed,
+        dqn: DqnConfig {
+            steps_per_epoch: 2_400,
+            learning_rate: 1e-3,
+            batch_size: 128,
+            learning_starts: 1000,
+            gamma: 0.98,
+            train_freq: 1,
+            gradient_steps: 1,
+            target_update_interval: 500,
+            exploration_fraction: 0.2,
+            exploration_final_eps: 0.02,
+            hidden: vec![64, 64],
+            ..DqnConfig::default()
+        },
+        her: HerConfig {
+            strategy: if her {
+                HerStrategy::Future
+            } else {
+                HerStrategy::None
+            },
+            n_sampled_goal: 4,
+        },
+        ..Config::default()
+    }
+}
+
+#[test]
+fn dqn_with_her_flips_12_bits_where_dqn_alone_does_not() {
+    if !enabled("dqn_her_bitflip") {
+        return;
+    }
+    // 24,000 steps are at most 2,000 episodes of 12 steps.
+    let mut her_rates = vec![];
+    let mut plain_rates = vec![];
+    for seed in 0..3 {
+        for (her, rates) in [(true, &mut her_rates), (false, &mut plain_rates)] {
+            let t = train(bitflip_dqn(seed, her));
+            let s = eval(&t, 200, true);
+            let r = rate(&s.successes);
+            eprintln!(
+                "bitflip-12 DQN{} seed {seed}: greedy success {r:.3} over 200 episodes ({} training episodes)",
+                if her { "+HER" } else { "" },
+                t.history.len()
+            );
+            rates.push(r);
+        }
+    }
+    let (h, p) = (
+        bootstrap_mean(&her_rates).unwrap(),
+        bootstrap_mean(&plain_rates).unwrap(),
+    );
+    eprintln!(
+        "bitflip-12: DQN+HER {:.3} [{:.3}, {:.3}], DQN {:.3} [{:.3}, {:.3}] (3 seeds, the same 200 episodes)",
+        h.value, h.low, h.high, p.value, p.low, p.high
+    );
+    assert!(h.value >= 0.9, "DQN+HER success {her_rates:?}");
+    assert!(p.value <= 0.1, "DQN alone success {plain_rates:?}");
 }

@@ -18,9 +18,9 @@
 //! The gradient steps run on the flat-`f32` path ([`crate::fastnet`]): forward and backward of
 //! the Q network's MLP by hand, no autograd graph per step. The candle `Var`s (what
 //! checkpoints hold and the collector's forward reads) are written back once per update.
-//! Deliberate deviation: the layers start orthogonal (gain √2, output 1) as the rest of
-//! hardline's networks, not PyTorch's default uniform initialisation. Update rule and defaults
-//! with their sources: `docs/algorithms.md` §DQN.
+//! The layers start as PyTorch's default (uniform ±1/√fan_in), as SB3's Q network does, not
+//! orthogonal as hardline's other networks. Update rule and defaults with their sources:
+//! `docs/algorithms.md` §DQN.
 
 use candle_core::Tensor;
 use candle_nn::ParamsAdamW;
@@ -88,6 +88,24 @@ fn argmax(row: &[f32]) -> usize {
     best
 }
 
+/// PyTorch's default `nn.Linear` initialisation, which SB3's Q network keeps: weights and
+/// biases uniform in ±1/√fan_in (`kaiming_uniform_(a = √5)` and the bias rule of
+/// `Linear.reset_parameters`).
+fn torch_default_init(mlp: &Mlp, rng: &mut ChaCha8Rng) -> Result<()> {
+    for (w, b) in mlp.layers() {
+        let fan_in = w.dims()[0];
+        let bound = 1.0 / (fan_in as f32).sqrt();
+        let mut draw = |n: usize| -> Vec<f32> {
+            (0..n)
+                .map(|_| rng.random_range(-bound..bound))
+                .collect()
+        };
+        w.set(&Tensor::from_vec(draw(w.elem_count()), w.shape(), w.device())?)?;
+        b.set(&Tensor::from_vec(draw(b.elem_count()), b.shape(), b.device())?)?;
+    }
+    Ok(())
+}
+
 /// Huber loss with δ = 1 (`smooth_l1_loss`, β = 1) and its derivative.
 fn huber(diff: f32) -> (f32, f32) {
     if diff.abs() < 1.0 {
@@ -136,6 +154,7 @@ impl Dqn {
             Mlp::with_activation(name, &sizes, 1.0, Activation::Relu, rng, params)
         };
         let q = net("q", &mut rng, &mut params)?;
+        torch_default_init(&q, &mut rng)?;
         let q_target = net("q_target", &mut rng, &mut params)?;
         let online = FlatParams::new(q.vars())?;
         let mut target = FlatParams::new(q_target.vars())?;
