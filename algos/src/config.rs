@@ -38,6 +38,13 @@ pub struct Config {
     pub threads: usize,
     /// Write a checkpoint (and redraw `curves.png`) every this many epochs; 0: only at the end.
     pub checkpoint_every: usize,
+    /// Evaluate the deterministic policy every this many env steps (at the first epoch end
+    /// past each multiple), on `eval_episodes` episodes of in-process instances with one
+    /// fixed seed — the same episodes at every evaluation; 0: never. `metrics.jsonl` gets
+    /// `eval` on those epochs.
+    pub eval_every: u64,
+    /// Episodes of each periodic evaluation. Valid: 1..=100000.
+    pub eval_episodes: usize,
     pub on_policy: OnPolicyConfig,
     pub ppo: PpoConfig,
     pub lagrange: LagrangeConfig,
@@ -70,6 +77,8 @@ impl Default for Config {
             seed: 0,
             threads: 1,
             checkpoint_every: 10,
+            eval_every: 0,
+            eval_episodes: 10,
             on_policy: OnPolicyConfig::default(),
             ppo: PpoConfig::default(),
             lagrange: LagrangeConfig::default(),
@@ -548,6 +557,11 @@ impl Config {
     pub fn validate(&self) -> crate::Result<()> {
         let entry = crate::algo::entry(&self.algo)?;
         anyhow::ensure!(self.num_envs >= 1, "num_envs must be ≥ 1");
+        anyhow::ensure!(
+            (1..=100_000).contains(&self.eval_episodes),
+            "eval_episodes must be in 1..=100000, got {}",
+            self.eval_episodes
+        );
         anyhow::ensure!(
             self.on_policy.minibatch >= 1,
             "on_policy.minibatch must be ≥ 1"

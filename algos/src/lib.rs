@@ -51,7 +51,7 @@ pub type Result<T, E = Error> = std::result::Result<T, E>;
 pub use algo::Algorithm;
 pub use config::Config;
 pub use constraint::{Channel, Constraint};
-pub use train::{evaluate, EpochMetrics, Trainer};
+pub use train::{evaluate, EpochMetrics, EvalMetrics, Trainer};
 
 /// Pins candle's CPU kernels to `n` threads: candle reads `RAYON_NUM_THREADS` on every matmul
 /// (1 thread → no rayon at all) and rayon reads it when its global pool starts. Call it before

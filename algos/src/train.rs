@@ -6,7 +6,7 @@ use std::path::Path;
 use std::time::Instant;
 
 use candle_core::Tensor;
-use hardline_envs::QueryVecEnv;
+use hardline_envs::{QueryVecEnv, VecEnv};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
@@ -64,11 +64,29 @@ pub struct EpochMetrics {
     /// What the shield did this epoch (absent without one).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub shield: Option<ShieldCounts>,
+    /// The periodic evaluation of the deterministic policy (`eval_every`), on the epochs
+    /// that ran one.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub eval: Option<EvalMetrics>,
     /// Env steps per second of the rollout phase (stepping + acting).
     pub env_steps_per_s: f64,
     pub rollout_time_s: f64,
     pub update_time_s: f64,
 }
+
+/// One periodic evaluation: the deterministic policy on the run's fixed evaluation episodes.
+#[derive(Debug, Clone, Serialize)]
+pub struct EvalMetrics {
+    pub episodes: usize,
+    pub ep_return: f64,
+    /// Mean episode cost per channel.
+    pub ep_cost: Vec<f64>,
+    /// Share of episodes with `success` (NaN, written `null`, when the env has none).
+    pub success_rate: f64,
+}
+
+/// Seeds the periodic evaluation's episodes (XORed with the run's seed).
+const EVAL_SEED: u64 = 0xe7a1_5eed;
 
 /// A training run over any [`QueryVecEnv`]: collect → update → metrics → checkpoint. What is
 /// collected and how it is learned from is the algorithm's business ([`Algorithm`]).
@@ -90,6 +108,10 @@ pub struct Trainer {
     pub replay: Option<ReplayBuffer>,
     /// Off-policy with `[her]` on: the relabelling.
     her: Option<Her>,
+    /// The periodic evaluation's instances (made at the first evaluation) and the env steps
+    /// of the last one.
+    eval_env: Option<hardline_envs::LocalVecEnv>,
+    last_eval: u64,
     pending_steps: usize,
     pending_episodes: EpisodeStats,
 }
@@ -181,6 +203,8 @@ impl Trainer {
             warned_empty: false,
             replay: None,
             her,
+            eval_env: None,
+            last_eval: 0,
             pending_steps: 0,
             pending_episodes: EpisodeStats::default(),
         })
@@ -303,6 +327,7 @@ impl Trainer {
                 .map(|(now, before)| now - before)
                 .collect(),
             run_violating_steps: self.collector.violating_steps.clone(),
+            eval: None,
             shield: self
                 .collector
                 .shield
@@ -412,7 +437,8 @@ impl Trainer {
         };
         let mut all = vec![];
         while self.env_steps < self.cfg.steps {
-            let m = self.epoch()?;
+            let mut m = self.epoch()?;
+            m.eval = self.periodic_eval()?;
             if let Some(log) = &mut log {
                 writeln!(log, "{}", serde_json::to_string(&m)?)?;
                 log.flush()?;
@@ -431,6 +457,47 @@ impl Trainer {
             self.plot(&dir.join("curves.png"), &all)?;
         }
         Ok(all)
+    }
+
+    /// The deterministic policy on the run's evaluation episodes when `eval_every` env steps
+    /// have passed since the last evaluation. The instances are made in process from the
+    /// built-in registry (also when training runs against env-servers).
+    pub fn periodic_eval(&mut self) -> Result<Option<EvalMetrics>> {
+        let every = self.cfg.eval_every;
+        if every == 0 || self.env_steps / every == self.last_eval / every {
+            return Ok(None);
+        }
+        self.last_eval = self.env_steps;
+        let n = self.cfg.eval_episodes.min(8);
+        let env = match &mut self.eval_env {
+            Some(env) => env,
+            None => self
+                .eval_env
+                .insert(hardline_envs::Registry::builtin().make_vec(
+                    &self.cfg.env,
+                    &self.cfg.env_config,
+                    n,
+                )?),
+        };
+        let s = evaluate(
+            self.algo.policy(),
+            self.collector.norm.as_ref(),
+            env,
+            self.cfg.eval_episodes,
+            true,
+            self.cfg.seed ^ EVAL_SEED,
+        )?;
+        let nc = env.spec().num_costs();
+        let has_success = env.spec().info_index("success").is_some();
+        let success = s.successes.iter().filter(|&&b| b).count() as f64 / s.len().max(1) as f64;
+        Ok(Some(EvalMetrics {
+            episodes: s.len(),
+            ep_return: s.mean_return().unwrap_or(f64::NAN),
+            ep_cost: (0..nc)
+                .map(|c| s.mean_cost(c).unwrap_or(f64::NAN))
+                .collect(),
+            success_rate: if has_success { success } else { f64::NAN },
+        }))
     }
 
     /// Draws the learning curves so far.
