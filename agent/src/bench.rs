@@ -25,6 +25,9 @@ pub struct Timing {
     pub env_steps: u64,
     pub rollout_s: f64,
     pub update_s_per_epoch: f64,
+    /// Off-policy: gradient steps per second of update time (`None` on-policy, whose
+    /// passes are not single gradient steps).
+    pub gradient_steps_per_s: Option<f64>,
     pub metrics: Vec<EpochMetrics>,
 }
 
@@ -43,6 +46,7 @@ impl Timing {
 }
 
 pub fn time(cfg: Config, env: Box<dyn QueryVecEnv>) -> Result<Timing> {
+    let off_policy = cfg.off_policy();
     let start = Instant::now();
     let (id, epochs) = (cfg.env.clone(), cfg.epochs());
     let mut t = Trainer::new(cfg, env)?;
@@ -61,6 +65,14 @@ pub fn time(cfg: Config, env: Box<dyn QueryVecEnv>) -> Result<Timing> {
         env_steps: t.env_steps,
         rollout_s: metrics.iter().map(|m| m.rollout_time_s).sum(),
         update_s_per_epoch: metrics.iter().map(|m| m.update_time_s).sum::<f64>() / epochs,
+        gradient_steps_per_s: off_policy.then(|| {
+            metrics.iter().map(|m| m.policy_passes as f64).sum::<f64>()
+                / metrics
+                    .iter()
+                    .map(|m| m.update_time_s)
+                    .sum::<f64>()
+                    .max(1e-9)
+        }),
         metrics,
     })
 }
@@ -82,8 +94,8 @@ pub fn run(o: &Options) -> Result<()> {
         serde_json::to_value(o.shield)?
     );
     println!();
-    println!("| env | transport | wall s | env-steps/s end to end | rollout env-steps/s | update s / epoch | same metrics |");
-    println!("|---|---|---:|---:|---:|---:|---|");
+    println!("| env | transport | wall s | env-steps/s end to end | rollout env-steps/s | update s / epoch | gradient steps/s | same metrics |");
+    println!("|---|---|---:|---:|---:|---:|---:|---|");
     for id in &o.envs {
         let mut cfg = Config {
             env: id.clone(),
@@ -94,6 +106,12 @@ pub fn run(o: &Options) -> Result<()> {
             ..Config::default()
         };
         cfg.on_policy.steps_per_epoch = o.steps_per_epoch;
+        cfg.off_policy.steps_per_epoch = o.steps_per_epoch;
+        cfg.dqn.steps_per_epoch = o.steps_per_epoch;
+        // The off-policy warm-up is cut to a quarter of the run so that a short benchmark
+        // times gradient steps (SAC's default warm-up, 10,000 steps, is longer than most).
+        cfg.off_policy.warmup_steps = cfg.off_policy.warmup_steps.min(o.steps / 4);
+        cfg.dqn.learning_starts = cfg.dqn.learning_starts.min(o.steps / 4);
         cfg.shield.kind = o.shield;
         let local = Registry::builtin().make_vec(id, &cfg.env_config, o.num_envs)?;
         eprintln!("{id} in process");
@@ -108,11 +126,13 @@ pub fn run(o: &Options) -> Result<()> {
         };
         for (name, t) in [("in process", &a), ("gRPC", &b)] {
             println!(
-                "| {id} | {name} | {:.1} | {:.0} | {:.0} | {:.3} | {same} |",
+                "| {id} | {name} | {:.1} | {:.0} | {:.0} | {:.3} | {} | {same} |",
                 t.wall_s,
                 t.env_steps as f64 / t.wall_s,
                 t.env_steps as f64 / t.rollout_s.max(1e-9),
                 t.update_s_per_epoch,
+                t.gradient_steps_per_s
+                    .map_or("—".to_string(), |g| format!("{g:.0}")),
             );
         }
     }

@@ -122,8 +122,8 @@ struct TrainArgs {
     /// Seeds the networks, the envs and the sampling [default: 0].
     #[arg(long)]
     seed: Option<u64>,
-    /// Env steps per epoch, all instances together (`on_policy.steps_per_epoch` or
-    /// `off_policy.steps_per_epoch`) [default: 20000 on-policy].
+    /// Env steps per epoch, all instances together (`on_policy.steps_per_epoch`,
+    /// `off_policy.steps_per_epoch` or `dqn.steps_per_epoch`) [default: 20000 on-policy].
     #[arg(long)]
     steps_per_epoch: Option<usize>,
     /// A TOML (`.toml`) or JSON file with any of the config's keys (flags override it).
@@ -367,11 +367,7 @@ fn resolve(args: &TrainArgs) -> anyhow::Result<Config> {
     if let Some(v) = args.steps_per_epoch {
         // The table of the algorithm's family.
         let so_far: Config = serde_json::from_value(value.clone()).context("invalid config")?;
-        let table = if so_far.off_policy() {
-            "off_policy"
-        } else {
-            "on_policy"
-        };
+        let table = so_far.epoch_table();
         hardline_algos::config::merge(
             &mut value,
             serde_json::json!({ table: {"steps_per_epoch": v} }),

@@ -531,18 +531,28 @@ impl Default for DqnConfig {
 }
 
 impl Config {
-    /// Whether `algo` reads the `[off_policy]` table (learns from a replay buffer).
-    pub fn off_policy(&self) -> bool {
-        crate::algo::entry(&self.algo).is_ok_and(|e| e.tables.contains(&"off_policy"))
-    }
-    /// Env steps per epoch of the run's family (`on_policy` or `off_policy.steps_per_epoch`).
-    pub fn steps_per_epoch(&self) -> usize {
-        if crate::algo::entry(&self.algo).is_ok_and(|e| e.tables.contains(&"dqn")) {
-            self.dqn.steps_per_epoch
-        } else if self.off_policy() {
-            self.off_policy.steps_per_epoch
+    /// The table whose `steps_per_epoch` sets the run's epochs: `dqn` (DQN keeps all its
+    /// keys in its own table), `off_policy` (the actor-critic replay family) or `on_policy`.
+    pub fn epoch_table(&self) -> &'static str {
+        let reads = |t: &str| crate::algo::entry(&self.algo).is_ok_and(|e| e.tables.contains(&t));
+        if reads("dqn") {
+            "dqn"
+        } else if reads("off_policy") {
+            "off_policy"
         } else {
-            self.on_policy.steps_per_epoch
+            "on_policy"
+        }
+    }
+    /// Whether `algo` learns from a replay buffer.
+    pub fn off_policy(&self) -> bool {
+        self.epoch_table() != "on_policy"
+    }
+    /// Env steps per epoch of the run's family (see [`epoch_table`](Self::epoch_table)).
+    pub fn steps_per_epoch(&self) -> usize {
+        match self.epoch_table() {
+            "dqn" => self.dqn.steps_per_epoch,
+            "off_policy" => self.off_policy.steps_per_epoch,
+            _ => self.on_policy.steps_per_epoch,
         }
     }
     /// Steps each instance takes per epoch.
