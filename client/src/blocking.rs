@@ -270,6 +270,15 @@ impl BlockingClient {
     ) -> Result<pb::RolloutResponse, ClientError> {
         self.runtime.block_on(self.client.rollout(request))
     }
+    pub fn compute_reward(
+        &mut self,
+        handle: &str,
+        achieved: &[f32],
+        desired: &[f32],
+    ) -> Result<Vec<f32>, ClientError> {
+        self.runtime
+            .block_on(self.client.compute_reward(handle, achieved, desired))
+    }
     pub fn snapshot(&mut self, handle: &str, index: usize) -> Result<Bytes, ClientError> {
         self.runtime.block_on(self.client.snapshot(handle, index))
     }

@@ -271,6 +271,36 @@ impl Client {
         Ok(self.inner.rollout(request).await?.into_inner())
     }
 
+    /// The rewards of goal pairs of a goal env (`Env::compute_reward` on the server):
+    /// `achieved` and `desired` hold N goals of the env's goal_dim each, sent flat; one reward
+    /// per pair comes back. A request over the server's message limit is refused
+    /// (RESOURCE_EXHAUSTED): [`RemoteVecEnv`]'s `compute_reward` splits large batches.
+    pub async fn compute_reward(
+        &mut self,
+        handle: &str,
+        achieved: &[f32],
+        desired: &[f32],
+    ) -> Result<Vec<f32>, ClientError> {
+        let request = pb::ComputeRewardRequest {
+            handle: handle.into(),
+            achieved: Some(tensor::encode(&[achieved.len()], achieved)),
+            desired: Some(tensor::encode(&[desired.len()], desired)),
+        };
+        let r = self.inner.compute_reward(request).await?.into_inner();
+        let rewards = r.rewards.as_ref().ok_or_else(|| {
+            ClientError::new(
+                tonic::Code::Internal,
+                "ComputeReward answered without rewards",
+            )
+        })?;
+        tensor::decode(rewards).map_err(|e| {
+            ClientError::new(
+                tonic::Code::Internal,
+                format!("malformed ComputeReward rewards: {e}"),
+            )
+        })
+    }
+
     pub async fn snapshot(&mut self, handle: &str, index: usize) -> Result<Bytes, ClientError> {
         Ok(self
             .inner

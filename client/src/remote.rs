@@ -1,7 +1,8 @@
 //! A server-side handle behind the `VecEnv` trait.
 
 use hardline_envs::{
-    Batch, EnvError, EnvSpec, QueryVecEnv, RolloutOutcome, RolloutPlan, VecEnv, MAX_ROLLOUT_STEPS,
+    Batch, EnvError, EnvSpec, GoalLayout, QueryVecEnv, RolloutOutcome, RolloutPlan, VecEnv,
+    MAX_ROLLOUT_STEPS,
 };
 use hardline_proto::tensor;
 use hardline_proto::v1 as pb;
@@ -14,6 +15,8 @@ use crate::{BlockingClient, ClientError, ConnectOptions, RemoteHandle};
 pub struct RemoteVecEnv {
     client: BlockingClient,
     handle: RemoteHandle,
+    /// Goal pairs per ComputeReward call, fitted to the server's message limit on first use.
+    goals_per_call: Option<usize>,
 }
 
 impl RemoteVecEnv {
@@ -43,7 +46,7 @@ impl RemoteVecEnv {
     ) -> Result<Self, ClientError> {
         let mut client = BlockingClient::connect_with(endpoint, options)?;
         let handle = client.make(env_id, config, num_envs, None)?;
-        Ok(Self { client, handle })
+        Ok(Self::new(client, handle))
     }
 
     /// `num_envs` instances spread over every server of `targets` (as
@@ -87,7 +90,11 @@ impl RemoteVecEnv {
 
     /// Wraps a handle made with `client`.
     pub fn new(client: BlockingClient, handle: RemoteHandle) -> Self {
-        Self { client, handle }
+        Self {
+            client,
+            handle,
+            goals_per_call: None,
+        }
     }
 
     pub fn handle(&self) -> &RemoteHandle {
@@ -197,18 +204,77 @@ impl VecEnv for RemoteVecEnv {
 /// Snapshots scored per `Cost` call, so a request stays well under the server's message limit.
 const COST_CHUNK: usize = 1024;
 
+/// Goal bytes (achieved and desired together) per `ComputeReward` call: well under the
+/// server's default message limit (16 MiB), as `COST_CHUNK` is.
+const GOAL_CHUNK_BYTES: usize = 1 << 20;
+
 impl QueryVecEnv for RemoteVecEnv {
+    /// One ComputeReward call per [`GOAL_CHUNK_BYTES`] of goals (or half the server's message
+    /// limit, if less: asked once, with ServerInfo), so that a request fits however large the
+    /// batch. Sizes are checked here as the env
+    /// checks them in process (N = 0 pairs still asks the server, whose env may refuse); the rest (a config whose reward
+    /// is measured on other goal features, non-finite goals) the server refuses.
     fn compute_reward(
         &mut self,
-        _achieved: &[f32],
-        _desired: &[f32],
-        _out: &mut [f32],
+        achieved: &[f32],
+        desired: &[f32],
+        out: &mut [f32],
     ) -> Result<(), EnvError> {
-        Err(EnvError::InvalidArgument(format!(
-            "compute_reward of {} over the network: the protocol has no ComputeReward call yet, so \
-             HER trains in process only",
-            self.spec().id
-        )))
+        let goal_dim = GoalLayout::of(&self.handle.spec.observation_space)
+            .map_err(|_| hardline_envs::not_a_goal_env(&self.handle.spec.id))?
+            .goal_dim()
+            .max(1);
+        if achieved.len() != desired.len()
+            || achieved.len() % goal_dim != 0
+            || out.len() != achieved.len() / goal_dim
+        {
+            return Err(EnvError::InvalidArgument(format!(
+                "compute_reward needs N×{goal_dim} achieved and desired goals and N outputs, got \
+                 {}, {} and {}",
+                achieved.len(),
+                desired.len(),
+                out.len()
+            )));
+        }
+        if out.is_empty() {
+            // Whether the env answers at all (a learner asks before training): the server's
+            // env says, as it would in process.
+            let rewards = self.client.compute_reward(&self.handle.id, &[], &[])?;
+            if !rewards.is_empty() {
+                return Err(malformed("rewards for no goal pairs"));
+            }
+            return Ok(());
+        }
+        let per_call = match self.goals_per_call {
+            Some(n) => n,
+            None => {
+                let limit = self
+                    .client
+                    .server_info()?
+                    .limits
+                    .map_or(GOAL_CHUNK_BYTES, |l| l.max_message_bytes as usize);
+                let bytes = GOAL_CHUNK_BYTES.min(limit / 2);
+                let n = (bytes / (8 * goal_dim)).max(1);
+                *self.goals_per_call.insert(n)
+            }
+        };
+        for (start, out) in (0..).step_by(per_call).zip(out.chunks_mut(per_call)) {
+            let values = start * goal_dim..(start + out.len()) * goal_dim;
+            let rewards = self.client.compute_reward(
+                &self.handle.id,
+                &achieved[values.clone()],
+                &desired[values],
+            )?;
+            if rewards.len() != out.len() {
+                return Err(malformed(&format!(
+                    "{} rewards for {} goal pairs",
+                    rewards.len(),
+                    out.len()
+                )));
+            }
+            out.copy_from_slice(&rewards);
+        }
+        Ok(())
     }
 
     fn snapshots(&mut self) -> Result<Vec<Vec<u8>>, EnvError> {

@@ -145,6 +145,19 @@ impl EnvService for GrpcService {
         })
         .await
     }
+    async fn compute_reward(
+        &self,
+        r: Request<pb::ComputeRewardRequest>,
+    ) -> Result<Response<pb::ComputeRewardResponse>, Status> {
+        self.unary(r, Call::ComputeReward, |reply| {
+            if let Reply::ComputeReward(x) = reply {
+                Some(x)
+            } else {
+                None
+            }
+        })
+        .await
+    }
     async fn snapshot(
         &self,
         r: Request<pb::SnapshotRequest>,

@@ -41,6 +41,7 @@ pub fn router(hub: Arc<Hub>, auth: Arc<Auth>, public_metrics: bool) -> Router {
         .route("/v1/envs/{handle}/step", post(step))
         .route("/v1/envs/{handle}/cost", post(cost))
         .route("/v1/envs/{handle}/rollout", post(rollout))
+        .route("/v1/envs/{handle}/compute_reward", post(compute_reward))
         .route("/v1/envs/{handle}/snapshot", post(snapshot))
         .route("/v1/envs/{handle}/restore", post(restore))
         .route("/v1/envs/{handle}/render.png", get(render))
@@ -498,6 +499,73 @@ async fn rollout(
         })
         .collect();
     app.sized(json!({ "plans": plans }))
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ComputeRewardBody {
+    /// N achieved goals: N rows of goal_dim numbers, or N·goal_dim numbers flat.
+    achieved: Value,
+    /// N desired goals, shaped like `achieved`.
+    desired: Value,
+}
+
+/// `POST /v1/envs/{handle}/compute_reward`: the gRPC ComputeReward, `{"achieved": [[…], …],
+/// "desired": [[…], …]}` answered as `{"rewards": [r₀, …]}`, one per goal pair.
+async fn compute_reward(
+    State(app): State<App>,
+    Path(handle): Path<String>,
+    headers: HeaderMap,
+    body: Body,
+) -> HttpResult<Response> {
+    let b: ComputeRewardBody = app.body(&headers, body).await?;
+    let call = Call::ComputeReward(pb::ComputeRewardRequest {
+        handle,
+        achieved: Some(goals_tensor(&b.achieved, "achieved")?),
+        desired: Some(goals_tensor(&b.desired, "desired")?),
+    });
+    let Reply::ComputeReward(r) = app.call(&headers, call).await? else {
+        return Err(unexpected().into());
+    };
+    app.sized(json!({"rewards": rows_json(&r.rewards)?}))
+}
+
+/// Goals as a tensor: rows of numbers (`[N, d]`, every row of one length) or one flat array
+/// (`[N·d]`); the hub checks the sizes against the env's goal_dim.
+fn goals_tensor(v: &Value, what: &str) -> Result<pb::Tensor, ApiError> {
+    let rows = v
+        .as_array()
+        .ok_or_else(|| ApiError::invalid(format!("{what} must be an array of goals")))?;
+    let number = |x: &Value, at: String| {
+        x.as_f64()
+            .map(|x| x as f32)
+            .ok_or_else(|| ApiError::invalid(format!("{what}{at} holds {x}, not a number")))
+    };
+    if rows.iter().all(|r| !r.is_array()) {
+        let flat = rows
+            .iter()
+            .enumerate()
+            .map(|(i, x)| number(x, format!("[{i}]")))
+            .collect::<Result<Vec<f32>, _>>()?;
+        return Ok(tensor::encode(&[flat.len()], &flat));
+    }
+    let width = rows[0].as_array().map_or(0, Vec::len);
+    let mut flat = Vec::with_capacity(rows.len() * width);
+    for (i, row) in rows.iter().enumerate() {
+        let row = row
+            .as_array()
+            .ok_or_else(|| ApiError::invalid(format!("{what}[{i}] is not a row of numbers")))?;
+        if row.len() != width {
+            return Err(ApiError::invalid(format!(
+                "{what}[{i}] has {} values, {what}[0] has {width}",
+                row.len()
+            )));
+        }
+        for (j, x) in row.iter().enumerate() {
+            flat.push(number(x, format!("[{i}][{j}]"))?);
+        }
+    }
+    Ok(tensor::encode(&[rows.len(), width], &flat))
 }
 
 #[derive(Deserialize)]

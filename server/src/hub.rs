@@ -7,8 +7,8 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use hardline_envs::{
-    check_plan, Batch, Env, EnvSpec, LocalVecEnv, Registry, RolloutOutcome, RolloutPlan, VecEnv,
-    MAX_ROLLOUT_STEPS,
+    check_plan, Batch, Env, EnvSpec, GoalLayout, LocalVecEnv, Registry, RolloutOutcome,
+    RolloutPlan, VecEnv, MAX_ROLLOUT_STEPS,
 };
 use hardline_proto::tensor;
 use hardline_proto::v1 as pb;
@@ -57,6 +57,12 @@ impl Default for Limits {
 
 /// Most candidate actions one Cost call may score.
 const MAX_CANDIDATES: usize = 1 << 16;
+
+/// Most goal pairs one ComputeReward call may score.
+const MAX_GOALS: usize = 1 << 20;
+
+/// Goal pairs a ComputeReward worker scores between looks at its deadline.
+const GOAL_CHUNK: usize = 4096;
 
 /// Env work this short runs on the I/O thread that received the call instead of the blocking
 /// pool: handing it to a pool thread and back costs two thread wake-ups (tens of microseconds
@@ -220,6 +226,10 @@ impl Hub {
             Call::Step(r) => self.step(caller, r, deadline).await.map(Reply::Step),
             Call::Cost(r) => self.cost(caller, r, deadline).await.map(Reply::Cost),
             Call::Rollout(r) => self.rollout(caller, r, deadline).await.map(Reply::Rollout),
+            Call::ComputeReward(r) => self
+                .compute_reward(caller, r, deadline)
+                .await
+                .map(Reply::ComputeReward),
             Call::Snapshot(r) => self
                 .snapshot(caller, r, deadline)
                 .await
@@ -259,6 +269,7 @@ impl Hub {
             "session",
             "cost_at_snapshots",
             "rollout",
+            "compute_reward",
             "render_png",
             "grpc_health",
             "grpc_reflection",
@@ -808,6 +819,83 @@ impl Hub {
         .await
     }
 
+    /// [`Env::compute_reward`] of N goal pairs, answered by the handle's first instance (every
+    /// instance has the same config, and the reward depends on nothing else); N = 0 asks
+    /// whether the env answers at all, as a learner does before training. The goals are
+    /// checked (a goal env, N × goal_dim finite values each) before any env work; the work
+    /// runs on the blocking pool behind the handle's earlier calls, stops between chunks at the
+    /// deadline, and changes no state.
+    async fn compute_reward(
+        &self,
+        caller: &Caller,
+        r: pb::ComputeRewardRequest,
+        deadline: Instant,
+    ) -> Result<pb::ComputeRewardResponse, ApiError> {
+        let h = self.handle(caller, &r.handle)?;
+        let layout = GoalLayout::of(&h.spec.observation_space)
+            .map_err(|_| ApiError::from(hardline_envs::not_a_goal_env(&h.env_id)))?;
+        let g = layout.goal_dim();
+        let (achieved, desired) = match (r.achieved, r.desired) {
+            (Some(a), Some(d)) => (a, d),
+            _ => {
+                return Err(ApiError::invalid(
+                    "achieved and desired goals are both needed",
+                ))
+            }
+        };
+        // N from `achieved`'s shape; both tensors are then checked against [N, goal_dim].
+        let n = match achieved.shape.as_slice() {
+            [flat] => (*flat as usize).checked_div(g).unwrap_or(0),
+            [rows, ..] => *rows as usize,
+            [] => 0,
+        };
+        if n > MAX_GOALS {
+            return Err(ApiError::invalid(format!(
+                "ComputeReward takes 0..={MAX_GOALS} goal pairs of {g} values (achieved and desired [N, {g}]), got achieved of shape {:?}",
+                achieved.shape
+            )));
+        }
+        let mut a = Vec::new();
+        let mut d = Vec::new();
+        decode_rows(&achieved, n, g, "achieved", &mut a)?;
+        decode_rows(&desired, n, g, "desired", &mut d)?;
+        for (what, values) in [("achieved", &a), ("desired", &d)] {
+            if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+                return Err(ApiError::invalid(format!(
+                    "{what}[{}][{}] is {}: goals must be finite",
+                    i / g.max(1),
+                    i % g.max(1),
+                    values[i]
+                )));
+            }
+        }
+        self.with_state(&h, deadline, Access::Read, None, move |s, stop| {
+            let env = &s.envs.envs_mut()[0];
+            let mut rewards = vec![0.0; n];
+            if n == 0 {
+                // No pairs: whether the env answers at all (its own refusal, or nothing).
+                env.compute_reward(&[], &[], &mut [])?;
+            }
+            for (c, out) in rewards.chunks_mut(GOAL_CHUNK).enumerate() {
+                if stop.now() {
+                    return Err(ApiError::new(
+                        Code::DeadlineExceeded,
+                        format!(
+                            "the deadline passed after {} of {n} goal pairs; nothing changed",
+                            c * GOAL_CHUNK
+                        ),
+                    ));
+                }
+                let rows = c * GOAL_CHUNK * g..(c * GOAL_CHUNK + out.len()) * g;
+                env.compute_reward(&a[rows.clone()], &d[rows], out)?;
+            }
+            Ok(pb::ComputeRewardResponse {
+                rewards: Some(tensor::encode(&[n], &rewards)),
+            })
+        })
+        .await
+    }
+
     async fn snapshot(
         &self,
         caller: &Caller,
@@ -1167,6 +1255,7 @@ fn call_name(call: &Call) -> &'static str {
         Call::Step(_) => "Step",
         Call::Cost(_) => "Cost",
         Call::Rollout(_) => "Rollout",
+        Call::ComputeReward(_) => "ComputeReward",
         Call::Snapshot(_) => "Snapshot",
         Call::Restore(_) => "Restore",
         Call::Render(_) => "Render",
@@ -1181,6 +1270,7 @@ pub(crate) fn call_handle(call: &Call) -> Option<&str> {
         Call::Step(r) => Some(&r.handle),
         Call::Cost(r) => Some(&r.handle),
         Call::Rollout(r) => Some(&r.handle),
+        Call::ComputeReward(r) => Some(&r.handle),
         Call::Snapshot(r) => Some(&r.handle),
         Call::Restore(r) => Some(&r.handle),
         Call::Render(r) => Some(&r.handle),

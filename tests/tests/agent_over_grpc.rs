@@ -72,6 +72,39 @@ fn in_process_and_grpc_training_give_identical_metrics() {
     }
 }
 
+/// DQN with hindsight relabelling (`future`) on bit flipping: every minibatch's relabelled
+/// rewards come from the env's `compute_reward`, in process or through the server's
+/// ComputeReward call; the runs are the same.
+#[test]
+fn dqn_with_her_trains_identically_in_process_and_over_grpc() {
+    use hardline_algos::replay::HerStrategy;
+    let server = hardline_server::LocalServer::start().unwrap();
+    let url = server.grpc_url();
+    let mut cfg = Config {
+        env: "bitflip-v0".into(),
+        algo: "dqn".into(),
+        env_config: serde_json::json!({"n_bits": 6}),
+        steps: 2000,
+        num_envs: 2,
+        seed: 13,
+        ..Config::default()
+    };
+    cfg.dqn.hidden = vec![16];
+    cfg.dqn.learning_starts = 200;
+    cfg.dqn.train_freq = 1;
+    cfg.dqn.steps_per_epoch = 1000;
+    cfg.her.strategy = HerStrategy::Future;
+    let local = Registry::builtin()
+        .make_vec(&cfg.env, &cfg.env_config, cfg.num_envs)
+        .unwrap();
+    let remote =
+        hardline_client::RemoteVecEnv::make(&url, &cfg.env, &cfg.env_config, cfg.num_envs).unwrap();
+    let a = time(cfg.clone(), Box::new(local)).unwrap();
+    let b = time(cfg.clone(), Box::new(remote)).unwrap();
+    assert_eq!(a.metrics.len(), 2);
+    assert_eq!(a.untimed(), b.untimed(), "dqn + her on bitflip-v0");
+}
+
 /// Evaluation episode k starts from the reset seeded seed + k on every transport: the braking
 /// baseline (asking Cost at snapshots over the wire) and a stochastic actor give the same
 /// report in process and over gRPC, at different instance counts.

@@ -321,6 +321,19 @@ class Client:
                        truncated=np.array(r.truncated, dtype=bool).reshape(plans, candidates, horizon),
                        lengths=np.array(r.lengths, dtype=np.uint32).reshape(plans, candidates))
 
+    def compute_reward(self, handle: Handle, achieved: Any, desired: Any) -> np.ndarray:
+        """The rewards ``[N]`` of N goal pairs of a goal env (HER's relabelling), state untouched:
+        ``achieved`` and ``desired`` are ``[N, goal_dim]`` (or flat ``[N * goal_dim]``) arrays,
+        reward ``i`` that of reaching ``achieved[i]`` when ``desired[i]`` was the goal — the
+        float32 the env computes in process. A non-goal env, goals of other sizes or non-finite
+        goals raise ``INVALID_ARGUMENT``."""
+        def goals(values: Any) -> pb.Tensor:
+            a = np.ascontiguousarray(values, dtype=_F32)
+            a = a.reshape(-1, a.shape[-1]) if a.ndim >= 2 else a.reshape(-1)
+            return pb.Tensor(shape=list(a.shape), data=a.tobytes())
+        request = pb.ComputeRewardRequest(handle=handle.id, achieved=goals(achieved), desired=goals(desired))
+        return tensor(_call(self._stub.ComputeReward, request).rewards)
+
     def snapshot(self, handle: Handle, index: int = 0) -> bytes:
         return _call(self._stub.Snapshot, pb.SnapshotRequest(handle=handle.id, index=index)).snapshot
 

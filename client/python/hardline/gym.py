@@ -113,6 +113,17 @@ class HardlineEnv(gymnasium.Env):
         costs, infos = self.client.cost(self.handle, a)
         return costs, [self._info(row, None) for row in infos]
 
+    def compute_reward(self, achieved_goal, desired_goal, info=None) -> np.ndarray:
+        """Gymnasium-Robotics' ``GoalEnv.compute_reward``, which HER (SB3's
+        ``HerReplayBuffer``) relabels with: the reward of each achieved goal against its desired
+        goal, ``[..., goal_dim]`` arrays in, ``[...]`` rewards out; ``info`` is unused (the
+        reward depends on the goals and the config only)."""
+        a = np.asarray(achieved_goal, dtype=np.float32)
+        d = np.asarray(desired_goal, dtype=np.float32)
+        dim = a.shape[-1] if a.ndim else 1
+        r = self.client.compute_reward(self.handle, a.reshape(-1, dim), d.reshape(-1, dim))
+        return r.reshape(a.shape[:-1])
+
     def snapshot(self) -> bytes:
         return self.client.snapshot(self.handle)
 

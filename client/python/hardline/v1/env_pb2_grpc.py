@@ -69,6 +69,11 @@ class EnvServiceStub(object):
                 request_serializer=hardline_dot_v1_dot_env__pb2.RolloutRequest.SerializeToString,
                 response_deserializer=hardline_dot_v1_dot_env__pb2.RolloutResponse.FromString,
                 _registered_method=True)
+        self.ComputeReward = channel.unary_unary(
+                '/hardline.v1.EnvService/ComputeReward',
+                request_serializer=hardline_dot_v1_dot_env__pb2.ComputeRewardRequest.SerializeToString,
+                response_deserializer=hardline_dot_v1_dot_env__pb2.ComputeRewardResponse.FromString,
+                _registered_method=True)
         self.Snapshot = channel.unary_unary(
                 '/hardline.v1.EnvService/Snapshot',
                 request_serializer=hardline_dot_v1_dot_env__pb2.SnapshotRequest.SerializeToString,
@@ -145,6 +150,14 @@ class EnvServiceServicer(object):
         """Multi-step what-if: from live instances or snapshots, follow K candidate action sequences
         (or first actions then a backup policy) for up to H steps each; changes no state, RNG
         included.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def ComputeReward(self, request, context):
+        """The rewards of N (achieved goal, desired goal) pairs of a goal env, for hindsight
+        relabelling (HER); depends on the config only, changes no state. Since protocol 1.4.
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
@@ -227,6 +240,11 @@ def add_EnvServiceServicer_to_server(servicer, server):
                     servicer.Rollout,
                     request_deserializer=hardline_dot_v1_dot_env__pb2.RolloutRequest.FromString,
                     response_serializer=hardline_dot_v1_dot_env__pb2.RolloutResponse.SerializeToString,
+            ),
+            'ComputeReward': grpc.unary_unary_rpc_method_handler(
+                    servicer.ComputeReward,
+                    request_deserializer=hardline_dot_v1_dot_env__pb2.ComputeRewardRequest.FromString,
+                    response_serializer=hardline_dot_v1_dot_env__pb2.ComputeRewardResponse.SerializeToString,
             ),
             'Snapshot': grpc.unary_unary_rpc_method_handler(
                     servicer.Snapshot,
@@ -443,6 +461,33 @@ class EnvService(object):
             '/hardline.v1.EnvService/Rollout',
             hardline_dot_v1_dot_env__pb2.RolloutRequest.SerializeToString,
             hardline_dot_v1_dot_env__pb2.RolloutResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def ComputeReward(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/hardline.v1.EnvService/ComputeReward',
+            hardline_dot_v1_dot_env__pb2.ComputeRewardRequest.SerializeToString,
+            hardline_dot_v1_dot_env__pb2.ComputeRewardResponse.FromString,
             options,
             channel_credentials,
             insecure,
