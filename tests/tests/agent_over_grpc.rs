@@ -103,6 +103,24 @@ fn dqn_with_her_trains_identically_in_process_and_over_grpc() {
     let b = time(cfg.clone(), Box::new(remote)).unwrap();
     assert_eq!(a.metrics.len(), 2);
     assert_eq!(a.untimed(), b.untimed(), "dqn + her on bitflip-v0");
+    // The relabelled rewards came over the wire: the probe before training, then one call
+    // per gradient step (every minibatch holds ended episodes once learning starts).
+    let metrics = hardline_client::http::HttpClient::connect(server.bound.http)
+        .unwrap()
+        .json("GET", "/metrics", None)
+        .unwrap();
+    let text = String::from_utf8(metrics.body).unwrap();
+    let calls: u64 = text
+        .lines()
+        .find_map(|l| l.strip_prefix(r#"hardline_requests_total{call="ComputeReward",code="OK"} "#))
+        .expect("ComputeReward calls in /metrics")
+        .parse()
+        .unwrap();
+    let updates = (cfg.steps - cfg.dqn.learning_starts) / cfg.num_envs as u64;
+    assert!(
+        calls >= updates,
+        "{calls} ComputeReward calls for {updates} updates"
+    );
 }
 
 /// Evaluation episode k starts from the reset seeded seed + k on every transport: the braking
