@@ -112,7 +112,7 @@ fn compute_reward_over_grpc_and_a_session_equals_the_env_in_process() {
         let (achieved, desired) = goals(id, g, 500, 7 + k as u64);
         let (want, _) = in_process(id, &config, &achieved, &desired);
         assert!(
-            want.iter().any(|&r| r == 0.0) && want.iter().any(|&r| r != 0.0),
+            want.contains(&0.0) && want.iter().any(|&r| r != 0.0),
             "{id}: the goals reach and miss"
         );
         let h = c.make(id, &config, 2, Some(3)).unwrap();
