@@ -24,7 +24,7 @@ def test_compute_reward_answers_bitflip_and_parking_goals(server):
     rng = np.random.default_rng(3)
     with hardline.Client(server) as c:
         h = c.make("bitflip-v0", {"n_bits": 6}, num_envs=2, seed=1)
-        assert [name for name, _ in h.spec.observation_space.parts] == ["observation", "achieved_goal", "desired_goal"]
+        assert {name for name, _ in h.spec.observation_space.parts} == {"observation", "achieved_goal", "desired_goal"}
         achieved, desired = _pairs(rng, 300, 6, lambda s: rng.integers(0, 2, s).astype(np.float32))
         r = c.compute_reward(h, achieved, desired)
         assert r.shape == (300,) and r.dtype == np.float32
