@@ -371,3 +371,32 @@ fn bad_compute_rewards_are_refused_with_their_codes_and_change_nothing() {
     let e = c.compute_reward(&b.id, &zeros, &zeros).unwrap_err();
     assert_eq!(e.code, Code::NotFound, "{e:?}");
 }
+
+#[test]
+fn compute_reward_answers_only_the_handles_tenant() {
+    use hardline_client::BlockingClient;
+    let dir = std::env::temp_dir().join(format!("hardline-goal-auth-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("tokens");
+    std::fs::write(&file, "alpha-secret alice\nbeta-secret bob\n").unwrap();
+    let server = start(&["--auth-tokens", file.to_str().unwrap()]);
+    let url = server.grpc_url();
+    let mut alice = BlockingClient::connect_with_token(&url, Some("alpha-secret")).unwrap();
+    let mut bob = BlockingClient::connect_with_token(&url, Some("beta-secret")).unwrap();
+    let h = alice
+        .make("bitflip-v0", &json!({"n_bits": 2}), 1, None)
+        .unwrap();
+    let (achieved, desired) = ([0.0, 1.0, 1.0, 1.0], [0.0, 1.0, 0.0, 0.0]);
+    assert_eq!(
+        alice.compute_reward(&h.id, &achieved, &desired).unwrap(),
+        vec![0.0, -1.0]
+    );
+    let e = bob.compute_reward(&h.id, &achieved, &desired).unwrap_err();
+    assert_eq!(e.code, Code::PermissionDenied, "{e:?}");
+    let e = server
+        .client()
+        .compute_reward(&h.id, &achieved, &desired)
+        .unwrap_err();
+    assert_eq!(e.code, Code::Unauthenticated, "{e:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
