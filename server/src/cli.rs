@@ -36,8 +36,8 @@ struct Args {
     idle_timeout_ms: u64,
     /// The longest one call may run, milliseconds; a gRPC client's shorter deadline
     /// (`grpc-timeout`) wins. Past it the call answers DEADLINE_EXCEEDED: a call that changes
-    /// no state (Cost, Snapshot, Render) leaves its handle usable, one that does (Reset, Step,
-    /// Restore) closes it, as its outcome is unknown.
+    /// no state (Cost, Rollout, ComputeReward, Snapshot, Render) leaves its handle usable, one
+    /// that does (Reset, Step, Restore) closes it, as its outcome is unknown.
     #[arg(long, default_value_t = Limits::default().call_timeout.as_millis() as u64)]
     call_timeout_ms: u64,
     /// Most bytes one instance may hold, by its env's memory bound (a stated function of the

@@ -454,9 +454,10 @@ impl Hub {
     /// [`INLINE_WORK`], the work runs here instead, and its time updates the estimate. Calls on one handle queue on its lock, so they run one at a time.
     ///
     /// Past the deadline the call answers DEADLINE_EXCEEDED. Env work cannot be interrupted, so:
-    /// a call still waiting for the lock never runs (nothing changed); a `Read` (Cost, Snapshot,
-    /// Render: they change no state) leaves the handle usable, its later calls queueing behind
-    /// the work until it ends (Cost stops at its next candidate); a `Write` (Reset, Step,
+    /// a call still waiting for the lock never runs (nothing changed); a `Read` (Cost, Rollout,
+    /// ComputeReward, Snapshot, Render: they change no state) leaves the handle usable, its later
+    /// calls queueing behind the work until it ends (Cost stops at its next candidate, Rollout
+    /// at its next plan, ComputeReward at its next chunk of goals); a `Write` (Reset, Step,
     /// Restore) has an unknown outcome, so the handle is closed and its instances are freed
     /// when the work ends.
     async fn with_state<T, F>(
