@@ -7,12 +7,12 @@
 use hardline_algos::config::{
     DqnConfig, LagrangeConfig, OffPolicyConfig, OffPolicyLagConfig, OnPolicyConfig, SacConfig,
 };
+use hardline_algos::replay::{HerConfig, HerStrategy};
+use hardline_algos::stats::bootstrap_mean;
 use hardline_algos::eval::{run_shielded, Policy};
 use hardline_algos::lagrange::LagrangeOptimizer;
-use hardline_algos::replay::{HerConfig, HerStrategy};
 use hardline_algos::rollout::{mean, EpisodeStats};
 use hardline_algos::shield::{Shield, ShieldKind};
-use hardline_algos::stats::bootstrap_mean;
 use hardline_algos::stats::{paired, wilson};
 use hardline_algos::{evaluate, set_threads, Config, Constraint, Trainer};
 use hardline_envs::{Registry, VecEnv};

@@ -95,18 +95,13 @@ fn torch_default_init(mlp: &Mlp, rng: &mut ChaCha8Rng) -> Result<()> {
     for (w, b) in mlp.layers() {
         let fan_in = w.dims()[0];
         let bound = 1.0 / (fan_in as f32).sqrt();
-        let mut draw =
-            |n: usize| -> Vec<f32> { (0..n).map(|_| rng.random_range(-bound..bound)).collect() };
-        w.set(&Tensor::from_vec(
-            draw(w.elem_count()),
-            w.shape(),
-            w.device(),
-        )?)?;
-        b.set(&Tensor::from_vec(
-            draw(b.elem_count()),
-            b.shape(),
-            b.device(),
-        )?)?;
+        let mut draw = |n: usize| -> Vec<f32> {
+            (0..n)
+                .map(|_| rng.random_range(-bound..bound))
+                .collect()
+        };
+        w.set(&Tensor::from_vec(draw(w.elem_count()), w.shape(), w.device())?)?;
+        b.set(&Tensor::from_vec(draw(b.elem_count()), b.shape(), b.device())?)?;
     }
     Ok(())
 }
