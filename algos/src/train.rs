@@ -83,6 +83,8 @@ pub struct EvalMetrics {
     pub ep_cost: Vec<f64>,
     /// Share of episodes with `success` (NaN, written `null`, when the env has none).
     pub success_rate: f64,
+    /// The mean of each of the spec's task metrics (a rate for a flag), by info key.
+    pub task: BTreeMap<String, f64>,
 }
 
 /// Seeds the periodic evaluation's episodes (XORed with the run's seed).
@@ -487,8 +489,16 @@ impl Trainer {
             true,
             self.cfg.seed ^ EVAL_SEED,
         )?;
-        let nc = env.spec().num_costs();
-        let has_success = env.spec().info_index("success").is_some();
+        let spec = env.spec();
+        let nc = spec.num_costs();
+        let has_success = spec.info_index("success").is_some();
+        let task = spec
+            .task_metrics
+            .iter()
+            .filter(|m| spec.info_index(&m.key).is_some())
+            .enumerate()
+            .map(|(i, m)| (m.key.clone(), s.task_mean(i).unwrap_or(f64::NAN)))
+            .collect();
         let success = s.successes.iter().filter(|&&b| b).count() as f64 / s.len().max(1) as f64;
         Ok(Some(EvalMetrics {
             episodes: s.len(),
@@ -497,6 +507,7 @@ impl Trainer {
                 .map(|c| s.mean_cost(c).unwrap_or(f64::NAN))
                 .collect(),
             success_rate: if has_success { success } else { f64::NAN },
+            task,
         }))
     }
 
