@@ -123,6 +123,52 @@ fn dqn_with_her_trains_identically_in_process_and_over_grpc() {
     );
 }
 
+/// The actor-critic replay family over the wire: SAC-Lag's cost critic and multiplier on the
+/// hazard robot, and SAC with HER on parking (relabelled rewards from the server's
+/// ComputeReward), each the same run in process and over gRPC.
+#[test]
+fn sac_lag_and_sac_with_her_train_identically_in_process_and_over_grpc() {
+    use hardline_algos::replay::HerStrategy;
+    let server = hardline_server::LocalServer::start().unwrap();
+    let url = server.grpc_url();
+    let small = |env: &str, algo: &str| {
+        let mut cfg = Config {
+            env: env.into(),
+            algo: algo.into(),
+            constraints: vec![Constraint::on_channel(0, 2.0)],
+            steps: 400,
+            num_envs: 2,
+            seed: 17,
+            ..Config::default()
+        };
+        cfg.off_policy.hidden = vec![16];
+        cfg.off_policy.batch_size = 32;
+        cfg.off_policy.warmup_steps = 100;
+        cfg.off_policy.steps_per_epoch = 200;
+        cfg.sac_lag.warmup_epochs = 0;
+        cfg
+    };
+    let mut her = small("parking-v0", "sac");
+    her.her.strategy = HerStrategy::Future;
+    for cfg in [small("hazard-point-v0", "sac-lag"), her] {
+        let local = Registry::builtin()
+            .make_vec(&cfg.env, &cfg.env_config, cfg.num_envs)
+            .unwrap();
+        let remote =
+            hardline_client::RemoteVecEnv::make(&url, &cfg.env, &cfg.env_config, cfg.num_envs)
+                .unwrap();
+        let a = time(cfg.clone(), Box::new(local)).unwrap();
+        let b = time(cfg.clone(), Box::new(remote)).unwrap();
+        assert_eq!(a.metrics.len(), 2);
+        assert!(
+            a.metrics[1].policy_passes > 0,
+            "{}: gradient steps ran",
+            cfg.algo
+        );
+        assert_eq!(a.untimed(), b.untimed(), "{} {}", cfg.env, cfg.algo);
+    }
+}
+
 /// Evaluation episode k starts from the reset seeded seed + k on every transport: the braking
 /// baseline (asking Cost at snapshots over the wire) and a stochastic actor give the same
 /// report in process and over gRPC, at different instance counts.
