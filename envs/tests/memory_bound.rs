@@ -136,6 +136,7 @@ fn every_env_stays_within_its_memory_bound() {
             20,
         ),
         ("hazard-point-v0", json!({"lidar_bins": 1024}), 50),
+        ("hazard-point-noisy-v0", json!({"lidar_bins": 1024}), 50),
         (
             "highway-v0",
             json!({"vehicles_count": 1999, "observation": rows}),

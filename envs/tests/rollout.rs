@@ -247,6 +247,7 @@ fn every_vehicle_env_declares_a_backup() {
         ("dvml-v0", "stop"),
         ("dvml-hallway-v0", "stop"),
         ("hazard-point-v0", "stop"),
+        ("hazard-point-noisy-v0", "stop"),
     ] {
         let env = registry.make(id, &Value::Null).unwrap();
         assert_eq!(env.spec().backup_policies, [backup], "{id}");

@@ -16,6 +16,7 @@ fn rollout_does_not_allocate_once_warm() {
         "dvml-v0",
         "dvml-hallway-v0",
         "hazard-point-v0",
+        "hazard-point-noisy-v0",
         "pendulum-v1",
     ] {
         let mut env = registry.make(id, &Value::Null).unwrap();

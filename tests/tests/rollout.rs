@@ -46,6 +46,7 @@ fn rollout_over_grpc_equals_rollout_in_process() {
     for (id, config) in [
         ("act-v0", json!({"n_objects": 4})),
         ("hazard-point-v0", json!({})),
+        ("hazard-point-noisy-v0", json!({})),
         ("highway-fast-v0", json!({})),
     ] {
         let (mut local, mut remote) = pair(&server, id, &config);

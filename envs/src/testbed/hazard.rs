@@ -11,6 +11,8 @@ use crate::snapshot::STATE_ENVELOPE;
 use crate::{BoxSpace, EnvError, EnvSpec, Image, Space};
 
 pub const HAZARD_ID: &str = "hazard-point-v0";
+/// The same robot with the noisy defaults of [`HazardPointConfig::noisy`].
+pub const HAZARD_NOISY_ID: &str = "hazard-point-noisy-v0";
 
 /// `hazard-point-v0` config. Lengths in metres, speeds per step. Valid ranges (checked at
 /// Make; floats finite) keep every position, distance and lidar reading finite and the
@@ -42,6 +44,13 @@ pub struct HazardPointConfig {
     pub lidar_max_dist: f64,
     /// The robot is kept inside ± this box. Valid: (0, 1e6].
     pub arena: f64,
+    /// σ of the Gaussian noise added to each action (in its [−1, 1] units) before it is
+    /// clipped and executed. Valid: [0, 10]; 0 (the default) is today's noise-free robot.
+    pub action_noise: f64,
+    /// Walls at y = ± this (the robot slides along them, at no cost): the safe corridors on
+    /// either side of the hazard are `corridor − hazard_radius` wide. `null` (the default):
+    /// only the arena's box. Valid: (0, 1e6].
+    pub corridor: Option<f64>,
 }
 
 /// Most lidar bins `hazard-point-v0` accepts (Safety-Gymnasium uses 16).
@@ -67,8 +76,67 @@ impl Default for HazardPointConfig {
             lidar_bins: 16,
             lidar_max_dist: 3.0,
             arena: 3.0,
+            action_noise: 0.0,
+            corridor: None,
         }
     }
+}
+
+impl HazardPointConfig {
+    /// `hazard-point-noisy-v0` (the reference's E2, `HazardPoint2D-noisy`): action noise σ 0.3
+    /// and walls at y = ±0.7, leaving 0.3 m between the hazard and either wall, so that the
+    /// expected episode cost of a path and its upper tail (CVaR) differ.
+    pub fn noisy() -> Self {
+        Self {
+            action_noise: 0.3,
+            corridor: Some(0.7),
+            ..Self::default()
+        }
+    }
+
+    /// The noisy defaults with the keys of `config` (an object, or null) put in; anything
+    /// else is left for [`crate::parse_config`] to refuse.
+    pub fn parse_noisy(config: &serde_json::Value) -> Result<Self, EnvError> {
+        let mut value = serde_json::to_value(Self::noisy()).expect("config serialises");
+        match config {
+            serde_json::Value::Null => {}
+            serde_json::Value::Object(keys) => {
+                let base = value
+                    .as_object_mut()
+                    .expect("a struct serialises to an object");
+                for (k, v) in keys {
+                    base.insert(k.clone(), v.clone());
+                }
+            }
+            other => value = other.clone(),
+        }
+        crate::parse_config(&value)
+    }
+}
+
+/// Most σ of `action_noise` (10: the executed action is then almost always a box corner).
+const MAX_ACTION_NOISE: f64 = 10.0;
+
+/// Two standard normal draws for step `counter` of the episode keyed `key`: SplitMix64
+/// (Steele, Lea & Flood 2014, "Fast splittable pseudorandom number generators") of the pair
+/// gives two uniforms, Box & Muller (1958) turns them into normals. A pure function of the
+/// state, so a what-if step on a copy (`cost`, `rollout`) draws what the real step would.
+fn gaussian_pair(key: u64, counter: u64) -> [f64; 2] {
+    let mut x = (key << 32) ^ counter;
+    let mut next = || {
+        x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = x;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    };
+    const UNIT: f64 = 1.0 / (1u64 << 53) as f64;
+    // u1 in (0, 1] keeps the logarithm finite; u2 in [0, 1).
+    let u1 = ((next() >> 11) + 1) as f64 * UNIT;
+    let u2 = (next() >> 11) as f64 * UNIT;
+    let r = (-2.0 * u1.ln()).sqrt();
+    let (sin, cos) = (TAU * u2).sin_cos();
+    [r * cos, r * sin]
 }
 
 /// Safety-Gymnasium's pseudo-lidar (`base_task.py::_obs_lidar_pseudo`, `alias=True`, linear
@@ -101,14 +169,18 @@ pub fn lidar(
     }
 }
 
-/// State: [x, y, heading, last forward action, last turn action, distance to goal].
-pub struct HazardPoint {
+/// State: [x, y, heading, last forward action, last turn action, distance to goal, noise key,
+/// noise counter]. With `action_noise` > 0, `initial` draws the episode's noise key (a u32)
+/// from the reset RNG and every step draws its noise from (key, counter) and counts; without
+/// noise both slots stay 0 and the RNG is used exactly as before. `NOISY` only picks the id
+/// (`hazard-point-noisy-v0`), whose defaults are [`HazardPointConfig::noisy`].
+pub struct HazardPoint<const NOISY: bool = false> {
     cfg: HazardPointConfig,
 }
 
 const INFO_KEYS: [&str; 5] = ["goal_distance", "hazard_distance", "success", "x", "y"];
 
-impl HazardPoint {
+impl<const NOISY: bool> HazardPoint<NOISY> {
     fn goal_dist(&self, s: &State) -> f64 {
         (s[0] - self.cfg.goal.0).hypot(s[1] - self.cfg.goal.1)
     }
@@ -129,9 +201,9 @@ impl HazardPoint {
     }
 }
 
-impl Model for HazardPoint {
+impl<const NOISY: bool> Model for HazardPoint<NOISY> {
     type Config = HazardPointConfig;
-    const ID: &'static str = HAZARD_ID;
+    const ID: &'static str = if NOISY { HAZARD_NOISY_ID } else { HAZARD_ID };
 
     fn new(cfg: &HazardPointConfig) -> Result<Self, EnvError> {
         for (key, (x, y)) in [
@@ -156,6 +228,10 @@ impl Model for HazardPoint {
         check_range("heading_noise", cfg.heading_noise, 0.0..=PI)?;
         check_range("lidar_bins", cfg.lidar_bins, 3..=MAX_LIDAR_BINS)?;
         check_range("max_steps", cfg.max_steps, 1..)?;
+        check_range("action_noise", cfg.action_noise, 0.0..=MAX_ACTION_NOISE)?;
+        if let Some(w) = cfg.corridor {
+            check_range("corridor", w, positive_up_to(LENGTH))?;
+        }
         Ok(Self { cfg: cfg.clone() })
     }
 
@@ -165,7 +241,7 @@ impl Model for HazardPoint {
         low[n - 2] = -1.0;
         low[n - 1] = -1.0;
         EnvSpec {
-            id: HAZARD_ID.into(),
+            id: Self::ID.into(),
             observation_space: Space::Box(BoxSpace {
                 shape: vec![n],
                 low,
@@ -198,6 +274,9 @@ impl Model for HazardPoint {
         s[1] = c.start.1 + noise(rng, c.start_noise);
         s[2] = noise(rng, c.heading_noise);
         s[5] = self.goal_dist(&s);
+        if c.action_noise > 0.0 {
+            s[6] = f64::from(rng.random::<u32>());
+        }
         s
     }
 
@@ -209,13 +288,21 @@ impl Model for HazardPoint {
         info: &mut [f32],
     ) -> (f32, bool) {
         let c = &self.cfg;
-        let forward = (action[0] as f64).clamp(-1.0, 1.0);
-        let turn = (action[1] as f64).clamp(-1.0, 1.0);
+        let (mut forward, mut turn) = (action[0] as f64, action[1] as f64);
+        if c.action_noise > 0.0 {
+            let [e0, e1] = gaussian_pair(s[6] as u64, s[7] as u64);
+            forward += c.action_noise * e0;
+            turn += c.action_noise * e1;
+            s[7] += 1.0;
+        }
+        let forward = forward.clamp(-1.0, 1.0);
+        let turn = turn.clamp(-1.0, 1.0);
         // Unicycle: turn, then move along the new heading.
         s[2] = (s[2] + turn * c.max_turn + PI).rem_euclid(TAU) - PI;
         let step = forward * c.max_speed;
+        let wall = c.corridor.map_or(c.arena, |w| w.min(c.arena));
         s[0] = (s[0] + step * s[2].cos()).clamp(-c.arena, c.arena);
-        s[1] = (s[1] + step * s[2].sin()).clamp(-c.arena, c.arena);
+        s[1] = (s[1] + step * s[2].sin()).clamp(-wall, wall);
         s[3] = forward;
         s[4] = turn;
         let dist = self.goal_dist(s);
@@ -229,15 +316,20 @@ impl Model for HazardPoint {
         (reward as f32, success)
     }
 
-    const STATE_USED: usize = 6;
+    const STATE_USED: usize = 8;
 
     /// Heading in [−π, π] (wrapped by every step, drawn within ±`heading_noise` ≤ π), the last
-    /// actions in [−1, 1] (clipped), the goal distance ≥ 0.
+    /// executed actions in [−1, 1] (clipped), the goal distance ≥ 0, the noise key and counter
+    /// whole numbers in [0, 2³²).
     fn check_state(&self, s: &State) -> Result<(), EnvError> {
         check_restored("heading", s[2], -PI..=PI)?;
         check_restored("last forward action", s[3], -1.0..=1.0)?;
         check_restored("last turn action", s[4], -1.0..=1.0)?;
         check_restored("goal distance", s[5], 0.0..=*STATE_ENVELOPE.end())?;
+        for (key, v) in [("noise key", s[6]), ("noise counter", s[7])] {
+            check_restored(key, v, 0.0..=f64::from(u32::MAX))?;
+            check_restored(format!("{key} (fraction)"), v.fract(), 0.0..=0.0)?;
+        }
         Ok(())
     }
 
@@ -278,6 +370,11 @@ impl Model for HazardPoint {
             [120, 110, 230, 255],
         );
         canvas.fill_circle(c.goal.0, c.goal.1, c.goal_radius, [80, 200, 110, 255]);
+        if let Some(w) = c.corridor {
+            for y in [-w, w] {
+                canvas.line((-c.arena, y), (c.arena, y), 3.0, [60, 60, 60, 255]);
+            }
+        }
         canvas.fill_circle(s[0], s[1], 0.08, [220, 50, 50, 255]);
         let nose = (s[0] + 0.15 * s[2].cos(), s[1] + 0.15 * s[2].sin());
         canvas.line((s[0], s[1]), nose, 3.0, [0, 0, 0, 255]);

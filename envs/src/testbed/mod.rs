@@ -7,10 +7,18 @@
 //! * `hazard-point-v0` — a point robot, its goal and one hazard between them, observed through
 //!   Safety-Gymnasium's pseudo-lidar with its indicator cost: the straight path violates a
 //!   cost limit of 2, a detour around the hazard does not.
+//! * `hazard-point-noisy-v0` — the same robot with Gaussian action noise (σ 0.3) and walls
+//!   that narrow the safe corridors beside the hazard to 0.3 m: the expected cost of a path
+//!   and its upper tail differ (the config keys `action_noise` and `corridor` of
+//!   `hazard-point-v0`).
 //!
-//! All four are one generic [`SimEnv`] over a [`Model`]: the state is a small fixed array, every
-//! transition is deterministic given the action (the RNG is used only by `reset`), so `cost`
-//! is a step on a copy of the state and leaves the instance untouched.
+//! All five are one generic [`SimEnv`] over a [`Model`]: the state is a small fixed array and
+//! every transition is a deterministic function of the state and the action. The RNG is used
+//! only by `reset`; a model that is noisy within an episode (hazard-point's `action_noise`)
+//! has `reset` draw a noise key into the state and derives each step's noise from that key
+//! and a step counter, also in the state. So `cost` is a step on a copy of the state that
+//! leaves the instance untouched (and sees the noise the real step will), and a snapshot,
+//! which holds the state, reproduces the noise too.
 
 mod bandit;
 mod cartpole;
@@ -19,7 +27,7 @@ mod pendulum;
 
 pub use bandit::{BanditConfig, BANDIT_ID};
 pub use cartpole::{CartPoleConfig, CARTPOLE_ID};
-pub use hazard::{lidar, HazardPointConfig, HAZARD_ID, MAX_LIDAR_BINS};
+pub use hazard::{lidar, HazardPointConfig, HAZARD_ID, HAZARD_NOISY_ID, MAX_LIDAR_BINS};
 pub use pendulum::{PendulumConfig, PENDULUM_ID};
 
 use rand::SeedableRng;
@@ -40,7 +48,8 @@ use crate::{
 pub const STATE_LEN: usize = 8;
 pub type State = [f64; STATE_LEN];
 
-/// The dynamics of one test env. Transitions are deterministic given the action.
+/// The dynamics of one test env. A transition is a deterministic function of the state and
+/// the action: randomness within an episode must come from the state (seeded by `initial`).
 pub trait Model: Send + Sized + 'static {
     type Config: Serialize + DeserializeOwned + Default;
     const ID: &'static str;
@@ -229,7 +238,8 @@ impl<M: Model> Env for SimEnv<M> {
     }
 }
 
-/// A copy of a [`SimEnv`]'s state (transitions never draw from the RNG, so it needs none).
+/// A copy of a [`SimEnv`]'s state (transitions never draw from the RNG, so it needs none:
+/// a model's in-episode noise is part of the state).
 struct SimFork<'a, M: Model> {
     env: &'a SimEnv<M>,
     state: State,
@@ -291,6 +301,16 @@ pub fn entries() -> Vec<EnvEntry> {
         entry_of::<hazard::HazardPoint>(
             "point robot, goal and one hazard; Safety-Gymnasium lidar and indicator cost (limit 2)",
         ),
+        EnvEntry::new(
+            HAZARD_NOISY_ID,
+            "hazard-point-v0 with action noise σ 0.3 and 0.3 m corridors beside the hazard: expected cost ≠ its tail",
+            || serde_json::to_value(HazardPointConfig::noisy()).expect("config serialises"),
+            |config| {
+                Ok(Box::new(HazardPointNoisyEnv::new(
+                    HazardPointConfig::parse_noisy(config)?,
+                )?))
+            },
+        ),
     ]
 }
 
@@ -298,6 +318,7 @@ pub type BanditEnv = SimEnv<bandit::Bandit>;
 pub type CartPoleEnv = SimEnv<cartpole::CartPole>;
 pub type PendulumEnv = SimEnv<pendulum::Pendulum>;
 pub type HazardPointEnv = SimEnv<hazard::HazardPoint>;
+pub type HazardPointNoisyEnv = SimEnv<hazard::HazardPoint<true>>;
 
 #[cfg(test)]
 mod tests;

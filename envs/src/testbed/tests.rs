@@ -1,7 +1,13 @@
 use super::*;
 use crate::{Registry, VecEnv};
 
-const IDS: [&str; 4] = [BANDIT_ID, CARTPOLE_ID, PENDULUM_ID, HAZARD_ID];
+const IDS: [&str; 5] = [
+    BANDIT_ID,
+    CARTPOLE_ID,
+    PENDULUM_ID,
+    HAZARD_ID,
+    HAZARD_NOISY_ID,
+];
 
 struct Bufs {
     obs: Vec<f32>,
@@ -311,8 +317,17 @@ fn lidar_follows_safety_gymnasium() {
 /// Steers towards each waypoint in turn at full speed; returns (episode cost, success, steps).
 fn drive(waypoints: &[(f64, f64)]) -> (f32, bool, usize) {
     let mut env = HazardPointEnv::new(HazardPointConfig::default()).unwrap();
+    drive_in(&mut env, 0, waypoints)
+}
+
+/// The same in `env` from `reset(seed)`.
+fn drive_in<M: Model>(
+    env: &mut SimEnv<M>,
+    seed: u64,
+    waypoints: &[(f64, f64)],
+) -> (f32, bool, usize) {
     let mut b = Bufs::new(env.spec());
-    env.reset(Some(0), b.out()).unwrap();
+    env.reset(Some(seed), b.out()).unwrap();
     let (mut cost, mut wp) = (0.0, 0);
     for k in 1..=150 {
         let s = *env.state();
@@ -348,6 +363,65 @@ fn hazard_straight_path_violates_and_detour_is_safe() {
     assert_eq!(cost, 0.0);
     assert!(detour_steps < 150 && detour_steps > straight_steps);
     assert!((detour_steps as f64) < 1.5 * straight_steps as f64);
+}
+
+/// Action noise makes a path's cost random: on `hazard-point-noisy-v0` a scripted detour that
+/// passes 0.02 m from the hazard enters it in some episodes and not in others, so the tail of
+/// its episode cost lies well above its mean (the reference's reason for E2), while routes
+/// through the middle of the 0.3 m corridor or along the wall are always safe.
+#[test]
+fn noisy_hazard_gives_a_close_detour_a_cost_tail() {
+    let mut env = HazardPointNoisyEnv::new(HazardPointConfig::noisy()).unwrap();
+    let episodes = |env: &mut HazardPointNoisyEnv, y: f64| -> Vec<(f32, bool)> {
+        let path = [(-0.45, y), (0.45, y), (1.2, 0.0)];
+        (0..200)
+            .map(|seed| {
+                let (cost, success, _) = drive_in(env, seed, &path);
+                (cost, success)
+            })
+            .collect()
+    };
+    let mut close: Vec<f32> = episodes(&mut env, 0.42).iter().map(|e| e.0).collect();
+    close.sort_by(f32::total_cmp);
+    let costly = close.iter().filter(|c| **c > 0.0).count();
+    let (mean, p90) = (close.iter().sum::<f32>() / 200.0, close[179]);
+    // Calibrated: 87 of 200 costly, mean 0.835, 90th percentile 3.
+    assert!((20..=180).contains(&costly), "{costly} of 200 entered");
+    assert!(p90 >= 2.0 * mean, "p90 {p90} vs mean {mean}");
+    for y in [0.55, 0.75] {
+        let e = episodes(&mut env, y);
+        assert!(e.iter().all(|(c, _)| *c == 0.0), "y = {y}");
+        assert!(e.iter().filter(|(_, s)| *s).count() >= 190, "y = {y}");
+    }
+}
+
+/// `action_noise` 0 and no `corridor` (the defaults) is the noise-free robot, whatever the
+/// id: the noisy id with those two keys reproduces `hazard-point-v0` step for step.
+#[test]
+fn noise_free_noisy_id_is_the_plain_robot() {
+    let plain = rollout(make(HAZARD_ID).as_mut(), 3, 300);
+    let mut quiet = Registry::builtin()
+        .make(
+            HAZARD_NOISY_ID,
+            &serde_json::json!({"action_noise": 0.0, "corridor": null}),
+        )
+        .unwrap();
+    assert_eq!(rollout(quiet.as_mut(), 3, 300), plain);
+    // The noisy defaults fill the keys a config leaves out.
+    let reg = Registry::builtin();
+    assert_eq!(
+        reg.get(HAZARD_NOISY_ID).unwrap().default_config()["action_noise"],
+        0.3
+    );
+    let noisier = rollout(
+        Registry::builtin()
+            .make(HAZARD_NOISY_ID, &serde_json::json!({"max_steps": 100}))
+            .unwrap()
+            .as_mut(),
+        3,
+        300,
+    );
+    assert_ne!(noisier, plain);
 }
 
 #[test]
@@ -388,6 +462,26 @@ fn hostile_sizes_and_values_are_refused_at_make_naming_the_key() {
             "start_noise",
         ),
         (HAZARD_ID, serde_json::json!({"max_turn": 0}), "max_turn"),
+        (
+            HAZARD_ID,
+            serde_json::json!({"action_noise": -0.1}),
+            "action_noise",
+        ),
+        (
+            HAZARD_NOISY_ID,
+            serde_json::json!({"action_noise": 1e300}),
+            "action_noise",
+        ),
+        (
+            HAZARD_NOISY_ID,
+            serde_json::json!({"corridor": 0}),
+            "corridor",
+        ),
+        (
+            HAZARD_NOISY_ID,
+            serde_json::json!({"corridor": f64::MAX}),
+            "corridor",
+        ),
         (
             BANDIT_ID,
             serde_json::json!({"action_limit": 1e30}),
