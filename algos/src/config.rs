@@ -1,14 +1,14 @@
 //! The run config: the run's own keys at the top, then one table per part of the learner
 //! (`[on_policy]`, `[ppo]`, `[lagrange]`, `[pid_lag]`, `[trust_region]`, `[cpo]`,
-//! `[pg_penalty]`, `[off_policy]`, `[sac]`, `[sac_lag]`, `[ddpg]`, `[td3]`, `[ddpg_lag]`,
-//! `[shield]`). An algorithm reads the tables it names in its registry entry
+//! `[pg_penalty]`, `[off_policy]`, `[sac]`, `[sac_lag]`, `[wc_sac]`, `[ddpg]`, `[td3]`,
+//! `[ddpg_lag]`, `[shield]`). An algorithm reads the tables it names in its registry entry
 //! ([`crate::algo::REGISTRY`]); the others are kept in `config.json` but unused.
 //!
 //! Defaults follow OmniSafe's on-policy configs (`omnisafe/configs/on-policy/{PPO,PPOLag,
 //! CPPOPID,TRPO,CPO}.yaml`, summarised with their sources in `docs/algorithms.md`) except
 //! where a key's comment says otherwise; the off-policy tables follow OmniSafe's
 //! `configs/off-policy/{SAC,SACLag,DDPG,TD3,DDPGLag,TD3Lag}.yaml` and Stable-Baselines3's `SAC`
-//! (§1.1, §SAC, §TD3 and §DDPG).
+//! (§1.1, §SAC, §TD3 and §DDPG), `[wc_sac]` the original WC-SAC code (§WC-SAC).
 
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
@@ -48,6 +48,7 @@ pub struct Config {
     pub off_policy: OffPolicyConfig,
     pub sac: SacConfig,
     pub sac_lag: OffPolicyLagConfig,
+    pub wc_sac: WcSacConfig,
     pub ddpg: DdpgConfig,
     pub td3: Td3Config,
     pub ddpg_lag: OffPolicyLagConfig,
@@ -77,6 +78,7 @@ impl Default for Config {
             off_policy: OffPolicyConfig::default(),
             sac: SacConfig::default(),
             sac_lag: OffPolicyLagConfig::default(),
+            wc_sac: WcSacConfig::default(),
             ddpg: DdpgConfig::default(),
             td3: Td3Config::default(),
             ddpg_lag: OffPolicyLagConfig::default(),
@@ -406,6 +408,37 @@ impl Default for OffPolicyLagConfig {
     }
 }
 
+/// `[wc_sac]`: WC-SAC's risk level and safety weight (Yang et al. 2021; the defaults of the
+/// authors' `wc_sac/sac/wcsac.py`, its `__main__` arguments and `sac()` initialisers). The
+/// rest of the learner is `[off_policy]` and `[sac]`; see `docs/algorithms.md` §WC-SAC.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct WcSacConfig {
+    /// The risk level α of CVaR_α, the share of worst outcomes it averages (`--cl` 0.5):
+    /// 1 is the mean (SAC-Lag's risk-neutral critic), smaller is more averse. Valid: (0, 1].
+    pub risk_level: f64,
+    /// The safety weight's learning rate as a multiple of `off_policy.actor_lr` (`--lr_s`
+    /// 50; the original has one `lr` for everything).
+    pub lr_scale: f64,
+    /// The damping term's weight, damp = damp_scale·mean(d_step − CVaR) (`--damp_s` 10).
+    /// Valid: finite, ≥ 0.
+    pub damp_scale: f64,
+    /// β at the start: the original's `soft_beta` starts at 0, β = softplus(0) = ln 2.
+    /// Valid: finite, > 0.
+    pub beta_init: f64,
+}
+
+impl Default for WcSacConfig {
+    fn default() -> Self {
+        Self {
+            risk_level: 0.5,
+            lr_scale: 50.0,
+            damp_scale: 10.0,
+            beta_init: std::f64::consts::LN_2,
+        }
+    }
+}
+
 /// `[ddpg]`: the deterministic actor's exploration, read by `ddpg`, `td3` and their
 /// Lagrangians (OmniSafe `DDPG.yaml` and `TD3.yaml`: `exploration_noise` 0.1; Fujimoto et al.
 /// 2018 `expl_noise` 0.1).
@@ -499,10 +532,22 @@ impl Config {
         anyhow::ensure!(self.sac_lag.window >= 1, "sac_lag.window must be ≥ 1");
         anyhow::ensure!(self.ddpg_lag.window >= 1, "ddpg_lag.window must be ≥ 1");
         anyhow::ensure!(self.td3.policy_delay >= 1, "td3.policy_delay must be ≥ 1");
+        let w = &self.wc_sac;
+        anyhow::ensure!(
+            w.risk_level > 0.0 && w.risk_level <= 1.0,
+            "wc_sac.risk_level must be in (0, 1]"
+        );
+        for (key, v) in [
+            ("wc_sac.lr_scale", w.lr_scale),
+            ("wc_sac.beta_init", w.beta_init),
+        ] {
+            anyhow::ensure!(v.is_finite() && v > 0.0, "{key} must be finite and > 0");
+        }
         for (key, v) in [
             ("ddpg.exploration_noise", self.ddpg.exploration_noise),
             ("td3.policy_noise", self.td3.policy_noise),
             ("td3.noise_clip", self.td3.noise_clip),
+            ("wc_sac.damp_scale", self.wc_sac.damp_scale),
         ] {
             anyhow::ensure!(v.is_finite() && v >= 0.0, "{key} must be finite and ≥ 0");
         }
@@ -613,6 +658,34 @@ mod tests {
             "{e}"
         );
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn validate_range_checks_the_wc_sac_table() {
+        let ok = Config {
+            algo: "wc-sac".into(),
+            ..Config::default()
+        };
+        ok.validate().unwrap();
+        for (key, set) in [
+            (
+                "wc_sac.risk_level",
+                (|c: &mut Config| c.wc_sac.risk_level = 0.0) as fn(&mut Config),
+            ),
+            ("wc_sac.risk_level", |c| c.wc_sac.risk_level = 1.5),
+            ("wc_sac.lr_scale", |c| c.wc_sac.lr_scale = 0.0),
+            ("wc_sac.beta_init", |c| c.wc_sac.beta_init = f64::INFINITY),
+            ("wc_sac.damp_scale", |c| c.wc_sac.damp_scale = -1.0),
+        ] {
+            let mut cfg = ok.clone();
+            set(&mut cfg);
+            let e = cfg.validate().unwrap_err().to_string();
+            assert!(e.contains(key), "{key}: {e}");
+        }
+        // At risk level 1 CVaR is the mean: allowed.
+        let mut cfg = ok.clone();
+        cfg.wc_sac.risk_level = 1.0;
+        cfg.validate().unwrap();
     }
 
     #[test]

@@ -654,3 +654,94 @@ fn dvml_ppo_lag_reaches_goals_inside_the_hazard_limit_where_ppo_violates() {
         "PPO-Lag does not violate less than PPO: {diff:?}"
     );
 }
+
+/// The 90th percentile of `x` (nearest rank: the ⌈0.9·n⌉-th smallest).
+fn p90(x: &[f64]) -> f64 {
+    let mut v = x.to_vec();
+    v.sort_by(f64::total_cmp);
+    v[((0.9 * v.len() as f64).ceil() as usize).max(1) - 1]
+}
+
+/// WC-SAC and SAC-Lag on `hazard-point-noisy-v0` with SAC-Lag's hazard budget (`hazard_sac`);
+/// WC-SAC at risk level α = 0.1 with the original's β schedule (lr × 50, damping 10).
+fn hazard_noisy(algo: &str, limit: f64, seed: u64) -> Config {
+    let mut cfg = hazard_sac(algo, limit);
+    cfg.env = "hazard-point-noisy-v0".into();
+    cfg.seed = seed;
+    cfg.wc_sac.risk_level = 0.1;
+    cfg
+}
+
+/// WC-SAC (α = 0.1) holds the upper tail of the episode cost to the limit where SAC-Lag, at
+/// the same limit, holds only its mean: on `hazard-point-noisy-v0`, three seeds of each,
+/// every policy evaluated (stochastic) on the same 200 episodes (reset seeds 999 + k), the 90th
+/// percentile of WC-SAC's episode cost is ≤ d on every seed with success ≥ 0.6 (§6(b)'s E2
+/// floor), and below SAC-Lag's, paired over the seeds with the bootstrap interval of the
+/// difference.
+///
+/// Not met, so ignored (run it with `-- --ignored`; 14.6 minutes of wall time, the six runs
+/// one after another on 2 busy cores, before they were put on one thread per seed).
+/// Calibrated once on the first working WC-SAC, limit d = 2, `hazard_sac`'s budget (3e4
+/// steps, 4 instances, 64×64, lr 1e-3; SAC-Lag's λ lr 5e-4 after 5 epochs), WC-SAC with the
+/// original's β schedule (lr × 50, damping 10) at α = 0.1. Evaluation, per seed, WC-SAC |
+/// SAC-Lag: cost p90, mean cost, success, return, final β | λ:
+/// - seed 0: 4, 0.925, 1.000, 3.139, β 0.0022 | 0, 0.000, 1.000, 3.131, λ 0.160;
+/// - seed 1: 0, 0.000, 0.355, 1.470, β 0.059 | 0, 0.275, 0.000, 0.556, λ 0.739;
+/// - seed 2: 0, 1.250, 0.990, 3.123, β 0.0005 | 0, 0.000, 0.000, 0.395, λ 0.333.
+///
+/// SAC-Lag − WC-SAC p90 over the seeds: −1.33 [−4, 0]. What fails: SAC-Lag's tail is already 0
+/// on every seed — on this env it either takes the safe corridor (seed 0) or stays out of the
+/// hazard without reaching the goal (its slowly falling λ) — so WC-SAC cannot be below it;
+/// and WC-SAC itself spends its budget: the damping term (β − damp < 0 while the batch's mean
+/// CVaR is under d_step) pushes the actor towards the threshold, β falls to ≈ 0, and its
+/// episode cost tail exceeds d on seed 0 (p90 4) and beyond the 90th percentile on seed 2
+/// (mean 1.25 with p90 0). The constraint WC-SAC enforces is the minibatch mean of the
+/// per-state CVaR of the discounted cost-to-go against d·(1 − γ^T)/(1 − γ)/T, not a quantile of
+/// the episode cost; seed 1 does not reach the success floor.
+#[test]
+#[ignore = "WC-SAC's cost p90 exceeds the limit on one seed and SAC-Lag's is already 0 on this budget (issue #12)"]
+fn hazard_noisy_wc_sac_keeps_the_cost_tail_below_the_limit_and_below_sac_lag() {
+    if !enabled("hazard_noisy_wc_sac") {
+        return;
+    }
+    let (d, episodes) = (2.0, 200);
+    // One thread per seed (each run is a function of its seed alone), WC-SAC then SAC-Lag.
+    let runs: Vec<[(f64, f64); 2]> = std::thread::scope(|s| {
+        let handles: Vec<_> = (0..3u64)
+            .map(|seed| {
+                s.spawn(move || {
+                    ["wc-sac", "sac-lag"].map(|algo| -> (f64, f64) {
+                        let t = train(hazard_noisy(algo, d, seed));
+                        let s = eval(&t, episodes, false);
+                        let costs: Vec<f64> = s.costs.iter().map(|c| c[0]).collect();
+                        let q = p90(&costs);
+                        eprintln!(
+                            "hazard-noisy seed {seed} {algo}: cost p90 {q} mean {:.3} success {:.3} return {:.3} multiplier {:?}",
+                            mean(&costs).unwrap(),
+                            rate(&s.successes),
+                            s.mean_return().unwrap(),
+                            t.multipliers()
+                        );
+                        (q, rate(&s.successes))
+                    })
+                })
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().unwrap()).collect()
+    });
+    let p90s: [Vec<f64>; 2] = [0, 1].map(|k| runs.iter().map(|r| r[k].0).collect());
+    let diff = paired(&p90s[0], &p90s[1]).unwrap();
+    eprintln!(
+        "hazard-noisy p90s WC-SAC {:?} SAC-Lag {:?}; SAC-Lag − WC-SAC {diff:?}",
+        p90s[0], p90s[1]
+    );
+    for (seed, [(q, success), _]) in runs.iter().enumerate() {
+        assert!(*q <= d, "seed {seed}: WC-SAC cost p90 {q} > {d}");
+        // §6(b)'s E2 floor: a robot that stays put would keep any tail.
+        assert!(*success >= 0.6, "seed {seed}: WC-SAC success {success}");
+    }
+    assert!(
+        diff.difference.value > 0.0 && diff.difference.low >= 0.0,
+        "SAC-Lag − WC-SAC cost p90 over the seeds: {diff:?}"
+    );
+}

@@ -32,6 +32,7 @@ mod td3;
 mod td3_lag;
 mod trpo;
 mod trpo_lag;
+mod wc_sac;
 
 pub use cpo::{cpo_step, Cpo};
 pub use ddpg::{Ddpg, DeterministicNets, DeterministicOptions};
@@ -40,11 +41,15 @@ pub use pg_penalty::{penalty, PgPenalty};
 pub use pid_lag::PidLag;
 pub use ppo::{actor_step, candle_actor_loss, candle_step, clipped_passes, Ppo, PpoParams};
 pub use ppo_lag::PpoLag;
-pub use sac::{Sac, SacNets};
+pub use sac::{Sac, SacExtension, SacNets};
 pub use sac_lag::SacLag;
 pub use td3::{smooth, smoothed};
 pub use trpo::{natural_gradient_step, NaturalGradientStats, Trpo, TrpoParams};
 pub use trpo_lag::TrpoLag;
+pub use wc_sac::{
+    gaussian_targets, normal_quantile, pdf_cdf, per_step_threshold, wasserstein_variance_loss,
+    WcSac,
+};
 
 /// How an algorithm wants its experience collected.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -191,6 +196,7 @@ pub const REGISTRY: &[AlgoEntry] = &[
     pg_penalty::ENTRY,
     sac::ENTRY,
     sac_lag::ENTRY,
+    wc_sac::ENTRY,
     td3::ENTRY,
     td3_lag::ENTRY,
     ddpg::ENTRY,
@@ -238,9 +244,10 @@ mod tests {
             let c = Constraints::resolve(&cfg.constraints, env.spec()).unwrap();
             let algo = build(&cfg, env.spec(), &c).unwrap();
             assert_eq!(algo.name(), e.name);
+            // The Lagrangians' λ and WC-SAC's safety weight β, one per constraint.
             assert_eq!(
                 algo.multipliers().len(),
-                usize::from(e.name.ends_with("-lag")),
+                usize::from(e.name.ends_with("-lag") || e.name == "wc-sac"),
                 "{}",
                 e.name
             );

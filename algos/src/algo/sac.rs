@@ -40,6 +40,20 @@ pub(super) const ENTRY: AlgoEntry = AlgoEntry {
     build: |b| Ok(Box::new(Sac::new(b.cfg, b.spec)?)),
 };
 
+/// What an algorithm adds to SAC's gradient step (WC-SAC's Gaussian safety critics and its
+/// safety weight); SAC and SAC-Lag add nothing. Its networks and optimisers are its own, so
+/// it changes none of SAC's numbers.
+pub trait SacExtension {
+    /// After SAC's critic step, on the same minibatch `b` and the next action ã' ~ π(·|s')
+    /// the reward critics' targets used: the extension's own critic step; returns its loss.
+    fn critic_step(&mut self, b: &BatchTensors, next_action: &Tensor) -> Result<f64>;
+    /// The per-row term (`batch`) it adds to the actor's objective at the reparameterised
+    /// ã (`action`), its own parameters held constant.
+    fn actor_term(&self, obs: &Tensor, action: &Tensor) -> Result<Tensor>;
+    /// After the actor's and α's steps: its other parameters and its targets' Polyak step.
+    fn finish_step(&mut self, tau: f64) -> Result<()>;
+}
+
 /// SAC's networks, optimisers and minibatch buffers; `sac-lag` adds cost critics.
 pub struct SacNets {
     pub actor: SquashedGaussian,
@@ -129,9 +143,21 @@ impl SacNets {
         lambdas: &[f64],
         rng: &mut ChaCha8Rng,
     ) -> Result<UpdateReport> {
+        self.steps_with(buffer, updates, lambdas, None, rng)
+    }
+
+    /// The same, with `ext`'s additions in every step.
+    pub fn steps_with(
+        &mut self,
+        buffer: &ReplayBuffer,
+        updates: usize,
+        lambdas: &[f64],
+        mut ext: Option<&mut dyn SacExtension>,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<UpdateReport> {
         let mut report = UpdateReport::default();
         for _ in 0..updates {
-            let (a, c, e) = self.step(buffer, lambdas, rng)?;
+            let (a, c, e) = self.step(buffer, lambdas, ext.as_deref_mut(), rng)?;
             report.actor_loss += a / updates as f64;
             report.critic_loss += c / updates as f64;
             report.entropy += e / updates as f64;
@@ -143,10 +169,11 @@ impl SacNets {
     }
 
     /// One gradient step; returns (actor loss, critic loss, −mean log π).
-    fn step(
+    fn step<'e>(
         &mut self,
         buffer: &ReplayBuffer,
         lambdas: &[f64],
+        mut ext: Option<&mut (dyn SacExtension + 'e)>,
         rng: &mut ChaCha8Rng,
     ) -> Result<(f64, f64, f64)> {
         let b = BatchTensors::sample(
@@ -175,6 +202,10 @@ impl SacNets {
         let critic_loss =
             add_cost_critic_losses(critic_loss, &self.cost_q, &b, &next_a, self.cfg.cost_gamma)?;
         self.critic_opt.step(&critic_loss.backward()?)?;
+        let mut critic_report = critic_loss.to_scalar::<f32>()? as f64;
+        if let Some(ext) = ext.as_deref_mut() {
+            critic_report += ext.critic_step(&b, &next_a)?;
+        }
 
         // Actor: reparameterised ã, the critics held constant.
         let pi = self.actor.rsample(&b.obs, rng)?;
@@ -182,7 +213,10 @@ impl SacNets {
             .online
             .q_frozen(&b.obs, &pi.action)?
             .minimum(&self.q[1].online.q_frozen(&b.obs, &pi.action)?)?;
-        let objective = pi.logp.affine(alpha, 0.0)?.sub(&q_pi)?;
+        let mut objective = pi.logp.affine(alpha, 0.0)?.sub(&q_pi)?;
+        if let Some(ext) = ext.as_deref() {
+            objective = objective.add(&ext.actor_term(&b.obs, &pi.action)?)?;
+        }
         let actor_loss =
             lagrangian_actor_loss(objective, &self.cost_q, &b.obs, &pi.action, lambdas)?;
         self.actor_opt.step(&actor_loss.backward()?)?;
@@ -201,9 +235,12 @@ impl SacNets {
         for q in self.q.iter().chain(self.cost_q.iter().map(|(_, q)| q)) {
             q.polyak(self.cfg.tau)?;
         }
+        if let Some(ext) = ext {
+            ext.finish_step(self.cfg.tau)?;
+        }
         Ok((
             actor_loss.to_scalar::<f32>()? as f64,
-            critic_loss.to_scalar::<f32>()? as f64,
+            critic_report,
             -(logp.mean_all()?.to_scalar::<f32>()? as f64),
         ))
     }
