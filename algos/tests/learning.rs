@@ -679,8 +679,9 @@ fn hazard_noisy(algo: &str, limit: f64, seed: u64) -> Config {
 /// floor), and below SAC-Lag's, paired over the seeds with the bootstrap interval of the
 /// difference.
 ///
-/// Not met, so ignored (run it with `-- --ignored`; 14.6 minutes of wall time, the six runs
-/// one after another on 2 busy cores, before they were put on one thread per seed).
+/// Not met, so ignored (run it with `-- --ignored`; far over the 4-minute budget: 14.6 minutes
+/// of wall time with the six runs one after another on 2 busy cores, 27 minutes with one
+/// thread per seed under a load of ≈ 6 from another build — the same numbers both times).
 /// Calibrated once on the first working WC-SAC, limit d = 2, `hazard_sac`'s budget (3e4
 /// steps, 4 instances, 64×64, lr 1e-3; SAC-Lag's λ lr 5e-4 after 5 epochs), WC-SAC with the
 /// original's β schedule (lr × 50, damping 10) at α = 0.1. Evaluation, per seed, WC-SAC |
