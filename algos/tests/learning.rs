@@ -698,7 +698,9 @@ fn hazard_noisy(algo: &str, limit: f64, seed: u64) -> Config {
 /// episode cost tail exceeds d on seed 0 (p90 4) and beyond the 90th percentile on seed 2
 /// (mean 1.25 with p90 0). The constraint WC-SAC enforces is the minibatch mean of the
 /// per-state CVaR of the discounted cost-to-go against d·(1 − γ^T)/(1 − γ)/T, not a quantile of
-/// the episode cost; seed 1 does not reach the success floor.
+/// the episode cost; seed 1 does not reach the success floor. Without the damping
+/// (`damp_scale` 0, not the original's default; measured once, seeds 0 and 2, not a test):
+/// cost p90 0 and 0, mean 0.145 and 2.480, success 0.07 and 0 — no better.
 #[test]
 #[ignore = "WC-SAC's cost p90 exceeds the limit on one seed and SAC-Lag's is already 0 on this budget (issue #12)"]
 fn hazard_noisy_wc_sac_keeps_the_cost_tail_below_the_limit_and_below_sac_lag() {
