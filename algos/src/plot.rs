@@ -267,6 +267,7 @@ mod tests {
             violating_steps: vec![0, 0],
             run_violating_steps: vec![0, 0],
             shield: None,
+            eval: None,
             env_steps_per_s: 1.0,
             rollout_time_s: 1.0,
             update_time_s: 1.0,
