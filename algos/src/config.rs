@@ -346,6 +346,10 @@ pub struct OffPolicyConfig {
     pub critic_lr: f64,
     /// Hidden layers of the actor and of every critic, ReLU (OmniSafe and SB3 [256, 256]).
     pub hidden: Vec<usize>,
+    /// Multiplies the rewards as they enter the replay buffer (and HER's recomputed ones);
+    /// the metrics stay in the env's units. act-v0's ±1000 terminal rewards dwarf SAC's
+    /// entropy term at 1. Valid: finite, > 0.
+    pub reward_scale: f64,
 }
 
 impl Default for OffPolicyConfig {
@@ -363,6 +367,7 @@ impl Default for OffPolicyConfig {
             actor_lr: 3e-4,
             critic_lr: 3e-4,
             hidden: vec![256, 256],
+            reward_scale: 1.0,
         }
     }
 }
@@ -625,6 +630,11 @@ impl Config {
         anyhow::ensure!(
             (0.0..=1.0).contains(&o.tau),
             "off_policy.tau must be in [0, 1]"
+        );
+        anyhow::ensure!(
+            o.reward_scale.is_finite() && o.reward_scale > 0.0,
+            "off_policy.reward_scale must be finite and > 0, got {}",
+            o.reward_scale
         );
         anyhow::ensure!(self.sac.alpha_init > 0.0, "sac.alpha_init must be > 0");
         anyhow::ensure!(self.sac_lag.window >= 1, "sac_lag.window must be ≥ 1");

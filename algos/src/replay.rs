@@ -49,6 +49,8 @@ pub struct ReplayBuffer {
     episode_len: Vec<u32>,
     /// The steps so far of each instance's running episode (`push_step`'s instances).
     open: Vec<u32>,
+    /// Multiplies every stored reward (`off_policy.reward_scale`; 1 by default).
+    pub reward_scale: f32,
     /// Where the next transition goes once the buffer is full.
     head: usize,
     len: usize,
@@ -98,6 +100,7 @@ impl ReplayBuffer {
             episode_t: vec![],
             episode_len: vec![],
             open: vec![],
+            reward_scale: 1.0,
             head: 0,
             len: 0,
         }
@@ -211,7 +214,7 @@ impl ReplayBuffer {
             let k = self.store(
                 &obs[i * o..(i + 1) * o],
                 &actions[i * a..(i + 1) * a],
-                b.rewards[i],
+                b.rewards[i] * self.reward_scale,
                 b.costs_row(i),
                 next,
                 b.terminated[i],
@@ -437,7 +440,7 @@ impl Her {
             env.compute_reward(&out.her_achieved, &out.her_goals, &mut out.her_rewards)?;
         }
         for (i, &row) in out.her_chosen.iter().enumerate() {
-            out.rewards[row] = out.her_rewards[i];
+            out.rewards[row] = out.her_rewards[i] * buffer.reward_scale;
         }
         debug_assert_eq!(out.her_achieved.len(), chosen * g);
         out.relabelled = chosen;
@@ -595,6 +598,31 @@ mod tests {
                 assert_eq!(mb.actions, [0.2]);
             }
         }
+    }
+
+    #[test]
+    fn rewards_enter_scaled_and_her_rescales_what_it_recomputes() {
+        let mut buf = ReplayBuffer::new(4, 2, 1, 1);
+        buf.reward_scale = 0.001;
+        let mut b = batch(1);
+        b.rewards = vec![1000.0];
+        buf.push_step(&[0.0, 0.0], &[0.0], &b);
+        assert_eq!(buf.rewards, [1.0]);
+        let (goals, mut env, her) = goal_buffer();
+        let mut scaled = goals;
+        scaled.reward_scale = 0.5;
+        let mut mb = Minibatch::default();
+        let mut s = Sampler::Her {
+            buffer: &scaled,
+            her: &her,
+            env: &mut env,
+        };
+        s.sample(400, &mut ChaCha8Rng::seed_from_u64(9), &mut mb)
+            .unwrap();
+        assert!(mb.relabelled > 0);
+        // compute_reward's 0 / −1, halved.
+        assert!(mb.rewards.iter().all(|r| [0.0, -0.5, -1.0].contains(r)));
+        assert!(mb.rewards.contains(&-0.5));
     }
 
     #[test]

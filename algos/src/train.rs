@@ -364,9 +364,17 @@ impl Trainer {
         let t = self.cfg.horizon();
         let n = self.cfg.num_envs;
         let spec = self.env.spec().clone();
-        let buffer = self
-            .replay
-            .get_or_insert_with(|| ReplayBuffer::for_spec(capacity, &spec));
+        // DQN keeps its own keys; the actor-critic family scales rewards by its table's.
+        let scale = if self.cfg.epoch_table() == "off_policy" {
+            self.cfg.off_policy.reward_scale as f32
+        } else {
+            1.0
+        };
+        let buffer = self.replay.get_or_insert_with(|| {
+            let mut b = ReplayBuffer::for_spec(capacity, &spec);
+            b.reward_scale = scale;
+            b
+        });
         let mut reports = ReportMean::default();
         let mut update_time = 0.0;
         let mut step_stats = EpisodeStats::default();
