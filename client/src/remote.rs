@@ -209,7 +209,7 @@ const COST_CHUNK: usize = 1024;
 const GOAL_CHUNK_BYTES: usize = 1 << 20;
 
 impl QueryVecEnv for RemoteVecEnv {
-    /// One ComputeReward call per [`GOAL_CHUNK_BYTES`] of goals (or half the server's message
+    /// One ComputeReward call per 1 MiB of goals (or half the server's message
     /// limit, if less: asked once, with ServerInfo), so that a request fits however large the
     /// batch. Sizes are checked here as the env checks them in process (N = 0 pairs still asks
     /// the server, whose env may refuse); the rest (a config whose reward is measured on other
