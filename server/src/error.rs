@@ -70,11 +70,34 @@ pub struct ApiError {
     pub message: String,
 }
 
+/// The most bytes a refusal's message holds. Messages quote what the client sent (an env id, a
+/// config key, a value), and gRPC sends the message in a header (`grpc-message`, percent-encoded,
+/// so up to three times longer): unbounded, a 150 KB env id made a header over the client's
+/// header-list limit and broke the HTTP/2 connection, with every other call on it.
+pub const MAX_MESSAGE_BYTES: usize = 2048;
+
+/// `message` cut to at most [`MAX_MESSAGE_BYTES`] at a character boundary, saying how long it
+/// was.
+fn bounded(mut message: String) -> String {
+    if message.len() <= MAX_MESSAGE_BYTES {
+        return message;
+    }
+    let total = message.len();
+    let mut cut = MAX_MESSAGE_BYTES - 32;
+    while !message.is_char_boundary(cut) {
+        cut -= 1;
+    }
+    message.truncate(cut);
+    message.push_str(&format!("… ({total} bytes)"));
+    message
+}
+
 impl ApiError {
+    /// A refusal; its message is cut to [`MAX_MESSAGE_BYTES`].
     pub fn new(code: Code, message: impl Into<String>) -> Self {
         Self {
             code,
-            message: message.into(),
+            message: bounded(message.into()),
         }
     }
     pub fn invalid(message: impl Into<String>) -> Self {
@@ -118,5 +141,21 @@ impl From<EnvError> for ApiError {
 impl From<ApiError> for tonic::Status {
     fn from(e: ApiError) -> Self {
         tonic::Status::new(e.code.grpc(), e.message)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Found by tests/wire_fuzz.rs (seed 4): a Make naming a 31 KB env id answered a status
+    /// whose message quoted it whole.
+    #[test]
+    fn messages_are_bounded_at_a_character_boundary() {
+        let e = ApiError::invalid(format!("unknown env id `{}`", "é".repeat(100_000)));
+        assert!(e.message.len() <= MAX_MESSAGE_BYTES, "{}", e.message.len());
+        assert!(e.message.ends_with("(200017 bytes)"), "{}", &e.message[2000..]);
+        let short = ApiError::invalid("short");
+        assert_eq!(short.message, "short");
     }
 }

@@ -7,7 +7,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use hardline_envs::{
-    check_plan, Batch, Env, EnvSpec, GoalLayout, LocalVecEnv, Registry, RolloutOutcome,
+    check_plan, Batch, Env, EnvError, EnvSpec, GoalLayout, LocalVecEnv, Registry, RolloutOutcome,
     RolloutPlan, VecEnv, MAX_ROLLOUT_STEPS,
 };
 use hardline_proto::tensor;
@@ -360,7 +360,17 @@ impl Hub {
         deadline: Instant,
     ) -> Result<pb::MakeResponse, ApiError> {
         let num_envs = (r.num_envs as usize).max(1);
-        let entry = *self.registry.get(&r.env_id)?;
+        // The env id quoted at most 40 characters long (the registered ids in full).
+        let entry = *self.registry.get(&r.env_id).map_err(|e| match e {
+            EnvError::UnknownEnv { known, .. } => ApiError::new(
+                Code::NotFound,
+                format!(
+                    "unknown env id `{}`; registered ids: {known}",
+                    clip(&r.env_id, 40)
+                ),
+            ),
+            e => ApiError::from(e),
+        })?;
         if num_envs > self.limits.max_instances_per_handle {
             return Err(ApiError::over_limit(format!(
                 "num_envs {num_envs} exceeds the per-handle limit of {}",
