@@ -154,7 +154,7 @@ mod tests {
     fn messages_are_bounded_at_a_character_boundary() {
         let e = ApiError::invalid(format!("unknown env id `{}`", "é".repeat(100_000)));
         assert!(e.message.len() <= MAX_MESSAGE_BYTES, "{}", e.message.len());
-        assert!(e.message.ends_with("(200017 bytes)"), "{}", &e.message[2000..]);
+        assert!(e.message.ends_with("(200017 bytes)"), "{}", e.message);
         let short = ApiError::invalid("short");
         assert_eq!(short.message, "short");
     }

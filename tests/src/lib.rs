@@ -33,6 +33,11 @@ impl Server {
         self.process.grpc_url()
     }
 
+    /// The server process's id (for its resident set in /proc).
+    pub fn pid(&self) -> u32 {
+        self.process.pid()
+    }
+
     pub fn client(&self) -> BlockingClient {
         BlockingClient::connect(&self.grpc_url()).expect("connect")
     }
