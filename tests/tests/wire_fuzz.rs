@@ -787,7 +787,7 @@ impl Fuzz {
                     self.corpus.push(b.clone());
                 }
                 if must_refuse && matches!(rpc, Rpc::Reset | Rpc::Close) {
-                    let tail: &[u8] = *self.pick::<&[u8]>(UNDECODABLE_TAILS);
+                    let tail: &[u8] = self.pick::<&[u8]>(UNDECODABLE_TAILS);
                     b.extend_from_slice(tail);
                 }
                 (b, "structured")
@@ -802,7 +802,7 @@ impl Fuzz {
                 // victim gets mutations only once they are checked not to decode.
                 let mut tries = 0;
                 while must_refuse && decodes(rpc, &b) {
-                    let tail: &[u8] = *self.pick::<&[u8]>(UNDECODABLE_TAILS);
+                    let tail: &[u8] = self.pick::<&[u8]>(UNDECODABLE_TAILS);
                     b.extend_from_slice(tail);
                     tries += 1;
                     if tries > 8 {
