@@ -19,7 +19,7 @@
 //! Deterministic for a seed: `HARDLINE_FUZZ_SEED` (default [`SEED`]) picks the run,
 //! `HARDLINE_FUZZ_ITERS` the rounds (default [`ROUNDS`]; each round is one request of every
 //! unary call, three HTTP requests, and a Session every fourth round). The longer run of
-//! RELIABILITY.md: `HARDLINE_FUZZ_ITERS=2000 cargo test -p hardline-tests --test wire_fuzz`.
+//! RELIABILITY.md: `HARDLINE_FUZZ_ITERS=2560 cargo test -p hardline-tests --test wire_fuzz`.
 
 use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpStream};
@@ -40,7 +40,7 @@ use tonic::{Code, Status};
 /// The default seed of a run (`HARDLINE_FUZZ_SEED` overrides it).
 const SEED: u64 = 14;
 /// Rounds of the default run, sized to take well under 30 s in a debug build on 2 CPUs.
-const ROUNDS: usize = 320;
+const ROUNDS: usize = 256;
 /// Longest wait for any one answer: past it the server is called hung.
 const PATIENCE: Duration = Duration::from_secs(5);
 /// The server's message limit in this test (small, so requests over it are cheap to build).
@@ -1367,9 +1367,16 @@ fn every_request_decoding_is_total_and_refusals_change_nothing() {
         failures: vec![],
         last: String::new(),
     };
-    // The pool the fuzzer works on: live handles of the quick envs, reset.
-    for (i, id) in FAST.iter().enumerate() {
-        let h = c.make(id, &json!({}), 1 + i % 3, Some(i as u64)).unwrap();
+    // The pool the fuzzer works on: a live, reset handle of every registered env (the quick
+    // ones with 1–3 instances), until the fuzz's own Makes push them out.
+    let ids: Vec<String> = envs.iter().map(|e| e.env_id.clone()).collect();
+    for (i, id) in ids.iter().enumerate() {
+        let n = if FAST.contains(&id.as_str()) {
+            1 + i % 3
+        } else {
+            1
+        };
+        let h = c.make(id, &json!({}), n, Some(i as u64)).unwrap();
         c.reset(&h.id, None).unwrap();
         f.snaps.push(c.snapshot(&h.id, 0).unwrap());
         f.made.push(h.id.clone());
