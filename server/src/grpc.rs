@@ -352,6 +352,19 @@ fn parse_grpc_timeout(v: &str) -> Option<Duration> {
     })
 }
 
+/// tonic's INTERNAL statuses whose fault is the request's bytes, not the server: a message
+/// that does not decode, a body without a message or cut short inside its frame, a frame
+/// flagged compressed without `grpc-encoding` or with a flag that is neither 0 nor 1. The wire
+/// fuzz (tests/wire_fuzz.rs, `malformed_grpc_frames_get_documented_codes`) found all but the
+/// first answered INTERNAL.
+const CLIENT_FAULTS: &[&str] = &[
+    "failed to decode Protobuf message",
+    "Missing request message",
+    "Unexpected EOF decoding stream",
+    "received message with compressed-flag but no grpc-encoding",
+    "received message with invalid compression flag",
+];
+
 /// tonic's codec statuses in the protocol's codes: a message over the size limit is
 /// RESOURCE_EXHAUSTED (tonic says OUT_OF_RANGE), an undecodable message INVALID_ARGUMENT (tonic
 /// says INTERNAL: but the fault is the client's bytes, not the server).
@@ -364,8 +377,9 @@ fn protocol_code(code: tonic::Code, message: &str) -> tonic::Code {
             tonic::Code::ResourceExhausted
         }
         tonic::Code::Internal
-            if message.contains("failed to decode Protobuf message")
-                || message.contains("failed%20to%20decode%20Protobuf%20message") =>
+            if CLIENT_FAULTS.iter().any(|fault| {
+                message.contains(fault) || message.contains(&fault.replace(' ', "%20"))
+            }) =>
         {
             tonic::Code::InvalidArgument
         }
@@ -432,6 +446,18 @@ mod tests {
             "Error, decoded message length too large: found 9 bytes, the limit is: 4 bytes",
         );
         assert_eq!(protocol_status(big).code(), tonic::Code::ResourceExhausted);
+        for m in [
+            "Missing request message.",
+            "Unexpected%20EOF%20decoding%20stream.",
+            "protocol error: received message with compressed-flag but no grpc-encoding was specified",
+            "protocol error: received message with invalid compression flag: 7 (valid flags are 0 and 1), while sending request",
+        ] {
+            assert_eq!(
+                protocol_status(Status::internal(m)).code(),
+                tonic::Code::InvalidArgument,
+                "{m}"
+            );
+        }
         let other = Status::internal("something else");
         assert_eq!(protocol_status(other).code(), tonic::Code::Internal);
     }

@@ -1491,3 +1491,126 @@ fn every_request_decoding_is_total_and_refusals_change_nothing() {
         "server RSS grew from {rss_before} to {rss_after} bytes"
     );
 }
+
+/// One request body sent as is on a gRPC path (the 5-byte frame header included or not): the
+/// `grpc-status` of the answer (headers or trailers), or `None` for no answer within `PATIENCE`.
+async fn raw_frame(
+    channel: &tonic::transport::Channel,
+    path: &str,
+    body: Vec<u8>,
+) -> Option<Result<(Code, String), String>> {
+    use http_body_util::BodyExt as _;
+    use tonic::codegen::Service as _;
+    let request = tonic::codegen::http::Request::builder()
+        .method("POST")
+        .uri(format!("http://x{path}"))
+        .header("content-type", "application/grpc")
+        .header("te", "trailers")
+        .body(tonic::body::Body::new(http_body_util::Full::new(
+            Bytes::from(body),
+        )))
+        .unwrap();
+    let mut svc = channel.clone();
+    tokio::time::timeout(PATIENCE, async move {
+        std::future::poll_fn(|cx| svc.poll_ready(cx))
+            .await
+            .map_err(|e| format!("not ready: {e}"))?;
+        let response = svc.call(request).await.map_err(|e| format!("{e}"))?;
+        let (parts, body) = response.into_parts();
+        let status = |h: &tonic::codegen::http::HeaderMap| {
+            let code = h.get("grpc-status")?.to_str().ok()?.parse::<i32>().ok()?;
+            let message = h
+                .get("grpc-message")
+                .and_then(|m| m.to_str().ok())
+                .unwrap_or("")
+                .to_string();
+            Some((Code::from_i32(code), message))
+        };
+        if let Some(s) = status(&parts.headers) {
+            return Ok(s);
+        }
+        let collected = body.collect().await.map_err(|e| format!("{e}"))?;
+        collected
+            .trailers()
+            .and_then(status)
+            .ok_or_else(|| format!("no grpc-status ({:?})", parts.status))
+    })
+    .await
+    .ok()
+}
+
+/// Frames a gRPC client must not send: the server answers each with a documented code
+/// (INVALID_ARGUMENT: the fault is the client's bytes), never INTERNAL or UNKNOWN, and keeps
+/// serving.
+#[test]
+fn malformed_grpc_frames_get_documented_codes() {
+    let server = Server::start_binary(
+        std::path::Path::new(env!("CARGO_BIN_EXE_hardline-test-server")),
+        &["--max-message-bytes", &LIMIT.to_string()],
+    );
+    let mut c = server.client();
+    let h = c.make(ACT, &json!({}), 1, Some(1)).unwrap();
+    c.reset(&h.id, None).unwrap();
+    let before = c.snapshot(&h.id, 0).unwrap();
+    // A handle never made: the valid frame of every call is refused NOT_FOUND.
+    let good = pb::SnapshotRequest {
+        handle: "0".repeat(32),
+        index: 0,
+    }
+    .encode_to_vec();
+    let frame = |flag: u8, declared: u32, payload: &[u8]| -> Vec<u8> {
+        let mut f = vec![flag];
+        f.extend(declared.to_be_bytes());
+        f.extend_from_slice(payload);
+        f
+    };
+    let n = good.len() as u32;
+    let cases: Vec<(&str, Vec<u8>)> = vec![
+        ("no frame", vec![]),
+        ("a header cut short", vec![0, 0, 0]),
+        ("compressed without grpc-encoding", frame(1, n, &good)),
+        ("a flag that is neither 0 nor 1", frame(7, n, &good)),
+        ("declared longer than sent", frame(0, n + 10, &good)),
+        ("declared over the limit", frame(0, u32::MAX, &good)),
+        (
+            "two messages",
+            [frame(0, n, &good), frame(0, n, &good)].concat(),
+        ),
+        (
+            "trailing bytes after the frame",
+            [frame(0, n, &good), vec![1, 2]].concat(),
+        ),
+    ];
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let mut failures = vec![];
+    rt.block_on(async {
+        let channel = tonic::transport::Channel::from_shared(server.grpc_url())
+            .unwrap()
+            .connect()
+            .await
+            .unwrap();
+        let paths = RPCS
+            .iter()
+            .map(|r| r.path())
+            .chain(["/hardline.v1.EnvService/Session".to_string()]);
+        for path in paths {
+            let session = path.ends_with("Session");
+            for (what, body) in &cases {
+                // A unary call reads one message; a Session with none just ends.
+                let ok_allowed = *what == "two messages" || (session && *what == "no frame");
+                match raw_frame(&channel, &path, body.clone()).await {
+                    None => failures.push(format!("{path} {what}: no answer")),
+                    Some(Err(e)) => failures.push(format!("{path} {what}: {e}")),
+                    Some(Ok((code, m))) => {
+                        if !documented(code) || (code == Code::Ok && !ok_allowed) {
+                            failures.push(format!("{path} {what}: {code:?} {m}"));
+                        }
+                    }
+                }
+            }
+        }
+    });
+    assert_eq!(c.snapshot(&h.id, 0).unwrap(), before, "nothing changed");
+    c.step(&h.id, &[0.5], 1).unwrap();
+    assert!(failures.is_empty(), "{failures:#?}");
+}
