@@ -16,7 +16,9 @@
 //! before, the live handles and instances are back to where they were once the fuzzer's own
 //! handles are closed, and the server's resident set stayed bounded.
 //!
-//! Deterministic for a seed: `HARDLINE_FUZZ_SEED` (default [`SEED`]) picks the run,
+//! Seeded: the requests follow from the seed and the server's answers (the handles its Makes
+//! create, the odd call past its deadline, so timing can vary a run slightly).
+//! `HARDLINE_FUZZ_SEED` (default [`SEED`]) picks the run,
 //! `HARDLINE_FUZZ_ITERS` the rounds (default [`ROUNDS`]; each round is one request of every
 //! unary call, three HTTP requests, and a Session every fourth round). The longer run of
 //! RELIABILITY.md: `HARDLINE_FUZZ_ITERS=2560 cargo test -p hardline-tests --test wire_fuzz`.
