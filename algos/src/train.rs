@@ -661,6 +661,49 @@ mod tests {
         assert_eq!(line["task"], json!({"success": null}));
     }
 
+    /// `eval_every`: an evaluation on the epoch that crosses each multiple, on fixed episodes.
+    #[test]
+    fn periodic_evaluation_runs_where_each_multiple_is_crossed_on_the_same_episodes() {
+        let mut cfg = Config {
+            env: "cartpole-v1".into(),
+            algo: "ppo".into(),
+            steps: 1000,
+            num_envs: 2,
+            eval_every: 400,
+            eval_episodes: 3,
+            ..Config::default()
+        };
+        cfg.on_policy.steps_per_epoch = 200;
+        cfg.on_policy.hidden = vec![8];
+        cfg.on_policy.update_iters = 1;
+        let env = Registry::builtin()
+            .make_vec(&cfg.env, &cfg.env_config, cfg.num_envs)
+            .unwrap();
+        let mut t = Trainer::new(cfg, Box::new(env)).unwrap();
+        let metrics = t.train(None, |_| {}).unwrap();
+        let at: Vec<u64> = metrics
+            .iter()
+            .filter(|m| m.eval.is_some())
+            .map(|m| m.env_steps)
+            .collect();
+        assert_eq!(at, [400, 800]);
+        let e = metrics[1].eval.as_ref().unwrap();
+        assert_eq!(e.episodes, 3);
+        assert!(e.ep_return >= 1.0 && e.success_rate.is_nan());
+        // The same policy on the same episodes: a second evaluation now repeats the last.
+        t.last_eval = 0;
+        let again = t.periodic_eval().unwrap().unwrap();
+        let last = metrics[4].eval.as_ref();
+        assert!(last.is_none(), "1,000 steps do not cross 1,200");
+        let before = t.periodic_eval();
+        assert!(before.unwrap().is_none(), "not due again");
+        t.last_eval = 0;
+        assert_eq!(
+            t.periodic_eval().unwrap().unwrap().ep_return,
+            again.ep_return
+        );
+    }
+
     /// A metric the env does not have is null in metrics.jsonl (cartpole has no success).
     #[test]
     fn metrics_an_env_lacks_are_null() {
