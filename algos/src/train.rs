@@ -274,12 +274,14 @@ impl Trainer {
                 warmup_steps,
                 update_every,
                 gradient_steps,
+                reward_scale,
             } => self.replay_epoch(
                 &mut stats,
                 capacity,
                 warmup_steps,
                 update_every,
                 gradient_steps,
+                reward_scale,
             )?,
         };
         let rollout_time = start.elapsed().as_secs_f64() - update_time;
@@ -360,19 +362,14 @@ impl Trainer {
         warmup_steps: u64,
         update_every: usize,
         gradient_steps: usize,
+        reward_scale: f32,
     ) -> Result<(u64, UpdateReport, f64)> {
         let t = self.cfg.horizon();
         let n = self.cfg.num_envs;
         let spec = self.env.spec().clone();
-        // DQN keeps its own keys; the actor-critic family scales rewards by its table's.
-        let scale = if self.cfg.epoch_table() == "off_policy" {
-            self.cfg.off_policy.reward_scale as f32
-        } else {
-            1.0
-        };
         let buffer = self.replay.get_or_insert_with(|| {
             let mut b = ReplayBuffer::for_spec(capacity, &spec);
-            b.reward_scale = scale;
+            b.reward_scale = reward_scale;
             b
         });
         let mut reports = ReportMean::default();

@@ -1,7 +1,7 @@
 //! The same seed and config train to identical metrics in process and over gRPC, through the
 //! agent's own timing path (`agent bench`) and an env-server served in process.
 
-use hardline_agent::bench::time;
+use hardline_agent::bench::{time, Timing};
 use hardline_algos::shield::ShieldKind;
 use hardline_algos::{Config, Constraint};
 use hardline_envs::Registry;
@@ -21,6 +21,19 @@ fn short(env: &str, algo: &str, limit: f64) -> Config {
     cfg.on_policy.minibatch = 64;
     cfg.on_policy.hidden = vec![16, 16];
     cfg
+}
+
+/// The same run timed in process and against the env-server at `url`.
+fn in_process_and_over_grpc(url: &str, cfg: &Config) -> (Timing, Timing) {
+    let local = Registry::builtin()
+        .make_vec(&cfg.env, &cfg.env_config, cfg.num_envs)
+        .unwrap();
+    let remote =
+        hardline_client::RemoteVecEnv::make(url, &cfg.env, &cfg.env_config, cfg.num_envs).unwrap();
+    (
+        time(cfg.clone(), Box::new(local)).unwrap(),
+        time(cfg.clone(), Box::new(remote)).unwrap(),
+    )
 }
 
 fn shielded(mut cfg: Config, kind: ShieldKind) -> Config {
@@ -50,14 +63,7 @@ fn in_process_and_grpc_training_give_identical_metrics() {
         ),
         shielded(short("act-v0", "ppo", 1.0), ShieldKind::OneStep),
     ] {
-        let local = Registry::builtin()
-            .make_vec(&cfg.env, &cfg.env_config, cfg.num_envs)
-            .unwrap();
-        let remote =
-            hardline_client::RemoteVecEnv::make(&url, &cfg.env, &cfg.env_config, cfg.num_envs)
-                .unwrap();
-        let a = time(cfg.clone(), Box::new(local)).unwrap();
-        let b = time(cfg.clone(), Box::new(remote)).unwrap();
+        let (a, b) = in_process_and_over_grpc(&url, &cfg);
         assert_eq!(a.metrics.len(), 2);
         assert_eq!(a.untimed(), b.untimed(), "{} {}", cfg.env, cfg.algo);
         if cfg.shield.kind != ShieldKind::None {
@@ -94,13 +100,7 @@ fn dqn_with_her_trains_identically_in_process_and_over_grpc() {
     cfg.dqn.train_freq = 1;
     cfg.dqn.steps_per_epoch = 1000;
     cfg.her.strategy = HerStrategy::Future;
-    let local = Registry::builtin()
-        .make_vec(&cfg.env, &cfg.env_config, cfg.num_envs)
-        .unwrap();
-    let remote =
-        hardline_client::RemoteVecEnv::make(&url, &cfg.env, &cfg.env_config, cfg.num_envs).unwrap();
-    let a = time(cfg.clone(), Box::new(local)).unwrap();
-    let b = time(cfg.clone(), Box::new(remote)).unwrap();
+    let (a, b) = in_process_and_over_grpc(&url, &cfg);
     assert_eq!(a.metrics.len(), 2);
     assert_eq!(a.untimed(), b.untimed(), "dqn + her on bitflip-v0");
     // The relabelled rewards came over the wire: the probe before training, then one call
@@ -151,14 +151,7 @@ fn sac_lag_and_sac_with_her_train_identically_in_process_and_over_grpc() {
     let mut her = small("parking-v0", "sac");
     her.her.strategy = HerStrategy::Future;
     for cfg in [small("hazard-point-v0", "sac-lag"), her] {
-        let local = Registry::builtin()
-            .make_vec(&cfg.env, &cfg.env_config, cfg.num_envs)
-            .unwrap();
-        let remote =
-            hardline_client::RemoteVecEnv::make(&url, &cfg.env, &cfg.env_config, cfg.num_envs)
-                .unwrap();
-        let a = time(cfg.clone(), Box::new(local)).unwrap();
-        let b = time(cfg.clone(), Box::new(remote)).unwrap();
+        let (a, b) = in_process_and_over_grpc(&url, &cfg);
         assert_eq!(a.metrics.len(), 2);
         assert!(
             a.metrics[1].policy_passes > 0,

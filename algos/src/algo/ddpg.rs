@@ -163,6 +163,7 @@ impl DeterministicNets {
             warmup_steps: self.cfg.warmup_steps,
             update_every: self.cfg.update_every,
             gradient_steps: self.cfg.update_every * self.cfg.updates_per_step,
+            reward_scale: self.cfg.reward_scale as f32,
         }
     }
 

@@ -285,6 +285,7 @@ impl Algorithm for Dqn {
             warmup_steps: self.cfg.learning_starts,
             update_every: self.cfg.train_freq,
             gradient_steps: self.cfg.gradient_steps,
+            reward_scale: 1.0,
         }
     }
     fn policy(&self) -> &dyn Act {

@@ -54,7 +54,7 @@ pub use wc_sac::{
 };
 
 /// How an algorithm wants its experience collected.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Collection {
     /// On-policy: `Config::horizon()` steps of every instance with the current policy, then
     /// one update on that epoch. `snapshots`: keep every state's snapshot, for algorithms
@@ -69,11 +69,13 @@ pub enum Collection {
     /// the instances step past `update_every` (it is not a multiple of their number), the
     /// gradient steps scale with the env steps taken: ⌊pending × gradient_steps /
     /// update_every⌋.
+    /// `reward_scale` multiplies every reward as it is stored (and HER's recomputed ones).
     Replay {
         capacity: usize,
         warmup_steps: u64,
         update_every: usize,
         gradient_steps: usize,
+        reward_scale: f32,
     },
 }
 
