@@ -350,6 +350,23 @@ pub struct OffPolicyConfig {
     /// the metrics stay in the env's units. act-v0's ±1000 terminal rewards dwarf SAC's
     /// entropy term at 1. Valid: finite, > 0.
     pub reward_scale: f64,
+    /// n-step TD targets: each sampled transition sums the discounted rewards and costs of up
+    /// to `n_step` steps of its episode and bootstraps with γ^m (`replay::NStep`; FSRL's CVPO
+    /// trains on n = 2 or 3). 1 (the default) is the one-step target of SAC, TD3 and DDPG as
+    /// published. Valid: 1..=64; not with `[her]` (relabelled rewards are one step's) nor
+    /// WC-SAC (its variance recursion is one-step).
+    pub n_step: usize,
+}
+
+impl OffPolicyConfig {
+    /// The n-step returns its replay buffer samples, with its discounts.
+    pub fn returns(&self) -> crate::replay::NStep {
+        crate::replay::NStep {
+            n: self.n_step,
+            gamma: self.gamma,
+            cost_gamma: self.cost_gamma,
+        }
+    }
 }
 
 impl Default for OffPolicyConfig {
@@ -368,6 +385,7 @@ impl Default for OffPolicyConfig {
             critic_lr: 3e-4,
             hidden: vec![256, 256],
             reward_scale: 1.0,
+            n_step: 1,
         }
     }
 }
@@ -636,6 +654,24 @@ impl Config {
             "off_policy.reward_scale must be finite and > 0, got {}",
             o.reward_scale
         );
+        anyhow::ensure!(
+            (1..=crate::replay::NStep::MAX).contains(&o.n_step),
+            "off_policy.n_step must be in 1..={}, got {}",
+            crate::replay::NStep::MAX,
+            o.n_step
+        );
+        if o.n_step > 1 {
+            anyhow::ensure!(
+                self.her.strategy == crate::replay::HerStrategy::None,
+                "off_policy.n_step > 1 cannot be combined with [her]: a relabelled reward is one \
+                 step's, not a window's (SB3's HER buffer has no n-step either)"
+            );
+            anyhow::ensure!(
+                self.algo != "wc-sac",
+                "off_policy.n_step > 1 is not available for wc-sac: its cost-variance target is \
+                 a one-step recursion (docs/algorithms.md §WC-SAC)"
+            );
+        }
         anyhow::ensure!(self.sac.alpha_init > 0.0, "sac.alpha_init must be > 0");
         anyhow::ensure!(self.sac_lag.window >= 1, "sac_lag.window must be ≥ 1");
         anyhow::ensure!(self.ddpg_lag.window >= 1, "ddpg_lag.window must be ≥ 1");
@@ -769,6 +805,8 @@ mod tests {
     use super::*;
     use crate::constraint::Channel;
 
+    use crate::replay::NStep;
+
     #[test]
     fn a_toml_run_config_sets_keys_tables_and_nested_env_config() {
         let dir = std::env::temp_dir().join(format!("hardline-cfg-{}", std::process::id()));
@@ -833,6 +871,30 @@ mod tests {
         let mut cfg = ok.clone();
         cfg.wc_sac.risk_level = 1.0;
         cfg.validate().unwrap();
+    }
+
+    #[test]
+    fn validate_range_checks_n_step_and_refuses_it_with_her_and_wc_sac() {
+        let mut cfg = Config {
+            algo: "sac".into(),
+            ..Config::default()
+        };
+        cfg.off_policy.n_step = 3;
+        cfg.validate().unwrap();
+        for n in [0, NStep::MAX + 1] {
+            let mut bad = cfg.clone();
+            bad.off_policy.n_step = n;
+            let e = bad.validate().unwrap_err().to_string();
+            assert!(e.contains("off_policy.n_step must be in 1..=64"), "{e}");
+        }
+        let mut her = cfg.clone();
+        her.her.strategy = crate::replay::HerStrategy::Future;
+        assert!(her.validate().unwrap_err().to_string().contains("[her]"));
+        let mut wc = cfg.clone();
+        wc.algo = "wc-sac".into();
+        assert!(wc.validate().unwrap_err().to_string().contains("wc-sac"));
+        wc.off_policy.n_step = 1;
+        wc.validate().unwrap();
     }
 
     #[test]

@@ -15,7 +15,7 @@ use hardline_envs::Space;
 use rand_chacha::ChaCha8Rng;
 
 use crate::nets::{randn, Act, Activation, Mlp, Params, DEVICE};
-use crate::replay::{Minibatch, Sampler};
+use crate::replay::{bootstrap_weights, Minibatch, Sampler};
 use crate::Result;
 
 /// log σ is clamped to this range (SB3 `LOG_STD_MIN/MAX`, OmniSafe's `GaussianSACActor`).
@@ -360,10 +360,14 @@ pub struct BatchTensors {
     pub next_obs: Tensor,
     pub actions: Tensor,
     pub rewards: Tensor,
-    /// 1 where the transition terminated, else 0 (truncation bootstraps).
+    /// 1 where the transition terminated, else 0 (truncation bootstraps); with n-step
+    /// returns, the flag of the row's last step.
     pub terminated: Tensor,
     /// `batch × num_costs`.
     pub costs: Tensor,
+    /// Each row's steps m and end flag, for [`BatchTensors::bootstrap`].
+    steps: Vec<u32>,
+    terminated_rows: Vec<f32>,
 }
 
 impl BatchTensors {
@@ -387,23 +391,23 @@ impl BatchTensors {
             rewards: Tensor::from_slice(&mb.rewards, n, &DEVICE)?,
             terminated: Tensor::from_slice(&mb.terminated, n, &DEVICE)?,
             costs: Tensor::from_slice(&mb.costs, (n, c), &DEVICE)?,
+            steps: mb.steps.clone(),
+            terminated_rows: mb.terminated.clone(),
         })
+    }
+
+    /// γ^m·(1 − terminated) per row, the weight of the bootstrap value in the TD target
+    /// ([`Minibatch::bootstrap`]); γ·(1 − terminated) without n-step returns.
+    pub fn bootstrap(&self, gamma: f64) -> Result<Tensor> {
+        let w = bootstrap_weights(&self.terminated_rows, &self.steps, gamma);
+        Ok(Tensor::from_slice(&w, w.len(), &DEVICE)?)
     }
 }
 
-/// The TD target r + γ·(1 − terminated)·`next`, held constant: only termination stops the
-/// bootstrap.
-pub fn td_target(
-    reward: &Tensor,
-    terminated: &Tensor,
-    gamma: f64,
-    next: &Tensor,
-) -> Result<Tensor> {
-    Ok(terminated
-        .affine(-gamma, gamma)?
-        .mul(next)?
-        .add(reward)?
-        .detach())
+/// The TD target r + `bootstrap`·`next`, held constant, where `bootstrap` is
+/// γ^m·(1 − terminated) ([`BatchTensors::bootstrap`]): only termination stops the bootstrap.
+pub fn td_target(reward: &Tensor, bootstrap: &Tensor, next: &Tensor) -> Result<Tensor> {
+    Ok(bootstrap.mul(next)?.add(reward)?.detach())
 }
 
 /// mean (Q(s, a) − y)².
@@ -411,7 +415,7 @@ pub fn td_loss(q: &QNet, obs: &Tensor, action: &Tensor, y: &Tensor) -> Result<Te
     Ok(q.q(obs, action)?.sub(y)?.sqr()?.mean_all()?)
 }
 
-/// `loss` plus every cost critic's TD loss against y_c = c + γ_c·(1 − terminated)·
+/// `loss` plus every cost critic's TD loss against y_c = c + γ_c^m·(1 − terminated)·
 /// Q_c,targ(s', a'), where a' (`next_action`) is the next action the reward critics' target
 /// used (`cost_q`: `(channel, critic)` pairs).
 pub fn add_cost_critic_losses(
@@ -421,10 +425,11 @@ pub fn add_cost_critic_losses(
     next_action: &Tensor,
     cost_gamma: f64,
 ) -> Result<Tensor> {
+    let bootstrap = b.bootstrap(cost_gamma)?;
     for (c, q) in cost_q {
         let cost = b.costs.narrow(1, *c, 1)?.squeeze(1)?;
         let next = q.target.q_frozen(&b.next_obs, next_action)?;
-        let y_c = td_target(&cost, &b.terminated, cost_gamma, &next)?;
+        let y_c = td_target(&cost, &bootstrap, &next)?;
         loss = loss.add(&td_loss(&q.online, &b.obs, &b.actions, &y_c)?)?;
     }
     Ok(loss)

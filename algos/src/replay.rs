@@ -51,6 +51,8 @@ pub struct ReplayBuffer {
     open: Vec<u32>,
     /// Multiplies every stored reward (`off_policy.reward_scale`; 1 by default).
     pub reward_scale: f32,
+    /// n-step returns: how many steps a sampled transition sums (1 by default).
+    pub returns: NStep,
     /// Where the next transition goes once the buffer is full.
     head: usize,
     len: usize,
@@ -67,7 +69,12 @@ pub struct Minibatch {
     pub costs: Vec<f32>,
     pub next_obs: Vec<f32>,
     /// 1 where the transition terminated (no bootstrap), else 0; truncation is not termination.
+    /// With n-step returns: the flag of the row's last step.
     pub terminated: Vec<f32>,
+    /// The steps m the row sums (1 without n-step returns): its reward is
+    /// Σ_{j<m} γ^j·r_{t+j}, its costs likewise with γ_c, its next observation s_{t+m}, and the
+    /// TD target bootstraps with γ^m ([`Minibatch::bootstrap`]).
+    pub steps: Vec<u32>,
     /// How many of the rows [`Her`] relabelled.
     pub relabelled: usize,
     /// HER's scratch: each row's slot, the relabelled rows, their achieved goals and new goals,
@@ -77,6 +84,52 @@ pub struct Minibatch {
     her_achieved: Vec<f32>,
     her_goals: Vec<f32>,
     her_rewards: Vec<f32>,
+}
+
+/// n-step returns (`off_policy.n_step`; Sutton & Barto §7.1, as Tianshou's
+/// `compute_nstep_return` that FSRL's CVPO trains on, `docs/algorithms.md` §CVPO): a sampled
+/// transition at t sums the rewards of the next m ≤ n steps of its episode,
+/// Σ_{j<m} γ^j·r_{t+j}, and bootstraps from s_{t+m} with γ^m. The window stops early at the
+/// episode's end (terminated: no bootstrap; truncated: bootstrap from the final observation)
+/// and at the newest stored step of a running episode.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NStep {
+    /// Valid: 1..=[`NStep::MAX`]; 1 is the one-step TD target.
+    pub n: usize,
+    /// The discounts inside the window (the algorithm's γ and γ_c).
+    pub gamma: f64,
+    pub cost_gamma: f64,
+}
+
+impl NStep {
+    pub const MAX: usize = 64;
+}
+
+impl Default for NStep {
+    fn default() -> Self {
+        Self {
+            n: 1,
+            gamma: 0.99,
+            cost_gamma: 0.99,
+        }
+    }
+}
+
+impl Minibatch {
+    /// γ^m·(1 − terminated) per row: the weight of the bootstrap value in the row's TD target
+    /// r + γ^m·(1 − terminated)·V(s_{t+m}) (γ^1 = γ without n-step returns).
+    pub fn bootstrap(&self, gamma: f64) -> Vec<f32> {
+        bootstrap_weights(&self.terminated, &self.steps, gamma)
+    }
+}
+
+/// γ^m·(1 − terminated) for each row's end flag and steps m.
+pub fn bootstrap_weights(terminated: &[f32], steps: &[u32], gamma: f64) -> Vec<f32> {
+    terminated
+        .iter()
+        .zip(steps)
+        .map(|(&t, &m)| gamma.powi(m as i32) as f32 * (1.0 - t))
+        .collect()
 }
 
 impl ReplayBuffer {
@@ -101,6 +154,7 @@ impl ReplayBuffer {
             episode_len: vec![],
             open: vec![],
             reward_scale: 1.0,
+            returns: NStep::default(),
             head: 0,
             len: 0,
         }
@@ -277,13 +331,15 @@ impl ReplayBuffer {
     }
 
     /// Draws `n` transitions uniformly with replacement from `rng` into `out`, reusing its
-    /// buffers (no allocation once they have grown to `n` rows).
+    /// buffers (no allocation once they have grown to `n` rows); with n-step returns
+    /// ([`ReplayBuffer::returns`]) each row sums its window.
     pub fn sample(&self, n: usize, rng: &mut ChaCha8Rng, out: &mut Minibatch) {
         assert!(!self.is_empty(), "sampling an empty replay buffer");
         let (o, a, c) = (self.obs_dim, self.act_dim, self.num_costs);
         out.len = n;
         out.relabelled = 0;
         out.her_rows.clear();
+        out.steps.clear();
         for v in [
             &mut out.obs,
             &mut out.actions,
@@ -301,11 +357,47 @@ impl ReplayBuffer {
                 .extend_from_slice(&self.actions[k * a..(k + 1) * a]);
             out.rewards.push(self.rewards[k]);
             out.costs.extend_from_slice(&self.costs[k * c..(k + 1) * c]);
+            let last = self.n_step_window(k, out);
             out.next_obs
-                .extend_from_slice(&self.next_obs[k * o..(k + 1) * o]);
-            out.terminated.push(f32::from(u8::from(self.terminated[k])));
+                .extend_from_slice(&self.next_obs[last * o..(last + 1) * o]);
+            out.terminated
+                .push(f32::from(u8::from(self.terminated[last])));
             out.her_rows.push(k);
         }
+    }
+
+    /// Adds to the row just pushed into `out` (transition `k`'s reward and costs) the
+    /// discounted rewards and costs of the rest of its n-step window, pushes the window's
+    /// length to `out.steps` and returns the window's last transition.
+    fn n_step_window(&self, k: usize, out: &mut Minibatch) -> usize {
+        let NStep {
+            n,
+            gamma,
+            cost_gamma,
+        } = self.returns;
+        // push_step's instance stride; a buffer filled by `push` has one-step episodes.
+        let stride = self.open.len();
+        let (mut last, mut m) = (k, 1);
+        if n > 1 && stride > 0 {
+            let c = self.num_costs;
+            let row = out.rewards.len() - 1;
+            while m < n && !self.terminated[last] && !self.truncated[last] {
+                let Some(next) = self.slot_offset(last, stride as i64) else {
+                    break; // the episode's newest stored step
+                };
+                if self.episode_t[next] != self.episode_t[last] + 1 {
+                    break; // overwritten by a later episode
+                }
+                out.rewards[row] += (gamma.powi(m as i32) as f32) * self.rewards[next];
+                let gc = cost_gamma.powi(m as i32) as f32;
+                for j in 0..c {
+                    out.costs[row * c + j] += gc * self.costs[next * c + j];
+                }
+                (last, m) = (next, m + 1);
+            }
+        }
+        out.steps.push(m as u32);
+        last
     }
 }
 
@@ -597,6 +689,164 @@ mod tests {
                 assert_eq!(mb.costs, [1.0]);
                 assert_eq!(mb.actions, [0.2]);
             }
+        }
+    }
+
+    /// Two instances, 5 steps: instance 0 terminates at its step 2 (then runs a new episode
+    /// of 2 steps), instance 1 is truncated at step 3 and runs on once. Rewards encode
+    /// (instance, step) as 10·i + t + 1, costs the same + 100, obs 2-D = (step, instance).
+    fn n_step_buffer(n: usize, capacity: usize) -> ReplayBuffer {
+        let mut buf = ReplayBuffer::new(capacity, 2, 1, 1);
+        buf.returns = NStep {
+            n,
+            gamma: 0.5,
+            cost_gamma: 0.25,
+        };
+        let ends: [[(bool, bool); 2]; 5] = [
+            [(false, false), (false, false)],
+            [(false, false), (false, false)],
+            [(true, false), (false, false)],
+            [(false, false), (false, true)],
+            [(false, false), (false, false)],
+        ];
+        for (t, end) in ends.iter().enumerate() {
+            let mut b = batch(2);
+            let obs: Vec<f32> = (0..2).flat_map(|i| [t as f32, i as f32]).collect();
+            b.obs = (0..2).flat_map(|i| [t as f32 + 1.0, i as f32]).collect();
+            for (i, &(terminated, truncated)) in end.iter().enumerate() {
+                b.rewards[i] = (10 * i + t + 1) as f32;
+                b.costs[i] = b.rewards[i] + 100.0;
+                (b.terminated[i], b.truncated[i]) = (terminated, truncated);
+                if terminated || truncated {
+                    b.has_final[i] = true;
+                    b.final_obs[i * 2..i * 2 + 2].copy_from_slice(&[-1.0, i as f32]);
+                }
+            }
+            buf.push_step(&obs, &[0.0, 0.0], &b);
+        }
+        buf
+    }
+
+    /// The windows of `n_step_buffer` by hand: for every slot, (reward, cost, steps, next obs
+    /// x, terminated) of its n-step window.
+    #[test]
+    fn n_step_windows_sum_their_episode_and_stop_at_its_end() {
+        let buf = n_step_buffer(3, 64);
+        let mut mb = Minibatch::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let r = |i: usize, t: usize| (10 * i + t + 1) as f32;
+        // slot = 2·t + i. Expected (reward, cost, m, next_obs[0], terminated).
+        let want = |k: usize| -> (f32, f32, u32, f32, f32) {
+            let (t, i) = (k / 2, k % 2);
+            let c = |i, t| r(i, t) + 100.0;
+            match (i, t) {
+                // instance 0: steps 0, 1, 2 (terminates), then 3, 4 of a new episode.
+                (0, 0) => (
+                    r(0, 0) + 0.5 * r(0, 1) + 0.25 * r(0, 2),
+                    c(0, 0) + 0.25 * c(0, 1) + 0.0625 * c(0, 2),
+                    3,
+                    -1.0,
+                    1.0,
+                ),
+                (0, 1) => (
+                    r(0, 1) + 0.5 * r(0, 2),
+                    c(0, 1) + 0.25 * c(0, 2),
+                    2,
+                    -1.0,
+                    1.0,
+                ),
+                (0, 2) => (r(0, 2), c(0, 2), 1, -1.0, 1.0),
+                (0, 3) => (
+                    r(0, 3) + 0.5 * r(0, 4),
+                    c(0, 3) + 0.25 * c(0, 4),
+                    2,
+                    5.0,
+                    0.0,
+                ),
+                (0, 4) => (r(0, 4), c(0, 4), 1, 5.0, 0.0),
+                // instance 1: steps 0..=3 (truncated at 3: bootstrap from the final obs), 4.
+                (1, 0) => (
+                    r(1, 0) + 0.5 * r(1, 1) + 0.25 * r(1, 2),
+                    c(1, 0) + 0.25 * c(1, 1) + 0.0625 * c(1, 2),
+                    3,
+                    3.0,
+                    0.0,
+                ),
+                (1, 1) => (
+                    r(1, 1) + 0.5 * r(1, 2) + 0.25 * r(1, 3),
+                    c(1, 1) + 0.25 * c(1, 2) + 0.0625 * c(1, 3),
+                    3,
+                    -1.0,
+                    0.0,
+                ),
+                (1, 2) => (
+                    r(1, 2) + 0.5 * r(1, 3),
+                    c(1, 2) + 0.25 * c(1, 3),
+                    2,
+                    -1.0,
+                    0.0,
+                ),
+                (1, 3) => (r(1, 3), c(1, 3), 1, -1.0, 0.0),
+                (1, 4) => (r(1, 4), c(1, 4), 1, 5.0, 0.0),
+                _ => unreachable!(),
+            }
+        };
+        buf.sample(400, &mut rng, &mut mb);
+        let mut seen = [false; 10];
+        for row in 0..mb.len {
+            let k = mb.her_rows[row];
+            seen[k] = true;
+            let (reward, cost, m, next_x, done) = want(k);
+            assert_eq!(mb.rewards[row], reward, "slot {k}");
+            assert_eq!(mb.costs[row], cost, "slot {k}");
+            assert_eq!(mb.steps[row], m, "slot {k}");
+            assert_eq!(mb.next_obs[row * 2], next_x, "slot {k}");
+            assert_eq!(mb.next_obs[row * 2 + 1], (k % 2) as f32, "slot {k}");
+            assert_eq!(mb.terminated[row], done, "slot {k}");
+        }
+        assert!(seen.iter().all(|&s| s), "every slot drawn");
+        // The bootstrap weight is γ^m·(1 − terminated).
+        for (row, w) in mb.bootstrap(0.5).iter().enumerate() {
+            let want = 0.5f32.powi(mb.steps[row] as i32) * (1.0 - mb.terminated[row]);
+            assert_eq!(*w, want);
+        }
+    }
+
+    /// One step is the one-step minibatch exactly, and a ring that overwrote an episode's
+    /// start never sums into the next episode's slots.
+    #[test]
+    fn one_step_is_the_plain_minibatch_and_the_ring_keeps_windows_inside_an_episode() {
+        let (one, mut plain) = (n_step_buffer(1, 64), n_step_buffer(3, 64));
+        plain.returns.n = 1;
+        let (mut a, mut b) = (Minibatch::default(), Minibatch::default());
+        one.sample(50, &mut ChaCha8Rng::seed_from_u64(2), &mut a);
+        plain.sample(50, &mut ChaCha8Rng::seed_from_u64(2), &mut b);
+        assert_eq!(
+            (&a.rewards, &a.costs, &a.next_obs),
+            (&b.rewards, &b.costs, &b.next_obs)
+        );
+        assert!(a.steps.iter().all(|&m| m == 1));
+        assert_eq!(
+            a.bootstrap(0.99),
+            a.terminated
+                .iter()
+                .map(|t| 0.99f32 * (1.0 - t))
+                .collect::<Vec<_>>()
+        );
+        // Capacity 6 keeps slots of steps 2..=4 only; windows still end where their episode
+        // ends, and the newest step sums nothing after it.
+        let ring = n_step_buffer(3, 6);
+        let mut mb = Minibatch::default();
+        ring.sample(200, &mut ChaCha8Rng::seed_from_u64(3), &mut mb);
+        for row in 0..mb.len {
+            let obs_t = mb.obs[row * 2] as usize;
+            let inst = mb.obs[row * 2 + 1] as usize;
+            let expect_m = match (inst, obs_t) {
+                (0, 2) | (0, 4) | (1, 3) | (1, 4) => 1,
+                (0, 3) | (1, 2) => 2,
+                other => panic!("slot of step {other:?} should have been overwritten"),
+            };
+            assert_eq!(mb.steps[row], expect_m, "instance {inst} step {obs_t}");
         }
     }
 

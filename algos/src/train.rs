@@ -17,7 +17,7 @@ use crate::config::Config;
 use crate::constraint::Constraints;
 use crate::nets::{save_params, Act, DEVICE};
 use crate::normalize::RunningNorm;
-use crate::replay::{Her, ReplayBuffer};
+use crate::replay::{Her, NStep, ReplayBuffer};
 use crate::rollout::{mean, Collector, EpisodeStats};
 use crate::shield::{Shield, ShieldCounts};
 use crate::Result;
@@ -275,13 +275,14 @@ impl Trainer {
                 update_every,
                 gradient_steps,
                 reward_scale,
+                returns,
             } => self.replay_epoch(
                 &mut stats,
                 capacity,
                 warmup_steps,
                 update_every,
                 gradient_steps,
-                reward_scale,
+                (reward_scale, returns),
             )?,
         };
         let rollout_time = start.elapsed().as_secs_f64() - update_time;
@@ -362,7 +363,7 @@ impl Trainer {
         warmup_steps: u64,
         update_every: usize,
         gradient_steps: usize,
-        reward_scale: f32,
+        (reward_scale, returns): (f32, NStep),
     ) -> Result<(u64, UpdateReport, f64)> {
         let t = self.cfg.horizon();
         let n = self.cfg.num_envs;
@@ -370,6 +371,7 @@ impl Trainer {
         let buffer = self.replay.get_or_insert_with(|| {
             let mut b = ReplayBuffer::for_spec(capacity, &spec);
             b.reward_scale = reward_scale;
+            b.returns = returns;
             b
         });
         let mut reports = ReportMean::default();
@@ -603,7 +605,7 @@ pub fn evaluate(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::OnPolicyConfig;
+    use crate::config::{OffPolicyConfig, OnPolicyConfig};
     use crate::constraint::Constraint;
     use hardline_envs::Registry;
     use serde_json::json;
@@ -699,6 +701,42 @@ mod tests {
             t.periodic_eval().unwrap().unwrap().ep_return,
             again.ep_return
         );
+    }
+
+    /// n-step targets reach the trainer's buffer: SAC-Lag with `n_step` 3 trains (its critic
+    /// loss differs from the one-step run's on the same draws from the first update), and
+    /// `n_step` 1 is the one-step run bit for bit.
+    #[test]
+    fn n_step_returns_reach_the_replay_buffer() {
+        let run = |n_step: usize| {
+            let cfg = Config {
+                env: "hazard-point-v0".into(),
+                algo: "sac-lag".into(),
+                constraints: vec![Constraint::on_channel(0, 5.0)],
+                steps: 400,
+                num_envs: 2,
+                off_policy: OffPolicyConfig {
+                    steps_per_epoch: 200,
+                    warmup_steps: 100,
+                    batch_size: 16,
+                    hidden: vec![8],
+                    n_step,
+                    ..OffPolicyConfig::default()
+                },
+                ..Config::default()
+            };
+            let env = Registry::builtin()
+                .make_vec(&cfg.env, &serde_json::Value::Null, cfg.num_envs)
+                .unwrap();
+            let mut t = Trainer::new(cfg, Box::new(env)).unwrap();
+            (0..2)
+                .map(|_| t.epoch().unwrap().critic_loss)
+                .collect::<Vec<_>>()
+        };
+        let (one, default, three) = (run(1), run(1), run(3));
+        assert_eq!(one, default);
+        assert!(three.iter().all(|l| l.is_finite()));
+        assert_ne!(one, three);
     }
 
     /// A metric the env does not have is null in metrics.jsonl (cartpole has no success).

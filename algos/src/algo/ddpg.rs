@@ -164,6 +164,7 @@ impl DeterministicNets {
             update_every: self.cfg.update_every,
             gradient_steps: self.cfg.update_every * self.cfg.updates_per_step,
             reward_scale: self.cfg.reward_scale as f32,
+            returns: self.cfg.returns(),
         }
     }
 
@@ -184,7 +185,7 @@ impl DeterministicNets {
         for q in &self.q[1..] {
             q_next = q_next.minimum(&q.target.q_frozen(&b.next_obs, next_action)?)?;
         }
-        td_target(&b.rewards, &b.terminated, self.cfg.gamma, &q_next)
+        td_target(&b.rewards, &b.bootstrap(self.cfg.gamma)?, &q_next)
     }
 
     /// The actor's loss at a = μ(s): mean[−Q_0(s, a) + Σ_c λ_c·Q_c(s, a)]/(1 + Σ_c λ_c), the

@@ -32,7 +32,7 @@ use super::{AlgoEntry, Algorithm, Collection, UpdateInput, UpdateReport};
 use crate::config::{Config, DqnConfig};
 use crate::fastnet::{Adam, Dense, FlatParams, Tape};
 use crate::nets::{Act, Activation, Mlp, Params};
-use crate::replay::{Minibatch, Sampler};
+use crate::replay::{Minibatch, NStep, Sampler};
 use crate::Result;
 
 pub(super) const ENTRY: AlgoEntry = AlgoEntry {
@@ -286,6 +286,11 @@ impl Algorithm for Dqn {
             update_every: self.cfg.train_freq,
             gradient_steps: self.cfg.gradient_steps,
             reward_scale: 1.0,
+            returns: NStep {
+                n: 1,
+                gamma: self.cfg.gamma,
+                cost_gamma: self.cfg.gamma,
+            },
         }
     }
     fn policy(&self) -> &dyn Act {

@@ -15,7 +15,7 @@ use rand_chacha::ChaCha8Rng;
 use crate::config::Config;
 use crate::constraint::Constraints;
 use crate::nets::{Act, ActorCritic, Params};
-use crate::replay::{Her, ReplayBuffer, Sampler};
+use crate::replay::{Her, NStep, ReplayBuffer, Sampler};
 use crate::rollout::{EpisodeStats, Rollout};
 use crate::Result;
 
@@ -69,13 +69,15 @@ pub enum Collection {
     /// the instances step past `update_every` (it is not a multiple of their number), the
     /// gradient steps scale with the env steps taken: ⌊pending × gradient_steps /
     /// update_every⌋.
-    /// `reward_scale` multiplies every reward as it is stored (and HER's recomputed ones).
+    /// `reward_scale` multiplies every reward as it is stored (and HER's recomputed ones);
+    /// `returns` says how many steps a sampled transition sums, with the algorithm's discounts.
     Replay {
         capacity: usize,
         warmup_steps: u64,
         update_every: usize,
         gradient_steps: usize,
         reward_scale: f32,
+        returns: NStep,
     },
 }
 

@@ -128,6 +128,7 @@ impl SacNets {
             update_every: self.cfg.update_every,
             gradient_steps: self.cfg.update_every * self.cfg.updates_per_step,
             reward_scale: self.cfg.reward_scale as f32,
+            returns: self.cfg.returns(),
         }
     }
 
@@ -195,7 +196,7 @@ impl SacNets {
             .q_frozen(&b.next_obs, &next_a)?
             .minimum(&self.q[1].target.q_frozen(&b.next_obs, &next_a)?)?
             .sub(&next_logp.affine(alpha, 0.0)?)?;
-        let y = td_target(&b.rewards, &b.terminated, self.cfg.gamma, &q_next)?;
+        let y = td_target(&b.rewards, &b.bootstrap(self.cfg.gamma)?, &q_next)?;
         let mut critic_loss = Tensor::new(0f32, &DEVICE)?;
         for q in &self.q {
             critic_loss = critic_loss.add(&td_loss(&q.online, &b.obs, &b.actions, &y)?)?;

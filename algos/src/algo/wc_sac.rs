@@ -138,7 +138,7 @@ pub fn gaussian_targets(
     v_next: &Tensor,
     q_now: &Tensor,
 ) -> Result<(Tensor, Tensor)> {
-    let q_hat = td_target(cost, terminated, gamma, q_next)?;
+    let q_hat = td_target(cost, &terminated.affine(-gamma, gamma)?, q_next)?;
     let tail = cost
         .mul(q_next)?
         .affine(2.0 * gamma, 0.0)?

@@ -187,6 +187,68 @@ fn steps_counted(http: SocketAddr, env: &str) -> Result<u64, String> {
         .map_err(|e| format!("{key}: {e}"))
 }
 
+/// CPU time of process `pid` so far (user, system) and its context switches (voluntary,
+/// involuntary), from `/proc`; `None` where `/proc` is not Linux's.
+#[derive(Clone, Copy, Default)]
+struct Usage {
+    user_s: f64,
+    system_s: f64,
+    voluntary: u64,
+    involuntary: u64,
+}
+
+fn usage(pid: &str) -> Option<Usage> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // Fields after the parenthesised command name, which may itself hold spaces.
+    let rest: Vec<&str> = stat.rsplit_once(')')?.1.split_whitespace().collect();
+    // utime and stime are fields 14 and 15 of proc(5), 12 and 13 after the name; the clock
+    // tick is 100 Hz on every Linux this runs on (sysconf(_SC_CLK_TCK)).
+    let ticks = |i: usize| rest.get(i)?.parse::<f64>().ok().map(|t| t / 100.0);
+    // Context switches are counted per thread: sum them over the process's threads.
+    let (mut voluntary, mut involuntary) = (0, 0);
+    for task in std::fs::read_dir(format!("/proc/{pid}/task"))
+        .ok()?
+        .flatten()
+    {
+        let status = std::fs::read_to_string(task.path().join("status")).unwrap_or_default();
+        let field = |key: &str| {
+            status
+                .lines()
+                .find_map(|l| l.strip_prefix(key))
+                .and_then(|v| v.trim().parse::<u64>().ok())
+                .unwrap_or(0)
+        };
+        voluntary += field("voluntary_ctxt_switches:");
+        involuntary += field("nonvoluntary_ctxt_switches:");
+    }
+    Some(Usage {
+        user_s: ticks(11)?,
+        system_s: ticks(12)?,
+        voluntary,
+        involuntary,
+    })
+}
+
+/// "server CPU … µs/step" for the stepping phase, per side.
+fn cpu_line(who: &str, before: Option<Usage>, after: Option<Usage>, steps: usize) -> String {
+    match (before, after) {
+        (Some(b), Some(a)) => {
+            let per = |x: f64| x * 1e6 / steps.max(1) as f64;
+            format!(
+                "{who} CPU {:.1} µs/step (user {:.1}, system {:.1}), context switches {:.2}/step \
+                 (voluntary {:.2}, involuntary {:.2})",
+                per(a.user_s - b.user_s + a.system_s - b.system_s),
+                per(a.user_s - b.user_s),
+                per(a.system_s - b.system_s),
+                (a.voluntary + a.involuntary - b.voluntary - b.involuntary) as f64 / steps as f64,
+                (a.voluntary - b.voluntary) as f64 / steps as f64,
+                (a.involuntary - b.involuntary) as f64 / steps as f64,
+            )
+        }
+        _ => format!("{who} CPU: not measured (no /proc for it)"),
+    }
+}
+
 fn loadavg() -> String {
     std::fs::read_to_string("/proc/loadavg")
         .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
@@ -206,7 +268,7 @@ fn main() {
 
 fn run() -> Result<bool, String> {
     let a = parse_args()?;
-    let (_server, grpc, http) = match (&a.grpc, a.http) {
+    let (server, grpc, http) = match (&a.grpc, a.http) {
         (Some(g), Some(h)) => (None, g.clone(), h),
         (None, None) => {
             let exe = std::env::current_exe().map_err(|e| e.to_string())?;
@@ -230,6 +292,10 @@ fn run() -> Result<bool, String> {
         .build()
         .map_err(|e| e.to_string())?;
     let load_before = loadavg();
+    // The server's CPU is measured only where this process started it (its pid is known).
+    let server_pid = server.as_ref().map(|s| s.pid().to_string());
+    let server_usage = || server_pid.as_deref().and_then(usage);
+    let (mut server_before, mut client_before) = (None, None);
     // Everyone connects and makes a handle, then all step at once.
     let barrier = Arc::new(tokio::sync::Barrier::new(a.clients + 1));
     let (seen, wall) = runtime.block_on(async {
@@ -245,6 +311,8 @@ fn run() -> Result<bool, String> {
             })
             .collect();
         barrier.wait().await;
+        server_before = server_usage();
+        client_before = usage("self");
         let t0 = Instant::now();
         let mut seen = Vec::with_capacity(a.clients);
         for t in tasks {
@@ -252,6 +320,7 @@ fn run() -> Result<bool, String> {
         }
         Ok::<_, String>((seen, t0.elapsed()))
     })?;
+    let (server_after, client_after) = (server_usage(), usage("self"));
     let load_after = loadavg();
     let counted = steps_counted(http, &a.env)? - counted_before;
     let mut latencies: Vec<u32> = Vec::with_capacity(a.clients * a.steps);
@@ -294,6 +363,14 @@ fn run() -> Result<bool, String> {
         pct(0.5),
         pct(0.99),
         pct(1.0),
+    );
+    // Both sides' CPU over the stepping phase, per env-step (the client's includes its resets
+    // and the digests, a few µs): whether many connections cost the server more per step.
+    let steps_done = latencies.len();
+    println!(
+        "{}; {}",
+        cpu_line("server", server_before, server_after, steps_done),
+        cpu_line("client", client_before, client_after, steps_done)
     );
     Ok(matched == a.clients && failed == 0 && counted == expected)
 }
