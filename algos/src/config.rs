@@ -1,14 +1,15 @@
 //! The run config: the run's own keys at the top, then one table per part of the learner
 //! (`[on_policy]`, `[ppo]`, `[lagrange]`, `[pid_lag]`, `[trust_region]`, `[cpo]`,
-//! `[pg_penalty]`, `[off_policy]`, `[sac]`, `[sac_lag]`, `[wc_sac]`, `[ddpg]`, `[td3]`,
-//! `[ddpg_lag]`, `[dqn]`, `[her]`, `[shield]`). An algorithm reads the tables it names in its
+//! `[pg_penalty]`, `[off_policy]`, `[sac]`, `[sac_lag]`, `[wc_sac]`, `[cvpo]`, `[ddpg]`,
+//! `[td3]`, `[ddpg_lag]`, `[dqn]`, `[her]`, `[shield]`). An algorithm reads the tables it names in its
 //! registry entry ([`crate::algo::REGISTRY`]); the others are kept in `config.json` but unused.
 //!
 //! Defaults follow OmniSafe's on-policy configs (`omnisafe/configs/on-policy/{PPO,PPOLag,
 //! CPPOPID,TRPO,CPO}.yaml`, summarised with their sources in `docs/algorithms.md`) except
 //! where a key's comment says otherwise; the off-policy tables follow OmniSafe's
 //! `configs/off-policy/{SAC,SACLag,DDPG,TD3,DDPGLag,TD3Lag}.yaml` and Stable-Baselines3's `SAC`
-//! (§1.1, §SAC, §TD3 and §DDPG), `[wc_sac]` the original WC-SAC code (§WC-SAC).
+//! (§1.1, §SAC, §TD3 and §DDPG), `[wc_sac]` the original WC-SAC code (§WC-SAC), `[cvpo]`
+//! FSRL's `CVPO` (§CVPO).
 
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
@@ -56,6 +57,7 @@ pub struct Config {
     pub sac: SacConfig,
     pub sac_lag: OffPolicyLagConfig,
     pub wc_sac: WcSacConfig,
+    pub cvpo: CvpoConfig,
     pub ddpg: DdpgConfig,
     pub td3: Td3Config,
     pub ddpg_lag: OffPolicyLagConfig,
@@ -93,6 +95,7 @@ impl Default for Config {
             sac: SacConfig::default(),
             sac_lag: OffPolicyLagConfig::default(),
             wc_sac: WcSacConfig::default(),
+            cvpo: CvpoConfig::default(),
             ddpg: DdpgConfig::default(),
             td3: Td3Config::default(),
             ddpg_lag: OffPolicyLagConfig::default(),
@@ -476,6 +479,49 @@ impl Default for WcSacConfig {
     }
 }
 
+/// `[cvpo]`: CVPO's E-step and M-step (Liu et al. 2022; the defaults of FSRL's
+/// `fsrl/policy/cvpo.py`, `docs/algorithms.md` §CVPO). The critics, buffer, discounts, τ,
+/// n-step and learning rates are `[off_policy]`'s; FSRL's own choices for those differ
+/// (τ 0.05, n_step 2, 128×128 networks, actor lr 5e-4, critic lr 1e-3, γ 0.97 on Bullet) and
+/// are set in a run config that wants them (`docs/algorithms.md` §CVPO).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CvpoConfig {
+    /// K, the actions sampled from π_old per state for the E-step (`sample_act_num` 16).
+    /// Valid: 1..=1024.
+    pub sample_act_num: usize,
+    /// ε, the KL bound of the non-parametric q against π_old (`estep_kl` 0.02). Valid: > 0.
+    pub estep_kl: f64,
+    /// Adam's rate for the E-step duals η and λ (`estep_dual_lr` 0.02). Valid: > 0.
+    pub estep_dual_lr: f64,
+    /// The duals are clamped to [1e-6, estep_dual_max] (`estep_dual_max` 20). Valid: > 1e-6.
+    pub estep_dual_max: f64,
+    /// ε_μ and ε_σ, the M-step's decoupled KL bounds on the mean and on the standard deviation
+    /// (`mstep_kl_mu` 0.005, `mstep_kl_std` 0.0005). Valid: > 0.
+    pub mstep_kl_mu: f64,
+    pub mstep_kl_std: f64,
+    /// Adam's rate for the M-step duals α_μ, α_σ, which restart at 0 every gradient step
+    /// (`mstep_dual_lr` 0.1). Valid: > 0.
+    pub mstep_dual_lr: f64,
+    /// α_μ, α_σ are clipped to [0, mstep_dual_max] (`mstep_dual_max` 0.5). Valid: ≥ 0.
+    pub mstep_dual_max: f64,
+}
+
+impl Default for CvpoConfig {
+    fn default() -> Self {
+        Self {
+            sample_act_num: 16,
+            estep_kl: 0.02,
+            estep_dual_lr: 0.02,
+            estep_dual_max: 20.0,
+            mstep_kl_mu: 0.005,
+            mstep_kl_std: 0.0005,
+            mstep_dual_lr: 0.1,
+            mstep_dual_max: 0.5,
+        }
+    }
+}
+
 /// `[ddpg]`: the deterministic actor's exploration, read by `ddpg`, `td3` and their
 /// Lagrangians (OmniSafe `DDPG.yaml` and `TD3.yaml`: `exploration_noise` 0.1; Fujimoto et al.
 /// 2018 `expl_noise` 0.1).
@@ -672,6 +718,30 @@ impl Config {
                  a one-step recursion (docs/algorithms.md §WC-SAC)"
             );
         }
+        let cv = &self.cvpo;
+        anyhow::ensure!(
+            (1..=1024).contains(&cv.sample_act_num),
+            "cvpo.sample_act_num must be in 1..=1024, got {}",
+            cv.sample_act_num
+        );
+        for (key, v, min) in [
+            ("cvpo.estep_kl", cv.estep_kl, 0.0),
+            ("cvpo.estep_dual_lr", cv.estep_dual_lr, 0.0),
+            ("cvpo.estep_dual_max", cv.estep_dual_max, 1e-6),
+            ("cvpo.mstep_kl_mu", cv.mstep_kl_mu, 0.0),
+            ("cvpo.mstep_kl_std", cv.mstep_kl_std, 0.0),
+            ("cvpo.mstep_dual_lr", cv.mstep_dual_lr, 0.0),
+        ] {
+            anyhow::ensure!(
+                v.is_finite() && v > min,
+                "{key} must be finite and > {min}, got {v}"
+            );
+        }
+        anyhow::ensure!(
+            cv.mstep_dual_max.is_finite() && cv.mstep_dual_max >= 0.0,
+            "cvpo.mstep_dual_max must be finite and ≥ 0, got {}",
+            cv.mstep_dual_max
+        );
         anyhow::ensure!(self.sac.alpha_init > 0.0, "sac.alpha_init must be > 0");
         anyhow::ensure!(self.sac_lag.window >= 1, "sac_lag.window must be ≥ 1");
         anyhow::ensure!(self.ddpg_lag.window >= 1, "ddpg_lag.window must be ≥ 1");

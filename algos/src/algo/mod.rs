@@ -20,6 +20,7 @@ use crate::rollout::{EpisodeStats, Rollout};
 use crate::Result;
 
 mod cpo;
+mod cvpo;
 mod ddpg;
 mod ddpg_lag;
 mod dqn;
@@ -36,6 +37,7 @@ mod trpo_lag;
 mod wc_sac;
 
 pub use cpo::{cpo_step, Cpo};
+pub use cvpo::Cvpo;
 pub use ddpg::{Ddpg, DeterministicNets, DeterministicOptions};
 pub use ddpg_lag::DdpgLag;
 pub use dqn::{Dqn, EpsilonGreedy};
@@ -229,6 +231,7 @@ pub const REGISTRY: &[AlgoEntry] = &[
     sac::ENTRY,
     sac_lag::ENTRY,
     wc_sac::ENTRY,
+    cvpo::ENTRY,
     td3::ENTRY,
     td3_lag::ENTRY,
     ddpg::ENTRY,

@@ -39,7 +39,7 @@ pub(super) const ENTRY: AlgoEntry = AlgoEntry {
 };
 
 /// The horizon of d_step when the env declares none: the original's `max_ep_len` default.
-const DEFAULT_HORIZON: u32 = 1000;
+pub(super) const DEFAULT_HORIZON: u32 = 1000;
 /// V_c and V̂_c are clipped to this range (the original's `tf.clip_by_value(…, 1e-8, 1e8)`).
 const VAR_MIN: f64 = 1e-8;
 const VAR_MAX: f64 = 1e8;
