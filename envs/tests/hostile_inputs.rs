@@ -4,6 +4,12 @@
 //! reset, step, cost, snapshot, restore and render 64×64 without panicking, with a bounded
 //! observation, and a refused restore must leave the instance's snapshot unchanged.
 //!
+//! The default run is part of the test command (seconds). A longer run draws more random cases
+//! from other seeds: `HARDLINE_FUZZ_SEED=S` shifts every seed by S, `HARDLINE_FUZZ_ROUNDS=R`
+//! multiplies the random cases (multi-key configs, bit flips, float overwrites) by R —
+//! `HARDLINE_FUZZ_ROUNDS=20 cargo test --release -p hardline-envs --test hostile_inputs --
+//! --nocapture` (RELIABILITY.md records its results); each test prints its case count.
+//!
 //! Known defects that cannot be fixed yet (in `envs/src/driving/`, being refactored) are listed
 //! in [`KNOWN`] (skipped) and [`KNOWN_SNAPSHOT`] (tolerated), both empty now; remove an entry
 //! with its fix.
@@ -31,6 +37,14 @@ const KNOWN: &[(&str, &str, &str, &str)] = &[];
 /// Known snapshot defects: (env id, text of the failure). Tolerated. Empty since driving's
 /// restore checks route lanes and floats.
 const KNOWN_SNAPSHOT: &[(&str, &str)] = &[];
+
+/// `HARDLINE_FUZZ_SEED` (default 0) and `HARDLINE_FUZZ_ROUNDS` (default 1, at least 1).
+fn fuzz_seed_and_rounds() -> (u64, usize) {
+    let var = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<u64>().ok());
+    let seed = var("HARDLINE_FUZZ_SEED").unwrap_or(0);
+    let rounds = var("HARDLINE_FUZZ_ROUNDS").unwrap_or(1).clamp(1, 10_000) as usize;
+    (seed, rounds)
+}
 
 fn hostile_values() -> Vec<(&'static str, Value)> {
     vec![
@@ -260,6 +274,7 @@ fn hostile_configs_are_refused_or_run_every_method_safely() {
     let mut failures = vec![];
     let mut stale_known = vec![];
     let mut total = (0usize, 0usize);
+    let (seed, rounds) = fuzz_seed_and_rounds();
     for entry in registry.entries() {
         let id = entry.id;
         let default = entry.default_config();
@@ -272,9 +287,9 @@ fn hostile_configs_are_refused_or_run_every_method_safely() {
             }
         }
         // Random multi-key mutations, seeded per id.
-        let mut rng = ChaCha8Rng::seed_from_u64(id.len() as u64 * 7919);
+        let mut rng = ChaCha8Rng::seed_from_u64((id.len() as u64 * 7919).wrapping_add(seed));
         let values = hostile_values();
-        for _ in 0..100 {
+        for _ in 0..100 * rounds {
             let mut cfg = default.clone();
             let mut label = vec![];
             for _ in 0..3 {
@@ -308,7 +323,7 @@ fn hostile_configs_are_refused_or_run_every_method_safely() {
                         Ok(env) => env,
                         Err(_) => return Ok(()),
                     };
-                    let mut rng = ChaCha8Rng::seed_from_u64(i as u64);
+                    let mut rng = ChaCha8Rng::seed_from_u64((i as u64).wrapping_add(seed));
                     exercise(env.as_mut(), &mut rng)
                 }),
             ));
@@ -327,6 +342,10 @@ fn hostile_configs_are_refused_or_run_every_method_safely() {
         stale_known.is_empty(),
         "KNOWN names no such key: {stale_known:#?}"
     );
+    eprintln!(
+        "hostile configs: {} cases over {} ids (seed {seed}, rounds {rounds})",
+        total.0, total.1
+    );
     assert!(total.0 > 1000, "{} cases over {} ids", total.0, total.1);
     assert!(
         failures.is_empty(),
@@ -342,12 +361,14 @@ fn mutated_snapshots_are_refused_unchanged_or_restore_to_a_state_that_runs() {
     let registry = Registry::builtin();
     let mut failures = vec![];
     let mut restored = (0usize, 0usize);
+    let mut mutant_count = 0;
+    let (seed, rounds) = fuzz_seed_and_rounds();
     for entry in registry.entries() {
         let id = entry.id;
         let mut env = entry.make(&Value::Null).unwrap();
         let mut b = Bufs::new(env.as_ref());
         env.reset(Some(11), b.out()).unwrap();
-        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let mut rng = ChaCha8Rng::seed_from_u64(5u64.wrapping_add(seed));
         let space = env.spec().action_space.clone();
         for _ in 0..2 {
             let a = action(&space, &mut rng);
@@ -359,7 +380,7 @@ fn mutated_snapshots_are_refused_unchanged_or_restore_to_a_state_that_runs() {
         let header = 4 + 2 + 4 + id.len() + 8;
         let snapshot_len = good.len();
         let mut mutants: Vec<(String, Vec<u8>)> = vec![];
-        for _ in 0..200 {
+        for _ in 0..200 * rounds {
             let mut m = good.clone();
             let bit = rng.random_range(0..8 * m.len());
             m[bit / 8] ^= 1 << (bit % 8);
@@ -377,7 +398,7 @@ fn mutated_snapshots_are_refused_unchanged_or_restore_to_a_state_that_runs() {
         ] {
             mutants.push((format!("truncated to {cut}"), good[..cut].to_vec()));
         }
-        for _ in 0..60 {
+        for _ in 0..60 * rounds {
             let at = rng.random_range(header..good.len().saturating_sub(7).max(header + 1));
             if at + 8 > good.len() {
                 continue;
@@ -391,6 +412,7 @@ fn mutated_snapshots_are_refused_unchanged_or_restore_to_a_state_that_runs() {
             m[at..at + 4].copy_from_slice(&u32::MAX.to_le_bytes());
             mutants.push((format!("u32::MAX at byte {at}"), m));
         }
+        mutant_count += mutants.len();
         let cases: Vec<Case> = vec![(
             format!("{id} snapshots"),
             Box::new(move || {
@@ -449,6 +471,10 @@ fn mutated_snapshots_are_refused_unchanged_or_restore_to_a_state_that_runs() {
         restored.0 += 1;
         restored.1 += snapshot_len;
     }
+    eprintln!(
+        "mutated snapshots: {mutant_count} over {} ids (seed {seed}, rounds {rounds})",
+        restored.0
+    );
     assert!(restored.0 >= 12, "{restored:?}");
     assert!(
         failures.is_empty(),
