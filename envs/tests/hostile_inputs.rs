@@ -54,6 +54,12 @@ fn hostile_values() -> Vec<(&'static str, Value)> {
         ("1e300", json!(1e300)),
         ("-1e300", json!(-1e300)),
         ("1e-300", json!(1e-300)),
+        // The smallest subnormal: 1/x overflows (the coverage-guided fuzz found dvml's
+        // wheel_radius here).
+        ("5e-324", json!(5e-324)),
+        // A finite interval far outside any physical one (the coverage-guided fuzz found the
+        // driving ids' steering_range here).
+        ("[-1e18, 1]", json!([-1e18, 1.0])),
         ("\"NaN\"", json!("NaN")),
         ("2^31", json!(1_u64 << 31)),
         ("2^63", json!(1_u64 << 63)),

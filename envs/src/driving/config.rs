@@ -336,9 +336,11 @@ impl Default for DiscreteMetaConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ContinuousConfig {
-    /// `null` (default) is `ACCELERATION_RANGE = (−5, 5)` m/s².
+    /// `null` (default) is `ACCELERATION_RANGE = (−5, 5)` m/s². Valid: two different numbers
+    /// within ±1e6.
     pub acceleration_range: Option<[f64; 2]>,
-    /// `null` (default) is `STEERING_RANGE = (−π/4, π/4)` rad.
+    /// `null` (default) is `STEERING_RANGE = (−π/4, π/4)` rad. Valid: two different numbers
+    /// within ±1e6.
     pub steering_range: Option<[f64; 2]>,
     /// Sets the ego's MIN/MAX_SPEED when given. Default `null`.
     pub speed_range: Option<[f64; 2]>,
@@ -657,8 +659,18 @@ fn continuous_common(
         ("action.steering_range", steer),
     ] {
         if let Some([lo, hi]) = r {
-            if !(lo.is_finite() && hi.is_finite() && lo != hi) {
-                return Err(invalid(k, "must be two finite, different numbers"));
+            // Within the driving configs' ±MAX_MAGNITUDE like every other number: the action is
+            // kept in the vehicle's state, which a snapshot must be able to hold (a steering
+            // range of ±1e18 passed the old finiteness check — found by the coverage-guided
+            // fuzz, `fuzz/`).
+            let inside = |x: f64| x.is_finite() && x.abs() <= MAX_MAGNITUDE;
+            if !(inside(lo) && inside(hi) && lo != hi) {
+                return Err(invalid(
+                    k,
+                    format!(
+                        "must be two different numbers within ±{MAX_MAGNITUDE:e}, got [{lo}, {hi}]"
+                    ),
+                ));
             }
         }
     }

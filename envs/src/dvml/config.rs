@@ -329,7 +329,9 @@ pub struct MachineConfig {
     /// Valid: (0, 100].
     pub castor_track: f64,
     /// Driven wheel radius r, m. 0.15 (§4.1, \[recalled\] 0.25–0.38 m tyres).
-    /// Valid: (0, 10].
+    /// Valid: [0.001, 10] (the dynamics divide by r and r²; below a millimetre no machine has
+    /// a wheel, and at a subnormal r the step's forces overflow to NaN — found by the
+    /// coverage-guided fuzz, `fuzz/`).
     pub wheel_radius: f64,
     /// Rotating inertia of one driven wheel with its motor and gearbox, reflected to the wheel,
     /// kg·m². Proposal 0.5 (a 2 kg·cm² rotor through a 1:50 gear is 0.5 kg·m²).
@@ -645,7 +647,7 @@ impl MachineConfig {
         positive("machine.wheelbase", self.wheelbase, 100.0)?;
         positive("machine.track", self.track, 100.0)?;
         positive("machine.castor_track", self.castor_track, 100.0)?;
-        positive("machine.wheel_radius", self.wheel_radius, 10.0)?;
+        check_range("machine.wheel_radius", self.wheel_radius, 1e-3..=10.0)?;
         non_negative("machine.wheel_inertia", self.wheel_inertia, 1e4)?;
         non_negative("machine.rolling_resistance", self.rolling_resistance, 1.0)?;
         positive("machine.max_drive_speed", self.max_drive_speed, 100.0)?;

@@ -190,6 +190,29 @@ impl Params {
             }
         }
         let node_mass = mast.node_mass;
+        // Every config key is in its range, yet their combination must still give a machine
+        // whose dynamics are finite numbers: refuse one that does not, naming its keys.
+        for (what, v) in [
+            (
+                "effective mass (machine masses, wheel_inertia, wheel_radius)",
+                m_eff,
+            ),
+            (
+                "effective yaw inertia (machine inertias, masses, track, wheel_radius)",
+                i_eff,
+            ),
+            (
+                "top wheel speed (machine.max_drive_speed / machine.wheel_radius)",
+                mc.max_drive_speed / r,
+            ),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(invalid(
+                    "machine",
+                    format!("gives a non-finite or non-positive {what}: {v}"),
+                ));
+            }
+        }
         Ok(Self {
             h: cfg.physics_dt,
             substeps: cfg.substeps(),
