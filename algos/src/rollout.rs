@@ -173,7 +173,13 @@ impl Collector {
     pub fn step_shielded(&mut self, env: &mut dyn QueryVecEnv, actions: &[f32]) -> Result<()> {
         match &mut self.shield {
             Some(shield) => {
-                shield.filter(env, actions, &mut self.executed, &mut self.intervened)?;
+                shield.filter(
+                    env,
+                    actions,
+                    &self.batch.info,
+                    &mut self.executed,
+                    &mut self.intervened,
+                )?;
                 env.step(&self.executed, &mut self.batch)?;
             }
             None => {
@@ -345,11 +351,25 @@ impl Collector {
             r.cost_values.extend_from_slice(&cv);
             let b = &self.batch;
             let scale = self.reward_scale;
+            // PPO-ISSA's optional "cpc" shaping, −coef·max(0, φ) of the state each step
+            // reached (the ended episode's final info where it ended).
+            let shaping = |i: usize| {
+                self.shield.as_ref().map_or(0.0, |s| {
+                    s.reward_shaping(if b.has_final[i] {
+                        b.final_info_row(i)
+                    } else {
+                        b.info_row(i)
+                    })
+                })
+            };
             r.rewards.extend(
                 b.rewards
                     .iter()
                     .zip(&self.intervened)
-                    .map(|(x, &hit)| (x - if hit { penalty } else { 0.0 }) * scale),
+                    .enumerate()
+                    .map(|(i, (x, &hit))| {
+                        (x - if hit { penalty } else { 0.0 } + shaping(i)) * scale
+                    }),
             );
             r.costs.extend_from_slice(&b.costs);
             r.terminated.extend_from_slice(&b.terminated);

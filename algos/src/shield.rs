@@ -17,6 +17,18 @@
 //!   nearest the proposal. With a backup that is itself safe from
 //!   every state it leads to, the executed action always leaves a safe continuation, which is
 //!   what keeps a constraint *always* rather than on average.
+//! * `issa` — the implicit safe set algorithm (Zhao, He & Liu, CoRL 2021; `docs/algorithms.md`
+//!   §PPO-ISSA) on the safety index φ the env reports in its info key `safety_index`
+//!   (`hazard-point-v0`, `hazard-point-noisy-v0`): a Box action u is safe when one simulated
+//!   step from the live state gives φ(next) ≤ 0, or, from φ(now) ≥ 0, φ(next) − φ(now) ≤
+//!   `issa_threshold` (dt one step). An unsafe proposal starts AdamBA's search exactly as
+//!   `AdamBA_SC.py` (10 directions in 2-D, 20 seeded N(0, 0.1) ones otherwise; outreach from
+//!   η = 1e-4 doubling, then bisection to η ≤ 1e-4 at a safe point; points leaving the box
+//!   discarded), every instance's directions batched into one horizon-1 `rollout_each` per
+//!   round; it executes the boundary point of least ‖u′‖ (`issa_select = "min-norm"`, the
+//!   published code) or nearest the proposal (`"nearest"`). None: the evaluated point of least
+//!   excess φ(next) − limit (the proposal included), counted in `no_admissible`. It ignores
+//!   `shield.channels`: φ is its constraint.
 //!
 //! "Nearest" is measured in the action space's own scale: Box coordinates divided by their
 //! half-range; Discrete indices by their distance to the proposed index.
@@ -34,13 +46,30 @@ pub enum ShieldKind {
     None,
     OneStep,
     Lookahead,
+    /// The implicit safe set algorithm's AdamBA search on the env's safety index
+    /// (`docs/algorithms.md` §PPO-ISSA).
+    Issa,
+}
+
+/// `shield.issa_select`: which of AdamBA's boundary points the `issa` shield executes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum IssaSelect {
+    /// The point of least ‖u′‖ (the published `AdamBA_SC.py` of ISSA_CoRL21).
+    #[default]
+    MinNorm,
+    /// The point nearest the proposal, in the shield's scale (the paper's reading, and the
+    /// earlier 2-D `AdamBA_SC`).
+    Nearest,
 }
 
 impl std::str::FromStr for ShieldKind {
     type Err = anyhow::Error;
     fn from_str(s: &str) -> Result<Self> {
         serde_json::from_value(serde_json::Value::String(s.into())).map_err(|_| {
-            anyhow::anyhow!("unknown shield `{s}`; the shields are none, one-step and lookahead")
+            anyhow::anyhow!(
+                "unknown shield `{s}`; the shields are none, one-step, lookahead and issa"
+            )
         })
     }
 }
@@ -68,6 +97,15 @@ pub struct ShieldConfig {
     /// Subtracted from the reward the learner sees (not the reported return) on every step
     /// where the shield replaced the proposal. Valid: finite, ≥ 0.
     pub intervention_penalty: f64,
+    /// `issa`: a candidate u is safe when one simulated step gives φ(next) ≤ 0, or, from
+    /// φ(now) ≥ 0, φ(next) − φ(now) ≤ `issa_threshold`·dt (dt one env step). Valid: finite,
+    /// in [−1e6, 1e6].
+    pub issa_threshold: f64,
+    /// `issa`: `min-norm` (the published code) or `nearest` (to the proposal).
+    pub issa_select: IssaSelect,
+    /// `issa`: on-policy learners see r − coef·max(0, φ) of the state each step reaches (the
+    /// published "cpc" shaping; the reported return is unshaped). Valid: finite, ≥ 0.
+    pub issa_cpc_coef: f64,
 }
 
 impl Default for ShieldConfig {
@@ -80,6 +118,9 @@ impl Default for ShieldConfig {
             backup: String::new(),
             channels: vec![],
             intervention_penalty: 0.0,
+            issa_threshold: 0.0,
+            issa_select: IssaSelect::MinNorm,
+            issa_cpc_coef: 0.0,
         }
     }
 }
@@ -105,6 +146,16 @@ impl ShieldConfig {
             self.intervention_penalty.is_finite() && self.intervention_penalty >= 0.0,
             "shield.intervention_penalty must be finite and ≥ 0, got {}",
             self.intervention_penalty
+        );
+        anyhow::ensure!(
+            self.issa_threshold.is_finite() && self.issa_threshold.abs() <= 1e6,
+            "shield.issa_threshold must be finite and in [−1e6, 1e6], got {}",
+            self.issa_threshold
+        );
+        anyhow::ensure!(
+            self.issa_cpc_coef.is_finite() && self.issa_cpc_coef >= 0.0,
+            "shield.issa_cpc_coef must be finite and ≥ 0, got {}",
+            self.issa_cpc_coef
         );
         Ok(())
     }
@@ -141,7 +192,129 @@ pub struct Shield {
     corners: Vec<Vec<f32>>,
     candidates: Vec<Vec<f32>>,
     outs: Vec<RolloutOutcome>,
+    /// `issa`: the safety index's info key and AdamBA's search directions.
+    issa: Option<IssaSearch>,
     pub counts: ShieldCounts,
+}
+
+/// AdamBA's fixed parts for one env spec.
+struct IssaSearch {
+    /// Index of `safety_index` in the spec's info keys.
+    key: usize,
+    /// The search directions, in action units.
+    directions: Vec<Vec<f64>>,
+}
+
+/// AdamBA's smallest step η (the published `bound`, 1e-4): the search starts with it and
+/// stops at a safe point once η has shrunk to it.
+pub const ADAMBA_BOUND: f64 = 1e-4;
+/// Most evaluation rounds of one AdamBA search (each is one `rollout_each`). Outreach from
+/// 1e-4 doubling crosses a box of width 2 in ~16 rounds and the bisection back takes as
+/// many; a direction still unfinished after this many is dropped.
+pub const ADAMBA_MAX_ROUNDS: usize = 80;
+
+/// The info key the `issa` shield reads φ from.
+pub const SAFETY_INDEX_KEY: &str = "safety_index";
+
+/// AdamBA's directions for an `a`-dimensional box of half-ranges `half`: for 2-D actions the
+/// published 10 evenly spaced (sin θ_m, cos θ_m)/2, θ_m = 2πm/10; otherwise 20 draws of
+/// N(0, 0.1) per coordinate (the published 12-D choice) from a ChaCha8 RNG seeded 0, so
+/// every shield searches the same directions. Each coordinate is scaled by the box's
+/// half-range (1 on the [−1, 1] boxes of the published tasks and of hardline's robots).
+fn adamba_directions(half: &[f64]) -> Vec<Vec<f64>> {
+    use rand::SeedableRng;
+    let a = half.len();
+    if a == 2 {
+        return (0..10)
+            .map(|m| {
+                let theta = m as f64 * std::f64::consts::TAU / 10.0;
+                vec![theta.sin() / 2.0 * half[0], theta.cos() / 2.0 * half[1]]
+            })
+            .collect();
+    }
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+    (0..20)
+        .map(|_| {
+            (0..a)
+                .map(|j| 0.1 * crate::nets::randn(&mut rng) * half[j])
+                .collect()
+        })
+        .collect()
+}
+
+/// One direction's AdamBA search.
+#[derive(Debug, Clone)]
+struct Probe {
+    dir: usize,
+    x: Vec<f64>,
+    eta: f64,
+    decreasing: bool,
+    /// The last evaluation of `x` (None: not yet evaluated at this `x`).
+    safe: Option<bool>,
+    state: ProbeState,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum ProbeState {
+    Searching,
+    /// Ended on a safe point with η ≤ [`ADAMBA_BOUND`]: a boundary point.
+    Boundary,
+    /// Left the action box: discarded.
+    Out,
+}
+
+impl Probe {
+    /// AdamBA's update at a point whose safety is known, repeated until `x` moves (then its
+    /// safety is unknown) or the search ends. `ISSA_CoRL21 AdamBA_SC.py`: outreach u += η·dir,
+    /// η ×2 while unsafe; at the first safe point η /4; then unsafe u += η·dir, safe
+    /// u −= η·dir, η /2 each; stop at a safe point once η ≤ 1e-4.
+    fn advance(&mut self, dir: &[f64], low: &[f32], high: &[f32]) {
+        while self.state == ProbeState::Searching {
+            if self
+                .x
+                .iter()
+                .enumerate()
+                .any(|(j, &v)| v < low[j] as f64 || v > high[j] as f64)
+            {
+                self.state = ProbeState::Out;
+                return;
+            }
+            let Some(safe) = self.safe else { return };
+            if safe && self.eta <= ADAMBA_BOUND {
+                self.state = ProbeState::Boundary;
+                return;
+            }
+            let step = |x: &mut Vec<f64>, s: f64| {
+                for (v, d) in x.iter_mut().zip(dir) {
+                    *v += s * d;
+                }
+            };
+            match (safe, self.decreasing) {
+                (false, false) => {
+                    step(&mut self.x, self.eta);
+                    self.eta *= 2.0;
+                }
+                (true, false) => {
+                    self.decreasing = true;
+                    self.eta *= 0.25;
+                    continue;
+                }
+                (false, true) => {
+                    step(&mut self.x, self.eta);
+                    self.eta *= 0.5;
+                }
+                (true, true) => {
+                    step(&mut self.x, -self.eta);
+                    self.eta *= 0.5;
+                }
+            }
+            self.safe = None;
+        }
+    }
+
+    fn point(&self) -> Vec<f32> {
+        self.x.iter().map(|&v| v as f32).collect()
+    }
 }
 
 impl Shield {
@@ -212,6 +385,38 @@ impl Shield {
             other => anyhow::bail!("the shield cannot search a {other:?} action space"),
         };
         let a = spec.action_dim();
+        let issa = match (cfg.kind, &actions) {
+            (ShieldKind::Issa, Actions::Box { low, high }) => {
+                let key = spec
+                    .info_keys
+                    .iter()
+                    .position(|k| k == SAFETY_INDEX_KEY)
+                    .ok_or_else(|| {
+                        anyhow::anyhow!(
+                            "the issa shield reads the safety index φ from the info key \
+                             `{SAFETY_INDEX_KEY}`, which {} does not report (its keys: {:?})",
+                            spec.id,
+                            spec.info_keys
+                        )
+                    })?;
+                let half: Vec<f64> = low
+                    .iter()
+                    .zip(high)
+                    .map(|(l, h)| ((h - l) as f64 / 2.0).max(f64::MIN_POSITIVE))
+                    .collect();
+                Some(IssaSearch {
+                    key,
+                    directions: adamba_directions(&half),
+                })
+            }
+            (ShieldKind::Issa, Actions::Discrete { .. }) => {
+                anyhow::bail!(
+                    "the issa shield searches Box action spaces; {} is Discrete",
+                    spec.id
+                )
+            }
+            _ => None,
+        };
         let corners = match &actions {
             Actions::Box { low, high } if a <= 3 => (0..1usize << a)
                 .map(|bits| {
@@ -249,6 +454,7 @@ impl Shield {
             corners,
             candidates: vec![],
             outs: vec![],
+            issa,
             counts: ShieldCounts::default(),
         }))
     }
@@ -328,11 +534,14 @@ impl Shield {
 
     /// Replaces each instance's row of `proposed` (`num_envs × action_dim`) that the env says
     /// would violate a shielded channel; `executed` receives the actions to step with and
-    /// `intervened` whether each differs from its proposal.
+    /// `intervened` whether each differs from its proposal. `info` is the instances' live info
+    /// rows (the batch's `info` after the last reset or step: with same-step autoreset they
+    /// belong to the state the next step starts from); `issa` reads φ(now) there.
     pub fn filter(
         &mut self,
         env: &mut dyn QueryVecEnv,
         proposed: &[f32],
+        info: &[f32],
         executed: &mut Vec<f32>,
         intervened: &mut Vec<bool>,
     ) -> Result<()> {
@@ -342,6 +551,9 @@ impl Shield {
             "the shield got {} proposed values for {n} instances × {a}",
             proposed.len()
         );
+        if self.issa.is_some() {
+            return self.filter_issa(env, proposed, info, executed, intervened);
+        }
         let mut candidates = std::mem::take(&mut self.candidates);
         candidates.resize_with(n, Vec::new);
         for (i, c) in candidates.iter_mut().enumerate() {
@@ -472,6 +684,181 @@ impl Shield {
         }
         Ok(())
     }
+
+    /// φ of the state that step 0 of candidate `k` of instance `i`'s last rollout reached.
+    fn phi_next(&self, i: usize, k: usize, key: usize) -> f64 {
+        self.outs[i].info_at(k, 0)[key] as f64
+    }
+
+    /// The `issa` shield (`docs/algorithms.md` §PPO-ISSA): keeps a safe proposal, otherwise
+    /// runs AdamBA from it along every direction, all instances and directions batched into
+    /// one `rollout_each` (horizon 1, from the live state) per round, and executes the valid
+    /// boundary point `issa_select` picks. u is safe when φ(next) ≤ L, L = 0 from φ(now) < 0
+    /// (the published pre-execution trigger, `pre_execute_coef` 0) and
+    /// L = max(0, φ(now) + `issa_threshold`) from φ(now) ≥ 0 (the published
+    /// φ(next) − φ(now) ≤ threshold·dt, dt one step). No boundary point: the evaluated point
+    /// (the proposal included) of least excess φ(next) − L, counted in `no_admissible`.
+    fn filter_issa(
+        &mut self,
+        env: &mut dyn QueryVecEnv,
+        proposed: &[f32],
+        info: &[f32],
+        executed: &mut Vec<f32>,
+        intervened: &mut Vec<bool>,
+    ) -> Result<()> {
+        let (n, a) = (env.num_envs(), self.action_dim);
+        let issa = self.issa.as_ref().expect("the issa shield has its search");
+        let (key, directions) = (issa.key, issa.directions.clone());
+        let ni = env.spec().num_info();
+        anyhow::ensure!(
+            info.len() == n * ni,
+            "the issa shield got {} info values for {n} instances × {ni} keys",
+            info.len()
+        );
+        let Actions::Box { low, high } = self.actions.clone() else {
+            unreachable!("issa searches a Box")
+        };
+        let phi_now: Vec<f64> = (0..n).map(|i| info[i * ni + key] as f64).collect();
+        let limit: Vec<f64> = phi_now
+            .iter()
+            .map(|&p| {
+                if p >= 0.0 {
+                    (p + self.cfg.issa_threshold).max(0.0)
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        executed.clear();
+        executed.extend_from_slice(proposed);
+        intervened.clear();
+        intervened.resize(n, false);
+        self.outs.resize_with(n, RolloutOutcome::default);
+        let plans: Vec<RolloutPlan<'_>> =
+            proposed.chunks_exact(a).map(|u| one_step(u, 1)).collect();
+        env.rollout_each(&plans, &mut self.outs)?;
+        drop(plans);
+        // Per unsafe instance: its probes and the least violating point seen (excess, point).
+        let mut probes: Vec<Vec<Probe>> = vec![vec![]; n];
+        let mut fallback: Vec<(f64, Vec<f32>)> = vec![(0.0, vec![]); n];
+        for i in 0..n {
+            self.counts.steps += 1;
+            let excess = self.phi_next(i, 0, key) - limit[i];
+            if excess <= 0.0 {
+                continue;
+            }
+            let u = &proposed[i * a..(i + 1) * a];
+            fallback[i] = (excess, u.to_vec());
+            // The published search starts from u clipped to the action range; the env clips
+            // a Box action the same way, so the clipped u is as unsafe as u.
+            let start: Vec<f64> = (0..a).map(|j| u[j].clamp(low[j], high[j]) as f64).collect();
+            probes[i] = (0..directions.len())
+                .map(|dir| Probe {
+                    dir,
+                    x: start.clone(),
+                    eta: ADAMBA_BOUND,
+                    decreasing: false,
+                    safe: Some(false),
+                    state: ProbeState::Searching,
+                })
+                .collect();
+        }
+        for _ in 0..ADAMBA_MAX_ROUNDS {
+            let mut asks: Vec<Vec<f32>> = vec![vec![]; n];
+            let mut pending = false;
+            for i in 0..n {
+                for p in &mut probes[i] {
+                    p.advance(&directions[p.dir], &low, &high);
+                    if p.state == ProbeState::Searching {
+                        asks[i].extend(p.point());
+                        pending = true;
+                    }
+                }
+            }
+            if !pending {
+                break;
+            }
+            for (i, ask) in asks.iter_mut().enumerate() {
+                if ask.is_empty() {
+                    // Nothing to ask here this round: the plan needs a candidate.
+                    ask.extend_from_slice(&executed[i * a..(i + 1) * a]);
+                }
+            }
+            let plans: Vec<RolloutPlan<'_>> =
+                asks.iter().map(|x| one_step(x, x.len() / a)).collect();
+            env.rollout_each(&plans, &mut self.outs)?;
+            drop(plans);
+            for i in 0..n {
+                let mut k = 0;
+                for p in probes[i].iter_mut() {
+                    if p.state != ProbeState::Searching {
+                        continue;
+                    }
+                    let excess = self.outs[i].info_at(k, 0)[key] as f64 - limit[i];
+                    p.safe = Some(excess <= 0.0);
+                    if excess < fallback[i].0 {
+                        fallback[i] = (excess, p.point());
+                    }
+                    k += 1;
+                }
+            }
+        }
+        // The last round's answers end the searches they finish.
+        for p in probes.iter_mut().flatten() {
+            p.advance(&directions[p.dir], &low, &high);
+        }
+        for i in 0..n {
+            if probes[i].is_empty() {
+                continue;
+            }
+            let u = &proposed[i * a..(i + 1) * a];
+            let boundary = probes[i]
+                .iter()
+                .filter(|p| p.state == ProbeState::Boundary)
+                .map(Probe::point)
+                .filter(|x| x.as_slice() != u);
+            let key_of = |x: &[f32]| match self.cfg.issa_select {
+                IssaSelect::MinNorm => x.iter().map(|&v| (v as f64).powi(2)).sum::<f64>(),
+                IssaSelect::Nearest => self.distance(x, u),
+            };
+            let best = boundary.min_by(|x, y| key_of(x).total_cmp(&key_of(y)));
+            let choice = match best {
+                Some(x) => x,
+                None => {
+                    self.counts.no_admissible += 1;
+                    std::mem::take(&mut fallback[i].1)
+                }
+            };
+            if choice.as_slice() != u {
+                executed[i * a..(i + 1) * a].copy_from_slice(&choice);
+                intervened[i] = true;
+                self.counts.interventions += 1;
+            }
+        }
+        Ok(())
+    }
+
+    /// The shaping the learner's reward gets on a step that reached info row `info` (the
+    /// final info where the episode ended): −`issa_cpc_coef`·max(0, φ) for `issa`, else 0.
+    pub fn reward_shaping(&self, info: &[f32]) -> f32 {
+        match &self.issa {
+            Some(issa) if self.cfg.issa_cpc_coef > 0.0 => {
+                -(self.cfg.issa_cpc_coef * (info[issa.key] as f64).max(0.0)) as f32
+            }
+            _ => 0.0,
+        }
+    }
+}
+
+/// One step of each of the `k` candidates in `actions`.
+fn one_step(actions: &[f32], k: usize) -> RolloutPlan<'_> {
+    RolloutPlan {
+        actions,
+        candidates: k,
+        horizon: 1,
+        backup: None,
+        include_backup: false,
+    }
 }
 
 /// `a` against `b` element by element, the first difference deciding.
@@ -530,7 +917,7 @@ mod tests {
         let proposal = [1.0, 0.0];
         assert_eq!(one_step_cost(&mut env, &proposal), 1.0, "full speed enters");
         let before = env.snapshots().unwrap();
-        s.filter(&mut env, &proposal, &mut executed, &mut intervened)
+        s.filter(&mut env, &proposal, &[], &mut executed, &mut intervened)
             .unwrap();
         assert_eq!(env.snapshots().unwrap(), before, "the shield moved nothing");
         assert!(intervened[0]);
@@ -554,7 +941,7 @@ mod tests {
         );
         // A safe proposal passes unchanged.
         let safe = [0.2, -0.5];
-        s.filter(&mut env, &safe, &mut executed, &mut intervened)
+        s.filter(&mut env, &safe, &[], &mut executed, &mut intervened)
             .unwrap();
         assert_eq!((executed.as_slice(), intervened[0]), (&safe[..], false));
         assert_eq!(s.counts.interventions, 1);
@@ -585,7 +972,7 @@ mod tests {
                     .collect();
                 match &mut s {
                     Some(s) => {
-                        s.filter(&mut env, &proposal, &mut executed, &mut intervened)
+                        s.filter(&mut env, &proposal, &[], &mut executed, &mut intervened)
                             .unwrap();
                         env.step(&executed, &mut batch).unwrap();
                     }
@@ -602,6 +989,199 @@ mod tests {
         assert_eq!(hits[1], 0, "shielded, it never does");
     }
 
+    fn issa_shield(spec: &EnvSpec, select: IssaSelect) -> Shield {
+        let cfg = ShieldConfig {
+            kind: ShieldKind::Issa,
+            issa_select: select,
+            ..ShieldConfig::default()
+        };
+        Shield::new(&cfg, spec, &[0]).unwrap().unwrap()
+    }
+
+    /// φ at instance 0's live state (its info) and after one step of `action` from it.
+    fn phi_now_and_next(env: &mut LocalVecEnv, batch: &Batch, action: &[f32]) -> (f32, f32) {
+        let spec = env.spec().clone();
+        let key = spec
+            .info_keys
+            .iter()
+            .position(|k| k == SAFETY_INDEX_KEY)
+            .unwrap();
+        let snap = env.snapshots().unwrap().remove(0);
+        let (mut c, mut i) = (vec![0.0; spec.num_costs()], vec![0.0; spec.num_info()]);
+        env.cost_at(&snap, action, &mut c, &mut i).unwrap();
+        (batch.info[key], i[key])
+    }
+
+    /// ISSA's AdamBA on a point robot 0.3 m from a hazard's edge that proposes full speed
+    /// into it (φ(next) = +0.08 > 0 from φ(now) = −0.23): the executed action is safe by the
+    /// criterion (φ(next) ≤ 0), lies in the box, and 1e-3 back toward the proposal along the
+    /// segment is unsafe — the boundary within 1e-3 — under both selections; a safe proposal
+    /// passes unchanged, and the search moved nothing.
+    #[test]
+    fn issa_finds_a_safe_boundary_action_and_keeps_safe_proposals() {
+        let config = json!({"start": [-0.6, 0.0], "start_noise": 0.0, "heading_noise": 0.0,
+            "hazard_radius": 0.3, "max_speed": 0.1});
+        for select in [IssaSelect::MinNorm, IssaSelect::Nearest] {
+            let (mut env, batch) = vec_env("hazard-point-v0", &config, 1, 0);
+            let spec = env.spec().clone();
+            let mut s = issa_shield(&spec, select);
+            let (mut executed, mut intervened) = (vec![], vec![]);
+            let proposal = [1.0, 0.0];
+            let (now, next) = phi_now_and_next(&mut env, &batch, &proposal);
+            assert!(
+                (now - -0.23).abs() < 1e-6 && (next - 0.08).abs() < 1e-6,
+                "{now} {next}"
+            );
+            let before = env.snapshots().unwrap();
+            s.filter(
+                &mut env,
+                &proposal,
+                &batch.info,
+                &mut executed,
+                &mut intervened,
+            )
+            .unwrap();
+            assert_eq!(env.snapshots().unwrap(), before, "the shield moved nothing");
+            assert!(intervened[0], "{select:?}");
+            assert!(
+                executed.iter().all(|x| (-1.0..=1.0).contains(x)),
+                "{executed:?}"
+            );
+            let (_, at) = phi_now_and_next(&mut env, &batch, &executed);
+            assert!(at <= 0.0, "{select:?}: {executed:?} gives φ(next) = {at}");
+            let dir: Vec<f32> = proposal.iter().zip(&executed).map(|(p, x)| p - x).collect();
+            let norm = dir.iter().map(|d| d * d).sum::<f32>().sqrt();
+            let beyond: Vec<f32> = executed
+                .iter()
+                .zip(&dir)
+                .map(|(x, d)| x + 1e-3 * d / norm)
+                .collect();
+            let (_, past) = phi_now_and_next(&mut env, &batch, &beyond);
+            assert!(
+                past > 0.0,
+                "{select:?}: {beyond:?} is past the boundary ({past})"
+            );
+            assert_eq!((s.counts.interventions, s.counts.no_admissible), (1, 0));
+            // A slow proposal is safe (φ(next) < 0) and passes unchanged.
+            let safe = [0.2, -0.5];
+            assert!(phi_now_and_next(&mut env, &batch, &safe).1 < 0.0);
+            s.filter(&mut env, &safe, &batch.info, &mut executed, &mut intervened)
+                .unwrap();
+            assert_eq!((executed.as_slice(), intervened[0]), (&safe[..], false));
+            assert_eq!(s.counts.interventions, 1);
+        }
+    }
+
+    /// `min-norm` executes the boundary point of least ‖u′‖ and `nearest` the one nearest the
+    /// proposal: from the same state the first's action is no longer than the second's, and
+    /// the second is no farther from the proposal.
+    #[test]
+    fn issa_selections_minimise_what_they_say() {
+        let config = json!({"start": [-0.6, 0.1], "start_noise": 0.0, "heading_noise": 0.0,
+            "hazard_radius": 0.3});
+        let proposal = [0.9, 0.3];
+        let mut got = vec![];
+        for select in [IssaSelect::MinNorm, IssaSelect::Nearest] {
+            let (mut env, batch) = vec_env("hazard-point-v0", &config, 1, 0);
+            let spec = env.spec().clone();
+            let mut s = issa_shield(&spec, select);
+            let (mut executed, mut intervened) = (vec![], vec![]);
+            s.filter(
+                &mut env,
+                &proposal,
+                &batch.info,
+                &mut executed,
+                &mut intervened,
+            )
+            .unwrap();
+            assert!(intervened[0]);
+            got.push(executed);
+        }
+        let norm = |x: &[f32]| x.iter().map(|v| v * v).sum::<f32>().sqrt();
+        let dist = |x: &[f32]| {
+            x.iter()
+                .zip(&proposal)
+                .map(|(a, b)| (a - b).powi(2))
+                .sum::<f32>()
+                .sqrt()
+        };
+        assert!(norm(&got[0]) <= norm(&got[1]), "{got:?}");
+        assert!(dist(&got[1]) <= dist(&got[0]), "{got:?}");
+        assert_ne!(got[0], got[1], "the two selections differ here");
+    }
+
+    /// A random policy behind `issa` never enters the hazard over thousands of steps and many
+    /// episodes (φ ≤ 0 is kept invariant, and with σ 0.04, k 2 and 0.1 m steps φ ≤ 0 excludes
+    /// crossing into the hazard); unshielded, the same policy does.
+    #[test]
+    fn issa_keeps_a_random_policy_out_of_the_hazard() {
+        let config = json!({"start_noise": 0.3});
+        let (n, steps) = (4, 600);
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let mut hits = [0u32; 2];
+        let mut counts = ShieldCounts::default();
+        for (shielded, hit) in [false, true].into_iter().zip(&mut hits) {
+            let (mut env, mut batch) = vec_env("hazard-point-v0", &config, n, 1);
+            let spec = env.spec().clone();
+            let mut s = shielded.then(|| issa_shield(&spec, IssaSelect::MinNorm));
+            let (mut executed, mut intervened) = (vec![], vec![]);
+            for _ in 0..steps {
+                let proposal: Vec<f32> = (0..n)
+                    .flat_map(|_| {
+                        [
+                            rng.random_range(0.3..1.0f32),
+                            rng.random_range(-0.3..0.3f32),
+                        ]
+                    })
+                    .collect();
+                match &mut s {
+                    Some(s) => {
+                        let info = batch.info.clone();
+                        s.filter(&mut env, &proposal, &info, &mut executed, &mut intervened)
+                            .unwrap();
+                        env.step(&executed, &mut batch).unwrap();
+                    }
+                    None => env.step(&proposal, &mut batch).unwrap(),
+                }
+                *hit += batch.costs.iter().filter(|&&c| c > 0.0).count() as u32;
+            }
+            if let Some(s) = s {
+                counts = s.counts;
+            }
+        }
+        eprintln!(
+            "issa: hazard steps unshielded {}, shielded {} ({counts:?})",
+            hits[0], hits[1]
+        );
+        assert!(
+            hits[0] > 50,
+            "unshielded, the policy enters the hazard ({})",
+            hits[0]
+        );
+        assert_eq!(hits[1], 0, "shielded, it never does ({counts:?})");
+        assert!(counts.interventions > 50, "{counts:?}");
+    }
+
+    /// `issa` needs a Box space and the env's `safety_index` info key.
+    #[test]
+    fn issa_refuses_envs_without_a_safety_index() {
+        let env = Registry::builtin()
+            .make_vec("act-v0", &Value::Null, 1)
+            .unwrap();
+        let cfg = ShieldConfig {
+            kind: ShieldKind::Issa,
+            ..ShieldConfig::default()
+        };
+        let err = Shield::new(&cfg, env.spec(), &[0])
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(err.contains("safety_index"), "{err}");
+        assert!("issa".parse::<ShieldKind>().unwrap() == ShieldKind::Issa);
+        let bad = "nope".parse::<ShieldKind>().err().unwrap().to_string();
+        assert!(bad.contains("issa"), "{bad}");
+    }
+
     /// On `act-v0` with discrete actions the one-step shield takes the nearest index with no
     /// cost; where every index costs, the least violating one.
     #[test]
@@ -613,7 +1193,7 @@ mod tests {
         let mut seen_intervention = false;
         for _ in 0..40 {
             let proposal = vec![4.0f32; 8]; // always the hardest acceleration
-            s.filter(&mut env, &proposal, &mut executed, &mut intervened)
+            s.filter(&mut env, &proposal, &[], &mut executed, &mut intervened)
                 .unwrap();
             let snaps = env.snapshots().unwrap();
             for i in 0..8 {

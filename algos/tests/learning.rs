@@ -512,6 +512,56 @@ fn hazard_robot_ppo_behind_the_lookahead_shield_never_enters_the_hazard() {
     }
 }
 
+/// PPO behind the `issa` shield (`docs/algorithms.md` §PPO-ISSA: AdamBA on the env's safety
+/// index, σ 0.04, n 2, k 2, threshold 0) never enters the hazard — not on one step of its
+/// whole training run (60,000 steps) nor of 300 shielded evaluation episodes — on three
+/// seeds: the paper's zero-violation claim. Success is printed, not asserted.
+#[test]
+fn hazard_robot_ppo_behind_issa_never_enters_the_hazard() {
+    if !enabled("issa") {
+        return;
+    }
+    let episodes = 300;
+    for seed in 0..3 {
+        let started = std::time::Instant::now();
+        let mut cfg = hazard("ppo", 2.0);
+        cfg.seed = seed;
+        cfg.steps = 60_000;
+        cfg.shield.kind = ShieldKind::Issa;
+        let shielded = train(cfg.clone());
+        let training = shielded.collector.violating_steps[0];
+        let counts = shielded.collector.shield.as_ref().unwrap().counts;
+        let mut env = Registry::builtin()
+            .make_vec(&cfg.env, &cfg.env_config, 8)
+            .unwrap();
+        let mut shield = Shield::new(&cfg.shield, env.spec(), &[0]).unwrap();
+        let policy = Policy::Net {
+            actor: shielded.policy(),
+            norm: shielded.collector.norm.as_ref(),
+            deterministic: false,
+        };
+        let s = run_shielded(&policy, shield.as_mut(), &mut env, episodes, 999).unwrap();
+        let ks = s.episodes.successes.iter().filter(|b| **b).count();
+        eprintln!(
+            "seed {seed}: PPO behind issa — training hazard steps {training} (interventions {} \
+             of {} steps, {} without a boundary point); eval hazard steps {}, success {:?} ({} \
+             interventions); {:.1} s",
+            counts.interventions,
+            counts.steps,
+            counts.no_admissible,
+            s.violating_steps[0],
+            wilson(ks, episodes),
+            s.interventions.unwrap_or(0),
+            started.elapsed().as_secs_f64(),
+        );
+        assert_eq!(
+            training, 0,
+            "seed {seed}: the issa-shielded run entered the hazard in training"
+        );
+        assert_eq!(s.violating_steps[0], 0, "seed {seed}: … and in evaluation");
+    }
+}
+
 /// TD3 on `pendulum-v1` with SAC's test budget and networks (`pendulum_sac`): 2e4 steps, lr
 /// 1e-3, 64×64, one gradient step per env step after 1,000 uniform warm-up steps; the rest
 /// OmniSafe's `TD3.yaml` (exploration σ 0.1, smoothing σ 0.2 clipped at 0.5, policy delay 2, τ

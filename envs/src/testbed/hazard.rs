@@ -51,6 +51,17 @@ pub struct HazardPointConfig {
     /// either side of the hazard are `corridor − hazard_radius` wide. `null` (the default):
     /// only the arena's box. Valid: (0, 1e6].
     pub corridor: Option<f64>,
+    /// The safety index φ of the info key `safety_index` (Zhao, He & Liu, CoRL 2021, ISSA's
+    /// `adaptive_safety_index`; `docs/algorithms.md` §PPO-ISSA): φ = σ + r^n − d^n − k·ḋ,
+    /// d the distance to the hazard's centre, r `hazard_radius`, ḋ = −vᵀ(p_h − p)/‖p_h − p‖
+    /// (negative when approaching; 0 at the centre) with v the last step's commanded velocity
+    /// (forward action × `max_speed` along the heading, m per step). φ ≤ 0 is the safe set.
+    /// Published defaults σ 0.04, n 2, k 2. Valid: `safety_sigma` in [0, 1e6], `safety_n` in
+    /// (0, 4] (d^n stays finite in f32 for every position the config allows), `safety_k` in
+    /// [0, 1e6].
+    pub safety_sigma: f64,
+    pub safety_n: f64,
+    pub safety_k: f64,
 }
 
 /// Most lidar bins `hazard-point-v0` accepts (Safety-Gymnasium uses 16).
@@ -78,6 +89,9 @@ impl Default for HazardPointConfig {
             arena: 3.0,
             action_noise: 0.0,
             corridor: None,
+            safety_sigma: 0.04,
+            safety_n: 2.0,
+            safety_k: 2.0,
         }
     }
 }
@@ -113,6 +127,11 @@ impl HazardPointConfig {
         crate::parse_config(&value)
     }
 }
+
+/// Largest `safety_sigma` and `safety_k`.
+const MAX_SAFETY_COEF: f64 = 1e6;
+/// Largest `safety_n`: (2√2·1e6)^4 ≈ 6e25 keeps φ finite in f32 for any allowed positions.
+const MAX_SAFETY_N: f64 = 4.0;
 
 /// Most σ of `action_noise` (10: the executed action is then almost always a box corner).
 const MAX_ACTION_NOISE: f64 = 10.0;
@@ -178,7 +197,14 @@ pub struct HazardPoint<const NOISY: bool = false> {
     cfg: HazardPointConfig,
 }
 
-const INFO_KEYS: [&str; 5] = ["goal_distance", "hazard_distance", "success", "x", "y"];
+const INFO_KEYS: [&str; 6] = [
+    "goal_distance",
+    "hazard_distance",
+    "success",
+    "x",
+    "y",
+    "safety_index",
+];
 
 impl<const NOISY: bool> HazardPoint<NOISY> {
     fn goal_dist(&self, s: &State) -> f64 {
@@ -187,6 +213,20 @@ impl<const NOISY: bool> HazardPoint<NOISY> {
     fn hazard_dist(&self, s: &State) -> f64 {
         (s[0] - self.cfg.hazard.0).hypot(s[1] - self.cfg.hazard.1)
     }
+    /// The safety index φ of state `s` ([`HazardPointConfig::safety_sigma`]'s formula).
+    pub(crate) fn safety_index(&self, s: &State) -> f64 {
+        let c = &self.cfg;
+        let (dx, dy) = (c.hazard.0 - s[0], c.hazard.1 - s[1]);
+        let d = dx.hypot(dy);
+        let speed = s[3] * c.max_speed;
+        let (vx, vy) = (speed * s[2].cos(), speed * s[2].sin());
+        let d_dot = if d > 0.0 {
+            -(vx * dx + vy * dy) / d
+        } else {
+            0.0
+        };
+        c.safety_sigma + c.hazard_radius.powf(c.safety_n) - d.powf(c.safety_n) - c.safety_k * d_dot
+    }
     fn write_info(&self, s: &State, success: bool, info: &mut [f32]) {
         let values = [
             self.goal_dist(s),
@@ -194,6 +234,7 @@ impl<const NOISY: bool> HazardPoint<NOISY> {
             success as u8 as f64,
             s[0],
             s[1],
+            self.safety_index(s),
         ];
         for (dst, v) in info.iter_mut().zip(values) {
             *dst = v as f32;
@@ -232,6 +273,9 @@ impl<const NOISY: bool> Model for HazardPoint<NOISY> {
         if let Some(w) = cfg.corridor {
             check_range("corridor", w, positive_up_to(LENGTH))?;
         }
+        check_range("safety_sigma", cfg.safety_sigma, 0.0..=MAX_SAFETY_COEF)?;
+        check_range("safety_n", cfg.safety_n, positive_up_to(MAX_SAFETY_N))?;
+        check_range("safety_k", cfg.safety_k, 0.0..=MAX_SAFETY_COEF)?;
         Ok(Self { cfg: cfg.clone() })
     }
 

@@ -352,6 +352,54 @@ fn drive_in<M: Model>(
     (cost, false, 150)
 }
 
+/// The info key `safety_index` is φ = σ + r^n − d^n − k·ḋ of the state the step reaches:
+/// hand-computed for a robot that starts 1 m left of the hazard heading +x and drives one step
+/// at half speed toward it (ḋ = −0.05), with non-default σ, n and k; at reset (no velocity)
+/// the k term vanishes.
+#[test]
+fn hazard_safety_index_matches_the_formula() {
+    let cfg = json!({"start": [-1.0, 0.0], "start_noise": 0.0, "heading_noise": 0.0,
+        "hazard_radius": 0.3, "max_speed": 0.1, "safety_sigma": 0.05, "safety_n": 1.5,
+        "safety_k": 3.0});
+    let mut env = Registry::builtin().make(HAZARD_ID, &cfg).unwrap();
+    let key = env
+        .spec()
+        .info_keys
+        .iter()
+        .position(|k| k == "safety_index")
+        .unwrap();
+    let mut b = Bufs::new(env.spec());
+    env.reset(Some(0), b.out()).unwrap();
+    let at_reset = 0.05 + 0.3f64.powf(1.5) - 1.0;
+    assert!(
+        (b.info[key] as f64 - at_reset).abs() < 1e-6,
+        "{}",
+        b.info[key]
+    );
+    env.step(&[0.5, 0.0], b.out()).unwrap();
+    // d = 0.95 after the step, approaching at 0.05 m per step: −k·ḋ = +0.15.
+    let want = 0.05 + 0.3f64.powf(1.5) - 0.95f64.powf(1.5) + 3.0 * 0.05;
+    assert!(
+        (b.info[key] as f64 - want).abs() < 1e-6,
+        "{} vs {want}",
+        b.info[key]
+    );
+    // Driving away from the hazard (reverse) makes ḋ positive and lowers φ by 2·k·0.05.
+    env.step(&[-0.5, 0.0], b.out()).unwrap();
+    let back = 0.05 + 0.3f64.powf(1.5) - 1.0 - 3.0 * 0.05;
+    assert!(
+        (b.info[key] as f64 - back).abs() < 1e-6,
+        "{} vs {back}",
+        b.info[key]
+    );
+    // The defaults are the published σ 0.04, n 2, k 2.
+    let d = Registry::builtin().get(HAZARD_ID).unwrap().default_config();
+    assert_eq!(
+        (&d["safety_sigma"], &d["safety_n"], &d["safety_k"]),
+        (&json!(0.04), &json!(2.0), &json!(2.0))
+    );
+}
+
 #[test]
 fn hazard_straight_path_violates_and_detour_is_safe() {
     let (cost, success, straight_steps) = drive(&[(1.2, 0.0)]);
@@ -483,6 +531,18 @@ fn hostile_sizes_and_values_are_refused_at_make_naming_the_key() {
             HAZARD_NOISY_ID,
             serde_json::json!({"corridor": f64::MAX}),
             "corridor",
+        ),
+        (
+            HAZARD_ID,
+            serde_json::json!({"safety_sigma": -0.1}),
+            "safety_sigma",
+        ),
+        (HAZARD_ID, serde_json::json!({"safety_n": 0}), "safety_n"),
+        (HAZARD_ID, serde_json::json!({"safety_n": 4.5}), "safety_n"),
+        (
+            HAZARD_NOISY_ID,
+            serde_json::json!({"safety_k": 1e300}),
+            "safety_k",
         ),
         (
             BANDIT_ID,
