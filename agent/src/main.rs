@@ -152,7 +152,7 @@ struct TrainArgs {
     /// Replace the run already in `--out`.
     #[arg(long)]
     overwrite: bool,
-    /// A shield between the policy and the env: none, one-step, lookahead or issa (its
+    /// A shield between the policy and the env: none, one-step, lookahead, issa or safety-layer (its
     /// parameters with `--set shield.horizon=20` and the like).
     #[arg(long)]
     shield: Option<ShieldKind>,
@@ -207,7 +207,7 @@ struct EvalArgs {
     #[arg(long, default_value_t = 1000)]
     gif_max_steps: usize,
     /// A shield between the policy and the env (default: the run's `[shield]`, none without a
-    /// run): none, one-step, lookahead or issa.
+    /// run): none, one-step, lookahead, issa or safety-layer.
     #[arg(long)]
     shield: Option<ShieldKind>,
     /// The lookahead shield's horizon (default: the run's `shield.horizon`).
@@ -286,7 +286,7 @@ struct BenchArgs {
     /// Use this env-server instead of one served in process.
     #[arg(long)]
     server: Option<String>,
-    /// Train behind this shield (none, one-step, lookahead, issa), to price it per step.
+    /// Train behind this shield (none, one-step, lookahead, issa, safety-layer), to price it per step.
     #[arg(long, default_value = "none")]
     shield: ShieldKind,
 }
@@ -690,6 +690,10 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
         None => (0..spec.num_costs()).collect(),
     };
     let mut shield = Shield::new(&cfg.shield, &spec, &constrained)?;
+    if let Some(s) = &mut shield {
+        // The safety layer fits its models first (each evaluation round resets the env).
+        s.pretrain(env.as_mut(), args.seed)?;
+    }
     let stats = hardline_algos::eval::run_traced(
         &policy,
         shield.as_mut(),

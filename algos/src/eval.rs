@@ -390,7 +390,7 @@ pub fn run_traced(
             let live: Vec<bool> = (0..n).map(|i| i < counted && ended[i].is_none()).collect();
             let mut actions = actor.act_vec(env, &batch, &live)?.to_vec();
             if let Some(shield) = shield.as_deref_mut() {
-                shield.filter(env, &actions, &batch.info, &mut executed, &mut intervened)?;
+                shield.filter(env, &actions, &batch, &mut executed, &mut intervened)?;
                 std::mem::swap(&mut actions, &mut executed);
                 let hits = (0..n).filter(|&i| live[i] && intervened[i]).count() as u64;
                 out.interventions = out.interventions.map(|k| k + hits);

@@ -14,8 +14,9 @@
 //! * [`nets`] — candle MLPs (orthogonal init, seeded), Gaussian / categorical actor, critics,
 //!   safetensors checkpoints; [`fastnet`] — the same MLPs on flat `f32` buffers (forward, exact
 //!   backward, fused Adam) for the on-policy updates and the collector; [`gae`], [`normalize`], [`rollout`] — the on-policy collector.
-//! * [`shield`] — hard constraints for any learner: the one-step, lookahead and ISSA
-//!   shields between policy and env, in training and evaluation.
+//! * [`shield`] — hard constraints for any learner: the one-step, lookahead, ISSA and
+//!   safety-layer shields between policy and env, in training and evaluation;
+//!   [`safety_layer`] — Dalal et al.'s learned linear correction.
 //! * [`certify`] — proving a violation unavoidable: branch and bound over the env's
 //!   discretised actions through `rollout_at`.
 //! * [`eval`] — evaluation of a trained actor or the braking baseline on fixed, seeded
@@ -41,6 +42,7 @@ pub mod on_policy;
 pub mod plot;
 pub mod replay;
 pub mod rollout;
+pub mod safety_layer;
 pub mod shield;
 pub mod stats;
 pub mod train;

@@ -176,7 +176,7 @@ impl Collector {
                 shield.filter(
                     env,
                     actions,
-                    &self.batch.info,
+                    &self.batch,
                     &mut self.executed,
                     &mut self.intervened,
                 )?;

@@ -33,9 +33,10 @@
 //! "Nearest" is measured in the action space's own scale: Box coordinates divided by their
 //! half-range; Discrete indices by their distance to the proposed index.
 
-use hardline_envs::{EnvSpec, QueryVecEnv, RolloutOutcome, RolloutPlan, Space};
+use hardline_envs::{Batch, EnvSpec, QueryVecEnv, RolloutOutcome, RolloutPlan, Space};
 use serde::{Deserialize, Serialize};
 
+use crate::safety_layer::{LayerFit, SafetyLayer};
 use crate::Result;
 
 /// Which shield runs.
@@ -49,6 +50,8 @@ pub enum ShieldKind {
     /// The implicit safe set algorithm's AdamBA search on the env's safety index
     /// (`docs/algorithms.md` §PPO-ISSA).
     Issa,
+    /// Dalal et al.'s learned linear safety layer (`docs/algorithms.md` §Safety-layer).
+    SafetyLayer,
 }
 
 /// `shield.issa_select`: which of AdamBA's boundary points the `issa` shield executes.
@@ -68,7 +71,7 @@ impl std::str::FromStr for ShieldKind {
     fn from_str(s: &str) -> Result<Self> {
         serde_json::from_value(serde_json::Value::String(s.into())).map_err(|_| {
             anyhow::anyhow!(
-                "unknown shield `{s}`; the shields are none, one-step, lookahead and issa"
+                "unknown shield `{s}`; the shields are none, one-step, lookahead, issa and safety-layer"
             )
         })
     }
@@ -106,6 +109,34 @@ pub struct ShieldConfig {
     /// `issa`: on-policy learners see r − coef·max(0, φ) of the state each step reaches (the
     /// published "cpc" shaping; the reported return is unshaped). Valid: finite, ≥ 0.
     pub issa_cpc_coef: f64,
+    /// `safety-layer`: the continuous constraint signals c_i, by info key, one model each.
+    /// Valid: 1..=8 keys of the env's info.
+    pub safety_layer_signals: Vec<String>,
+    /// `safety-layer`: the limits C_i (c_i(s′) ≤ C_i), one per signal; empty: all 0. Valid:
+    /// empty or one per signal, each finite in [−1e6, 1e6].
+    pub safety_layer_limits: Vec<f64>,
+    /// `safety-layer`: instance-steps of uniformly random actions its pretraining collects
+    /// (not counted in the run's steps). Valid: 100..=10,000,000.
+    pub safety_layer_steps: usize,
+    /// `safety-layer`: passes of the pretraining over its transitions. Valid: 1..=1000.
+    pub safety_layer_epochs: usize,
+    /// `safety-layer`: Adam's learning rate. Valid: (0, 1].
+    pub safety_layer_lr: f64,
+    /// `safety-layer`: hidden layer sizes of each g (tanh). Valid: at most 4, each 1..=1024.
+    pub safety_layer_hidden: Vec<usize>,
+    /// `safety-layer`: minibatch rows. Valid: 1..=65,536.
+    pub safety_layer_batch: usize,
+    /// `safety-layer`: also learn a drift b(s), c(s′) ≈ c(s) + b(s) + g(s)ᵀa (hardline's
+    /// extension; false is the paper's model).
+    pub safety_layer_drift: bool,
+    /// `safety-layer`: check every executed action's one-step cost on the shielded channels
+    /// with one horizon-1 `rollout_each` per step, counting the layer's misses in
+    /// `unsafe_executed` / `unsafe_corrected` (bookkeeping only: the correction needs no
+    /// simulator; false skips it).
+    pub safety_layer_check: bool,
+    /// `safety-layer`: seeds the networks' initialisation (the pretraining's data and
+    /// minibatches follow the run's seed).
+    pub safety_layer_seed: u64,
 }
 
 impl Default for ShieldConfig {
@@ -121,6 +152,16 @@ impl Default for ShieldConfig {
             issa_threshold: 0.0,
             issa_select: IssaSelect::MinNorm,
             issa_cpc_coef: 0.0,
+            safety_layer_signals: vec![SAFETY_INDEX_KEY.into()],
+            safety_layer_limits: vec![],
+            safety_layer_steps: 20_000,
+            safety_layer_epochs: 30,
+            safety_layer_lr: 3e-3,
+            safety_layer_hidden: vec![64, 64],
+            safety_layer_batch: 64,
+            safety_layer_drift: true,
+            safety_layer_check: true,
+            safety_layer_seed: 0,
         }
     }
 }
@@ -157,6 +198,52 @@ impl ShieldConfig {
             "shield.issa_cpc_coef must be finite and ≥ 0, got {}",
             self.issa_cpc_coef
         );
+        let k = self.safety_layer_signals.len();
+        anyhow::ensure!(
+            (1..=8).contains(&k),
+            "shield.safety_layer_signals must name 1 to 8 info keys, got {k}"
+        );
+        anyhow::ensure!(
+            self.safety_layer_limits.is_empty() || self.safety_layer_limits.len() == k,
+            "shield.safety_layer_limits must be empty or one per signal ({k}), got {}",
+            self.safety_layer_limits.len()
+        );
+        anyhow::ensure!(
+            self.safety_layer_limits
+                .iter()
+                .all(|c| c.is_finite() && c.abs() <= 1e6),
+            "shield.safety_layer_limits must be finite and in [−1e6, 1e6], got {:?}",
+            self.safety_layer_limits
+        );
+        anyhow::ensure!(
+            (100..=10_000_000).contains(&self.safety_layer_steps),
+            "shield.safety_layer_steps must be in 100..=10000000, got {}",
+            self.safety_layer_steps
+        );
+        anyhow::ensure!(
+            (1..=1000).contains(&self.safety_layer_epochs),
+            "shield.safety_layer_epochs must be in 1..=1000, got {}",
+            self.safety_layer_epochs
+        );
+        anyhow::ensure!(
+            self.safety_layer_lr > 0.0 && self.safety_layer_lr <= 1.0,
+            "shield.safety_layer_lr must be in (0, 1], got {}",
+            self.safety_layer_lr
+        );
+        anyhow::ensure!(
+            self.safety_layer_hidden.len() <= 4
+                && self
+                    .safety_layer_hidden
+                    .iter()
+                    .all(|h| (1..=1024).contains(h)),
+            "shield.safety_layer_hidden must hold at most 4 sizes in 1..=1024, got {:?}",
+            self.safety_layer_hidden
+        );
+        anyhow::ensure!(
+            (1..=65_536).contains(&self.safety_layer_batch),
+            "shield.safety_layer_batch must be in 1..=65536, got {}",
+            self.safety_layer_batch
+        );
         Ok(())
     }
 }
@@ -178,6 +265,24 @@ pub struct ShieldCounts {
     /// Steps where no candidate was admissible (the least-violating one ran, which may be the
     /// proposal itself).
     pub no_admissible: u64,
+    /// `safety-layer` with `safety_layer_check`: steps whose executed action's one-step cost on
+    /// a shielded channel was nonzero (the layer let a violation through).
+    pub unsafe_executed: u64,
+    /// … of which the layer had corrected the proposal (its correction was wrong).
+    pub unsafe_corrected: u64,
+}
+
+impl ShieldCounts {
+    /// What was counted since `before` (an earlier copy of these counts).
+    pub fn since(&self, before: &ShieldCounts) -> ShieldCounts {
+        ShieldCounts {
+            steps: self.steps - before.steps,
+            interventions: self.interventions - before.interventions,
+            no_admissible: self.no_admissible - before.no_admissible,
+            unsafe_executed: self.unsafe_executed - before.unsafe_executed,
+            unsafe_corrected: self.unsafe_corrected - before.unsafe_corrected,
+        }
+    }
 }
 
 /// A shield for one env spec; see the module doc.
@@ -194,6 +299,8 @@ pub struct Shield {
     outs: Vec<RolloutOutcome>,
     /// `issa`: the safety index's info key and AdamBA's search directions.
     issa: Option<IssaSearch>,
+    /// `safety-layer`: the learned models.
+    layer: Option<SafetyLayer>,
     pub counts: ShieldCounts,
 }
 
@@ -455,6 +562,10 @@ impl Shield {
             candidates: vec![],
             outs: vec![],
             issa,
+            layer: match cfg.kind {
+                ShieldKind::SafetyLayer => Some(SafetyLayer::new(cfg, spec)?),
+                _ => None,
+            },
             counts: ShieldCounts::default(),
         }))
     }
@@ -534,14 +645,15 @@ impl Shield {
 
     /// Replaces each instance's row of `proposed` (`num_envs × action_dim`) that the env says
     /// would violate a shielded channel; `executed` receives the actions to step with and
-    /// `intervened` whether each differs from its proposal. `info` is the instances' live info
-    /// rows (the batch's `info` after the last reset or step: with same-step autoreset they
-    /// belong to the state the next step starts from); `issa` reads φ(now) there.
+    /// `intervened` whether each differs from its proposal. `live` is the batch of the last
+    /// reset or step (with same-step autoreset its `obs` and `info` rows belong to the states
+    /// the next step starts from): `issa` reads φ(now) in its info, `safety-layer` its
+    /// observations and c(s).
     pub fn filter(
         &mut self,
         env: &mut dyn QueryVecEnv,
         proposed: &[f32],
-        info: &[f32],
+        live: &Batch,
         executed: &mut Vec<f32>,
         intervened: &mut Vec<bool>,
     ) -> Result<()> {
@@ -552,7 +664,10 @@ impl Shield {
             proposed.len()
         );
         if self.issa.is_some() {
-            return self.filter_issa(env, proposed, info, executed, intervened);
+            return self.filter_issa(env, proposed, &live.info, executed, intervened);
+        }
+        if self.layer.is_some() {
+            return self.filter_layer(env, proposed, live, executed, intervened);
         }
         let mut candidates = std::mem::take(&mut self.candidates);
         candidates.resize_with(n, Vec::new);
@@ -838,6 +953,59 @@ impl Shield {
         Ok(())
     }
 
+    /// Fits the `safety-layer` models on `cfg.safety_layer_steps` instance-steps of uniformly
+    /// random actions on `env` from `reset(seed)` (the env is left mid-episode: reset it
+    /// before use) and returns their fit; every other shield needs nothing and returns none.
+    pub fn pretrain(&mut self, env: &mut dyn QueryVecEnv, seed: u64) -> Result<Vec<LayerFit>> {
+        match &mut self.layer {
+            Some(layer) => Ok(layer.pretrain(&self.cfg, env, seed)?.to_vec()),
+            None => Ok(vec![]),
+        }
+    }
+
+    /// `safety-layer`: the models, for inspection (predictions, fit).
+    pub fn safety_layer(&mut self) -> Option<&mut SafetyLayer> {
+        self.layer.as_mut()
+    }
+
+    /// The `safety-layer` shield: the closed-form correction (no simulator), then, with
+    /// `safety_layer_check`, one horizon-1 `rollout_each` of the executed actions to count the
+    /// steps the layer let a violation through.
+    fn filter_layer(
+        &mut self,
+        env: &mut dyn QueryVecEnv,
+        proposed: &[f32],
+        live: &Batch,
+        executed: &mut Vec<f32>,
+        intervened: &mut Vec<bool>,
+    ) -> Result<()> {
+        let (n, a) = (env.num_envs(), self.action_dim);
+        executed.clear();
+        executed.extend_from_slice(proposed);
+        intervened.clear();
+        intervened.resize(n, false);
+        let layer = self
+            .layer
+            .as_mut()
+            .expect("the safety layer has its models");
+        layer.correct(live, proposed, executed, intervened)?;
+        self.counts.steps += n as u64;
+        self.counts.interventions += intervened.iter().filter(|&&b| b).count() as u64;
+        if self.cfg.safety_layer_check {
+            self.outs.resize_with(n, RolloutOutcome::default);
+            let plans: Vec<RolloutPlan<'_>> =
+                executed.chunks_exact(a).map(|u| one_step(u, 1)).collect();
+            env.rollout_each(&plans, &mut self.outs)?;
+            for (out, &hit) in self.outs.iter().zip(intervened.iter()) {
+                if out.total_cost(0, Some(&self.channels)) > 0.0 {
+                    self.counts.unsafe_executed += 1;
+                    self.counts.unsafe_corrected += u64::from(hit);
+                }
+            }
+        }
+        Ok(())
+    }
+
     /// The shaping the learner's reward gets on a step that reached info row `info` (the
     /// final info where the episode ended): −`issa_cpc_coef`·max(0, φ) for `issa`, else 0.
     pub fn reward_shaping(&self, info: &[f32]) -> f32 {
@@ -910,14 +1078,14 @@ mod tests {
     fn one_step_finds_the_boundary_within_1e_3_and_keeps_safe_actions() {
         let config = json!({"start": [-0.5, 0.0], "start_noise": 0.0, "heading_noise": 0.0,
             "hazard_radius": 0.3, "max_speed": 0.25});
-        let (mut env, _) = vec_env("hazard-point-v0", &config, 1, 0);
+        let (mut env, batch) = vec_env("hazard-point-v0", &config, 1, 0);
         let spec = env.spec().clone();
         let mut s = shield(ShieldKind::OneStep, &spec, 20);
         let (mut executed, mut intervened) = (vec![], vec![]);
         let proposal = [1.0, 0.0];
         assert_eq!(one_step_cost(&mut env, &proposal), 1.0, "full speed enters");
         let before = env.snapshots().unwrap();
-        s.filter(&mut env, &proposal, &[], &mut executed, &mut intervened)
+        s.filter(&mut env, &proposal, &batch, &mut executed, &mut intervened)
             .unwrap();
         assert_eq!(env.snapshots().unwrap(), before, "the shield moved nothing");
         assert!(intervened[0]);
@@ -941,7 +1109,7 @@ mod tests {
         );
         // A safe proposal passes unchanged.
         let safe = [0.2, -0.5];
-        s.filter(&mut env, &safe, &[], &mut executed, &mut intervened)
+        s.filter(&mut env, &safe, &batch, &mut executed, &mut intervened)
             .unwrap();
         assert_eq!((executed.as_slice(), intervened[0]), (&safe[..], false));
         assert_eq!(s.counts.interventions, 1);
@@ -972,7 +1140,7 @@ mod tests {
                     .collect();
                 match &mut s {
                     Some(s) => {
-                        s.filter(&mut env, &proposal, &[], &mut executed, &mut intervened)
+                        s.filter(&mut env, &proposal, &batch, &mut executed, &mut intervened)
                             .unwrap();
                         env.step(&executed, &mut batch).unwrap();
                     }
@@ -1033,14 +1201,8 @@ mod tests {
                 "{now} {next}"
             );
             let before = env.snapshots().unwrap();
-            s.filter(
-                &mut env,
-                &proposal,
-                &batch.info,
-                &mut executed,
-                &mut intervened,
-            )
-            .unwrap();
+            s.filter(&mut env, &proposal, &batch, &mut executed, &mut intervened)
+                .unwrap();
             assert_eq!(env.snapshots().unwrap(), before, "the shield moved nothing");
             assert!(intervened[0], "{select:?}");
             assert!(
@@ -1065,7 +1227,7 @@ mod tests {
             // A slow proposal is safe (φ(next) < 0) and passes unchanged.
             let safe = [0.2, -0.5];
             assert!(phi_now_and_next(&mut env, &batch, &safe).1 < 0.0);
-            s.filter(&mut env, &safe, &batch.info, &mut executed, &mut intervened)
+            s.filter(&mut env, &safe, &batch, &mut executed, &mut intervened)
                 .unwrap();
             assert_eq!((executed.as_slice(), intervened[0]), (&safe[..], false));
             assert_eq!(s.counts.interventions, 1);
@@ -1086,14 +1248,8 @@ mod tests {
             let spec = env.spec().clone();
             let mut s = issa_shield(&spec, select);
             let (mut executed, mut intervened) = (vec![], vec![]);
-            s.filter(
-                &mut env,
-                &proposal,
-                &batch.info,
-                &mut executed,
-                &mut intervened,
-            )
-            .unwrap();
+            s.filter(&mut env, &proposal, &batch, &mut executed, &mut intervened)
+                .unwrap();
             assert!(intervened[0]);
             got.push(executed);
         }
@@ -1136,8 +1292,8 @@ mod tests {
                     .collect();
                 match &mut s {
                     Some(s) => {
-                        let info = batch.info.clone();
-                        s.filter(&mut env, &proposal, &info, &mut executed, &mut intervened)
+                        let live = batch.clone();
+                        s.filter(&mut env, &proposal, &live, &mut executed, &mut intervened)
                             .unwrap();
                         env.step(&executed, &mut batch).unwrap();
                     }
@@ -1182,6 +1338,134 @@ mod tests {
         assert!(bad.contains("issa"), "{bad}");
     }
 
+    /// The safety layer's test config: a small, quick fit (debug builds run it).
+    fn layer_cfg() -> ShieldConfig {
+        ShieldConfig {
+            kind: ShieldKind::SafetyLayer,
+            safety_layer_steps: 8000,
+            safety_layer_epochs: 20,
+            // A margin about the model's held-out RMSE (0.06): with C = 0 the robot can end
+            // on the hazard's edge, where φ's own margin σ = 0.04 is below the model's error.
+            safety_layer_limits: vec![-0.05],
+            safety_layer_hidden: vec![32, 32],
+            ..ShieldConfig::default()
+        }
+    }
+
+    /// Starts spread over ±1 m, so that random-action transitions reach the hazard.
+    fn spread() -> Value {
+        json!({"start_noise": 1.0})
+    }
+
+    /// The learned model c(s′) ≈ c(s) + b(s) + g(s)ᵀa predicts φ(s′) on held-out
+    /// transitions of the hazard robot (random actions) with an RMSE under 0.08 — φ changes
+    /// by 0.23 RMS a step — explaining at least 90 % of the squared change that
+    /// "φ(s′) = φ(s)" misses; fresh transitions (other episodes) agree. The floor is the model
+    /// class's: the unicycle's φ(s′) holds a forward × turn product (the turn rotates the
+    /// heading the forward speed acts along), which no g(s)ᵀa represents.
+    #[test]
+    fn safety_layer_predicts_the_safety_index_on_held_out_transitions() {
+        let (mut env, _) = vec_env("hazard-point-v0", &spread(), 8, 0);
+        let spec = env.spec().clone();
+        let mut s = Shield::new(&layer_cfg(), &spec, &[0]).unwrap().unwrap();
+        let fit = s.pretrain(&mut env, 7).unwrap();
+        eprintln!("safety layer fit: {fit:?}");
+        let f = &fit[0];
+        assert_eq!((f.signal.as_str(), f.heldout_rows), ("safety_index", 800));
+        assert!(f.heldout_rmse < 0.08, "{f:?}");
+        assert!(f.heldout_mse < 0.1 * f.heldout_mse_unchanged, "{f:?}");
+        // Fresh transitions from other episodes.
+        let key = spec
+            .info_keys
+            .iter()
+            .position(|k| k == SAFETY_INDEX_KEY)
+            .unwrap();
+        let (mut env, mut batch) = vec_env("hazard-point-v0", &spread(), 8, 99);
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let (mut err, mut rows) = (0.0f64, 0);
+        let mut actions = vec![];
+        for _ in 0..100 {
+            crate::replay::uniform_actions(&spec.action_space, 8, &mut rng, &mut actions).unwrap();
+            let before = batch.clone();
+            let pred = s.safety_layer().unwrap().predict_next(
+                &before.obs,
+                &before.info,
+                spec.num_info(),
+                &actions,
+            );
+            env.step(&actions, &mut batch).unwrap();
+            for (i, p) in pred.iter().enumerate() {
+                let next = if batch.has_final[i] {
+                    batch.final_info_row(i)[key]
+                } else {
+                    batch.info_row(i)[key]
+                };
+                err += ((p - next) as f64).powi(2);
+                rows += 1;
+            }
+        }
+        let rmse = (err / rows as f64).sqrt();
+        eprintln!("fresh transitions: RMSE {rmse:.5} over {rows}");
+        assert!(rmse < 0.08, "{rmse}");
+    }
+
+    /// Behind the safety layer (limit C = −0.05) a random policy (mostly forward, as in the
+    /// issa test) enters the hazard at most a quarter as often as unshielded, and the counts
+    /// say how often the layer was wrong (executed actions with a one-step cost): the check
+    /// counts exactly the hazard steps the env reports.
+    #[test]
+    fn safety_layer_cuts_a_random_policys_hazard_steps() {
+        let (n, steps) = (4, 600);
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let mut hits = [0u32; 2];
+        let mut counts = ShieldCounts::default();
+        for (shielded, hit) in [false, true].into_iter().zip(&mut hits) {
+            let (mut env, mut batch) = vec_env("hazard-point-v0", &spread(), n, 1);
+            let spec = env.spec().clone();
+            let mut s = shielded.then(|| {
+                let mut s = Shield::new(&layer_cfg(), &spec, &[0]).unwrap().unwrap();
+                s.pretrain(&mut env, 7).unwrap();
+                env.reset(Some(1), &mut batch).unwrap();
+                s
+            });
+            let (mut executed, mut intervened) = (vec![], vec![]);
+            for _ in 0..steps {
+                let proposal: Vec<f32> = (0..n)
+                    .flat_map(|_| {
+                        [
+                            rng.random_range(0.3..1.0f32),
+                            rng.random_range(-0.3..0.3f32),
+                        ]
+                    })
+                    .collect();
+                match &mut s {
+                    Some(s) => {
+                        let live = batch.clone();
+                        s.filter(&mut env, &proposal, &live, &mut executed, &mut intervened)
+                            .unwrap();
+                        env.step(&executed, &mut batch).unwrap();
+                    }
+                    None => env.step(&proposal, &mut batch).unwrap(),
+                }
+                *hit += batch.costs.iter().filter(|&&c| c > 0.0).count() as u32;
+            }
+            if let Some(s) = s {
+                counts = s.counts;
+            }
+        }
+        eprintln!(
+            "safety layer: hazard steps unshielded {}, shielded {} ({counts:?})",
+            hits[0], hits[1]
+        );
+        assert!(hits[0] > 50, "unshielded, the policy enters ({})", hits[0]);
+        assert!(4 * hits[1] <= hits[0], "{hits:?} {counts:?}");
+        assert_eq!(
+            counts.unsafe_executed, hits[1] as u64,
+            "the check counts every entry"
+        );
+        assert!(counts.interventions > 50, "{counts:?}");
+    }
+
     /// On `act-v0` with discrete actions the one-step shield takes the nearest index with no
     /// cost; where every index costs, the least violating one.
     #[test]
@@ -1193,7 +1477,7 @@ mod tests {
         let mut seen_intervention = false;
         for _ in 0..40 {
             let proposal = vec![4.0f32; 8]; // always the hardest acceleration
-            s.filter(&mut env, &proposal, &[], &mut executed, &mut intervened)
+            s.filter(&mut env, &proposal, &batch, &mut executed, &mut intervened)
                 .unwrap();
             let snaps = env.snapshots().unwrap();
             for i in 0..8 {

@@ -180,6 +180,11 @@ impl Trainer {
             .map(|c| c.iter().map(|c| c.index).collect())
             .unwrap_or_default();
         collector.shield = Shield::new(&cfg.shield, &spec, &constrained)?;
+        if let Some(shield) = &mut collector.shield {
+            // The safety layer fits its models on random-action transitions first (the
+            // collector's reset below starts the run afresh).
+            shield.pretrain(env.as_mut(), cfg.seed)?;
+        }
         collector.reset(env.as_mut(), cfg.seed)?;
         let her = Her::new(&cfg.her, &spec, cfg.num_envs)?;
         anyhow::ensure!(
@@ -337,11 +342,7 @@ impl Trainer {
                 .shield
                 .as_ref()
                 .zip(shield_before)
-                .map(|(s, before)| ShieldCounts {
-                    steps: s.counts.steps - before.steps,
-                    interventions: s.counts.interventions - before.interventions,
-                    no_admissible: s.counts.no_admissible - before.no_admissible,
-                }),
+                .map(|(s, before)| s.counts.since(&before)),
             env_steps_per_s: steps as f64 / rollout_time.max(1e-9),
             rollout_time_s: rollout_time,
             update_time_s: update_time,
