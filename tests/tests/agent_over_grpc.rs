@@ -62,6 +62,28 @@ fn in_process_and_grpc_training_give_identical_metrics() {
             ShieldKind::Lookahead,
         ),
         shielded(short("act-v0", "ppo", 1.0), ShieldKind::OneStep),
+        // ISSA's AdamBA rounds, each one Rollout call for every instance's directions.
+        shielded(
+            Config {
+                env_config: serde_json::json!({"start": [-0.45, 0.0]}),
+                ..short("hazard-point-v0", "ppo", 2.0)
+            },
+            ShieldKind::Issa,
+        ),
+        // The safety layer pretrains on the remote env's steps, then checks over Rollout.
+        {
+            let mut cfg = shielded(
+                Config {
+                    env_config: serde_json::json!({"start": [-0.45, 0.0], "start_noise": 0.3}),
+                    ..short("hazard-point-v0", "ppo", 2.0)
+                },
+                ShieldKind::SafetyLayer,
+            );
+            cfg.shield.safety_layer_steps = 400;
+            cfg.shield.safety_layer_epochs = 2;
+            cfg.shield.safety_layer_hidden = vec![16];
+            cfg
+        },
     ] {
         let (a, b) = in_process_and_over_grpc(&url, &cfg);
         assert_eq!(a.metrics.len(), 2);
