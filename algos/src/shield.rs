@@ -1338,6 +1338,76 @@ mod tests {
         assert!(bad.contains("issa"), "{bad}");
     }
 
+    /// Every new `[shield]` key is range-checked, naming itself; the defaults pass.
+    #[test]
+    fn validate_range_checks_the_issa_and_safety_layer_keys() {
+        ShieldConfig::default().validate().unwrap();
+        for (key, set) in [
+            (
+                "shield.issa_threshold",
+                (|c: &mut ShieldConfig| c.issa_threshold = f64::NAN) as fn(&mut ShieldConfig),
+            ),
+            ("shield.issa_threshold", |c| c.issa_threshold = 2e6),
+            ("shield.issa_cpc_coef", |c| c.issa_cpc_coef = -1.0),
+            ("shield.safety_layer_signals", |c| {
+                c.safety_layer_signals = vec![]
+            }),
+            ("shield.safety_layer_limits", |c| {
+                c.safety_layer_limits = vec![0.0, 0.0]
+            }),
+            ("shield.safety_layer_limits", |c| {
+                c.safety_layer_limits = vec![f64::INFINITY]
+            }),
+            ("shield.safety_layer_steps", |c| c.safety_layer_steps = 99),
+            ("shield.safety_layer_epochs", |c| c.safety_layer_epochs = 0),
+            ("shield.safety_layer_lr", |c| c.safety_layer_lr = 0.0),
+            ("shield.safety_layer_lr", |c| c.safety_layer_lr = 2.0),
+            ("shield.safety_layer_hidden", |c| {
+                c.safety_layer_hidden = vec![0]
+            }),
+            ("shield.safety_layer_hidden", |c| {
+                c.safety_layer_hidden = vec![8; 5]
+            }),
+            ("shield.safety_layer_batch", |c| c.safety_layer_batch = 0),
+        ] {
+            let mut cfg = ShieldConfig::default();
+            set(&mut cfg);
+            let e = cfg.validate().unwrap_err().to_string();
+            assert!(e.contains(key), "{key}: {e}");
+        }
+    }
+
+    /// `issa_cpc_coef` shapes the on-policy reward by −coef·max(0, φ) of the reached state;
+    /// other shields (and coef 0) leave it alone.
+    #[test]
+    fn issa_cpc_shaping_penalises_positive_phi_only() {
+        let env = Registry::builtin()
+            .make_vec("hazard-point-v0", &Value::Null, 1)
+            .unwrap();
+        let spec = env.spec().clone();
+        let key = spec
+            .info_keys
+            .iter()
+            .position(|k| k == SAFETY_INDEX_KEY)
+            .unwrap();
+        let mut info = vec![0.0f32; spec.num_info()];
+        let cfg = ShieldConfig {
+            kind: ShieldKind::Issa,
+            issa_cpc_coef: 2.0,
+            ..ShieldConfig::default()
+        };
+        let s = Shield::new(&cfg, &spec, &[0]).unwrap().unwrap();
+        info[key] = 0.25;
+        assert_eq!(s.reward_shaping(&info), -0.5);
+        info[key] = -0.25;
+        assert_eq!(s.reward_shaping(&info), 0.0);
+        info[key] = 0.25;
+        let plain = issa_shield(&spec, IssaSelect::MinNorm);
+        assert_eq!(plain.reward_shaping(&info), 0.0);
+        let other = shield(ShieldKind::OneStep, &spec, 0);
+        assert_eq!(other.reward_shaping(&info), 0.0);
+    }
+
     /// The safety layer's test config: a small, quick fit (debug builds run it).
     fn layer_cfg() -> ShieldConfig {
         ShieldConfig {
