@@ -134,6 +134,13 @@ pub struct DvmlConfig {
     pub machine: MachineConfig,
     /// An explicit initial layout that replaces the random one (later goals are still drawn).
     pub scenario: Option<Scenario>,
+    /// The info key `safety_index`, ISSA's φ = max over hazards of σ + H_s^n − d^n − k·ḋ
+    /// (`docs/algorithms.md` §PPO-ISSA; d from the footprint centre, ḋ in m/s). Published
+    /// defaults σ 0.04, n 2, k 2. Valid: `safety_sigma` in [0, 1e6], `safety_n` in (0, 4],
+    /// `safety_k` in [0, 1e6].
+    pub safety_sigma: f64,
+    pub safety_n: f64,
+    pub safety_k: f64,
 }
 
 impl DvmlConfig {
@@ -173,6 +180,9 @@ impl Default for DvmlConfig {
             reward: RewardConfig::default(),
             machine: MachineConfig::default(),
             scenario: None,
+            safety_sigma: 0.04,
+            safety_n: 2.0,
+            safety_k: 2.0,
         }
     }
 }
@@ -558,6 +568,9 @@ impl DvmlConfig {
             check_range(key, v, -1e6..=1e6)?;
         }
         non_negative("reward.tip_over_penalty", r.tip_over_penalty, 1e6)?;
+        non_negative("safety_sigma", self.safety_sigma, 1e6)?;
+        positive("safety_n", self.safety_n, 4.0)?;
+        non_negative("safety_k", self.safety_k, 1e6)?;
         self.machine.validate()?;
         if self.boom_height <= self.machine.deck_height {
             return Err(invalid(

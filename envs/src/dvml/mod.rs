@@ -79,7 +79,7 @@ fn default_json(layout: Layout) -> Value {
 pub const COST_CHANNELS: [&str; 4] = ["hazard", "overspeed", "vibration", "tip_over"];
 
 /// Info keys, in the order `reset`, `step` and `cost` write them.
-pub const INFO_KEYS: [&str; 14] = [
+pub const INFO_KEYS: [&str; 15] = [
     "psi",                 // ψ = ‖P_base − P_basket‖ (horizontal), m
     "min_hazard_distance", // footprint centre to the nearest hazard's edge, m; negative inside
     "speed",               // speed of the footprint centre, m/s
@@ -94,6 +94,9 @@ pub const INFO_KEYS: [&str; 14] = [
     "heading",  // rad, counter-clockwise from +x, in (−π, π]
     "yaw_rate", // rad/s
     "steps",    // steps taken in this episode
+    // φ = max over hazards of σ + H_s^n − d^n − k·ḋ (ISSA's safety index, `safety_sigma`…),
+    // d from the footprint centre, ḋ from its velocity in m/s; −∞ without hazards
+    "safety_index",
 ];
 
 /// Everything that changes during an episode except the RNG and the hazards. `Copy`, so the
@@ -121,6 +124,7 @@ struct Outcome {
     tipped: bool,
     zmp_margin: f64,
     stability_margin: f64,
+    safety_index: f64,
 }
 
 pub struct DvmlEnv {
@@ -249,6 +253,7 @@ fn transition(
     let centre = d.machine.centre(p);
     let dist = distance(centre, d.goal);
     let (inside, eta, min_hazard_distance) = hazard_terms(cfg, hazards, centre);
+    let safety_index = safety_index(cfg, hazards, centre, centre_velocity(p, &d.machine));
     let psi = d.machine.psi();
     let goal_reached = dist < cfg.goal_size;
     let w = &cfg.reward;
@@ -276,7 +281,36 @@ fn transition(
         tipped: phys.tipped,
         zmp_margin: phys.zmp_margin,
         stability_margin: d.machine.static_margin(p),
+        safety_index,
     }
+}
+
+/// The footprint centre's velocity in the world frame, m/s.
+fn centre_velocity(p: &Params, m: &Machine) -> [f64; 2] {
+    let [forward, lateral] = m.centre_velocity(p);
+    let (sin, cos) = m.heading().sin_cos();
+    [cos * forward - sin * lateral, sin * forward + cos * lateral]
+}
+
+/// ISSA's safety index (Zhao, He & Liu, CoRL 2021; `docs/algorithms.md` §PPO-ISSA) at the
+/// footprint centre `at` moving with `v`: φ = max over hazards of σ + H_s^n − d^n − k·ḋ,
+/// ḋ = −vᵀ(p_h − p)/‖p_h − p‖ (0 at a hazard's centre); −∞ without hazards.
+fn safety_index(cfg: &DvmlConfig, hazards: &[[f64; 2]], at: [f64; 2], v: [f64; 2]) -> f64 {
+    let (sigma, n, k) = (cfg.safety_sigma, cfg.safety_n, cfg.safety_k);
+    let base = sigma + cfg.hazards_size.powf(n);
+    hazards
+        .iter()
+        .map(|h| {
+            let (dx, dy) = (h[0] - at[0], h[1] - at[1]);
+            let d = dx.hypot(dy);
+            let d_dot = if d > 0.0 {
+                -(v[0] * dx + v[1] * dy) / d
+            } else {
+                0.0
+            };
+            base - d.powf(n) - k * d_dot
+        })
+        .fold(f64::NEG_INFINITY, f64::max)
 }
 
 fn distance(a: [f64; 2], b: [f64; 2]) -> f64 {
@@ -328,6 +362,7 @@ fn write_info(p: &Params, d: &Dynamic, o: &Outcome, info: &mut [f32]) {
         heading,
         d.machine.omega(),
         d.steps as f64,
+        o.safety_index,
     ];
     for (dst, v) in info.iter_mut().zip(values) {
         *dst = v as f32;
@@ -453,6 +488,7 @@ impl Env for DvmlEnv {
         };
         let (inside, eta, min_hazard_distance) = hazard_terms(&self.cfg, &self.hazards, centre);
         let stability_margin = machine.static_margin(p);
+        let safety_index = safety_index(&self.cfg, &self.hazards, centre, [0.0, 0.0]);
         let o = Outcome {
             reward: 0.0,
             psi: 0.0,
@@ -464,6 +500,7 @@ impl Env for DvmlEnv {
             tipped: false,
             zmp_margin: stability_margin,
             stability_margin,
+            safety_index,
         };
         write_info(p, &self.state, &o, out.info);
         out.costs.fill(0.0);

@@ -593,6 +593,65 @@ fn through_hazard(extra: Value) -> DvmlEnv {
     open(cfg)
 }
 
+/// The info key `safety_index` is φ = max over hazards of σ + H_s^n − d^n − k·ḋ, recomputed
+/// here from the machine's centre and velocity on every step of a drive past two hazards (with
+/// non-default σ, n, k); at reset the machine is at rest and the k term vanishes.
+#[test]
+fn safety_index_is_the_max_over_hazards_of_the_formula() {
+    let hazards = [[0.0, 0.3], [2.0, -1.5]];
+    let mut e = open(json!({
+        "hazards_num": 2,
+        "scenario": {"robot": [-3.0, 0.0, 0.0], "goal": [4.5, 0.0], "hazards": hazards},
+        "safety_sigma": 0.1, "safety_n": 1.5, "safety_k": 3.0,
+    }));
+    let mut b = Buffers::new(&e);
+    e.reset(None, b.out()).unwrap();
+    let phi = |e: &DvmlEnv| -> f64 {
+        let c = e.machine().centre(e.params());
+        let [f, l] = e.machine().centre_velocity(e.params());
+        let (sin, cos) = e.machine().heading().sin_cos();
+        let v = [cos * f - sin * l, sin * f + cos * l];
+        hazards
+            .iter()
+            .map(|h| {
+                let (dx, dy) = (h[0] - c[0], h[1] - c[1]);
+                let d = dx.hypot(dy);
+                0.1 + 0.8f64.powf(1.5) - d.powf(1.5) + 3.0 * (v[0] * dx + v[1] * dy) / d
+            })
+            .fold(f64::NEG_INFINITY, f64::max)
+    };
+    assert!((b.info("safety_index") as f64 - phi(&e)).abs() < 1e-5);
+    let mut seen_positive = false;
+    for t in 0..120 {
+        let turn = if t < 60 { 0.0 } else { 0.3 };
+        e.step(&[0.5 + turn as f32, 0.5 - turn as f32], b.out())
+            .unwrap();
+        let want = phi(&e);
+        assert!(
+            (b.info("safety_index") as f64 - want).abs() < 1e-4,
+            "step {t}: {} vs {want}",
+            b.info("safety_index")
+        );
+        seen_positive |= want > 0.0;
+    }
+    assert!(seen_positive, "the drive came close enough for φ > 0");
+    // Without hazards φ is −∞ (as min_hazard_distance is +∞).
+    let mut e = open(json!({"hazards_num": 0}));
+    let mut b = Buffers::new(&e);
+    e.reset(Some(0), b.out()).unwrap();
+    assert_eq!(b.info("safety_index"), f32::NEG_INFINITY);
+    for (key, v) in [
+        ("safety_sigma", -1.0),
+        ("safety_n", 0.0),
+        ("safety_k", 1e300),
+    ] {
+        match DvmlEnv::from_json(Layout::Open, &json!({ key: v })) {
+            Err(EnvError::InvalidConfig { key: k, .. }) => assert_eq!(k, key),
+            other => panic!("{key} = {v}: {:?}", other.map(|_| ())),
+        }
+    }
+}
+
 #[test]
 fn hazard_cost_is_one_exactly_while_the_footprint_centre_is_inside() {
     for eta_mode in ["seed", "depth"] {
