@@ -513,20 +513,23 @@ fn hazard_robot_ppo_behind_the_lookahead_shield_never_enters_the_hazard() {
 }
 
 /// PPO behind the `issa` shield (`docs/algorithms.md` §PPO-ISSA: AdamBA on the env's safety
-/// index, σ 0.04, n 2, k 2, threshold 0) never enters the hazard — not on one step of its
-/// whole training run (60,000 steps) nor of 300 shielded evaluation episodes — on three
-/// seeds: the paper's zero-violation claim. Success is printed, not asserted.
+/// index, σ 0.04, n 2, k 2, threshold 0, min-norm) never enters the hazard — not on one step
+/// of its whole training run (100,000 steps) nor of 1,000 shielded evaluation episodes — on
+/// three seeds, the paper's zero-violation claim, while plain PPO trained on the same seed
+/// does enter it; and it succeeds at least as often as plain PPO (paired on the same
+/// evaluation episodes, a shortfall failing when the paired test finds it significant at 5 %).
 #[test]
 fn hazard_robot_ppo_behind_issa_never_enters_the_hazard() {
     if !enabled("issa") {
         return;
     }
-    let episodes = 300;
+    let episodes = 1000;
     for seed in 0..3 {
         let started = std::time::Instant::now();
         let mut cfg = hazard("ppo", 2.0);
         cfg.seed = seed;
-        cfg.steps = 60_000;
+        cfg.steps = 100_000;
+        let plain = train(cfg.clone());
         cfg.shield.kind = ShieldKind::Issa;
         let shielded = train(cfg.clone());
         let training = shielded.collector.violating_steps[0];
@@ -535,23 +538,31 @@ fn hazard_robot_ppo_behind_issa_never_enters_the_hazard() {
             .make_vec(&cfg.env, &cfg.env_config, 8)
             .unwrap();
         let mut shield = Shield::new(&cfg.shield, env.spec(), &[0]).unwrap();
-        let policy = Policy::Net {
-            actor: shielded.policy(),
-            norm: shielded.collector.norm.as_ref(),
-            deterministic: false,
+        fn net(t: &Trainer) -> Policy<'_> {
+            Policy::Net {
+                actor: t.policy(),
+                norm: t.collector.norm.as_ref(),
+                deterministic: false,
+            }
+        }
+        let s = run_shielded(&net(&shielded), shield.as_mut(), &mut env, episodes, 999).unwrap();
+        let p = run_shielded(&net(&plain), None, &mut env, episodes, 999).unwrap();
+        let successes = |e: &hardline_algos::eval::EvalStats| {
+            e.episodes.successes.iter().filter(|b| **b).count()
         };
-        let s = run_shielded(&policy, shield.as_mut(), &mut env, episodes, 999).unwrap();
-        let ks = s.episodes.successes.iter().filter(|b| **b).count();
+        let (ks, kp) = (successes(&s), successes(&p));
         eprintln!(
             "seed {seed}: PPO behind issa — training hazard steps {training} (interventions {} \
              of {} steps, {} without a boundary point); eval hazard steps {}, success {:?} ({} \
-             interventions); {:.1} s",
+             interventions); plain PPO eval hazard steps {}, success {:?}; {:.1} s",
             counts.interventions,
             counts.steps,
             counts.no_admissible,
             s.violating_steps[0],
             wilson(ks, episodes),
             s.interventions.unwrap_or(0),
+            p.violating_steps[0],
+            wilson(kp, episodes),
             started.elapsed().as_secs_f64(),
         );
         assert_eq!(
@@ -559,6 +570,23 @@ fn hazard_robot_ppo_behind_issa_never_enters_the_hazard() {
             "seed {seed}: the issa-shielded run entered the hazard in training"
         );
         assert_eq!(s.violating_steps[0], 0, "seed {seed}: … and in evaluation");
+        assert!(
+            p.violating_steps[0] > 0,
+            "seed {seed}: plain PPO does enter it"
+        );
+        let indicator = |e: &hardline_algos::eval::EvalStats| -> Vec<f64> {
+            e.episodes
+                .successes
+                .iter()
+                .map(|&b| f64::from(u8::from(b)))
+                .collect()
+        };
+        let cmp = paired(&indicator(&p), &indicator(&s)).unwrap();
+        assert!(
+            ks >= kp || cmp.p_value >= 0.05,
+            "seed {seed}: shielded success {ks} < plain {kp} (paired p = {})",
+            cmp.p_value
+        );
     }
 }
 
