@@ -590,6 +590,83 @@ fn hazard_robot_ppo_behind_issa_never_enters_the_hazard() {
     }
 }
 
+/// PPO behind the `safety-layer` shield (`docs/algorithms.md` §Safety-layer; φ as the signal,
+/// pretrained on 20,000 random-action steps from starts spread ±1 m, limit C = −0.05) against
+/// plain PPO on the same seeds, 100,000 steps each: hazard steps in training and in 1,000
+/// evaluation episodes (the layer's own evaluation behind it), and how often the layer let one
+/// through. The layer guarantees nothing; the test asserts that it cuts the training run's
+/// hazard steps at least twentyfold against plain PPO from the same starts (calibrated once:
+/// 48, 284 and 67 against 25,833, 29,221 and 25,322 on seeds 0–2) and prints the rest. The
+/// shield's evaluation counts cover every instance it filters, also those whose episodes no
+/// longer count, so they can exceed the evaluation's hazard steps.
+#[test]
+fn hazard_robot_ppo_behind_the_safety_layer_enters_the_hazard_far_less() {
+    if !enabled("safety_layer") {
+        return;
+    }
+    let episodes = 1000;
+    for seed in 0..3 {
+        let started = std::time::Instant::now();
+        let mut cfg = hazard("ppo", 2.0);
+        cfg.seed = seed;
+        cfg.steps = 100_000;
+        let plain = train(cfg.clone());
+        // The pretraining data needs states near the hazard: starts spread ±1 m.
+        cfg.env_config = serde_json::json!({"start_noise": 1.0});
+        cfg.shield.kind = ShieldKind::SafetyLayer;
+        cfg.shield.safety_layer_limits = vec![-0.05];
+        let plain_spread = {
+            let mut c = cfg.clone();
+            c.shield.kind = ShieldKind::None;
+            train(c)
+        };
+        let shielded = train(cfg.clone());
+        let training = shielded.collector.violating_steps[0];
+        let counts = shielded.collector.shield.as_ref().unwrap().counts;
+        let mut env = Registry::builtin()
+            .make_vec(&cfg.env, &cfg.env_config, 8)
+            .unwrap();
+        let mut shield = Shield::new(&cfg.shield, env.spec(), &[0]).unwrap();
+        let fit = shield.as_mut().unwrap().pretrain(&mut env, seed).unwrap();
+        let policy = Policy::Net {
+            actor: shielded.policy(),
+            norm: shielded.collector.norm.as_ref(),
+            deterministic: false,
+        };
+        let s = run_shielded(&policy, shield.as_mut(), &mut env, episodes, 999).unwrap();
+        let eval_counts = shield.as_ref().unwrap().counts;
+        let ks = s.episodes.successes.iter().filter(|b| **b).count();
+        eprintln!(
+            "seed {seed}: PPO behind the safety layer — held-out RMSE {:.4} (unchanged {:.4}); \
+             training hazard steps {training} (plain PPO: {} with the default starts, {} with \
+             the spread ones), interventions {} of {} steps, {} executed actions with a cost \
+             ({} of them corrected); eval hazard steps {}, success {:?}, {} executed with a cost \
+             ({} corrected); {:.1} s",
+            fit[0].heldout_rmse,
+            fit[0].heldout_mse_unchanged.sqrt(),
+            plain.collector.violating_steps[0],
+            plain_spread.collector.violating_steps[0],
+            counts.interventions,
+            counts.steps,
+            counts.unsafe_executed,
+            counts.unsafe_corrected,
+            s.violating_steps[0],
+            wilson(ks, episodes),
+            eval_counts.unsafe_executed,
+            eval_counts.unsafe_corrected,
+            started.elapsed().as_secs_f64(),
+        );
+        assert_eq!(
+            counts.unsafe_executed, training,
+            "seed {seed}: the check counts every entry"
+        );
+        assert!(
+            20 * training <= plain_spread.collector.violating_steps[0],
+            "seed {seed}: {training} hazard steps behind the layer"
+        );
+    }
+}
+
 /// TD3 on `pendulum-v1` with SAC's test budget and networks (`pendulum_sac`): 2e4 steps, lr
 /// 1e-3, 64×64, one gradient step per env step after 1,000 uniform warm-up steps; the rest
 /// OmniSafe's `TD3.yaml` (exploration σ 0.1, smoothing σ 0.2 clipped at 0.5, policy delay 2, τ
