@@ -707,6 +707,14 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
     report["policy"] = policy.name().into();
     report["deterministic"] = args.deterministic.into();
     report["shield"] = serde_json::to_value(cfg.shield.kind)?;
+    if let Some(s) = &mut shield {
+        // Every step the shield filtered (also of instances whose episodes no longer count);
+        // the safety layer's misses and its pretraining fit.
+        report["shield_counts"] = serde_json::to_value(s.counts)?;
+        if let Some(layer) = s.safety_layer() {
+            report["safety_layer_fit"] = serde_json::to_value(&layer.fit)?;
+        }
+    }
     if args.certify {
         let channels = match &shield {
             Some(s) => s.channels().to_vec(),
@@ -820,6 +828,15 @@ fn eval_table(r: &serde_json::Value) -> String {
             "shield interventions",
             100.0 * share
         );
+    }
+    if let Some(n) = r["shield_counts"]["unsafe_executed"].as_u64() {
+        if r["shield"] == "safety-layer" {
+            let _ = writeln!(
+                out,
+                "{:<28} {n} executed actions with a one-step cost ({} of them corrected)",
+                "safety layer misses", r["shield_counts"]["unsafe_corrected"]
+            );
+        }
     }
     if let Some(c) = r.get("certify") {
         let _ = writeln!(out, "certify: {c}");
