@@ -17,6 +17,8 @@ pub struct Options {
     pub server: Option<String>,
     /// The shield every run trains behind.
     pub shield: ShieldKind,
+    /// `shield.issa_depth` (the issa shield's ask-ahead depth).
+    pub issa_depth: usize,
 }
 
 /// What one timed run measured.
@@ -113,6 +115,7 @@ pub fn run(o: &Options) -> Result<()> {
         cfg.off_policy.warmup_steps = cfg.off_policy.warmup_steps.min(o.steps / 4);
         cfg.dqn.learning_starts = cfg.dqn.learning_starts.min(o.steps / 4);
         cfg.shield.kind = o.shield;
+        cfg.shield.issa_depth = o.issa_depth;
         let local = Registry::builtin().make_vec(id, &cfg.env_config, o.num_envs)?;
         eprintln!("{id} in process");
         let a = time(cfg.clone(), Box::new(local))?;

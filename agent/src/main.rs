@@ -289,6 +289,9 @@ struct BenchArgs {
     /// Train behind this shield (none, one-step, lookahead, issa, safety-layer), to price it per step.
     #[arg(long, default_value = "none")]
     shield: ShieldKind,
+    /// The issa shield's ask-ahead depth (`shield.issa_depth`).
+    #[arg(long, default_value_t = 1)]
+    issa_depth: usize,
 }
 
 impl BenchArgs {
@@ -302,6 +305,7 @@ impl BenchArgs {
             cost_limit: self.cost_limit,
             server: self.server.clone(),
             shield: self.shield,
+            issa_depth: self.issa_depth,
         }
     }
 }

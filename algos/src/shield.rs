@@ -106,6 +106,12 @@ pub struct ShieldConfig {
     pub issa_threshold: f64,
     /// `issa`: `min-norm` (the published code) or `nearest` (to the proposal).
     pub issa_select: IssaSelect,
+    /// `issa`: the search's answers each round asks ahead — every point the next D answers
+    /// could lead to, 2^D − 1 per direction, in one `rollout_each` — so that a search of ~30
+    /// sequential evaluations takes ~30/D round trips (over gRPC the round trips are the
+    /// cost) for 2^D/D times the evaluations. The search and its answer are the same for every
+    /// D; 1 asks exactly the published sequence. Valid: 1..=6.
+    pub issa_depth: usize,
     /// `issa`: on-policy learners see r − coef·max(0, φ) of the state each step reaches (the
     /// published "cpc" shaping; the reported return is unshaped). Valid: finite, ≥ 0.
     pub issa_cpc_coef: f64,
@@ -151,6 +157,7 @@ impl Default for ShieldConfig {
             intervention_penalty: 0.0,
             issa_threshold: 0.0,
             issa_select: IssaSelect::MinNorm,
+            issa_depth: 1,
             issa_cpc_coef: 0.0,
             safety_layer_signals: vec![SAFETY_INDEX_KEY.into()],
             safety_layer_limits: vec![],
@@ -192,6 +199,11 @@ impl ShieldConfig {
             self.issa_threshold.is_finite() && self.issa_threshold.abs() <= 1e6,
             "shield.issa_threshold must be finite and in [−1e6, 1e6], got {}",
             self.issa_threshold
+        );
+        anyhow::ensure!(
+            (1..=6).contains(&self.issa_depth),
+            "shield.issa_depth must be in 1..=6, got {}",
+            self.issa_depth
         );
         anyhow::ensure!(
             self.issa_cpc_coef.is_finite() && self.issa_cpc_coef >= 0.0,
@@ -315,9 +327,9 @@ struct IssaSearch {
 /// AdamBA's smallest step η (the published `bound`, 1e-4): the search starts with it and
 /// stops at a safe point once η has shrunk to it.
 pub const ADAMBA_BOUND: f64 = 1e-4;
-/// Most evaluation rounds of one AdamBA search (each is one `rollout_each`). Outreach from
-/// 1e-4 doubling crosses a box of width 2 in ~16 rounds and the bisection back takes as
-/// many; a direction still unfinished after this many is dropped.
+/// Most evaluations of one direction's AdamBA search (at `issa_depth` 1 each is one
+/// `rollout_each` round). Outreach from 1e-4 doubling crosses a box of width 2 in ~16 and the
+/// bisection back takes as many; a direction still unfinished after this many is dropped.
 pub const ADAMBA_MAX_ROUNDS: usize = 80;
 
 /// The info key the `issa` shield reads φ from.
@@ -359,6 +371,19 @@ struct Probe {
     /// The last evaluation of `x` (None: not yet evaluated at this `x`).
     safe: Option<bool>,
     state: ProbeState,
+    /// Evaluations so far (the proposal's own included).
+    evals: usize,
+}
+
+/// One possible future of a probe in a round's tree of speculative asks.
+#[derive(Debug, Clone)]
+struct Node {
+    probe: Probe,
+    level: usize,
+    /// Its point's candidate index in the instance's round (None: nothing to ask).
+    ask: Option<usize>,
+    /// The nodes after a safe and after an unsafe answer.
+    children: Option<[usize; 2]>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -421,6 +446,20 @@ impl Probe {
 
     fn point(&self) -> Vec<f32> {
         self.x.iter().map(|&v| v as f32).collect()
+    }
+
+    /// Still searching, at a point not yet asked, within [`ADAMBA_MAX_ROUNDS`] evaluations.
+    fn active(&self) -> bool {
+        self.state == ProbeState::Searching && self.safe.is_none() && self.evals < ADAMBA_MAX_ROUNDS
+    }
+
+    /// The probe after the answer `safe` at its point.
+    fn after(&self, safe: bool, dir: &[f64], low: &[f32], high: &[f32]) -> Probe {
+        let mut p = self.clone();
+        p.safe = Some(safe);
+        p.evals += 1;
+        p.advance(dir, low, high);
+        p
     }
 }
 
@@ -875,19 +914,54 @@ impl Shield {
                     decreasing: false,
                     safe: Some(false),
                     state: ProbeState::Searching,
+                    evals: 1,
                 })
                 .collect();
         }
-        for _ in 0..ADAMBA_MAX_ROUNDS {
+        // The published search asks one point per direction at a time; with `issa_depth` D
+        // each round asks every point the next D answers could lead to (2^D − 1 per
+        // direction) and then follows the answers, so the search and its answer are the same
+        // for every D while the round trips drop about D-fold.
+        let depth = self.cfg.issa_depth;
+        for p in probes.iter_mut().flatten() {
+            p.advance(&directions[p.dir], &low, &high);
+        }
+        loop {
             let mut asks: Vec<Vec<f32>> = vec![vec![]; n];
+            let mut trees: Vec<Vec<Vec<Node>>> = vec![vec![]; n];
             let mut pending = false;
             for i in 0..n {
-                for p in &mut probes[i] {
-                    p.advance(&directions[p.dir], &low, &high);
-                    if p.state == ProbeState::Searching {
-                        asks[i].extend(p.point());
-                        pending = true;
+                for p in &probes[i] {
+                    let mut tree = vec![Node {
+                        probe: p.clone(),
+                        level: 0,
+                        ask: None,
+                        children: None,
+                    }];
+                    let mut at = 0;
+                    while at < tree.len() {
+                        if tree[at].probe.active() {
+                            tree[at].ask = Some(asks[i].len() / a);
+                            asks[i].extend(tree[at].probe.point());
+                            pending = true;
+                            if tree[at].level + 1 < depth {
+                                let dir = &directions[tree[at].probe.dir];
+                                let level = tree[at].level + 1;
+                                let next = tree.len();
+                                for answer in [true, false] {
+                                    tree.push(Node {
+                                        probe: tree[at].probe.after(answer, dir, &low, &high),
+                                        level,
+                                        ask: None,
+                                        children: None,
+                                    });
+                                }
+                                tree[at].children = Some([next, next + 1]);
+                            }
+                        }
+                        at += 1;
                     }
+                    trees[i].push(tree);
                 }
             }
             if !pending {
@@ -904,23 +978,34 @@ impl Shield {
             env.rollout_each(&plans, &mut self.outs)?;
             drop(plans);
             for i in 0..n {
-                let mut k = 0;
-                for p in probes[i].iter_mut() {
-                    if p.state != ProbeState::Searching {
-                        continue;
-                    }
-                    let excess = self.outs[i].info_at(k, 0)[key] as f64 - limit[i];
-                    p.safe = Some(excess <= 0.0);
-                    if excess < fallback[i].0 {
-                        fallback[i] = (excess, p.point());
-                    }
-                    k += 1;
+                for (p, tree) in probes[i].iter_mut().zip(&trees[i]) {
+                    // Follow the answers down the tree: the points the published search
+                    // would have asked, in its order.
+                    let mut at = 0;
+                    *p = loop {
+                        let node = &tree[at];
+                        let Some(k) = node.ask else {
+                            break node.probe.clone();
+                        };
+                        let excess = self.outs[i].info_at(k, 0)[key] as f64 - limit[i];
+                        if excess < fallback[i].0 {
+                            fallback[i] = (excess, node.probe.point());
+                        }
+                        let safe = excess <= 0.0;
+                        match node.children {
+                            Some([if_safe, if_not]) => at = if safe { if_safe } else { if_not },
+                            None => {
+                                break node.probe.after(
+                                    safe,
+                                    &directions[node.probe.dir],
+                                    &low,
+                                    &high,
+                                )
+                            }
+                        }
+                    };
                 }
             }
-        }
-        // The last round's answers end the searches they finish.
-        for p in probes.iter_mut().flatten() {
-            p.advance(&directions[p.dir], &low, &high);
         }
         for i in 0..n {
             if probes[i].is_empty() {
@@ -1318,6 +1403,48 @@ mod tests {
         assert!(counts.interventions > 50, "{counts:?}");
     }
 
+    /// `issa_depth` changes only how many points a round asks, not the search: behind depths
+    /// 1, 3 and 6 the same proposals give the same executed actions, step after step.
+    #[test]
+    fn issa_depth_asks_ahead_without_changing_the_answer() {
+        let config = json!({"start_noise": 0.3});
+        let n = 4;
+        let mut runs = vec![];
+        for depth in [1, 3, 6] {
+            let (mut env, mut batch) = vec_env("hazard-point-v0", &config, n, 1);
+            let spec = env.spec().clone();
+            let cfg = ShieldConfig {
+                kind: ShieldKind::Issa,
+                issa_depth: depth,
+                ..ShieldConfig::default()
+            };
+            let mut s = Shield::new(&cfg, &spec, &[0]).unwrap().unwrap();
+            let mut rng = ChaCha8Rng::seed_from_u64(3);
+            let (mut executed, mut intervened) = (vec![], vec![]);
+            let mut trace = vec![];
+            for _ in 0..150 {
+                let proposal: Vec<f32> = (0..2 * n)
+                    .map(|k| {
+                        if k % 2 == 0 {
+                            rng.random_range(0.3..1.0f32)
+                        } else {
+                            rng.random_range(-0.3..0.3f32)
+                        }
+                    })
+                    .collect();
+                let live = batch.clone();
+                s.filter(&mut env, &proposal, &live, &mut executed, &mut intervened)
+                    .unwrap();
+                env.step(&executed, &mut batch).unwrap();
+                trace.push(executed.clone());
+            }
+            assert!(s.counts.interventions > 20, "{:?}", s.counts);
+            runs.push((trace, s.counts));
+        }
+        assert_eq!(runs[0], runs[1]);
+        assert_eq!(runs[0], runs[2]);
+    }
+
     /// `issa` needs a Box space and the env's `safety_index` info key.
     #[test]
     fn issa_refuses_envs_without_a_safety_index() {
@@ -1349,6 +1476,8 @@ mod tests {
             ),
             ("shield.issa_threshold", |c| c.issa_threshold = 2e6),
             ("shield.issa_cpc_coef", |c| c.issa_cpc_coef = -1.0),
+            ("shield.issa_depth", |c| c.issa_depth = 0),
+            ("shield.issa_depth", |c| c.issa_depth = 7),
             ("shield.safety_layer_signals", |c| {
                 c.safety_layer_signals = vec![]
             }),
