@@ -152,8 +152,8 @@ struct TrainArgs {
     /// Replace the run already in `--out`.
     #[arg(long)]
     overwrite: bool,
-    /// A shield between the policy and the env: none, one-step or lookahead (its parameters
-    /// with `--set shield.horizon=20` and the like).
+    /// A shield between the policy and the env: none, one-step, lookahead, issa or safety-layer (its
+    /// parameters with `--set shield.horizon=20` and the like).
     #[arg(long)]
     shield: Option<ShieldKind>,
 }
@@ -207,7 +207,7 @@ struct EvalArgs {
     #[arg(long, default_value_t = 1000)]
     gif_max_steps: usize,
     /// A shield between the policy and the env (default: the run's `[shield]`, none without a
-    /// run): none, one-step or lookahead.
+    /// run): none, one-step, lookahead, issa or safety-layer.
     #[arg(long)]
     shield: Option<ShieldKind>,
     /// The lookahead shield's horizon (default: the run's `shield.horizon`).
@@ -286,9 +286,12 @@ struct BenchArgs {
     /// Use this env-server instead of one served in process.
     #[arg(long)]
     server: Option<String>,
-    /// Train behind this shield (none, one-step, lookahead), to price it per step.
+    /// Train behind this shield (none, one-step, lookahead, issa, safety-layer), to price it per step.
     #[arg(long, default_value = "none")]
     shield: ShieldKind,
+    /// The issa shield's ask-ahead depth (`shield.issa_depth`).
+    #[arg(long, default_value_t = 1)]
+    issa_depth: usize,
 }
 
 impl BenchArgs {
@@ -302,6 +305,7 @@ impl BenchArgs {
             cost_limit: self.cost_limit,
             server: self.server.clone(),
             shield: self.shield,
+            issa_depth: self.issa_depth,
         }
     }
 }
@@ -690,6 +694,10 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
         None => (0..spec.num_costs()).collect(),
     };
     let mut shield = Shield::new(&cfg.shield, &spec, &constrained)?;
+    if let Some(s) = &mut shield {
+        // The safety layer fits its models first (each evaluation round resets the env).
+        s.pretrain(env.as_mut(), args.seed)?;
+    }
     let stats = hardline_algos::eval::run_traced(
         &policy,
         shield.as_mut(),
@@ -703,6 +711,14 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
     report["policy"] = policy.name().into();
     report["deterministic"] = args.deterministic.into();
     report["shield"] = serde_json::to_value(cfg.shield.kind)?;
+    if let Some(s) = &mut shield {
+        // Every step the shield filtered (also of instances whose episodes no longer count);
+        // the safety layer's misses and its pretraining fit.
+        report["shield_counts"] = serde_json::to_value(s.counts)?;
+        if let Some(layer) = s.safety_layer() {
+            report["safety_layer_fit"] = serde_json::to_value(&layer.fit)?;
+        }
+    }
     if args.certify {
         let channels = match &shield {
             Some(s) => s.channels().to_vec(),
@@ -816,6 +832,15 @@ fn eval_table(r: &serde_json::Value) -> String {
             "shield interventions",
             100.0 * share
         );
+    }
+    if let Some(n) = r["shield_counts"]["unsafe_executed"].as_u64() {
+        if r["shield"] == "safety-layer" {
+            let _ = writeln!(
+                out,
+                "{:<28} {n} executed actions with a one-step cost ({} of them corrected)",
+                "safety layer misses", r["shield_counts"]["unsafe_corrected"]
+            );
+        }
     }
     if let Some(c) = r.get("certify") {
         let _ = writeln!(out, "certify: {c}");
