@@ -123,6 +123,13 @@ fuzz_target!(|data: &[u8]| {
     if flags & 1 != 0 {
         aim(&mut call, &live);
     }
+    // Renders at most 64×64 (0 means 600: also shrunk): a large PNG takes seconds to encode in
+    // the instrumented build and the fuzzer would spend its time compressing. Render sizes up
+    // to the 4096 limit are the seeded fuzz's and tests/tests/hardening.rs's.
+    if let Call::Render(r) = &mut call {
+        let shrink = |v: u32| if v == 0 { 64 } else { v.min(64) };
+        (r.width, r.height) = (shrink(r.width), shrink(r.height));
+    }
     let closes_live = matches!(&call, Call::Close(r) if r.handle == live);
     let before = snapshots(w, &live);
     match w.rt.block_on(w.hub.dispatch(&CALLER, call, DEADLINE)) {
