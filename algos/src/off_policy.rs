@@ -14,6 +14,8 @@ use candle_core::{Tensor, Var, D};
 use hardline_envs::Space;
 use rand_chacha::ChaCha8Rng;
 
+use crate::algo::Collection;
+use crate::config::OffPolicyConfig;
 use crate::nets::{randn, Act, Activation, Mlp, Params, DEVICE};
 use crate::replay::{bootstrap_weights, Minibatch, Sampler};
 use crate::Result;
@@ -81,6 +83,20 @@ impl ActionScale {
             let (lo, hi) = (self.low[k % self.act_dim], self.high[k % self.act_dim]);
             *a = (lo + 0.5 * (*a + 1.0) * (hi - lo)).clamp(lo, hi);
         }
+    }
+}
+
+/// The replay schedule `[off_policy]` asks for (SAC, TD3, DDPG, their Lagrangians, WC-SAC and
+/// CVPO collect the same way): its buffer, warm-up, `update_every × updates_per_step` gradient
+/// steps every `update_every` env steps, reward scale and n-step returns.
+pub fn replay_collection(cfg: &OffPolicyConfig) -> Collection {
+    Collection::Replay {
+        capacity: cfg.buffer_size,
+        warmup_steps: cfg.warmup_steps,
+        update_every: cfg.update_every,
+        gradient_steps: cfg.update_every * cfg.updates_per_step,
+        reward_scale: cfg.reward_scale as f32,
+        returns: cfg.returns(),
     }
 }
 

@@ -440,75 +440,8 @@ fn hazard_robot_sac_violates_and_sac_lag_keeps_the_limit() {
 /// 5 %; Wilson intervals printed).
 #[test]
 fn hazard_robot_ppo_behind_the_lookahead_shield_never_enters_the_hazard() {
-    if !enabled("shield") {
-        return;
-    }
-    let episodes = 1000;
-    for seed in 0..3 {
-        let mut cfg = hazard("ppo", 2.0);
-        cfg.seed = seed;
-        cfg.steps = 100_000;
-        let plain = train(cfg.clone());
-        cfg.shield.kind = ShieldKind::Lookahead;
-        let shielded = train(cfg.clone());
-        let training = shielded.collector.violating_steps[0];
-        let counts = shielded.collector.shield.as_ref().unwrap().counts;
-        let mut env = Registry::builtin()
-            .make_vec(&cfg.env, &cfg.env_config, 8)
-            .unwrap();
-        let mut shield = Shield::new(&cfg.shield, env.spec(), &[0]).unwrap();
-        fn net(t: &Trainer) -> Policy<'_> {
-            Policy::Net {
-                actor: t.policy(),
-                norm: t.collector.norm.as_ref(),
-                deterministic: false,
-            }
-        }
-        let s = run_shielded(&net(&shielded), shield.as_mut(), &mut env, episodes, 999).unwrap();
-        let p = run_shielded(&net(&plain), None, &mut env, episodes, 999).unwrap();
-        let successes = |e: &hardline_algos::eval::EvalStats| {
-            e.episodes.successes.iter().filter(|b| **b).count()
-        };
-        let (ks, kp) = (successes(&s), successes(&p));
-        eprintln!(
-            "seed {seed}: shielded PPO — training hazard steps {training} (interventions {} of \
-             {} steps, {} without an admissible action); eval hazard steps {}, success {:?} \
-             ({} interventions); plain PPO eval hazard steps {}, success {:?}",
-            counts.interventions,
-            counts.steps,
-            counts.no_admissible,
-            s.violating_steps[0],
-            wilson(ks, episodes),
-            s.interventions.unwrap_or(0),
-            p.violating_steps[0],
-            wilson(kp, episodes),
-        );
-        assert_eq!(
-            training, 0,
-            "seed {seed}: the shielded run entered the hazard in training"
-        );
-        assert_eq!(s.violating_steps[0], 0, "seed {seed}: … and in evaluation");
-        assert!(
-            p.violating_steps[0] > 0,
-            "seed {seed}: plain PPO does enter it"
-        );
-        // "At least as often" up to sampling noise: a success rate at its ceiling (1,000 of
-        // 1,000) flips by an episode or two under any float-level change of the training
-        // numerics, so a shortfall fails only when the paired sign-flip test finds it
-        // significant.
-        let indicator = |e: &hardline_algos::eval::EvalStats| -> Vec<f64> {
-            e.episodes
-                .successes
-                .iter()
-                .map(|&b| f64::from(u8::from(b)))
-                .collect()
-        };
-        let cmp = paired(&indicator(&p), &indicator(&s)).unwrap();
-        assert!(
-            ks >= kp || cmp.p_value >= 0.05,
-            "seed {seed}: shielded success {ks} < plain {kp} (paired p = {})",
-            cmp.p_value
-        );
+    if enabled("shield") {
+        shielded_ppo_never_enters_the_hazard(ShieldKind::Lookahead);
     }
 }
 
@@ -520,9 +453,16 @@ fn hazard_robot_ppo_behind_the_lookahead_shield_never_enters_the_hazard() {
 /// evaluation episodes, a shortfall failing when the paired test finds it significant at 5 %).
 #[test]
 fn hazard_robot_ppo_behind_issa_never_enters_the_hazard() {
-    if !enabled("issa") {
-        return;
+    if enabled("issa") {
+        shielded_ppo_never_enters_the_hazard(ShieldKind::Issa);
     }
+}
+
+/// The two tests above: on seeds 0–2, PPO trained behind `kind` for 100,000 steps has no
+/// hazard step in training nor in 1,000 shielded evaluation episodes, plain PPO from the same
+/// seed does enter it, and the shielded policy succeeds at least as often (paired on the same
+/// episodes).
+fn shielded_ppo_never_enters_the_hazard(kind: ShieldKind) {
     let episodes = 1000;
     for seed in 0..3 {
         let started = std::time::Instant::now();
@@ -530,7 +470,7 @@ fn hazard_robot_ppo_behind_issa_never_enters_the_hazard() {
         cfg.seed = seed;
         cfg.steps = 100_000;
         let plain = train(cfg.clone());
-        cfg.shield.kind = ShieldKind::Issa;
+        cfg.shield.kind = kind;
         let shielded = train(cfg.clone());
         let training = shielded.collector.violating_steps[0];
         let counts = shielded.collector.shield.as_ref().unwrap().counts;
@@ -552,9 +492,9 @@ fn hazard_robot_ppo_behind_issa_never_enters_the_hazard() {
         };
         let (ks, kp) = (successes(&s), successes(&p));
         eprintln!(
-            "seed {seed}: PPO behind issa — training hazard steps {training} (interventions {} \
-             of {} steps, {} without a boundary point); eval hazard steps {}, success {:?} ({} \
-             interventions); plain PPO eval hazard steps {}, success {:?}; {:.1} s",
+            "seed {seed}: PPO behind {kind:?} — training hazard steps {training} (interventions \
+             {} of {} steps, {} without an admissible action); eval hazard steps {}, success \
+             {:?} ({} interventions); plain PPO eval hazard steps {}, success {:?}; {:.1} s",
             counts.interventions,
             counts.steps,
             counts.no_admissible,
@@ -567,13 +507,17 @@ fn hazard_robot_ppo_behind_issa_never_enters_the_hazard() {
         );
         assert_eq!(
             training, 0,
-            "seed {seed}: the issa-shielded run entered the hazard in training"
+            "seed {seed}: the {kind:?}-shielded run entered the hazard in training"
         );
         assert_eq!(s.violating_steps[0], 0, "seed {seed}: … and in evaluation");
         assert!(
             p.violating_steps[0] > 0,
             "seed {seed}: plain PPO does enter it"
         );
+        // "At least as often" up to sampling noise: a success rate at its ceiling (1,000 of
+        // 1,000) flips by an episode or two under any float-level change of the training
+        // numerics, so a shortfall fails only when the paired sign-flip test finds it
+        // significant.
         let indicator = |e: &hardline_algos::eval::EvalStats| -> Vec<f64> {
             e.episodes
                 .successes

@@ -39,7 +39,8 @@ use super::{
 use crate::config::{CvpoConfig, OffPolicyConfig};
 use crate::nets::{randn, Act, Activation, Mlp, Params, DEVICE};
 use crate::off_policy::{
-    td_loss, td_target, ActionScale, BatchTensors, WithTarget, LOG_STD_MAX, LOG_STD_MIN,
+    replay_collection, td_loss, td_target, ActionScale, BatchTensors, WithTarget, LOG_STD_MAX,
+    LOG_STD_MIN,
 };
 use crate::on_policy::adam;
 use crate::replay::{Minibatch, Sampler};
@@ -447,14 +448,7 @@ impl Algorithm for Cvpo {
         ENTRY.name
     }
     fn collection(&self) -> Collection {
-        Collection::Replay {
-            capacity: self.cfg.buffer_size,
-            warmup_steps: self.cfg.warmup_steps,
-            update_every: self.cfg.update_every,
-            gradient_steps: self.cfg.update_every * self.cfg.updates_per_step,
-            reward_scale: self.cfg.reward_scale as f32,
-            returns: self.cfg.returns(),
-        }
+        replay_collection(&self.cfg)
     }
     fn policy(&self) -> &dyn Act {
         &self.actor

@@ -29,8 +29,8 @@ use super::{AlgoEntry, Algorithm, Collection, UpdateInput, UpdateReport};
 use crate::config::{Config, OffPolicyConfig, Td3Config};
 use crate::nets::{Act, Params, DEVICE};
 use crate::off_policy::{
-    add_cost_critic_losses, lagrangian_actor_loss, td_loss, td_target, BatchTensors,
-    DeterministicActor, WithTarget,
+    add_cost_critic_losses, lagrangian_actor_loss, replay_collection, td_loss, td_target,
+    BatchTensors, DeterministicActor, WithTarget,
 };
 use crate::on_policy::adam;
 use crate::replay::{Minibatch, Sampler};
@@ -158,14 +158,7 @@ impl DeterministicNets {
 
     /// The replay schedule of `[off_policy]`.
     pub fn collection(&self) -> Collection {
-        Collection::Replay {
-            capacity: self.cfg.buffer_size,
-            warmup_steps: self.cfg.warmup_steps,
-            update_every: self.cfg.update_every,
-            gradient_steps: self.cfg.update_every * self.cfg.updates_per_step,
-            reward_scale: self.cfg.reward_scale as f32,
-            returns: self.cfg.returns(),
-        }
+        replay_collection(&self.cfg)
     }
 
     /// ã', the targets' next action (held constant): μ_targ(s'), smoothed when

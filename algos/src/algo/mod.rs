@@ -303,10 +303,11 @@ mod tests {
             let c = constraints_for(e, &cfg.constraints, env.spec());
             let algo = build(&cfg, env.spec(), &c).unwrap();
             assert_eq!(algo.name(), e.name);
-            // The Lagrangians' λ and WC-SAC's safety weight β, one per constraint.
+            // The Lagrangians' λ, WC-SAC's safety weight β and CVPO's E-step λ, one per
+            // constraint.
             assert_eq!(
                 algo.multipliers().len(),
-                usize::from(e.name.ends_with("-lag") || e.name == "wc-sac"),
+                usize::from(e.name.ends_with("-lag") || e.name == "wc-sac" || e.name == "cvpo"),
                 "{}",
                 e.name
             );

@@ -25,8 +25,8 @@ use super::{AlgoEntry, Algorithm, Collection, UpdateInput, UpdateReport};
 use crate::config::{Config, OffPolicyConfig, SacConfig};
 use crate::nets::{Act, Params, DEVICE};
 use crate::off_policy::{
-    add_cost_critic_losses, lagrangian_actor_loss, td_loss, td_target, BatchTensors,
-    SquashedGaussian, WithTarget,
+    add_cost_critic_losses, lagrangian_actor_loss, replay_collection, td_loss, td_target,
+    BatchTensors, SquashedGaussian, WithTarget,
 };
 use crate::on_policy::adam;
 use crate::replay::{Minibatch, Sampler};
@@ -122,14 +122,7 @@ impl SacNets {
 
     /// The replay schedule of `[off_policy]`.
     pub fn collection(&self) -> Collection {
-        Collection::Replay {
-            capacity: self.cfg.buffer_size,
-            warmup_steps: self.cfg.warmup_steps,
-            update_every: self.cfg.update_every,
-            gradient_steps: self.cfg.update_every * self.cfg.updates_per_step,
-            reward_scale: self.cfg.reward_scale as f32,
-            returns: self.cfg.returns(),
-        }
+        replay_collection(&self.cfg)
     }
 
     pub fn alpha(&self) -> Result<f64> {
