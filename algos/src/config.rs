@@ -340,6 +340,11 @@ pub struct OffPolicyConfig {
     /// Gradient steps per env step, the update-to-data ratio (OmniSafe `update_iters` /
     /// `update_cycle` = 1, SB3 `gradient_steps` / `train_freq` = 1).
     pub updates_per_step: usize,
+    /// Gradient steps every `update_every` env steps when set, in place of `update_every ×
+    /// updates_per_step` (SB3's `gradient_steps`): below `update_every` it gives an
+    /// update-to-data ratio under 1, as FSRL's CVPO trains (`update_per_step` 0.2:
+    /// `update_every = 5`, `gradient_steps = 1`). Default `null`. Valid: 1..=1,000,000.
+    pub gradient_steps: Option<usize>,
     pub gamma: f64,
     pub cost_gamma: f64,
     /// Polyak weight of the online network in the targets, φ_targ ← (1 − τ)φ_targ + τφ
@@ -381,6 +386,7 @@ impl Default for OffPolicyConfig {
             warmup_steps: 10_000,
             update_every: 1,
             updates_per_step: 1,
+            gradient_steps: None,
             gamma: 0.99,
             cost_gamma: 0.99,
             tau: 0.005,
@@ -700,6 +706,12 @@ impl Config {
             "off_policy.reward_scale must be finite and > 0, got {}",
             o.reward_scale
         );
+        if let Some(g) = o.gradient_steps {
+            anyhow::ensure!(
+                (1..=1_000_000).contains(&g),
+                "off_policy.gradient_steps must be in 1..=1000000, got {g}"
+            );
+        }
         anyhow::ensure!(
             (1..=crate::replay::NStep::MAX).contains(&o.n_step),
             "off_policy.n_step must be in 1..={}, got {}",

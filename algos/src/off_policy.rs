@@ -87,14 +87,17 @@ impl ActionScale {
 }
 
 /// The replay schedule `[off_policy]` asks for (SAC, TD3, DDPG, their Lagrangians, WC-SAC and
-/// CVPO collect the same way): its buffer, warm-up, `update_every × updates_per_step` gradient
-/// steps every `update_every` env steps, reward scale and n-step returns.
+/// CVPO collect the same way): its buffer, warm-up, `gradient_steps` (or `update_every ×
+/// updates_per_step`) gradient steps every `update_every` env steps, reward scale and n-step
+/// returns.
 pub fn replay_collection(cfg: &OffPolicyConfig) -> Collection {
     Collection::Replay {
         capacity: cfg.buffer_size,
         warmup_steps: cfg.warmup_steps,
         update_every: cfg.update_every,
-        gradient_steps: cfg.update_every * cfg.updates_per_step,
+        gradient_steps: cfg
+            .gradient_steps
+            .unwrap_or(cfg.update_every * cfg.updates_per_step),
         reward_scale: cfg.reward_scale as f32,
         returns: cfg.returns(),
     }

@@ -115,6 +115,9 @@ pub struct Trainer {
     eval_env: Option<hardline_envs::LocalVecEnv>,
     last_eval: u64,
     pending_steps: usize,
+    /// The fraction of a gradient step owed but not yet taken, in units of 1/`update_every`
+    /// (a ratio under 1, `gradient_steps < update_every`, carries it to the next update).
+    update_credit: usize,
     pending_episodes: EpisodeStats,
 }
 
@@ -213,6 +216,7 @@ impl Trainer {
             eval_env: None,
             last_eval: 0,
             pending_steps: 0,
+            update_credit: 0,
             pending_episodes: EpisodeStats::default(),
         })
     }
@@ -401,8 +405,16 @@ impl Trainer {
             if self.pending_steps < update_every {
                 continue;
             }
-            let updates = self.pending_steps * gradient_steps / update_every;
+            // ⌊(pending × gradient_steps + carried) / update_every⌋, the remainder carried: over a
+            // run the gradient steps are the ratio's exact share of the env steps (with a whole
+            // ratio nothing is ever carried).
+            self.update_credit += self.pending_steps * gradient_steps;
+            let updates = self.update_credit / update_every;
+            self.update_credit %= update_every;
             self.pending_steps = 0;
+            if updates == 0 {
+                continue; // owed less than one step; the episodes wait for the next update
+            }
             let update_start = Instant::now();
             let u = self.algo.update(UpdateInput {
                 experience: Experience::Replay {
@@ -738,6 +750,37 @@ mod tests {
         assert_eq!(one, default);
         assert!(three.iter().all(|l| l.is_finite()));
         assert_ne!(one, three);
+    }
+
+    /// An update-to-data ratio under 1 is kept exactly: with 4 instances, `update_every` 5 and
+    /// `gradient_steps` 1 (FSRL's 0.2), 400 env steps after the warm-up take 80 gradient
+    /// steps — not the ⌊8/5⌋ = 1 per 8 env steps (50) that dropping the remainder would give.
+    #[test]
+    fn a_fractional_update_ratio_carries_its_remainder() {
+        let cfg = Config {
+            env: "pendulum-v1".into(),
+            algo: "sac".into(),
+            constraints: vec![],
+            steps: 600,
+            num_envs: 4,
+            off_policy: OffPolicyConfig {
+                steps_per_epoch: 200,
+                warmup_steps: 200,
+                batch_size: 8,
+                hidden: vec![8],
+                update_every: 5,
+                gradient_steps: Some(1),
+                ..OffPolicyConfig::default()
+            },
+            ..Config::default()
+        };
+        let env = Registry::builtin()
+            .make_vec(&cfg.env, &serde_json::Value::Null, cfg.num_envs)
+            .unwrap();
+        let mut t = Trainer::new(cfg, Box::new(env)).unwrap();
+        let passes: Vec<usize> = (0..3).map(|_| t.epoch().unwrap().policy_passes).collect();
+        assert_eq!(passes[0], 0, "the warm-up takes no gradient step");
+        assert_eq!(passes[1] + passes[2], 80, "{passes:?}");
     }
 
     /// A metric the env does not have is null in metrics.jsonl (cartpole has no success).

@@ -70,7 +70,8 @@ pub enum Collection {
     /// `gradient_steps`; `gradient_steps / update_every` is the update-to-data ratio). When
     /// the instances step past `update_every` (it is not a multiple of their number), the
     /// gradient steps scale with the env steps taken: ⌊pending × gradient_steps /
-    /// update_every⌋.
+    /// update_every⌋, the remainder carried to the next update (so a ratio under 1 —
+    /// `gradient_steps < update_every` — is kept exactly over a run).
     /// `reward_scale` multiplies every reward as it is stored (and HER's recomputed ones);
     /// `returns` says how many steps a sampled transition sums, with the algorithm's discounts.
     Replay {
