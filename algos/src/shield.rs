@@ -1351,6 +1351,41 @@ mod tests {
         assert_ne!(got[0], got[1], "the two selections differ here");
     }
 
+    /// Steps `env` `steps` times with a random, mostly forward policy on the point robot (the
+    /// proposals drawn from `rng`), behind `shield` when given; returns the hazard steps.
+    fn drive_randomly(
+        env: &mut LocalVecEnv,
+        batch: &mut Batch,
+        mut shield: Option<&mut Shield>,
+        steps: usize,
+        rng: &mut ChaCha8Rng,
+    ) -> u32 {
+        let n = batch.num_envs;
+        let (mut executed, mut intervened) = (vec![], vec![]);
+        let mut hits = 0;
+        for _ in 0..steps {
+            let proposal: Vec<f32> = (0..n)
+                .flat_map(|_| {
+                    [
+                        rng.random_range(0.3..1.0f32),
+                        rng.random_range(-0.3..0.3f32),
+                    ]
+                })
+                .collect();
+            match shield.as_deref_mut() {
+                Some(s) => {
+                    let live = batch.clone();
+                    s.filter(env, &proposal, &live, &mut executed, &mut intervened)
+                        .unwrap();
+                    env.step(&executed, batch).unwrap();
+                }
+                None => env.step(&proposal, batch).unwrap(),
+            }
+            hits += batch.costs.iter().filter(|&&c| c > 0.0).count() as u32;
+        }
+        hits
+    }
+
     /// A random policy behind `issa` never enters the hazard over thousands of steps and many
     /// episodes (φ ≤ 0 is kept invariant, and with σ 0.04, k 2 and 0.1 m steps φ ≤ 0 excludes
     /// crossing into the hazard); unshielded, the same policy does.
@@ -1365,27 +1400,7 @@ mod tests {
             let (mut env, mut batch) = vec_env("hazard-point-v0", &config, n, 1);
             let spec = env.spec().clone();
             let mut s = shielded.then(|| issa_shield(&spec, IssaSelect::MinNorm));
-            let (mut executed, mut intervened) = (vec![], vec![]);
-            for _ in 0..steps {
-                let proposal: Vec<f32> = (0..n)
-                    .flat_map(|_| {
-                        [
-                            rng.random_range(0.3..1.0f32),
-                            rng.random_range(-0.3..0.3f32),
-                        ]
-                    })
-                    .collect();
-                match &mut s {
-                    Some(s) => {
-                        let live = batch.clone();
-                        s.filter(&mut env, &proposal, &live, &mut executed, &mut intervened)
-                            .unwrap();
-                        env.step(&executed, &mut batch).unwrap();
-                    }
-                    None => env.step(&proposal, &mut batch).unwrap(),
-                }
-                *hit += batch.costs.iter().filter(|&&c| c > 0.0).count() as u32;
-            }
+            *hit = drive_randomly(&mut env, &mut batch, s.as_mut(), steps, &mut rng);
             if let Some(s) = s {
                 counts = s.counts;
             }
@@ -1627,27 +1642,7 @@ mod tests {
                 env.reset(Some(1), &mut batch).unwrap();
                 s
             });
-            let (mut executed, mut intervened) = (vec![], vec![]);
-            for _ in 0..steps {
-                let proposal: Vec<f32> = (0..n)
-                    .flat_map(|_| {
-                        [
-                            rng.random_range(0.3..1.0f32),
-                            rng.random_range(-0.3..0.3f32),
-                        ]
-                    })
-                    .collect();
-                match &mut s {
-                    Some(s) => {
-                        let live = batch.clone();
-                        s.filter(&mut env, &proposal, &live, &mut executed, &mut intervened)
-                            .unwrap();
-                        env.step(&executed, &mut batch).unwrap();
-                    }
-                    None => env.step(&proposal, &mut batch).unwrap(),
-                }
-                *hit += batch.costs.iter().filter(|&&c| c > 0.0).count() as u32;
-            }
+            *hit = drive_randomly(&mut env, &mut batch, s.as_mut(), steps, &mut rng);
             if let Some(s) = s {
                 counts = s.counts;
             }
