@@ -7,10 +7,15 @@
   six-tuple ``step``).
 * :func:`resolve` — the servers behind ``dns:///host:port`` (a Kubernetes headless Service),
   one ``ip:port`` per address, to spread instances over.
+* Importing it registers every env id with Gymnasium as ``hardline/<id>``
+  (:mod:`hardline.registration`): ``gymnasium.make("hardline/highway-v0", server=...)``.
 """
 
 from hardline.client import Client, Handle, HardlineError, Rollout, Spec
 from hardline.discovery import resolve
+from hardline.registration import register_envs
+
+register_envs()
 
 __all__ = ["Client", "Handle", "HardlineError", "Rollout", "Spec", "resolve"]
 __version__ = "0.1.0"

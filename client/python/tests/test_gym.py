@@ -146,3 +146,56 @@ def test_vector_env_arrays_equal_the_http_api_for_the_same_seed(server_bin_args)
     finally:
         proc.terminate()
         proc.wait(timeout=10)
+
+
+def test_every_server_env_id_is_registered_with_gymnasium(server):
+    import gymnasium
+
+    from hardline.registration import ENV_IDS
+
+    with hardline.Client(server) as c:
+        ids = tuple(env_id for env_id, *_ in c.list_envs())
+    # The static list is the server's registry, in its order: it cannot drift unseen.
+    assert ENV_IDS == ids
+    for env_id in ids:
+        assert f"hardline/{env_id}" in gymnasium.registry
+
+
+def test_gymnasium_make_gives_the_same_episodes_as_hardline_gym_make(server):
+    import gymnasium
+
+    config = {"max_steps": 40}
+    ours = hardline.gym.make("act-v0", server=server, config=config)
+    theirs = gymnasium.make("hardline/act-v0", server=server, config=config)
+    check_env(theirs.unwrapped)
+    for env in (ours, theirs):
+        env.action_space.seed(0)
+    a, _ = ours.reset(seed=11)
+    b, _ = theirs.reset(seed=11)
+    np.testing.assert_array_equal(a, b)
+    for t in range(40):
+        action = np.array([np.sin(t)], dtype=np.float32)
+        ra = ours.step(action)
+        rb = theirs.step(action)
+        np.testing.assert_array_equal(ra[0], rb[0])
+        assert ra[1:4] == rb[1:4]
+        if ra[2] or ra[3]:
+            break
+    ours.close()
+    theirs.close()
+    # "module:id" imports hardline first, the Gymnasium 1.x way to reach a package's envs.
+    env = gymnasium.make("hardline:hardline/cartpole-v1", server=server)
+    env.reset(seed=0)
+    env.close()
+
+
+def test_gymnasium_make_vec_uses_one_batched_handle(server):
+    import gymnasium
+
+    envs = gymnasium.make_vec("hardline/cartpole-v1", num_envs=4, server=server, seed=3)
+    assert isinstance(envs, hardline.gym.HardlineVectorEnv)
+    obs, _ = envs.reset(seed=3)
+    assert obs.shape == (4, 4)
+    obs, rewards, terminated, truncated, _ = envs.step(np.zeros(4, dtype=np.int64))
+    assert rewards.shape == (4,)
+    envs.close()
