@@ -412,6 +412,9 @@ pub enum HerStrategy {
     Future,
     /// The goal achieved at the episode's last step.
     Final,
+    /// A goal achieved at a uniformly drawn step t' ∈ [0, T − 1] of the same episode, before
+    /// or after t (SB3's `episode`).
+    Episode,
 }
 
 /// `[her]`: hindsight experience replay (Andrychowicz et al. 2017) as SB3's
@@ -419,7 +422,7 @@ pub enum HerStrategy {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct HerConfig {
-    /// `none` (the default), `future` (SB3's and RL-Zoo's choice) or `final`.
+    /// `none` (the default), `future` (SB3's and RL-Zoo's choice), `final` or `episode`.
     pub strategy: HerStrategy,
     /// Virtual goals per real one, k: a sampled transition is relabelled with probability
     /// 1 − 1/(1 + k) (SB3 `n_sampled_goal` 4: 0.8). Valid: 0..=1000.
@@ -512,9 +515,10 @@ impl Her {
             let t_goal = match self.strategy {
                 HerStrategy::Future => rng.random_range(t..len),
                 HerStrategy::Final => len - 1,
+                HerStrategy::Episode => rng.random_range(0..len),
                 HerStrategy::None => unreachable!("Her::new returns None for none"),
             };
-            let delta = ((t_goal - t) as usize * self.stride) as i64;
+            let delta = (t_goal as i64 - t as i64) * self.stride as i64;
             let Some(src) = buffer.slot_offset(k, delta) else {
                 continue;
             };
@@ -934,13 +938,17 @@ mod tests {
     /// every row encodes (instance, episode, step) in its observation part and the next
     /// step in its achieved goal, so a relabelled goal names where it came from.
     fn goal_buffer() -> (ReplayBuffer, hardline_envs::LocalVecEnv, Her) {
+        goal_buffer_with(HerStrategy::Future)
+    }
+
+    fn goal_buffer_with(strategy: HerStrategy) -> (ReplayBuffer, hardline_envs::LocalVecEnv, Her) {
         let reg = hardline_envs::Registry::builtin();
         let cfg = serde_json::json!({"n_bits": 4, "max_steps": 50});
         let env =
             hardline_envs::LocalVecEnv::new(vec![reg.make("bitflip-v0", &cfg).unwrap()]).unwrap();
         let spec = env.spec().clone();
         let her_cfg = HerConfig {
-            strategy: HerStrategy::Future,
+            strategy,
             n_sampled_goal: 4,
         };
         let her = Her::new(&her_cfg, &spec, 3).unwrap().unwrap();
@@ -1055,6 +1063,48 @@ mod tests {
         assert!(
             same_step > 0,
             "t' = t is possible (SB3's future is inclusive)"
+        );
+    }
+
+    /// `episode` draws t' from the whole episode: goals come from the same instance and
+    /// episode, before t as well as after, and every relabelled reward is the env's.
+    #[test]
+    fn episode_relabelling_takes_goals_of_the_same_episode_before_and_after_t() {
+        let (buf, mut env, her) = goal_buffer_with(HerStrategy::Episode);
+        let mut mb = Minibatch::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let l = her.layout.clone();
+        let o = buf.obs_dim;
+        let (mut before, mut after) = (0, 0);
+        for _ in 0..50 {
+            let mut s = Sampler::Her {
+                buffer: &buf,
+                her: &her,
+                env: &mut env,
+            };
+            s.sample(200, &mut rng, &mut mb).unwrap();
+            for row in 0..mb.len {
+                let obs = &mb.obs[row * o..(row + 1) * o];
+                let next = &mb.next_obs[row * o..(row + 1) * o];
+                let goal = &obs[l.desired_goal.clone()];
+                if goal == [9.0; 4] {
+                    continue;
+                }
+                let me = &obs[l.observation.clone()];
+                assert_eq!((goal[0], goal[1]), (me[0], me[1]), "same episode");
+                let lengths = [3.0, 5.0, 7.0];
+                assert!(goal[2] >= 1.0 && goal[2] <= lengths[me[0] as usize]);
+                before += usize::from(goal[2] - 1.0 < me[2]);
+                after += usize::from(goal[2] - 1.0 >= me[2]);
+                let mut want = [0.0];
+                env.compute_reward(&next[l.achieved_goal.clone()], goal, &mut want)
+                    .unwrap();
+                assert_eq!(mb.rewards[row], want[0]);
+            }
+        }
+        assert!(
+            before > 100 && after > 100,
+            "before {before}, after {after}"
         );
     }
 }
