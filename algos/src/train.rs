@@ -615,12 +615,48 @@ pub fn evaluate(
     Ok(crate::eval::run(&policy, env, episodes, seed)?.episodes)
 }
 
+/// Test fixtures shared by the trainer's tests and the algorithms' end-to-end tests.
+#[cfg(test)]
+pub(crate) mod fixtures {
+    use super::Trainer;
+    use crate::config::{Config, OffPolicyConfig};
+    use crate::constraint::Constraint;
+
+    /// A trainer on `cfg.env` with `cfg.env_config`, `cfg.num_envs` instances in process.
+    pub fn trainer(cfg: Config) -> Trainer {
+        let env = hardline_envs::Registry::builtin()
+            .make_vec(&cfg.env, &cfg.env_config, cfg.num_envs)
+            .unwrap();
+        Trainer::new(cfg, Box::new(env)).unwrap()
+    }
+
+    /// A tiny off-policy run of `algo` on the hazard robot (limit 5): 2 instances, 200-step
+    /// epochs, warm-up 100, batch 16, one 8-unit layer, n-step returns of `n_step`.
+    pub fn tiny_hazard_off_policy(algo: &str, n_step: usize) -> Config {
+        Config {
+            env: "hazard-point-v0".into(),
+            algo: algo.into(),
+            constraints: vec![Constraint::on_channel(0, 5.0)],
+            steps: 400,
+            num_envs: 2,
+            off_policy: OffPolicyConfig {
+                steps_per_epoch: 200,
+                warmup_steps: 100,
+                batch_size: 16,
+                hidden: vec![8],
+                n_step,
+                ..OffPolicyConfig::default()
+            },
+            ..Config::default()
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::config::{OffPolicyConfig, OnPolicyConfig};
     use crate::constraint::Constraint;
-    use hardline_envs::Registry;
     use serde_json::json;
 
     fn short_epochs(count_unfinished: bool) -> Trainer {
@@ -641,10 +677,7 @@ mod tests {
             },
             ..Config::default()
         };
-        let env = Registry::builtin()
-            .make_vec(&cfg.env, &serde_json::Value::Null, cfg.num_envs)
-            .unwrap();
-        Trainer::new(cfg, Box::new(env)).unwrap()
+        fixtures::trainer(cfg)
     }
 
     /// With `count_unfinished` every epoch measures its episodes — each of its steps belongs
@@ -688,10 +721,7 @@ mod tests {
         cfg.on_policy.steps_per_epoch = 200;
         cfg.on_policy.hidden = vec![8];
         cfg.on_policy.update_iters = 1;
-        let env = Registry::builtin()
-            .make_vec(&cfg.env, &cfg.env_config, cfg.num_envs)
-            .unwrap();
-        let mut t = Trainer::new(cfg, Box::new(env)).unwrap();
+        let mut t = fixtures::trainer(cfg);
         let metrics = t.train(None, |_| {}).unwrap();
         let at: Vec<u64> = metrics
             .iter()
@@ -722,26 +752,8 @@ mod tests {
     #[test]
     fn n_step_returns_reach_the_replay_buffer() {
         let run = |n_step: usize| {
-            let cfg = Config {
-                env: "hazard-point-v0".into(),
-                algo: "sac-lag".into(),
-                constraints: vec![Constraint::on_channel(0, 5.0)],
-                steps: 400,
-                num_envs: 2,
-                off_policy: OffPolicyConfig {
-                    steps_per_epoch: 200,
-                    warmup_steps: 100,
-                    batch_size: 16,
-                    hidden: vec![8],
-                    n_step,
-                    ..OffPolicyConfig::default()
-                },
-                ..Config::default()
-            };
-            let env = Registry::builtin()
-                .make_vec(&cfg.env, &serde_json::Value::Null, cfg.num_envs)
-                .unwrap();
-            let mut t = Trainer::new(cfg, Box::new(env)).unwrap();
+            let cfg = fixtures::tiny_hazard_off_policy("sac-lag", n_step);
+            let mut t = fixtures::trainer(cfg);
             (0..2)
                 .map(|_| t.epoch().unwrap().critic_loss)
                 .collect::<Vec<_>>()
@@ -774,10 +786,7 @@ mod tests {
             },
             ..Config::default()
         };
-        let env = Registry::builtin()
-            .make_vec(&cfg.env, &serde_json::Value::Null, cfg.num_envs)
-            .unwrap();
-        let mut t = Trainer::new(cfg, Box::new(env)).unwrap();
+        let mut t = fixtures::trainer(cfg);
         let passes: Vec<usize> = (0..3).map(|_| t.epoch().unwrap().policy_passes).collect();
         assert_eq!(passes[0], 0, "the warm-up takes no gradient step");
         assert_eq!(passes[1] + passes[2], 80, "{passes:?}");
@@ -800,10 +809,7 @@ mod tests {
             },
             ..Config::default()
         };
-        let env = Registry::builtin()
-            .make_vec(&cfg.env, &serde_json::Value::Null, cfg.num_envs)
-            .unwrap();
-        let mut t = Trainer::new(cfg, Box::new(env)).unwrap();
+        let mut t = fixtures::trainer(cfg);
         let m = t.epoch().unwrap();
         assert!(m.episodes > 0);
         let line = serde_json::to_value(&m).unwrap();

@@ -199,9 +199,13 @@ fn e_step(
                 let max = (0..k)
                     .map(|j| z[j * b + s] / d[0])
                     .fold(f64::NEG_INFINITY, f64::max);
-                let sum: f64 = (0..k).map(|j| (z[j * b + s] / d[0] - max).exp()).sum();
+                let mut sum = 0.0;
                 for j in 0..k {
-                    w[j * b + s] = (z[j * b + s] / d[0] - max).exp() / sum;
+                    w[j * b + s] = (z[j * b + s] / d[0] - max).exp();
+                    sum += w[j * b + s];
+                }
+                for j in 0..k {
+                    w[j * b + s] /= sum;
                 }
                 max + sum.ln()
             })
@@ -594,31 +598,9 @@ mod tests {
     /// below its floor, and a run is reproducible from its seed.
     #[test]
     fn cvpo_trains_on_the_hazard_robot_reproducibly() {
-        use crate::config::{Config, OffPolicyConfig};
-        use crate::constraint::Constraint;
-        use crate::Trainer;
-        use hardline_envs::Registry;
+        use crate::train::fixtures;
         let run = || {
-            let cfg = Config {
-                env: "hazard-point-v0".into(),
-                algo: "cvpo".into(),
-                constraints: vec![Constraint::on_channel(0, 5.0)],
-                steps: 400,
-                num_envs: 2,
-                off_policy: OffPolicyConfig {
-                    steps_per_epoch: 200,
-                    warmup_steps: 100,
-                    batch_size: 16,
-                    hidden: vec![8],
-                    n_step: 2,
-                    ..OffPolicyConfig::default()
-                },
-                ..Config::default()
-            };
-            let env = Registry::builtin()
-                .make_vec(&cfg.env, &serde_json::Value::Null, cfg.num_envs)
-                .unwrap();
-            let mut t = Trainer::new(cfg, Box::new(env)).unwrap();
+            let mut t = fixtures::trainer(fixtures::tiny_hazard_off_policy("cvpo", 2));
             (0..2)
                 .map(|_| {
                     let m = t.epoch().unwrap();
