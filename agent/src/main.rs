@@ -15,7 +15,7 @@ use hardline_algos::nets::load_params;
 use hardline_algos::shield::{Shield, ShieldKind};
 use hardline_algos::train::norm_from;
 use hardline_algos::{set_threads, Config, Constraint, Trainer};
-use hardline_envs::{ConcatVecEnv, QueryVecEnv, Registry};
+use hardline_envs::{QueryVecEnv, Registry};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::Value;
 
@@ -72,9 +72,47 @@ struct ServerTlsArgs {
         value_name = "TOKEN"
     )]
     token: Option<String>,
+    /// Each call's deadline towards the servers, milliseconds (1..=86400000): a server cut off
+    /// by the network is noticed when a call overruns it. Calls are short (one step of a
+    /// batch); the default leaves room for a slow Rollout of the shields.
+    #[arg(long, value_name = "MS", default_value_t = 30_000,
+          value_parser = clap::value_parser!(u64).range(1..=86_400_000))]
+    call_timeout_ms: u64,
+    /// What a lost server (killed, drained, unreachable past the deadline) costs the run:
+    /// `lose` re-makes its instances on the servers left and counts their episodes as lost
+    /// (metrics.jsonl `lost_episodes`); `restore` also snapshots every instance every
+    /// `--restore-every` steps and restores lost ones from their snapshots, replaying the
+    /// steps since, so nothing is lost and the run is the one it would have been; `off`
+    /// fails the run.
+    #[arg(long, value_enum, default_value_t = FailoverMode::Lose)]
+    failover: FailoverMode,
+    /// `--failover restore`: steps between snapshots of every instance (1..=100000); each
+    /// costs one Snapshot call per instance, and a restore replays at most this many steps.
+    #[arg(long, value_name = "STEPS", default_value_t = 100,
+          value_parser = clap::value_parser!(u64).range(1..=100_000))]
+    restore_every: u64,
+}
+
+#[derive(Clone, Copy, Default, clap::ValueEnum)]
+enum FailoverMode {
+    #[default]
+    Lose,
+    Restore,
+    Off,
 }
 
 impl ServerTlsArgs {
+    fn failover_options(&self) -> hardline_client::FailoverOptions {
+        hardline_client::FailoverOptions {
+            restore_every: matches!(self.failover, FailoverMode::Restore)
+                .then_some(self.restore_every as usize),
+            max_failovers: match self.failover {
+                FailoverMode::Off => 0,
+                _ => hardline_client::FailoverOptions::default().max_failovers,
+            },
+        }
+    }
+
     /// How to connect to the servers: TLS settings when any TLS flag is given (without them an
     /// `https://` server is still reached, trusting the platform's roots).
     fn connect_options(&self) -> anyhow::Result<hardline_client::ConnectOptions> {
@@ -91,6 +129,7 @@ impl ServerTlsArgs {
         Ok(hardline_client::ConnectOptions {
             token: self.token.clone(),
             tls,
+            timeout: Some(std::time::Duration::from_millis(self.call_timeout_ms)),
         })
     }
 }
@@ -406,23 +445,18 @@ fn make_env(
         )?));
     }
     // Every server of every target (a `dns:` name counts once per address), the instances
-    // spread as evenly as possible, in order.
-    let mut parts = hardline_client::RemoteVecEnv::make_spread(
+    // spread as evenly as possible, in order; a lost server's instances move to the others.
+    let mut env = hardline_client::FailoverVecEnv::make(
         servers,
         &tls.connect_options()?,
-        &hardline_client::discovery::SystemResolver,
+        Box::new(hardline_client::discovery::SystemResolver),
         &cfg.env,
         &cfg.env_config,
         cfg.num_envs,
+        tls.failover_options(),
     )?;
-    if parts.len() == 1 {
-        return Ok(Box::new(parts.remove(0)));
-    }
-    let parts = parts
-        .into_iter()
-        .map(|p| Box::new(p) as Box<dyn QueryVecEnv>)
-        .collect();
-    Ok(Box::new(ConcatVecEnv::new(parts)?))
+    env.on_failover(Box::new(|event| eprintln!("failover: {event}")));
+    Ok(Box::new(env))
 }
 
 fn fmt(v: f64) -> String {
@@ -479,6 +513,12 @@ fn train(args: TrainArgs) -> anyhow::Result<()> {
             .iter()
             .map(|(k, v)| format!(" {k} {}", fmt(*v)))
             .collect();
+        let lost = if m.lost_episodes > 0 {
+            format!(" lost {}", m.lost_episodes)
+        } else {
+            String::new()
+        };
+        let task = task + &lost;
         match &bar {
             Some(bar) => {
                 bar.set_position(m.env_steps.min(total));

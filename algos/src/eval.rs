@@ -65,6 +65,11 @@ pub struct EvalStats {
     /// Per episode, the state before every step and its violating steps, when
     /// [`run_traced`] was asked to record them (for [`crate::certify`]).
     pub traces: Vec<EpisodeTrace>,
+    /// Rounds played again from their reset because an instance was lost with its server
+    /// (`Batch::lost`) while one of its episodes counted: each episode is seeded from (seed,
+    /// index), so the replay is the episode that would have been played, and the report is
+    /// the same as without the failure.
+    pub replayed_rounds: usize,
 }
 
 /// The `q`-quantile (nearest rank) of `x`; ∞ sorts last.
@@ -372,7 +377,10 @@ pub fn run_traced(
     let (mut executed, mut intervened) = (vec![], vec![]);
     let low = |old: f64, v: f32| if (v as f64) < old { v as f64 } else { old };
     let mut first = 0;
-    while first < episodes {
+    // A round that loses an instance is played again; a run that keeps losing fails instead.
+    let mut replays_left = 16;
+    'round: while first < episodes {
+        let interventions_before = out.interventions;
         let counted = (episodes - first).min(n);
         env.reset(Some(seed.wrapping_add(first as u64)), &mut batch)?;
         actor.start_round(first, n);
@@ -403,6 +411,17 @@ pub fn run_traced(
                 }
             }
             env.step(&actions, &mut batch)?;
+            if (0..n).any(|i| live[i] && batch.lost[i]) {
+                if replays_left == 0 {
+                    anyhow::bail!(
+                        "evaluation lost instances with their servers in 16 rounds; giving up"
+                    );
+                }
+                replays_left -= 1;
+                out.replayed_rounds += 1;
+                out.interventions = interventions_before;
+                continue 'round;
+            }
             for i in (0..n).filter(|&i| live[i]) {
                 ret[i] += batch.rewards[i] as f64;
                 let mut bits = 0u64;

@@ -255,6 +255,8 @@ mod tests {
             collision_rate: 0.1,
             task: Default::default(),
             unfinished_episodes: 0,
+            lost_episodes: 0,
+            lost_steps: 0,
             multipliers: vec![0.1 * x],
             kl: 0.01,
             entropy: 1.0,

@@ -49,6 +49,11 @@ pub struct ReplayBuffer {
     episode_len: Vec<u32>,
     /// The steps so far of each instance's running episode (`push_step`'s instances).
     open: Vec<u32>,
+    /// Slots that hold no transition: the step of an instance lost with its server
+    /// (`Batch::lost`), which never ran. Kept so every `push_step` fills one slot per
+    /// instance (episodes are walked by that stride); never sampled.
+    dead: Vec<bool>,
+    dead_count: usize,
     /// Multiplies every stored reward (`off_policy.reward_scale`; 1 by default).
     pub reward_scale: f32,
     /// n-step returns: how many steps a sampled transition sums (1 by default).
@@ -153,6 +158,8 @@ impl ReplayBuffer {
             episode_t: vec![],
             episode_len: vec![],
             open: vec![],
+            dead: vec![],
+            dead_count: 0,
             reward_scale: 1.0,
             returns: NStep::default(),
             head: 0,
@@ -228,10 +235,14 @@ impl ReplayBuffer {
             self.truncated.push(truncated);
             self.episode_t.push(0);
             self.episode_len.push(0);
+            self.dead.push(false);
             self.len += 1;
             return self.len - 1;
         }
         let k = self.head;
+        if std::mem::take(&mut self.dead[k]) {
+            self.dead_count -= 1;
+        }
         let (o, a, c) = (self.obs_dim, self.act_dim, self.num_costs);
         self.obs[k * o..(k + 1) * o].copy_from_slice(obs);
         self.actions[k * a..(k + 1) * a].copy_from_slice(action);
@@ -248,6 +259,11 @@ impl ReplayBuffer {
     /// instance saw and did, `b` what the step returned. An instance that ended its episode
     /// (`has_final`) gets the ended episode's `final_obs` as its next observation. Every call
     /// must hold the same number of instances (an episode's steps are found by that stride).
+    ///
+    /// An instance lost with its server (`b.lost`) did not take this step: its slot is left
+    /// dead (never sampled), and its episode ends at its previous transition, marked truncated
+    /// — that transition's next observation is the state the lost step would have started
+    /// from, so it bootstraps exactly as a time limit there would.
     pub fn push_step(&mut self, obs: &[f32], actions: &[f32], b: &Batch) {
         let (o, a, n) = (self.obs_dim, self.act_dim, b.num_envs);
         if self.open.is_empty() {
@@ -259,6 +275,10 @@ impl ReplayBuffer {
             "every batched step of a replay buffer holds the same instances"
         );
         for i in 0..n {
+            if b.lost.get(i).copied().unwrap_or(false) {
+                self.lose_step(i, n, &obs[i * self.obs_dim..(i + 1) * self.obs_dim], b);
+                continue;
+            }
             let next = if b.has_final[i] {
                 b.final_obs_row(i)
             } else {
@@ -279,6 +299,22 @@ impl ReplayBuffer {
             if ended {
                 self.close_episode(k, self.open[i], n);
                 self.open[i] = 0;
+            }
+        }
+    }
+
+    /// Instance `i`'s slot of a step it lost (see [`push_step`](Self::push_step)).
+    fn lose_step(&mut self, i: usize, n: usize, obs: &[f32], b: &Batch) {
+        let zero_action = vec![0.0; self.act_dim];
+        let k = self.store(obs, &zero_action, 0.0, b.costs_row(i), obs, false, true);
+        self.dead[k] = true;
+        self.dead_count += 1;
+        (self.episode_t[k], self.episode_len[k]) = (0, 0);
+        let steps = std::mem::take(&mut self.open[i]);
+        if steps > 0 {
+            if let Some(prev) = self.slot_offset(k, -(n as i64)) {
+                self.truncated[prev] = true;
+                self.close_episode(prev, steps, n);
             }
         }
     }
@@ -334,7 +370,10 @@ impl ReplayBuffer {
     /// buffers (no allocation once they have grown to `n` rows); with n-step returns
     /// ([`ReplayBuffer::returns`]) each row sums its window.
     pub fn sample(&self, n: usize, rng: &mut ChaCha8Rng, out: &mut Minibatch) {
-        assert!(!self.is_empty(), "sampling an empty replay buffer");
+        assert!(
+            self.len > self.dead_count,
+            "sampling a replay buffer that holds no transition"
+        );
         let (o, a, c) = (self.obs_dim, self.act_dim, self.num_costs);
         out.len = n;
         out.relabelled = 0;
@@ -351,7 +390,12 @@ impl ReplayBuffer {
             v.clear();
         }
         for _ in 0..n {
-            let k = rng.random_range(0..self.len);
+            let k = loop {
+                let k = rng.random_range(0..self.len);
+                if !self.dead[k] {
+                    break k;
+                }
+            };
             out.obs.extend_from_slice(&self.obs[k * o..(k + 1) * o]);
             out.actions
                 .extend_from_slice(&self.actions[k * a..(k + 1) * a]);
@@ -655,7 +699,56 @@ mod tests {
             has_final: vec![false; n],
             final_obs: vec![0.0; n * 2],
             final_info: vec![],
+            lost: vec![false; n],
         }
+    }
+
+    /// A lost instance's step (failover) leaves a dead slot that is never sampled, and its
+    /// episode ends at its previous transition, truncated (so it bootstraps from the state
+    /// the lost step would have started from) with its length written back.
+    #[test]
+    fn a_lost_step_is_never_sampled_and_truncates_the_episode_before_it() {
+        let mut buf = ReplayBuffer::new(64, 2, 1, 1);
+        let mut b = batch(2);
+        for t in 0..3 {
+            b.rewards = vec![1.0, 1.0];
+            buf.push_step(&[t as f32; 4], &[0.0, 0.0], &b);
+        }
+        b.lost = vec![false, true];
+        b.has_final = vec![false, true];
+        b.truncated = vec![false, true];
+        b.rewards = vec![1.0, 0.0];
+        buf.push_step(&[3.0; 4], &[0.0, 0.0], &b);
+        b.lost = vec![false, false];
+        b.has_final = vec![false, false];
+        b.truncated = vec![false, false];
+        b.rewards = vec![1.0, 1.0];
+        buf.push_step(&[4.0; 4], &[0.0, 0.0], &b);
+        assert_eq!(buf.len(), 10);
+        // Instance 1's transitions are slots 1, 3, 5 (lost: 7), then its new episode at 9.
+        assert_eq!(
+            buf.ended(5),
+            (false, true),
+            "the last real step is truncated"
+        );
+        assert_eq!(
+            [buf.episode_len[1], buf.episode_len[3], buf.episode_len[5]],
+            [3; 3]
+        );
+        assert!(buf.dead[7] && !buf.dead[9]);
+        assert_eq!((buf.episode_t[9], buf.episode_len[0]), (0, 0));
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let mut mb = Minibatch::default();
+        buf.sample(4000, &mut rng, &mut mb);
+        assert!(
+            mb.rewards.iter().all(|&r| r == 1.0),
+            "the dead slot (reward 0) is never drawn"
+        );
+        // Overwritten by the ring, the dead slot is live again.
+        for t in 0..40 {
+            buf.push_step(&[t as f32; 4], &[0.0, 0.0], &b);
+        }
+        assert_eq!(buf.dead_count, 0);
     }
 
     #[test]
@@ -972,6 +1065,7 @@ mod tests {
                 has_final: vec![false; 3],
                 final_obs: vec![0.0; 3 * o],
                 final_info: vec![],
+                lost: vec![false; 3],
             };
             for i in 0..3 {
                 let id = |step: u32| [i as f32, episode[i] as f32, step as f32, 0.0];

@@ -24,6 +24,11 @@ pub struct EpisodeStats {
     /// How many of these episodes were still running when the epoch ended and are counted
     /// with what they had so far ([`Collector::close_unfinished`]).
     pub unfinished: usize,
+    /// Episodes lost with their server (`Batch::lost`): not among the episodes above, and
+    /// their steps (the lost step included, which the rollout holds as a truncation at its
+    /// own start) in `lost_steps`.
+    pub lost: usize,
+    pub lost_steps: u64,
 }
 
 impl EpisodeStats {
@@ -48,6 +53,8 @@ impl EpisodeStats {
         self.collisions.extend_from_slice(&other.collisions);
         self.task.extend_from_slice(&other.task);
         self.unfinished += other.unfinished;
+        self.lost += other.lost;
+        self.lost_steps += other.lost_steps;
     }
     /// The mean of task metric `m` over the episodes (a rate for a flag metric).
     pub fn task_mean(&self, m: usize) -> Option<f64> {
@@ -247,6 +254,14 @@ impl Collector {
                 self.ep_cost[i][c] += *v as f64;
             }
             self.ep_len[i] += 1;
+            if b.lost.get(i).copied().unwrap_or(false) {
+                stats.lost += 1;
+                stats.lost_steps += u64::from(self.ep_len[i]);
+                self.ep_return[i] = 0.0;
+                self.ep_cost[i].fill(0.0);
+                self.ep_len[i] = 0;
+                continue;
+            }
             if b.has_final[i] {
                 let info = b.final_info_row(i);
                 stats.returns.push(self.ep_return[i]);
@@ -362,15 +377,17 @@ impl Collector {
                     })
                 })
             };
-            r.rewards.extend(
-                b.rewards
-                    .iter()
-                    .zip(&self.intervened)
-                    .enumerate()
-                    .map(|(i, (x, &hit))| {
+            r.rewards
+                .extend(b.rewards.iter().zip(&self.intervened).enumerate().map(
+                    |(i, (x, &hit))| {
+                        if b.lost[i] {
+                            // A step that never ran (its server was lost): no reward, and
+                            // the env shaped it as a truncation at its own start.
+                            return 0.0;
+                        }
                         (x - if hit { penalty } else { 0.0 } + shaping(i)) * scale
-                    }),
-            );
+                    },
+                ));
             r.costs.extend_from_slice(&b.costs);
             r.terminated.extend_from_slice(&b.terminated);
             r.truncated.extend_from_slice(&b.truncated);

@@ -40,6 +40,11 @@ pub struct EpochMetrics {
     pub task: BTreeMap<String, f64>,
     /// How many of `episodes` were cut by the epoch's end (`on_policy.count_unfinished`).
     pub unfinished_episodes: usize,
+    /// Episodes lost with their server this epoch (failover, `Batch::lost`): not in
+    /// `episodes`; and their steps, the lost step included. Finished, unfinished-at-the-end
+    /// and lost episodes together hold every step of the run.
+    pub lost_episodes: usize,
+    pub lost_steps: u64,
     /// λ per constrained channel, after this epoch's update (empty for `ppo`).
     pub multipliers: Vec<f64>,
     /// On-policy only (`null` off-policy).
@@ -324,6 +329,8 @@ impl Trainer {
             collision_rate: rate("collision", &stats.collisions),
             task,
             unfinished_episodes: stats.unfinished,
+            lost_episodes: stats.lost,
+            lost_steps: stats.lost_steps,
             multipliers: self.multipliers(),
             kl: u.kl,
             entropy: u.entropy,

@@ -205,6 +205,7 @@ impl BlockingClient {
         let options = ConnectOptions {
             token: token.map(str::to_string),
             tls: None,
+            timeout: None,
         };
         Self::connect_with(endpoint, &options)
     }

@@ -310,6 +310,7 @@ mod tests {
         let tls = ConnectOptions {
             token: None,
             tls: Some(ClientTls::with_ca(b"ca".to_vec())),
+            timeout: None,
         };
         let o = servers[0].options(&tls);
         assert_eq!(

@@ -102,7 +102,11 @@ async fn check(args: &Args) -> Result<ServingStatus, String> {
         })
         .transpose()
         .map_err(|e| e.message)?;
-    let options = ConnectOptions { token: None, tls };
+    let options = ConnectOptions {
+        token: None,
+        tls,
+        timeout: None,
+    };
     let channel = crate::channel(&args.endpoint, &options)
         .await
         .map_err(|e| e.message)?;

@@ -7,6 +7,7 @@
 //!   envs implement, so training code cannot tell them apart.
 //! * [`http`] — a minimal HTTP/1.1 JSON client for probes, tests and benchmarks.
 //! * [`discovery`] — `dns:///host:port` targets: every env-server behind a DNS name.
+//! * [`FailoverVecEnv`] — instances spread over servers that survive the loss of some.
 //! * [`health`] — `env-health`, the gRPC health probe of the container images.
 //!
 //! Endpoints are `http://host:port` or, for a server with `--tls-cert`, `https://host:port`;
@@ -18,6 +19,7 @@ mod blocking;
 mod coalesce;
 mod convert;
 pub mod discovery;
+pub mod failover;
 pub mod health;
 pub mod http;
 mod remote;
@@ -37,6 +39,7 @@ use tonic::transport::Channel;
 
 pub use blocking::{BlockingClient, BlockingRuntime, KEEPER_IDLE};
 pub use convert::spec_from_pb;
+pub use failover::{FailoverEvent, FailoverOptions, FailoverVecEnv};
 pub use remote::RemoteVecEnv;
 pub use tls::{ClientIdentity, ClientTls, ConnectOptions};
 
@@ -150,6 +153,7 @@ impl Client {
         let options = ConnectOptions {
             token: token.map(str::to_string),
             tls: None,
+            timeout: None,
         };
         Self::connect_with(endpoint, &options).await
     }
@@ -415,6 +419,9 @@ async fn channel_to(endpoint: &str, options: &ConnectOptions) -> Result<Channel,
     let mut channel = Channel::from_shared(url.clone())
         .map_err(|e| bad_endpoint(&e))?
         .tcp_nodelay(true);
+    if let Some(timeout) = options.timeout {
+        channel = channel.timeout(timeout).connect_timeout(timeout);
+    }
     // An https:// endpoint without settings trusts the platform's roots.
     let settings = match &options.tls {
         Some(settings) => Some(settings.clone()),

@@ -17,6 +17,8 @@ pub struct RemoteVecEnv {
     handle: RemoteHandle,
     /// Goal pairs per ComputeReward call, fitted to the server's message limit on first use.
     goals_per_call: Option<usize>,
+    /// Dropped without a Close call: the server is gone (see [`RemoteVecEnv::abandon`]).
+    abandoned: bool,
 }
 
 impl RemoteVecEnv {
@@ -94,7 +96,14 @@ impl RemoteVecEnv {
             client,
             handle,
             goals_per_call: None,
+            abandoned: false,
         }
+    }
+
+    /// Drops the handle without telling the server: for a server already lost, where a Close
+    /// would only wait out the call's deadline.
+    pub fn abandon(mut self) {
+        self.abandoned = true;
     }
 
     pub fn handle(&self) -> &RemoteHandle {
@@ -110,7 +119,9 @@ impl RemoteVecEnv {
 impl Drop for RemoteVecEnv {
     fn drop(&mut self) {
         // Best effort: an unreachable server reclaims the handle after its idle timeout.
-        let _ = self.client.close(&self.handle.id);
+        if !self.abandoned {
+            let _ = self.client.close(&self.handle.id);
+        }
     }
 }
 
@@ -162,6 +173,7 @@ impl VecEnv for RemoteVecEnv {
         out.terminated.fill(false);
         out.truncated.fill(false);
         out.has_final.fill(false);
+        out.lost.fill(false);
         Ok(())
     }
 
@@ -183,6 +195,7 @@ impl VecEnv for RemoteVecEnv {
         out.terminated.copy_from_slice(&r.terminated);
         out.truncated.copy_from_slice(&r.truncated);
         out.has_final.fill(false);
+        out.lost.fill(false);
         let (o, k) = (out.obs_dim, out.num_info);
         let (mut fo, mut fi) = (Vec::new(), Vec::new());
         let m = r.final_indices.len();

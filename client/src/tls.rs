@@ -96,6 +96,10 @@ pub struct ConnectOptions {
     pub token: Option<String>,
     /// TLS settings; an `https://` endpoint without them trusts the platform's roots.
     pub tls: Option<ClientTls>,
+    /// Each call's deadline, and the connection's: a call not answered in time fails with
+    /// DEADLINE_EXCEEDED (or CANCELLED, tonic's word for its own timer), which is how a server
+    /// cut off by the network — no reset, no GOAWAY — is noticed. `None`: no deadline.
+    pub timeout: Option<std::time::Duration>,
 }
 
 /// `endpoint` as a URL with its scheme: `https://` and `http://` as written, a bare

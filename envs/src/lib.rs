@@ -39,7 +39,7 @@ pub use env::{
     TaskMetric, BASE_INSTANCE_BYTES,
 };
 pub use error::EnvError;
-pub use query::QueryVecEnv;
+pub use query::{check_each, QueryVecEnv};
 pub use registry::{EnvEntry, Registry};
 pub use render::Image;
 pub use rollout::{check_plan, rollout_by_restore, RolloutOutcome, RolloutPlan, MAX_ROLLOUT_STEPS};

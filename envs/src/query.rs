@@ -62,7 +62,7 @@ pub trait QueryVecEnv: VecEnv {
 }
 
 /// Refuses plan and outcome lists that do not hold one entry per instance.
-pub(crate) fn check_each(num_envs: usize, plans: usize, outs: usize) -> Result<(), EnvError> {
+pub fn check_each(num_envs: usize, plans: usize, outs: usize) -> Result<(), EnvError> {
     if plans != num_envs || outs != num_envs {
         return Err(EnvError::InvalidArgument(format!(
             "rollout_each needs one plan and one outcome per instance ({num_envs}); got {plans} \

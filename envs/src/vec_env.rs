@@ -13,6 +13,15 @@ pub fn instance_seed(seed: u64, index: usize) -> u64 {
 /// hold the last observation and info of the ended episode, and `obs`/`info` row `i` already
 /// hold the first observation and info of the next one. `rewards`, `costs`, `terminated` and
 /// `truncated` always describe the transition that was just taken.
+///
+/// `lost[i]` says that instance `i` was lost with its server before this step ran (set only by
+/// a VecEnv that fails over, `hardline_client::FailoverVecEnv`): its episode ended without
+/// an outcome. The row is then shaped as a truncation at the state the lost step started from
+/// — `has_final` and `truncated` set, `final_obs`/`final_info` the previous step's observation
+/// and info, reward and costs 0 — and `obs`/`info` are the first of a new episode on the
+/// instance that replaced it. A consumer that ignores `lost` therefore bootstraps the step
+/// from its own start; one that reads it counts the episode as lost, not finished, and keeps
+/// no transition for the step that never ran.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Batch {
     pub num_envs: usize,
@@ -28,6 +37,7 @@ pub struct Batch {
     pub has_final: Vec<bool>,
     pub final_obs: Vec<f32>,
     pub final_info: Vec<f32>,
+    pub lost: Vec<bool>,
 }
 
 impl Batch {
@@ -48,6 +58,7 @@ impl Batch {
             has_final: vec![false; num_envs],
             final_obs: vec![0.0; num_envs * o],
             final_info: vec![0.0; num_envs * k],
+            lost: vec![false; num_envs],
         }
     }
 

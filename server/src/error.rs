@@ -17,6 +17,8 @@ pub enum Code {
     DeadlineExceeded,
     Unauthenticated,
     PermissionDenied,
+    /// The server is draining (SIGTERM): it takes no new handle; make it on another server.
+    Unavailable,
     Internal,
 }
 
@@ -31,6 +33,7 @@ impl Code {
             Code::DeadlineExceeded => "DEADLINE_EXCEEDED",
             Code::Unauthenticated => "UNAUTHENTICATED",
             Code::PermissionDenied => "PERMISSION_DENIED",
+            Code::Unavailable => "UNAVAILABLE",
             Code::Internal => "INTERNAL",
         }
     }
@@ -44,6 +47,7 @@ impl Code {
             Code::DeadlineExceeded => tonic::Code::DeadlineExceeded,
             Code::Unauthenticated => tonic::Code::Unauthenticated,
             Code::PermissionDenied => tonic::Code::PermissionDenied,
+            Code::Unavailable => tonic::Code::Unavailable,
             Code::Internal => tonic::Code::Internal,
         }
     }
@@ -58,6 +62,7 @@ impl Code {
             Code::NotFound => 404,
             Code::ResourceExhausted => 429,
             Code::Internal => 500,
+            Code::Unavailable => 503,
             Code::DeadlineExceeded => 504,
         }
     }

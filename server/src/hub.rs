@@ -132,6 +132,8 @@ pub struct Hub {
     env_work: Arc<AtomicUsize>,
     auth_enabled: bool,
     started: Instant,
+    /// Set by [`Hub::drain`] (SIGTERM): Make is refused, every other call still answers.
+    draining: AtomicBool,
     pub metrics: Metrics,
 }
 
@@ -160,12 +162,23 @@ impl Hub {
             env_work: Arc::new(AtomicUsize::new(0)),
             auth_enabled,
             started: Instant::now(),
+            draining: AtomicBool::new(false),
             metrics: Metrics::default(),
         })
     }
 
     pub fn limits(&self) -> &Limits {
         &self.limits
+    }
+
+    /// From now on Make answers UNAVAILABLE ("draining"), so a client puts its instances on
+    /// another server; the handles that exist keep answering until the server exits.
+    pub fn drain(&self) {
+        self.draining.store(true, Ordering::SeqCst);
+    }
+
+    pub fn is_draining(&self) -> bool {
+        self.draining.load(Ordering::SeqCst)
     }
 
     pub fn live_instances(&self) -> usize {
@@ -359,6 +372,13 @@ impl Hub {
         r: pb::MakeRequest,
         deadline: Instant,
     ) -> Result<pb::MakeResponse, ApiError> {
+        if self.is_draining() {
+            return Err(ApiError::new(
+                Code::Unavailable,
+                "this server is draining (shutting down) and takes no new handle; make it on \
+                 another server",
+            ));
+        }
         let num_envs = (r.num_envs as usize).max(1);
         // The env id quoted at most 40 characters long (the registered ids in full).
         let entry = *self.registry.get(&r.env_id).map_err(|e| match e {
@@ -1287,5 +1307,56 @@ pub(crate) fn call_handle(call: &Call) -> Option<&str> {
         Call::Render(r) => Some(&r.handle),
         Call::Close(r) => Some(&r.handle),
         Call::ServerInfo(_) | Call::ListEnvs(_) | Call::Make(_) => None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const CALLER: Caller = Caller { tenant: None };
+
+    fn make(n: u32) -> Call {
+        Call::Make(pb::MakeRequest {
+            env_id: "hazard-point-v0".into(),
+            config_json: "{}".into(),
+            num_envs: n,
+            seed: Some(1),
+        })
+    }
+
+    /// SIGTERM's first step: Make is refused UNAVAILABLE (HTTP 503) and reserves nothing,
+    /// while the handles that exist go on stepping until the server exits.
+    #[tokio::test]
+    async fn a_draining_hub_refuses_make_and_keeps_serving_its_handles() {
+        let hub = Hub::new(Limits::default(), false).unwrap();
+        let Reply::Make(made) = hub.dispatch(&CALLER, make(2), None).await.unwrap() else {
+            panic!("Make answers Make");
+        };
+        let reset = Call::Reset(pb::ResetRequest {
+            handle: made.handle.clone(),
+            seed: Some(1),
+        });
+        hub.dispatch(&CALLER, reset, None).await.unwrap();
+        hub.drain();
+        let e = hub.dispatch(&CALLER, make(3), None).await.unwrap_err();
+        assert_eq!(
+            (e.code, e.code.grpc(), e.code.http()),
+            (Code::Unavailable, tonic::Code::Unavailable, 503)
+        );
+        assert!(e.message.contains("draining"), "{e:?}");
+        assert_eq!(
+            hub.live_instances.load(Ordering::SeqCst),
+            2,
+            "nothing reserved"
+        );
+        let step = Call::Step(pb::StepRequest {
+            handle: made.handle,
+            actions: Some(tensor::encode(&[2, 2], &[0.0; 4])),
+        });
+        assert!(matches!(
+            hub.dispatch(&CALLER, step, None).await,
+            Ok(Reply::Step(_))
+        ));
     }
 }

@@ -132,9 +132,24 @@ pub async fn serve(
     let (grpc_tls, http_tls) = acceptors.unzip();
     on_bound(bound);
 
+    let (health_reporter, health_service) = tonic_health::server::health_reporter();
+    health_reporter
+        .set_serving::<EnvServiceServer<grpc::GrpcService>>()
+        .await;
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    let draining_hub = hub.clone();
     tokio::spawn(async move {
         shutdown.await;
+        // Drain: no new handle (Make answers UNAVAILABLE), the health service says
+        // NOT_SERVING (a readiness probe takes the pod out of its Service), then every
+        // connection is told GOAWAY and in-flight calls get the grace period.
+        draining_hub.drain();
+        health_reporter
+            .set_not_serving::<EnvServiceServer<grpc::GrpcService>>()
+            .await;
+        health_reporter
+            .set_service_status("", tonic_health::ServingStatus::NotServing)
+            .await;
         let _ = stop_tx.send(true);
     });
 
@@ -156,10 +171,6 @@ pub async fn serve(
     })
     .max_decoding_message_size(limit)
     .max_encoding_message_size(limit);
-    let (health_reporter, health_service) = tonic_health::server::health_reporter();
-    health_reporter
-        .set_serving::<EnvServiceServer<grpc::GrpcService>>()
-        .await;
     let reflection = tonic_reflection::server::Builder::configure()
         .register_encoded_file_descriptor_set(hardline_proto::v1::FILE_DESCRIPTOR_SET)
         .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)

@@ -112,7 +112,14 @@ fn start(args: &[&str]) -> ServerProcess {
 }
 
 fn grpc(url: &str, tls: Option<ClientTls>) -> Result<BlockingClient, ClientError> {
-    BlockingClient::connect_with(url, &ConnectOptions { token: None, tls })
+    BlockingClient::connect_with(
+        url,
+        &ConnectOptions {
+            token: None,
+            tls,
+            timeout: None,
+        },
+    )
 }
 
 /// Connects and makes one call: the handshake (and, with TLS 1.3, the server's verdict on a
