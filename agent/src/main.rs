@@ -455,6 +455,9 @@ fn make_env(
         cfg.num_envs,
         tls.failover_options(),
     )?;
+    for skipped in env.unreachable_at_start() {
+        eprintln!("warning: left out a server that did not answer: {skipped}");
+    }
     env.on_failover(Box::new(|event| eprintln!("failover: {event}")));
     Ok(Box::new(env))
 }

@@ -173,6 +173,8 @@ pub struct FailoverVecEnv {
     parts: Vec<Part>,
     /// Endpoints lost during this run: not used again.
     lost_servers: HashSet<String>,
+    /// The servers that did not answer when the env was made, and why.
+    unreachable_at_start: Vec<String>,
     /// The seed of the last reset, for replacements' seeds.
     seed: Option<u64>,
     /// Replacement parts made so far: replacements' seeds never repeat an instance's.
@@ -208,15 +210,64 @@ impl FailoverVecEnv {
                 ),
             ));
         }
-        let servers = resolve_servers(targets, resolver.as_ref())?;
-        let envs = RemoteVecEnv::make_spread(
-            targets,
-            connect,
-            resolver.as_ref(),
-            env_id,
-            config,
-            num_envs,
-        )?;
+        // A server that does not answer now (a pod terminating while the name still lists
+        // it) is left out and the instances spread over the others; any other refusal fails.
+        let resolved = resolve_servers(targets, resolver.as_ref())?;
+        let mut lost_servers = HashSet::new();
+        let mut unreachable = vec![];
+        let (servers, envs) = loop {
+            let live: Vec<ServerEndpoint> = resolved
+                .iter()
+                .filter(|s| !lost_servers.contains(&s.endpoint))
+                .take(num_envs.max(1))
+                .cloned()
+                .collect();
+            if live.is_empty() {
+                return Err(ClientError::new(
+                    tonic::Code::Unavailable,
+                    format!(
+                        "no server of {} answered: {}",
+                        targets.join(", "),
+                        unreachable.join("; ")
+                    ),
+                ));
+            }
+            let sizes = crate::discovery::spread(num_envs, live.len())?;
+            let mut envs = Vec::with_capacity(live.len());
+            let mut failed = None;
+            for (server, &n) in live.iter().zip(&sizes) {
+                match RemoteVecEnv::make_with(
+                    &server.endpoint,
+                    &server.options(connect),
+                    env_id,
+                    config,
+                    n,
+                ) {
+                    Ok(env) => envs.push(env),
+                    Err(e) if is_server_loss(&EnvError::from(e.clone())) => {
+                        failed = Some((server.clone(), e));
+                        break;
+                    }
+                    Err(e) => {
+                        return Err(ClientError::new(
+                            e.code,
+                            format!(
+                                "making {n} × {env_id} on {}: {}",
+                                server.describe(),
+                                e.message
+                            ),
+                        ))
+                    }
+                }
+            }
+            match failed {
+                None => break (live, envs),
+                Some((server, e)) => {
+                    unreachable.push(format!("{}: {}", server.describe(), e.message));
+                    lost_servers.insert(server.endpoint);
+                }
+            }
+        };
         let spec = envs[0].spec().clone();
         let mut start = 0;
         let parts = servers
@@ -248,7 +299,8 @@ impl FailoverVecEnv {
             num_envs,
             options,
             parts,
-            lost_servers: HashSet::new(),
+            lost_servers,
+            unreachable_at_start: unreachable,
             seed: None,
             replacements: 0,
             steps_since_checkpoint: 0,
@@ -267,6 +319,12 @@ impl FailoverVecEnv {
     /// The failovers since the last call, oldest first.
     pub fn take_events(&mut self) -> Vec<FailoverEvent> {
         std::mem::take(&mut self.events)
+    }
+
+    /// The servers of the targets that did not answer when the env was made (left out, the
+    /// instances spread over the others), each with its error.
+    pub fn unreachable_at_start(&self) -> &[String] {
+        &self.unreachable_at_start
     }
 
     /// How many servers this env has lost.

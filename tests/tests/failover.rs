@@ -560,3 +560,48 @@ fn evaluation_replays_the_round_that_lost_a_server_and_reports_what_process_does
     assert_eq!((a.steps, &a.violating_steps), (b.steps, &b.violating_steps));
     assert_eq!(a.min_ttc, b.min_ttc);
 }
+
+/// A target that does not answer when the run starts (a pod terminating while its name still
+/// lists it) is left out, and the instances spread over the servers that do.
+#[test]
+fn a_server_down_at_the_start_is_left_out_of_the_spread() {
+    let servers = loopback_servers(2);
+    let dead = {
+        let probe = ServerProcess::start_on(Path::new(SERVER), [127, 0, 0, 9].into(), 0, &[])
+            .expect("start env-server");
+        probe.grpc_url()
+    };
+    let targets = vec![servers[0].grpc_url(), dead.clone(), servers[1].grpc_url()];
+    let env = failover_env(
+        &targets,
+        "hazard-point-v0",
+        5,
+        FailoverOptions::default(),
+        Some(Duration::from_secs(5)),
+    );
+    assert_eq!(env.unreachable_at_start().len(), 1);
+    assert!(env.unreachable_at_start()[0].contains(&dead));
+    assert_eq!(
+        (
+            live_instances(servers[0].http),
+            live_instances(servers[1].http)
+        ),
+        (3, 2)
+    );
+    let e = FailoverVecEnv::make(
+        std::slice::from_ref(&dead),
+        &ConnectOptions::default(),
+        Box::new(SystemResolver),
+        "hazard-point-v0",
+        &json!({}),
+        2,
+        FailoverOptions::default(),
+    )
+    .err()
+    .expect("no server answers");
+    assert_eq!(e.code, tonic::Code::Unavailable);
+    assert!(
+        e.message.contains("no server") && e.message.contains(&dead),
+        "{e}"
+    );
+}
