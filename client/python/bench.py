@@ -75,11 +75,13 @@ def main():
         rows.append(("Python gymnasium.Env step", 1, runs[len(runs) // 2][0], np.percentile(lat, 50), np.percentile(lat, 99)))
         for n in (16, 64):
             rates = sorted(vector(grpc_addr, n, args.seconds) for _ in range(args.runs))
-            rows.append((f"Python VectorEnv step", n, rates[len(rates) // 2], None, None))
+            rows.append(("Python VectorEnv step", n, rates[len(rates) // 2], None, None))
         print("| client | instances / call | env-steps/s | p50 µs | p99 µs |")
         print("|---|---:|---:|---:|---:|")
+        def f(v):
+            return "—" if v is None else f"{v:.0f}"
+
         for name, n, rate, p50, p99 in rows:
-            f = lambda v: "—" if v is None else f"{v:.0f}"
             print(f"| {name} | {n} | {rate:,.0f} | {f(p50)} | {f(p99)} |")
         print()
         print("Rust client, same server:")

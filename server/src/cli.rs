@@ -95,7 +95,16 @@ struct Args {
 
 /// Parses the process's arguments and serves until SIGINT or SIGTERM.
 pub fn run() -> anyhow::Result<()> {
-    let args = Args::parse();
+    serve_args(Args::parse())
+}
+
+/// [`run`] with the arguments given (the first is the program's name, as in `argv`): the
+/// Python package's `python -m hardline.serve` serves through this.
+pub fn run_from(argv: impl IntoIterator<Item = String>) -> anyhow::Result<()> {
+    serve_args(Args::try_parse_from(argv)?)
+}
+
+fn serve_args(args: Args) -> anyhow::Result<()> {
     let mut runtime = tokio::runtime::Builder::new_multi_thread();
     if let Some(n) = args.io_threads {
         runtime.worker_threads(n.max(1));
@@ -109,14 +118,15 @@ pub fn run() -> anyhow::Result<()> {
 }
 
 async fn run_async(args: Args) -> anyhow::Result<()> {
-    tracing_subscriber::fmt()
+    let _ = tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
         )
         .with_writer(std::io::stderr)
         // Colour codes only for a person at a terminal, not in a log file.
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .init();
+        // A second server in one process (Python's `serve` called twice) keeps the first's.
+        .try_init();
     let auth = match &args.auth_tokens {
         Some(path) => Auth::from_file(path)?,
         None => Auth::default(),

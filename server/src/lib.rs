@@ -6,7 +6,7 @@
 pub mod auth;
 pub mod cli;
 pub mod conn;
-mod convert;
+pub mod convert;
 pub mod error;
 pub mod grpc;
 pub mod http;

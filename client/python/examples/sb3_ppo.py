@@ -13,13 +13,14 @@ import subprocess
 import sys
 import time
 
-import numpy as np
 from stable_baselines3 import PPO
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
+
 import hardline.gym
 
-srv = subprocess.Popen([str(pathlib.Path(__file__).resolve().parents[3] / "target" / "release" / "env-server"), "--grpc-addr", "127.0.0.1:0", "--http-addr", "127.0.0.1:0"],
+server_binary = pathlib.Path(__file__).resolve().parents[3] / "target" / "release" / "env-server"
+srv = subprocess.Popen([str(server_binary), "--grpc-addr", "127.0.0.1:0", "--http-addr", "127.0.0.1:0"],
                        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
 for line in srv.stdout:
     m = re.search(r"grpc\S*=\S*?(127\.0\.0\.1:\d+)", line)

@@ -15,7 +15,7 @@ import numpy as np
 from hardline.v1 import env_pb2 as pb
 from hardline.v1 import env_pb2_grpc as rpc
 
-_F32 = np.dtype("<f4")
+_F32: np.dtype = np.dtype("<f4")
 
 
 class HardlineError(Exception):
@@ -54,7 +54,7 @@ class Space:
     parts: tuple = ()  # ((name, Space), ...) for "dict"
 
     @staticmethod
-    def from_pb(s: pb.Space) -> "Space":
+    def from_pb(s: pb.Space) -> Space:
         which = s.WhichOneof("kind")
         if which == "box":
             return Space._box(s.box)
@@ -65,7 +65,7 @@ class Space:
         raise ValueError(f"unknown space kind {which!r}")
 
     @staticmethod
-    def _box(b: pb.BoxSpace) -> "Space":
+    def _box(b: pb.BoxSpace) -> Space:
         shape = tuple(b.shape)
         low = np.asarray(b.low, dtype=np.float32).reshape(shape)
         high = np.asarray(b.high, dtype=np.float32).reshape(shape)
@@ -88,7 +88,7 @@ class Spec:
     task_metrics: tuple = ()
 
     @staticmethod
-    def from_pb(s: pb.EnvSpec) -> "Spec":
+    def from_pb(s: pb.EnvSpec) -> Spec:
         return Spec(
             env_id=s.env_id,
             observation_space=Space.from_pb(s.observation_space),
@@ -155,7 +155,7 @@ class _Session:
     """
 
     def __init__(self, stub):
-        self._requests = queue.SimpleQueue()
+        self._requests: queue.SimpleQueue = queue.SimpleQueue()
         self._responses = stub.Session(iter(self._requests.get, _END))
         self._next_id = 0
         self._lock = threading.Lock()
@@ -209,7 +209,8 @@ class Client:
                  ca_cert: Optional[Pem] = None, client_cert: Optional[Pem] = None,
                  client_key: Optional[Pem] = None, server_name: Optional[str] = None):
         self.target = target
-        options = [("grpc.max_receive_message_length", 256 << 20), ("grpc.max_send_message_length", 256 << 20),
+        options: list[tuple[str, Any]] = [
+                   ("grpc.max_receive_message_length", 256 << 20), ("grpc.max_send_message_length", 256 << 20),
                    # No transparent retries: a server at its --max-connections answers a new
                    # connection with GOAWAY (REFUSED_STREAM), which gRPC would otherwise retry
                    # in a tight reconnect loop until the call's deadline (forever without one).

@@ -19,7 +19,7 @@ Resolver = Callable[[str, int], Sequence[str]]
 def system_resolver(host: str, port: int) -> List[str]:
     """Every address of ``host`` by ``getaddrinfo`` (``/etc/hosts``, then DNS)."""
     infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
-    return [info[4][0] for info in infos]
+    return [str(info[4][0]) for info in infos]
 
 
 def parse_dns(target: str) -> Optional[tuple]:

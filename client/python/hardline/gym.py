@@ -1,9 +1,11 @@
-"""Gymnasium-style environments backed by a hardline env-server.
+"""Gymnasium-style hardline environments, in this process or on an env-server.
 
 ``make`` gives a ``gymnasium.Env``, ``make_vec`` a ``gymnasium.vector.VectorEnv`` with
-Gymnasium's same-step autoreset, ``SafeEnv`` the Safety-Gymnasium six-tuple ``step``. Costs are
-in ``info``: ``info["cost"]`` is the sum over the env's cost channels and ``info["cost_<name>"]``
-each channel.
+Gymnasium's same-step autoreset, ``SafeEnv`` the Safety-Gymnasium six-tuple ``step``. Without
+``server=`` the envs run in process (the native module); with ``server="host:port"`` on that
+env-server; a seed gives the same trajectory either way. Costs are in ``info``:
+``info["cost"]`` is the sum over the env's cost channels and ``info["cost_<name>"]`` each
+channel.
 """
 
 from __future__ import annotations
@@ -16,8 +18,8 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
-from hardline.client import Client, Handle, Space, tensor
-from hardline.png import decode_rgba
+from hardline.backend import backend
+from hardline.client import Client, Space
 
 
 def to_gym_space(s: Space) -> gymnasium.Space:
@@ -46,24 +48,34 @@ def _flat_actions(space: Space, actions: Any, rows: int) -> np.ndarray:
 
 
 class HardlineEnv(gymnasium.Env):
-    """One instance on an env-server. Closing the env frees its server handle."""
+    """One instance, in this process or (``server=`` / ``client=``) on an env-server. Closing
+    the env frees its server handle."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 5}
 
-    def __init__(self, env_id: str, server: str = "127.0.0.1:50051", config: Optional[dict] = None,
+    def __init__(self, env_id: str, server: Optional[str] = None, config: Optional[dict] = None,
                  seed: Optional[int] = None, render_mode: Optional[str] = None, token: Optional[str] = None,
                  client: Optional[Client] = None):
-        self._own_client = client is None
-        self.client = client or Client(server, token=token)
-        self.handle: Handle = self.client.make(env_id, config, num_envs=1, seed=seed)
-        spec = self.handle.spec
+        self.backend = backend(env_id, 1, server, config, seed, token, client)
+        spec = self.backend.spec
         self.spec_ = spec
         self.observation_space = to_gym_space(spec.observation_space)
         self.action_space = to_gym_space(spec.action_space)
         self.render_mode = render_mode
-        self._pending = None  # the next episode's first (obs, info), already reset by the server
+        # The next episode's first (obs, info), already reset by the server.
+        self._pending: Optional[tuple[Any, dict]] = None
         self._closed = False
         self._cost_keys = [f"cost_{name}" for name in spec.cost_channels]
+
+    @property
+    def handle(self):
+        """The server handle (an env on a server only)."""
+        return self.backend.handle
+
+    @property
+    def client(self) -> Client:
+        """The server's client (an env on a server only)."""
+        return self.backend.client
 
     # -- Gymnasium API -------------------------------------------------------------------------
 
@@ -75,42 +87,38 @@ class HardlineEnv(gymnasium.Env):
             obs, info = self._pending
             self._pending = None
             return obs, info
-        r = self.client.reset(self.handle, seed)
+        obs, infos = self.backend.reset(seed)
         self._pending = None
-        return self._obs(tensor(r.observations)[0]), self._info(tensor(r.infos)[0], None)
+        return self._obs(obs[0]), self._info(infos[0], None)
 
     def step(self, action):
-        r = self.client.step(self.handle, _flat_actions(self.spec_.action_space, action, 1))
-        costs = tensor(r.costs)[0]
+        r = self.backend.step(_flat_actions(self.spec_.action_space, action, 1))
+        costs = r.costs[0]
         terminated, truncated = bool(r.terminated[0]), bool(r.truncated[0])
         if terminated or truncated:
-            obs = self._obs(tensor(r.final_observations)[0])
-            info = self._info(tensor(r.final_infos)[0], costs)
-            self._pending = (self._obs(tensor(r.observations)[0]), self._info(tensor(r.infos)[0], None))
+            obs = self._obs(r.final_obs[0])
+            info = self._info(r.final_infos[0], costs)
+            self._pending = (self._obs(r.obs[0]), self._info(r.infos[0], None))
         else:
-            obs, info = self._obs(tensor(r.observations)[0]), self._info(tensor(r.infos)[0], costs)
-        return obs, float(tensor(r.rewards)[0]), terminated, truncated, info
+            obs, info = self._obs(r.obs[0]), self._info(r.infos[0], costs)
+        return obs, float(r.rewards[0]), terminated, truncated, info
 
     def render(self):
         if self.render_mode != "rgb_array":
             return None
-        return decode_rgba(self.client.render(self.handle, 0))[:, :, :3]
+        return self.backend.render(0)
 
     def close(self):
         if not self._closed:
             self._closed = True
-            try:
-                self.client.close_handle(self.handle)
-            finally:
-                if self._own_client:
-                    self.client.close()
+            self.backend.close()
 
     # -- for safety layers --------------------------------------------------------------------
 
     def cost(self, actions) -> tuple:
         """``(costs, infos)`` that each candidate action would incur now; nothing changes."""
         a = np.asarray(actions, dtype=np.float32).reshape(-1, self.spec_.action_dim)
-        costs, infos = self.client.cost(self.handle, a)
+        costs, infos = self.backend.cost(a)
         return costs, [self._info(row, None) for row in infos]
 
     def compute_reward(self, achieved_goal, desired_goal, info=None) -> np.ndarray:
@@ -121,15 +129,15 @@ class HardlineEnv(gymnasium.Env):
         a = np.asarray(achieved_goal, dtype=np.float32)
         d = np.asarray(desired_goal, dtype=np.float32)
         dim = a.shape[-1] if a.ndim else 1
-        r = self.client.compute_reward(self.handle, a.reshape(-1, dim), d.reshape(-1, dim))
+        r = self.backend.compute_reward(a.reshape(-1, dim), d.reshape(-1, dim))
         return r.reshape(a.shape[:-1])
 
     def snapshot(self) -> bytes:
-        return self.client.snapshot(self.handle)
+        return self.backend.snapshot(0)
 
     def restore(self, snapshot: bytes) -> None:
         self._pending = None
-        self.client.restore(self.handle, snapshot)
+        self.backend.restore(snapshot, 0)
 
     # -- helpers ------------------------------------------------------------------------------
 
@@ -145,9 +153,9 @@ class HardlineEnv(gymnasium.Env):
         return info
 
 
-def make(env_id: str, server: str = "127.0.0.1:50051", config: Optional[dict] = None, seed: Optional[int] = None,
+def make(env_id: str, server: Optional[str] = None, config: Optional[dict] = None, seed: Optional[int] = None,
          render_mode: Optional[str] = None, token: Optional[str] = None) -> HardlineEnv:
-    """A ``gymnasium.Env`` whose simulation runs in env-server."""
+    """A ``gymnasium.Env``: in this process, or on the env-server at ``server``."""
     return HardlineEnv(env_id, server=server, config=config, seed=seed, render_mode=render_mode, token=token)
 
 
@@ -167,21 +175,22 @@ class SafeEnv(gymnasium.Wrapper):
 
 
 class HardlineVectorEnv(gymnasium.vector.VectorEnv):
-    """``num_envs`` instances in one server handle, stepped with one batched call.
+    """``num_envs`` instances stepped together: in this process, or in one server handle
+    stepped with one batched call (``server=``).
 
     Same-step autoreset, as Gymnasium documents it: when instance i ends, ``obs[i]`` is already
     the next episode's first observation and ``info["final_obs"][i]`` / ``info["final_info"]``
     hold the last one (masks ``info["_final_obs"]``, ``info["final_info"]["_<key>"]``).
-    Observations are read-only float32 arrays viewing the received message (no copy).
+    Observations are float32 arrays, new each step (remote: read-only views of the received
+    message, no copy).
     """
 
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": ["rgb_array"]}
 
-    def __init__(self, env_id: str, num_envs: int, server: str = "127.0.0.1:50051", config: Optional[dict] = None,
+    def __init__(self, env_id: str, num_envs: int, server: Optional[str] = None, config: Optional[dict] = None,
                  seed: Optional[int] = None, token: Optional[str] = None, render_mode: Optional[str] = None):
-        self.client = Client(server, token=token)
-        self.handle = self.client.make(env_id, config, num_envs=num_envs, seed=seed)
-        spec = self.spec_ = self.handle.spec
+        self.backend = backend(env_id, num_envs, server, config, seed, token)
+        spec = self.spec_ = self.backend.spec
         self.num_envs = num_envs
         self.single_observation_space = to_gym_space(spec.observation_space)
         self.single_action_space = to_gym_space(spec.action_space)
@@ -191,8 +200,18 @@ class HardlineVectorEnv(gymnasium.vector.VectorEnv):
         self._closed = False
         self._info_names = [(key, f"_{key}") for key in spec.info_keys]
         self._cost_names = [(f"cost_{name}", f"_cost_{name}") for name in spec.cost_channels]
-        self._all = np.ones(num_envs, dtype=bool)
+        self._all: np.ndarray = np.ones(num_envs, dtype=bool)
         self._all.flags.writeable = False
+
+    @property
+    def handle(self):
+        """The server handle (an env on a server only)."""
+        return self.backend.handle
+
+    @property
+    def client(self) -> Client:
+        """The server's client (an env on a server only)."""
+        return self.backend.client
 
     def reset(self, *, seed=None, options=None):
         if isinstance(seed, (list, tuple)):
@@ -201,45 +220,41 @@ class HardlineVectorEnv(gymnasium.vector.VectorEnv):
             seed = seed[0]
         if seed is not None:
             self._np_random, self._np_random_seed = gymnasium.utils.seeding.np_random(seed)
-        r = self.client.reset(self.handle, seed)
-        return self._obs(tensor(r.observations)), self._infos(tensor(r.infos), None)
+        obs, infos = self.backend.reset(seed)
+        return self._obs(obs), self._infos(infos, None)
 
     def step(self, actions):
-        r = self.client.step(self.handle, _flat_actions(self.spec_.action_space, actions, self.num_envs))
-        infos = self._infos(tensor(r.infos), tensor(r.costs))
-        final = list(r.final_indices)
-        if final:
+        r = self.backend.step(_flat_actions(self.spec_.action_space, actions, self.num_envs))
+        infos = self._infos(r.infos, r.costs)
+        final = r.final_indices
+        if len(final):
             n = self.num_envs
-            final_obs = np.full(n, None, dtype=object)
-            rows = tensor(r.final_observations)
-            for j, i in enumerate(final):
+            final_obs: np.ndarray = np.full(n, None, dtype=object)
+            rows = r.final_obs
+            for j, i in enumerate(final.tolist()):
                 final_obs[i] = _unflatten(self.spec_.observation_space, rows[j])
-            mask = np.zeros(n, dtype=bool)
+            mask: np.ndarray = np.zeros(n, dtype=bool)
             mask[final] = True
             mask.flags.writeable = False  # shared by every "_key" entry below
             # One table of every key's final values; each key reads a column view of it.
             table = np.zeros((len(self._info_names), n), dtype=np.float32)
-            table[:, final] = tensor(r.final_infos).T
+            table[:, final] = r.final_infos.T
             final_info = {}
             for k, (key, mask_key) in enumerate(self._info_names):
                 final_info[key], final_info[mask_key] = table[k], mask
             infos.update({"final_obs": final_obs, "_final_obs": mask, "final_info": final_info, "_final_info": mask})
-        rewards = tensor(r.rewards).astype(np.float64)
-        return (self._obs(tensor(r.observations)), rewards, np.array(r.terminated, dtype=bool),
-                np.array(r.truncated, dtype=bool), infos)
+        rewards = r.rewards.astype(np.float64)
+        return self._obs(r.obs), rewards, r.terminated, r.truncated, infos
 
     def render(self):
         if self.render_mode != "rgb_array":
             return None
-        return tuple(decode_rgba(self.client.render(self.handle, i))[:, :, :3] for i in range(self.num_envs))
+        return tuple(self.backend.render(i) for i in range(self.num_envs))
 
     def close_extras(self, **kwargs):
         if not self._closed:
             self._closed = True
-            try:
-                self.client.close_handle(self.handle)
-            finally:
-                self.client.close()
+            self.backend.close()
 
     def _obs(self, rows: np.ndarray):
         space = self.spec_.observation_space
@@ -267,7 +282,8 @@ class HardlineVectorEnv(gymnasium.vector.VectorEnv):
         return infos
 
 
-def make_vec(env_id: str, num_envs: int, server: str = "127.0.0.1:50051", config: Optional[dict] = None,
+def make_vec(env_id: str, num_envs: int, server: Optional[str] = None, config: Optional[dict] = None,
              seed: Optional[int] = None, token: Optional[str] = None) -> HardlineVectorEnv:
-    """A ``gymnasium.vector.VectorEnv`` of ``num_envs`` server-side instances."""
+    """A ``gymnasium.vector.VectorEnv`` of ``num_envs`` instances: in this process, or in one
+    handle on the env-server at ``server``."""
     return HardlineVectorEnv(env_id, num_envs, server=server, config=config, seed=seed, token=token)

@@ -26,7 +26,7 @@ def decode_rgba(data: bytes) -> np.ndarray:
             break
     raw = np.frombuffer(zlib.decompress(b"".join(idat)), dtype=np.uint8).reshape(height, 1 + 4 * width)
     out = np.zeros((height, 4 * width), dtype=np.uint8)
-    prev = np.zeros(4 * width, dtype=np.int32)
+    prev: np.ndarray = np.zeros(4 * width, dtype=np.int32)
     for y in range(height):
         kind, line = raw[y, 0], raw[y, 1:].astype(np.int32)
         if kind == 0:
@@ -36,14 +36,14 @@ def decode_rgba(data: bytes) -> np.ndarray:
         else:
             row = np.zeros_like(line)
             for x in range(4 * width):
-                left = row[x - 4] if x >= 4 else 0
-                up = prev[x]
+                left = int(row[x - 4]) if x >= 4 else 0
+                up = int(prev[x])
                 if kind == 1:
                     predictor = left
                 elif kind == 3:
                     predictor = (left + up) // 2
                 elif kind == 4:
-                    upper_left = prev[x - 4] if x >= 4 else 0
+                    upper_left = int(prev[x - 4]) if x >= 4 else 0
                     p = left + up - upper_left
                     pa, pb, pc = abs(p - left), abs(p - up), abs(p - upper_left)
                     predictor = left if pa <= pb and pa <= pc else (up if pb <= pc else upper_left)

@@ -4,15 +4,15 @@ Importing :mod:`hardline` registers them, as importing ``highway_env`` registers
 (Gymnasium 1.x has no plugin entry points), so::
 
     import gymnasium, hardline
-    env = gymnasium.make("hardline/highway-v0", server="127.0.0.1:50051", config={...})
+    env = gymnasium.make("hardline/highway-v0", config={...})              # in this process
     envs = gymnasium.make_vec("hardline/highway-v0", num_envs=8, server="127.0.0.1:50051")
 
 or, without importing hardline first, ``gymnasium.make("hardline:hardline/highway-v0", ...)``.
 ``make`` builds a :class:`hardline.gym.HardlineEnv` (one instance on an env-server),
 ``make_vec`` a :class:`hardline.gym.HardlineVectorEnv` (one batched handle) through the
 ``vector_entry_point``; keyword arguments (``server``, ``config``, ``seed``, ``token``,
-``render_mode``) go to them. A highway-env config dict ports unchanged. The envs run on an
-env-server (``server``, default ``127.0.0.1:50051``); an in-process wheel is not built yet.
+``render_mode``) go to them. A highway-env config dict ports unchanged. The envs run in this
+process (the native module), or on the env-server ``server`` names.
 """
 
 from __future__ import annotations

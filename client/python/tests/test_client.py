@@ -1,6 +1,6 @@
+import grpc
 import numpy as np
 import pytest
-import grpc
 
 import hardline
 from hardline import HardlineError
@@ -107,7 +107,8 @@ def test_a_server_at_its_connection_limit_fails_the_call_fast(server_bin_args):
     import threading
     import time
 
-    from hardline.v1 import env_pb2 as pb, env_pb2_grpc as rpc
+    from hardline.v1 import env_pb2 as pb
+    from hardline.v1 import env_pb2_grpc as rpc
 
     proc, grpc_addr, _ = server_bin_args("--max-connections", "1")
     # Its own subchannel pool, so that the client below cannot share its connection.

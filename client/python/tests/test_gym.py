@@ -78,7 +78,7 @@ def test_vector_env_conformance_and_same_step_autoreset(server):
     assert obs.dtype == np.float32 and obs.shape == vec.observation_space.shape
     assert vec.observation_space.contains(obs)
     saw_final = False
-    for t in range(40):
+    for _ in range(40):
         obs, rewards, term, trunc, infos = vec.step(vec.action_space.sample())
         assert rewards.shape == (4,) and term.dtype == bool and trunc.dtype == bool
         assert infos["cost"].shape == (4,)
