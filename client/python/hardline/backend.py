@@ -116,9 +116,10 @@ class LocalBackend:
         if _native is None:
             raise HardlineError(
                 grpc.StatusCode.FAILED_PRECONDITION,
-                "this installation of hardline has no native module (it was installed without a Rust "
-                "toolchain), so envs cannot run in process: pass server='host:port' of an env-server, "
-                "or reinstall with cargo available (pip install ./client/python)",
+                "this hardline has no native module (it was installed without a Rust toolchain, or "
+                "it is imported from the source tree client/python instead of the installed package), "
+                "so envs cannot run in process: pass server='host:port' of an env-server, or install "
+                "with cargo available (pip install ./client/python)",
             )
         self._native: Any = _native
         self._closed = False
