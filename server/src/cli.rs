@@ -87,6 +87,11 @@ struct Args {
     /// file, or the handshake fails. Needs `--tls-cert` and `--tls-key`.
     #[arg(long, requires = "tls_cert", value_name = "PEM")]
     tls_client_ca: Option<PathBuf>,
+    /// A folder of training runs (`agent train --out` folders) whose curves `/ui/runs` shows:
+    /// the server reads `metrics.jsonl` of its immediate subfolders and nothing else. Off by
+    /// default.
+    #[arg(long, value_name = "DIR")]
+    runs_dir: Option<PathBuf>,
     /// Threads of the async runtime that serve connections (env work runs on a separate
     /// blocking pool); default: one per CPU.
     #[arg(long)]
@@ -153,6 +158,11 @@ async fn run_async(args: Args) -> anyhow::Result<()> {
         shutdown_grace: Duration::from_millis(args.shutdown_grace_ms),
         public_introspection: args.public_introspection,
         tls,
+        runs: args
+            .runs_dir
+            .as_deref()
+            .map(crate::runs::RunsDir::new)
+            .transpose()?,
     };
     let auth_on = config.auth.enabled();
     let (tls_on, mutual_tls) = config

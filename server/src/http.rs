@@ -19,6 +19,7 @@ use serde_json::{json, Map, Value};
 use crate::auth::{Auth, Caller};
 use crate::error::{ApiError, Code};
 use crate::hub::Hub;
+use crate::runs::{RunsDir, MAX_BYTES_PER_REPLY, MAX_LINES_PER_REPLY};
 
 #[derive(Clone)]
 struct App {
@@ -26,15 +27,26 @@ struct App {
     auth: Arc<Auth>,
     /// `/metrics` answers without a token even with auth on (`--public-introspection`).
     public_metrics: bool,
+    /// The training runs `/v1/runs` serves (`--runs-dir`); none: those routes answer NOT_FOUND.
+    runs: Option<Arc<RunsDir>>,
 }
 
 /// The HTTP routes. With auth on, `/metrics` needs a token too unless `public_metrics`;
-/// `/healthz` is always open.
-pub fn router(hub: Arc<Hub>, auth: Arc<Auth>, public_metrics: bool) -> Router {
+/// `/healthz` and the viewer's static pages (`/ui`, which hold no data) are always open.
+pub fn router(
+    hub: Arc<Hub>,
+    auth: Arc<Auth>,
+    public_metrics: bool,
+    runs: Option<RunsDir>,
+) -> Router {
     Router::new()
         .route("/healthz", get(|| async { "ok\n" }))
+        .merge(crate::ui::router())
         .route("/metrics", get(metrics))
         .route("/v1/info", get(info))
+        .route("/v1/handles", get(handles))
+        .route("/v1/runs", get(list_runs))
+        .route("/v1/runs/{name}/metrics", get(run_metrics))
         .route("/v1/envs", get(list).post(make))
         .route("/v1/envs/{handle}", axum::routing::delete(close))
         .route("/v1/envs/{handle}/reset", post(reset))
@@ -50,6 +62,7 @@ pub fn router(hub: Arc<Hub>, auth: Arc<Auth>, public_metrics: bool) -> Router {
             hub,
             auth,
             public_metrics,
+            runs: runs.map(Arc::new),
         })
 }
 
@@ -246,6 +259,84 @@ async fn list(State(app): State<App>, headers: HeaderMap) -> HttpResult<Json<Val
         })
         .collect();
     Ok(Json(json!({ "envs": envs })))
+}
+
+/// `GET /v1/handles`: the caller's tenant's live handles (all of them with auth off), as
+/// `{"handles": [{"handle", "env_id", "num_envs", "idle_ms"}]}`. Listing is not use: it does
+/// not reset a handle's idle clock.
+async fn handles(State(app): State<App>, headers: HeaderMap) -> HttpResult<Response> {
+    let caller = app.caller(&headers)?;
+    let handles: Vec<Value> = app
+        .hub
+        .handles_of(&caller)
+        .into_iter()
+        .map(|h| {
+            json!({
+                "handle": h.id,
+                "env_id": h.env_id,
+                "num_envs": h.num_envs,
+                "idle_ms": h.idle.as_millis() as u64,
+            })
+        })
+        .collect();
+    app.sized(json!({ "handles": handles }))
+}
+
+impl App {
+    /// The runs folder, for a caller with a valid token (when auth is on).
+    fn runs(&self, headers: &HeaderMap) -> Result<Arc<RunsDir>, ApiError> {
+        self.caller(headers)?;
+        self.runs.clone().ok_or_else(|| {
+            ApiError::new(
+                Code::NotFound,
+                "this server serves no training runs: start it with --runs-dir DIR",
+            )
+        })
+    }
+}
+
+/// `GET /v1/runs`: `{"runs": [{"name", "bytes"}], "truncated"}`, the subfolders of
+/// `--runs-dir` that hold a metrics.jsonl, by name.
+async fn list_runs(State(app): State<App>, headers: HeaderMap) -> HttpResult<Response> {
+    let runs = app.runs(&headers)?;
+    let listing = tokio::task::spawn_blocking(move || runs.list())
+        .await
+        .map_err(|e| ApiError::new(Code::Internal, format!("listing runs: {e}")))??;
+    app.sized(listing)
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct MetricsQuery {
+    /// The first line wanted, counting from 0.
+    #[serde(default)]
+    from: usize,
+    /// At most this many lines (and at most [`MAX_LINES_PER_REPLY`]).
+    #[serde(default)]
+    max_lines: Option<usize>,
+}
+
+/// `GET /v1/runs/{name}/metrics?from=LINE`: the run's complete metrics.jsonl lines from `LINE`
+/// on, as `{"from", "lines": [...], "next", "more"}`; ask again from `next` for what follows.
+async fn run_metrics(
+    State(app): State<App>,
+    Path(name): Path<String>,
+    headers: HeaderMap,
+    query: Result<Query<MetricsQuery>, axum::extract::rejection::QueryRejection>,
+) -> HttpResult<Response> {
+    let Query(q) = query.map_err(|e| ApiError::invalid(format!("bad query: {e}")))?;
+    let runs = app.runs(&headers)?;
+    let max_lines = q
+        .max_lines
+        .unwrap_or(MAX_LINES_PER_REPLY)
+        .clamp(1, MAX_LINES_PER_REPLY);
+    // Room for the reply's own fields and the JSON re-encoding of the lines' numbers.
+    let max_bytes = (app.hub.limits().max_message_bytes / 2).min(MAX_BYTES_PER_REPLY);
+    let page =
+        tokio::task::spawn_blocking(move || runs.metrics(&name, q.from, max_lines, max_bytes))
+            .await
+            .map_err(|e| ApiError::new(Code::Internal, format!("reading metrics: {e}")))??;
+    app.sized(json!({"from": page.from, "lines": page.lines, "next": page.next, "more": page.more}))
 }
 
 #[derive(Deserialize)]
@@ -656,7 +747,15 @@ async fn render(
     let Reply::Render(r) = app.call(&headers, call).await? else {
         return Err(unexpected().into());
     };
-    Ok(([(header::CONTENT_TYPE, "image/png")], r.png).into_response())
+    // A frame shows the handle's state now: never answer a later request from a cache.
+    Ok((
+        [
+            (header::CONTENT_TYPE, "image/png"),
+            (header::CACHE_CONTROL, "no-store"),
+        ],
+        r.png,
+    )
+        .into_response())
 }
 
 async fn close(

@@ -118,6 +118,16 @@ struct Handle {
     state: Arc<tokio::sync::Mutex<HandleState>>,
 }
 
+/// One live handle as [`Hub::handles_of`] lists it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct HandleSummary {
+    pub id: String,
+    pub env_id: String,
+    pub num_envs: usize,
+    /// Since the handle's last call; past the idle timeout it is reclaimed.
+    pub idle: Duration,
+}
+
 pub struct Hub {
     registry: Registry,
     listing: pb::ListEnvsResponse,
@@ -344,6 +354,29 @@ impl Hub {
     pub fn spec_of(&self, caller: &Caller, id: &str) -> Result<(pb::EnvSpec, usize), ApiError> {
         let h = self.handle(caller, id)?;
         Ok((h.spec_pb.clone(), h.num_envs))
+    }
+
+    /// The caller's tenant's handles (every handle when auth is off), sorted by id. Listing
+    /// does not count as use: a viewer polling this list must not keep idle handles alive.
+    pub fn handles_of(&self, caller: &Caller) -> Vec<HandleSummary> {
+        let now = self.now_ms();
+        let mut mine: Vec<HandleSummary> = self
+            .handles
+            .lock()
+            .expect("handles lock")
+            .values()
+            .filter(|h| h.tenant == caller.tenant)
+            .map(|h| HandleSummary {
+                id: h.id.clone(),
+                env_id: h.env_id.clone(),
+                num_envs: h.num_envs,
+                idle: Duration::from_millis(
+                    now.saturating_sub(h.last_used_ms.load(Ordering::Relaxed)),
+                ),
+            })
+            .collect();
+        mine.sort_by(|a, b| a.id.cmp(&b.id));
+        mine
     }
 
     /// Counts `n` more live instances, or refuses if that would pass `max_instances`. The
@@ -1358,5 +1391,36 @@ mod tests {
             hub.dispatch(&CALLER, step, None).await,
             Ok(Reply::Step(_))
         ));
+    }
+
+    /// `handles_of` lists the caller's tenant's handles only, and listing is not use: the
+    /// idle clock of a listed handle keeps running.
+    #[tokio::test]
+    async fn handles_are_listed_per_tenant_without_refreshing_them() {
+        let hub = Hub::new(Limits::default(), true).unwrap();
+        let alice = Caller {
+            tenant: Some("alice".into()),
+        };
+        let bob = Caller {
+            tenant: Some("bob".into()),
+        };
+        let Reply::Make(made) = hub.dispatch(&alice, make(3), None).await.unwrap() else {
+            panic!("Make answers Make");
+        };
+        assert!(hub.handles_of(&bob).is_empty());
+        assert!(hub.handles_of(&CALLER).is_empty(), "no tenant is not alice");
+        let listed = hub.handles_of(&alice);
+        assert_eq!(listed.len(), 1);
+        assert_eq!(
+            (
+                listed[0].id.as_str(),
+                listed[0].env_id.as_str(),
+                listed[0].num_envs
+            ),
+            (made.handle.as_str(), "hazard-point-v0", 3)
+        );
+        std::thread::sleep(Duration::from_millis(20));
+        let again = hub.handles_of(&alice);
+        assert!(again[0].idle >= listed[0].idle + Duration::from_millis(20));
     }
 }

@@ -13,7 +13,9 @@ pub mod http;
 pub mod hub;
 pub mod launch;
 mod metrics;
+pub mod runs;
 pub mod tls;
+mod ui;
 
 use std::net::SocketAddr;
 use std::sync::Arc;
@@ -45,6 +47,8 @@ pub struct ServerConfig {
     pub public_introspection: bool,
     /// TLS on both listeners (`None`: plaintext).
     pub tls: Option<ServerTls>,
+    /// The training runs `/v1/runs` and the `/ui/runs` viewer may read (`None`: none).
+    pub runs: Option<runs::RunsDir>,
 }
 
 impl ServerConfig {
@@ -59,6 +63,7 @@ impl ServerConfig {
             shutdown_grace: DEFAULT_SHUTDOWN_GRACE,
             public_introspection: false,
             tls: None,
+            runs: None,
         }
     }
 }
@@ -201,7 +206,7 @@ pub async fn serve(
             grpc::message_limit_status,
         ))
         .service(grpc_routes);
-    let http_service = http::router(hub.clone(), auth, config.public_introspection);
+    let http_service = http::router(hub.clone(), auth, config.public_introspection, config.runs);
 
     let grace = config.shutdown_grace;
     let grpc = conn::serve(
