@@ -164,27 +164,32 @@ impl RunsDir {
                 .read_until(b'\n', &mut line)
                 .map_err(read_error)?;
             let complete = line.last() == Some(&b'\n');
-            let oversized = !complete && n > max_bytes;
+            let oversized = n > max_bytes;
             if !complete && !oversized {
                 break; // the end of the file, or a line still being written
             }
-            if page.lines.len() == max_lines || (bytes + n > max_bytes && !page.lines.is_empty()) {
+            // An oversized line travels as `null`.
+            let cost = if oversized { 4 } else { n };
+            if page.lines.len() == max_lines || (bytes + cost > max_bytes && !page.lines.is_empty())
+            {
                 page.more = true;
                 break;
             }
             if oversized {
-                // Skip the rest of the line; it is answered as null.
-                let mut partial = false;
-                skip_line(&mut reader, &mut partial).map_err(read_error)?;
-                if partial {
-                    break; // still being written: it is answered once complete
+                if !complete {
+                    // Skip the rest of the line without keeping it.
+                    let mut partial = false;
+                    skip_line(&mut reader, &mut partial).map_err(read_error)?;
+                    if partial {
+                        break; // still being written: it is answered once complete
+                    }
                 }
                 page.lines.push(Value::Null);
             } else {
                 page.lines
                     .push(serde_json::from_slice(&line).unwrap_or(Value::Null));
-                bytes += n;
             }
+            bytes += cost;
             page.next += 1;
         }
         Ok(page)
@@ -223,4 +228,51 @@ fn is_run_name(name: &str) -> bool {
         && name
             .bytes()
             .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'.' | b'_' | b'-'))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_run_name_is_one_plain_folder_name() {
+        for good in ["act-ppo", "run_1", "v0.2", "A"] {
+            assert!(is_run_name(good), "{good}");
+        }
+        let long = "a".repeat(MAX_NAME_LEN + 1);
+        for bad in [
+            "", ".", "..", ".hidden", "a/b", "a\\b", "/etc", "a b", "ü", &long,
+        ] {
+            assert!(!is_run_name(bad), "{bad}");
+        }
+    }
+
+    /// A line over the byte bound is answered as null (numbering kept); one still being
+    /// written is not answered at all.
+    #[test]
+    fn oversized_lines_are_null_and_partial_lines_wait() {
+        let dir = std::env::temp_dir().join(format!("hardline-runs-unit-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(dir.join("r")).unwrap();
+        let big = format!("{{\"x\": \"{}\"}}\n", "y".repeat(100));
+        let text = format!("{{\"a\": 1}}\n{big}{{\"a\": 3}}\n{{\"a\": 4");
+        std::fs::write(dir.join("r").join(METRICS_FILE), text).unwrap();
+        let runs = RunsDir::new(&dir).unwrap();
+        let page = runs.metrics("r", 0, 10, 50).unwrap();
+        assert_eq!(
+            page.lines,
+            vec![json!({"a": 1}), Value::Null, json!({"a": 3})]
+        );
+        assert_eq!((page.next, page.more), (3, false));
+        // The byte bound splits replies between lines.
+        let page = runs.metrics("r", 0, 10, 12).unwrap();
+        assert_eq!((page.lines.len(), page.next, page.more), (1, 1, true));
+        let page = runs.metrics("r", 2, 10, 50).unwrap();
+        assert_eq!((page.lines, page.next), (vec![json!({"a": 3})], 3));
+        // An oversized line still being written is not answered.
+        std::fs::write(dir.join("r").join(METRICS_FILE), "z".repeat(200)).unwrap();
+        let page = runs.metrics("r", 0, 10, 50).unwrap();
+        assert_eq!((page.lines.len(), page.next), (0, 0));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }
