@@ -94,6 +94,7 @@ function watch(handle, spec, numEnvs) {
   $("snapshot-note").textContent = "";
   for (const id of ["reset", "step", "play", "snapshot"]) $(id).disabled = false;
   $("restore").disabled = true;
+  buildPolicyChoice(spec);
   buildInfoKeyChoice(spec.info_keys);
   buildCharts();
   $("keys-help").textContent = keyboardHelp(spec);
@@ -172,7 +173,7 @@ async function step() {
   if (!state.handle || state.busy) return;
   state.busy = true;
   try {
-    const actions = Array.from({ length: state.numEnvs }, () => policyAction());
+    const actions = await policyActions();
     const r = await call("POST", `/v1/envs/${state.handle}/step`, { actions });
     state.steps += 1;
     const i = shown();
@@ -261,6 +262,41 @@ async function restore() {
 }
 
 // ---- policies -----------------------------------------------------------------------------
+
+// One action row per instance. An env's own backup policy (its spec's `backup_policies`,
+// e.g. act-v0's `brake`) is asked through Rollout: one step of it from each instance's state,
+// which changes no state, and its first action is the one taken.
+async function policyActions() {
+  const policy = $("policy").value;
+  if (policy.startsWith("backup:")) {
+    const backup = Number(policy.slice("backup:".length));
+    const indices = Array.from({ length: state.numEnvs }, (_, i) => i);
+    const zero = Array(state.spec.action_dim).fill(0);
+    const r = await call("POST", `/v1/envs/${state.handle}/rollout`, {
+      indices,
+      candidates: 1,
+      horizon: 1,
+      backup,
+      include_backup: true,
+      actions: indices.map(() => zero),
+    });
+    return r.plans.map((plan) => plan.candidates[1].actions[0] ?? zero);
+  }
+  return Array.from({ length: state.numEnvs }, () => policyAction());
+}
+
+function buildPolicyChoice(spec) {
+  const select = $("policy");
+  const previous = select.value;
+  const options = [
+    new Option("zero action", "zero"),
+    new Option("random", "random"),
+    new Option("keyboard", "keyboard"),
+    ...spec.backup_policies.map((name, i) => new Option(`the env's ${name} policy`, "backup:" + i)),
+  ];
+  select.replaceChildren(...options);
+  if (options.some((o) => o.value === previous)) select.value = previous;
+}
 
 // A bound JSON can carry: ±∞ travels as null; then ±1 stands in for it.
 const bound = (v, fallback) => (Number.isFinite(v) ? v : fallback);

@@ -4,9 +4,11 @@
 //   node ui-test.js MODULES_DIR ENV_SERVER_BINARY ARTEFACT_DIR
 //
 // /ui: picks act-v0, creates an instance, steps it, and checks that the frame changed (a hash
-// of its pixels, read through a canvas) and that the charts received points; snapshot, restore
-// and the handles list are exercised too. /ui/runs: a fixture run's curves are shown and grow
-// when a line is appended to its metrics.jsonl. Screenshots go to ARTEFACT_DIR.
+// of its pixels, read through a canvas) and that the charts received points; play/pause, the
+// env's backup policy, the keyboard, snapshot/restore (the frame comes back) and the handles
+// list with Close are exercised too. /ui/runs: a fixture run's curves are shown and grow when
+// a line is appended to its metrics.jsonl. Then a server with --auth-tokens: the page works
+// with the token typed in and lists only that tenant's handles. Screenshots go to ARTEFACT_DIR.
 "use strict";
 
 const path = require("path");
@@ -37,11 +39,11 @@ function metricsLine(epoch) {
   }) + "\n";
 }
 
-// Starts the server on free ports with the fixture runs folder; resolves to its HTTP address.
-function startServer(runsDir) {
+// Starts the server on free ports; resolves to the child and its HTTP address.
+function startServer(extraArgs) {
   const child = spawn(
     serverBinary,
-    ["--grpc-addr", "127.0.0.1:0", "--http-addr", "127.0.0.1:0", "--runs-dir", runsDir],
+    ["--grpc-addr", "127.0.0.1:0", "--http-addr", "127.0.0.1:0", ...extraArgs],
     { stdio: ["ignore", "pipe", "inherit"] },
   );
   return new Promise((resolve, reject) => {
@@ -83,7 +85,10 @@ async function main() {
   const metrics = path.join(runsDir, "act-ppo", "metrics.jsonl");
   fs.writeFileSync(metrics, metricsLine(0) + metricsLine(1) + metricsLine(2));
 
-  const server = await startServer(runsDir);
+  const tokens = path.join(scratch, "tokens");
+  fs.writeFileSync(tokens, "alpha-secret alice\nbeta-secret bob\n");
+  const server = await startServer(["--runs-dir", runsDir]);
+  const authServer = await startServer(["--auth-tokens", tokens]);
   let browser;
   try {
     // `launch` gives the browser a fresh temporary profile of its own.
@@ -133,17 +138,42 @@ async function main() {
     await page.waitForFunction(() => window.hardlineUi.steps() >= 12);
     await page.click("#play");
     check((await page.textContent("#play")) === "Play", "Play/Pause toggles");
-
-    // Snapshot, step on, restore: the frame returns to the snapshot's.
     await page.waitForFunction(() => !window.hardlineUi.busy()); // a step in flight lands first
+
+    // The env's own backup policy (act-v0: brake), then the keyboard: a key press while paused
+    // steps once.
+    await page.selectOption("#policy", "backup:0");
+    let before = await page.evaluate(() => window.hardlineUi.steps());
+    await page.click("#step");
+    await page.waitForFunction((n) => window.hardlineUi.steps() > n && !window.hardlineUi.busy(), before);
+    check(true, "a step by the env's brake policy");
+    await page.selectOption("#policy", "keyboard");
+    await page.click("#frame"); // focus off the select, so arrows are the policy's
+    before = await page.evaluate(() => window.hardlineUi.steps());
+    await page.keyboard.down("ArrowUp");
+    await page.waitForFunction((n) => window.hardlineUi.steps() > n && !window.hardlineUi.busy(), before);
+    await page.keyboard.up("ArrowUp");
+    check(true, "a key press while paused steps once");
+
+    // Snapshot, step on, restore: the frame is the snapshot's again.
     await page.click("#snapshot");
     await page.waitForFunction(() => !document.getElementById("restore").disabled);
-    const stepsAtSnapshot = await page.evaluate(() => window.hardlineUi.steps());
-    await page.click("#step");
-    await page.waitForFunction((n) => window.hardlineUi.steps() > n && !window.hardlineUi.busy(), stepsAtSnapshot);
+    const atSnapshot = await framePixelHash(page);
+    await page.selectOption("#policy", "random");
+    before = await page.evaluate(() => window.hardlineUi.steps());
+    for (let i = 1; i <= 3; i++) {
+      await page.click("#step");
+      await page.waitForFunction((n) => window.hardlineUi.steps() >= n && !window.hardlineUi.busy(), before + i);
+    }
+    const moved = await framePixelHash(page);
+    const framesBefore = await page.evaluate(() => window.hardlineUi.frames());
     await page.click("#restore");
     await page.waitForSelector("text=restored instance 0");
-    check(true, "Snapshot then Restore answer");
+    await page.waitForFunction((n) => window.hardlineUi.frames() > n, framesBefore);
+    await page.waitForFunction(() => document.getElementById("frame").complete);
+    await new Promise((r) => setTimeout(r, 100)); // the new image decoded
+    const restored = await framePixelHash(page);
+    check(moved.hash !== atSnapshot.hash && restored.hash === atSnapshot.hash, "Restore brings back the snapshot's frame");
 
     // The handles list shows the handle.
     const handle = await page.evaluate(() => window.hardlineUi.handle());
@@ -174,6 +204,30 @@ async function main() {
     check(true, "the half-written line shows once complete");
     await page.screenshot({ path: path.join(artefacts, "runs.png"), fullPage: true });
 
+    // ---- /ui with --auth-tokens: the token field, and only the tenant's handles ----
+    const bobs = await fetch(authServer.url + "/v1/envs", {
+      method: "POST",
+      headers: { Authorization: "Bearer beta-secret", "Content-Type": "application/json" },
+      body: JSON.stringify({ env_id: "act-v0" }),
+    }).then((r) => r.json());
+    check(typeof bobs.handle === "string", "bob made a handle on the server with auth");
+    await page.goto(authServer.url + "/ui");
+    await page.waitForSelector("#handles td:has-text('UNAUTHENTICATED')");
+    check(true, "without a token the page says the server wants one");
+    await page.fill("#token", "alpha-secret");
+    await page.dispatchEvent("#token", "change");
+    await page.waitForSelector("#env option[value='act-v0']", { state: "attached" });
+    await page.selectOption("#env", "act-v0");
+    await page.click("#create");
+    await page.waitForFunction(() => window.hardlineUi.handle() !== null && !window.hardlineUi.busy());
+    const alices = await page.evaluate(() => window.hardlineUi.handle());
+    await page.click("#step");
+    await page.waitForFunction(() => window.hardlineUi.steps() >= 1 && !window.hardlineUi.busy());
+    await page.waitForSelector(`#handles tr[data-handle='${alices}']`);
+    const listed = await page.$$eval("#handles tr[data-handle]", (rows) => rows.map((r) => r.dataset.handle));
+    check(listed.length === 1 && listed[0] === alices, "with auth on, the list holds the tenant's handles only (not bob's)");
+    pageErrors.splice(0, pageErrors.length, ...pageErrors.filter((e) => !/401/.test(e))); // the tokenless loads above
+
     check(pageErrors.length === 0, "no script errors on the pages" + (pageErrors.length ? ": " + pageErrors.join("; ") : ""));
     page.removeAllListeners();
     console.log(`ui-test passed in ${((Date.now() - started) / 1000).toFixed(1)} s; screenshots in ${artefacts}`);
@@ -188,6 +242,7 @@ async function main() {
   } finally {
     if (browser) await browser.close();
     server.child.kill("SIGTERM");
+    authServer.child.kill("SIGTERM");
     fs.rmSync(scratch, { recursive: true, force: true });
   }
 }
