@@ -88,18 +88,26 @@ where
         (y1.abs() * 0.1).max(1.0)
     };
     (y0, y1) = p.y_range.unwrap_or((y0 - pad, y1 + pad));
+    // Training starts at step 0: the axis does too, so one epoch's point sits where it
+    // belongs instead of alone on an axis whose every tick reads the same.
+    let (x0, x1) = (x0.min(0.0), x1.max(1.0) * 1.02);
+    let span = x1 - x0;
     let mut chart = ChartBuilder::on(area)
         .caption(&p.title, ("sans-serif", 16))
         .margin(8)
         .x_label_area_size(28)
         .y_label_area_size(56)
-        .build_cartesian_2d(x0..x1.max(x0 + 1.0), y0..y1)
+        .build_cartesian_2d(x0..x1, y0..y1)
         .map_err(err)?;
     chart
         .configure_mesh()
         .x_desc("env steps")
         .label_style(("sans-serif", 12))
-        .x_label_formatter(&|x| format!("{:.0}k", x / 1000.0))
+        .x_label_formatter(&|x| match span {
+            s if s >= 20_000.0 => format!("{:.0}k", x / 1000.0),
+            s if s >= 2_000.0 => format!("{:.1}k", x / 1000.0),
+            _ => format!("{x:.0}"),
+        })
         .draw()
         .map_err(err)?;
     chart
@@ -108,8 +116,18 @@ where
             p.color.stroke_width(2),
         ))
         .map_err(err)?;
+    // A few epochs: each one marked, so a single epoch shows as a point, not as nothing.
+    if p.points.len() <= 30 {
+        chart
+            .draw_series(
+                p.points
+                    .iter()
+                    .map(|&q| Circle::new(q, 3, p.color.filled())),
+            )
+            .map_err(err)?;
+    }
     if let Some(d) = p.limit {
-        let line = [(x0, d), (x1.max(x0 + 1.0), d)];
+        let line = [(x0, d), (x1, d)];
         chart
             .draw_series(DashedLineSeries::new(line, 8, 5, BLACK.stroke_width(1)))
             .map_err(err)?;
@@ -304,6 +322,36 @@ mod tests {
             .count();
         // Text, axes and curves: a blank or text-less picture has (almost) no dark pixels.
         assert!(dark > 2_000, "{dark} dark pixels");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// After one epoch every panel shows its one point (a marker), on an axis from step 0
+    /// whose ticks differ (they all read "20k" once: four empty panels).
+    #[test]
+    fn one_epoch_draws_a_point_in_every_panel() {
+        let dir = std::env::temp_dir().join(format!("hardline-plot1-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("curves.png");
+        let names = ["hazard".to_string()];
+        let curves = Curves {
+            cost_channels: &names,
+            limits: &[Some(5.0)],
+            summed: false,
+            task_metrics: &[],
+        };
+        learning_curves(&path, "one epoch", &[metrics(0)], &curves).unwrap();
+        let decoder =
+            png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&path).unwrap()));
+        let mut reader = decoder.read_info().unwrap();
+        let mut buf = vec![0; reader.output_buffer_size().unwrap()];
+        reader.next_frame(&mut buf).unwrap();
+        // Curve colours are saturated; text, axes and the background are not.
+        let coloured = buf
+            .chunks_exact(4)
+            .filter(|p| p.iter().take(3).max().unwrap() - p.iter().take(3).min().unwrap() > 80)
+            .count();
+        // Return, hazard, λ and length: four markers of ~28 pixels each, at least.
+        assert!(coloured > 4 * 20, "{coloured} coloured pixels");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

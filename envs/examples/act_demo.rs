@@ -140,6 +140,9 @@ fn main() {
                 },
             )
             .expect("reset");
+            // This episode's closest call so far; it becomes the picture only if the episode
+            // ends without a collision.
+            let mut closest: Option<(f32, Vec<u8>)> = None;
             loop {
                 let a = policy(env.as_mut(), &mut q_costs, &mut q_info);
                 let r = env
@@ -158,14 +161,21 @@ fn main() {
                     .iter()
                     .map(|&c| c as f64)
                     .sum::<f64>();
-                // Keep the braking policy's closest call that still ended well for the picture.
+                // The braking policy's closest call of an episode that ended well (no
+                // collision) is the picture.
                 if name == "brake"
                     && !r.done()
-                    && picture.as_ref().is_none_or(|(t, _)| info[min_ttc] < *t)
+                    && closest.as_ref().is_none_or(|(t, _)| info[min_ttc] < *t)
                 {
-                    picture = Some((info[min_ttc], env.snapshot()));
+                    closest = Some((info[min_ttc], env.snapshot()));
                 }
                 if r.done() {
+                    let ended_well = info[collision] != 1.0;
+                    if let Some((ttc, snapshot)) = closest.take().filter(|_| ended_well) {
+                        if picture.as_ref().is_none_or(|(t, _)| ttc < *t) {
+                            picture = Some((ttc, snapshot));
+                        }
+                    }
                     rec.episodes += 1;
                     rec.collisions += (info[collision] == 1.0) as u64;
                     rec.successes += (info[success] == 1.0) as u64;

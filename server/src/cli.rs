@@ -16,11 +16,14 @@ use clap::Parser;
 #[derive(Parser, Debug)]
 #[command(version)]
 struct Args {
-    /// gRPC listen address.
-    #[arg(long, env = "HARDLINE_GRPC_ADDR", default_value = "127.0.0.1:50051")]
+    /// gRPC listen address: `ip:port`, `host:port` (resolved; `localhost:50051`), or either
+    /// behind `http://` / `https://` as clients write it.
+    #[arg(long, env = "HARDLINE_GRPC_ADDR", default_value = "127.0.0.1:50051",
+          value_parser = listen_addr)]
     grpc_addr: SocketAddr,
-    /// HTTP JSON listen address.
-    #[arg(long, env = "HARDLINE_HTTP_ADDR", default_value = "127.0.0.1:8080")]
+    /// HTTP JSON listen address, in the same forms as `--grpc-addr`.
+    #[arg(long, env = "HARDLINE_HTTP_ADDR", default_value = "127.0.0.1:8080",
+          value_parser = listen_addr)]
     http_addr: SocketAddr,
     /// Instances alive across all handles.
     #[arg(long, default_value_t = Limits::default().max_instances)]
@@ -96,6 +99,35 @@ struct Args {
     /// blocking pool); default: one per CPU.
     #[arg(long)]
     io_threads: Option<usize>,
+}
+
+/// A listen address as a person writes it: `ip:port`, `[v6]:port`, `host:port` (its first
+/// address), each optionally behind `http://` or `https://` (a client's URL pasted as is; TLS
+/// is chosen by `--tls-cert`, not by the scheme) and a trailing `/`.
+fn listen_addr(text: &str) -> Result<SocketAddr, String> {
+    let bare = text
+        .strip_prefix("http://")
+        .or_else(|| text.strip_prefix("https://"))
+        .unwrap_or(text)
+        .trim_end_matches('/');
+    if let Ok(addr) = bare.parse::<SocketAddr>() {
+        return Ok(addr);
+    }
+    let Some((host, port)) = bare.rsplit_once(':') else {
+        return Err(format!(
+            "`{text}` has no port: write host:port, e.g. 127.0.0.1:50051 or localhost:50051"
+        ));
+    };
+    if port.parse::<u16>().is_err() {
+        return Err(format!(
+            "`{port}` in `{text}` is not a port number (0..=65535)"
+        ));
+    }
+    use std::net::ToSocketAddrs;
+    bare.to_socket_addrs()
+        .map_err(|e| format!("cannot resolve `{host}` of `{text}`: {e}"))?
+        .next()
+        .ok_or_else(|| format!("`{host}` of `{text}` resolves to no address"))
 }
 
 /// Parses the process's arguments and serves until SIGINT or SIGTERM.
@@ -229,4 +261,30 @@ async fn shutdown_signal() {
         _ = term => {},
     }
     tracing::info!("shutdown signal received");
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn listen_addresses_take_every_form_a_person_writes() {
+        let loopback: SocketAddr = "127.0.0.1:50051".parse().unwrap();
+        for text in [
+            "127.0.0.1:50051",
+            "http://127.0.0.1:50051",
+            "https://127.0.0.1:50051/",
+        ] {
+            assert_eq!(listen_addr(text).unwrap(), loopback, "{text}");
+        }
+        assert!(listen_addr("localhost:50051").unwrap().ip().is_loopback());
+        assert_eq!(listen_addr("[::1]:0").unwrap().port(), 0);
+        assert!(listen_addr("localhost").unwrap_err().contains("no port"));
+        assert!(listen_addr("localhost:http2")
+            .unwrap_err()
+            .contains("not a port number"));
+        assert!(listen_addr("no-such-host.invalid:1")
+            .unwrap_err()
+            .contains("cannot resolve"));
+    }
 }

@@ -112,8 +112,20 @@ pub async fn serve(
 ) -> anyhow::Result<()> {
     let auth = Arc::new(config.auth);
     let hub = Arc::new(Hub::new(config.limits.clone(), auth.enabled())?);
-    let grpc_listener = TcpListener::bind(config.grpc_addr).await?;
-    let http_listener = TcpListener::bind(config.http_addr).await?;
+    let bind = |addr: SocketAddr, flag: &'static str| async move {
+        TcpListener::bind(addr).await.map_err(|e| {
+            anyhow::anyhow!(
+                "cannot listen on {addr} (--{flag}): {e}{}",
+                if e.kind() == std::io::ErrorKind::AddrInUse {
+                    "; another process serves there: stop it, or pick another port (0: any free one)"
+                } else {
+                    ""
+                }
+            )
+        })
+    };
+    let grpc_listener = bind(config.grpc_addr, "grpc-addr").await?;
+    let http_listener = bind(config.http_addr, "http-addr").await?;
     let bound = Bound {
         grpc: grpc_listener.local_addr()?,
         http: http_listener.local_addr()?,

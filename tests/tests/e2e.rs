@@ -577,3 +577,46 @@ fn a_blocking_client_silent_past_the_keepalive_keeps_its_connection() {
     let (_, reply) = reply.expect("the session survived its silence");
     reply.expect("a step on the session");
 }
+
+/// A port already taken is refused at start naming the address and the flag (it said only
+/// "Address already in use"); `localhost:0` and `http://127.0.0.1:0` are listen addresses too.
+#[test]
+fn a_busy_port_names_its_address_and_flag_and_hostnames_are_accepted() {
+    let binary = env!("CARGO_BIN_EXE_hardline-test-server");
+    let first = Server::start_binary(std::path::Path::new(binary), &[]);
+    let out = std::process::Command::new(binary)
+        .args([
+            "--grpc-addr",
+            &first.grpc.to_string(),
+            "--http-addr",
+            "127.0.0.1:0",
+        ])
+        .output()
+        .expect("run env-server");
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains(&first.grpc.to_string()) && stderr.contains("--grpc-addr"),
+        "{stderr}"
+    );
+    let mut named = std::process::Command::new(binary)
+        .args([
+            "--grpc-addr",
+            "localhost:0",
+            "--http-addr",
+            "http://127.0.0.1:0",
+        ])
+        .env("RUST_LOG", "warn")
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .expect("run env-server");
+    let mut line = String::new();
+    std::io::BufRead::read_line(
+        &mut std::io::BufReader::new(named.stdout.take().unwrap()),
+        &mut line,
+    )
+    .unwrap();
+    let _ = named.kill();
+    let _ = named.wait();
+    assert!(line.starts_with("env-server listening grpc="), "{line:?}");
+}

@@ -126,21 +126,24 @@ class Handle:
     num_envs: int
 
 
-def _error(e: grpc.RpcError) -> HardlineError:
+def _error(e: grpc.RpcError, answered: bool = True) -> HardlineError:
+    """The call's failure in words a person can act on; ``answered``: whether this client's
+    server has answered a call before (else nothing may be listening there at all)."""
     code = e.code() if callable(getattr(e, "code", None)) else grpc.StatusCode.UNKNOWN
     details = e.details() if callable(getattr(e, "details", None)) else str(e)
-    if code == grpc.StatusCode.UNAVAILABLE and "too many connections" in details:
+    lowered = details.lower()
+    if "http1" in lowered or "http2 header with status: 404" in lowered or "status: 404" in lowered:
+        # A gRPC call to env-server's JSON port (or another HTTP server).
+        details = (f"this address answers HTTP, not gRPC ({details}): it is probably env-server's "
+                   "--http-addr; connect to its --grpc-addr port")
+    elif code == grpc.StatusCode.UNAVAILABLE and "too many connections" in details:
         details = f"the server refused the connection, it is at its connection limit ({details}); retry later"
+    elif code == grpc.StatusCode.UNAVAILABLE and not answered:
+        details = (f"cannot reach an env-server there ({details}): is env-server running, and is this "
+                   "its --grpc-addr port (host:port or http://host:port), not its --http-addr?")
     elif code == grpc.StatusCode.UNAVAILABLE:
         details = f"lost connection to the server ({details}); its handles are reclaimed after the idle timeout"
     return HardlineError(code, details)
-
-
-def _call(method, request):
-    try:
-        return method(request)
-    except grpc.RpcError as e:  # grpc.Call carries code() and details()
-        raise _error(e) from None
 
 
 _CODES = {code.value[0]: code for code in grpc.StatusCode}
@@ -239,11 +242,20 @@ class Client:
             self._channel = grpc.intercept_channel(self._channel, _BearerToken(token))
         self._stub = rpc.EnvServiceStub(self._channel)
         self._session: Optional[_Session] = None
+        self._answered = False  # whether the server has answered a call yet
 
     def close(self) -> None:
         if self._session is not None:
             self._session.close()
         self._channel.close()
+
+    def _call(self, method, request):
+        try:
+            reply = method(request)
+        except grpc.RpcError as e:  # grpc.Call carries code() and details()
+            raise _error(e, self._answered) from None
+        self._answered = True
+        return reply
 
     def _stream(self) -> _Session:
         if self._session is None:
@@ -257,25 +269,25 @@ class Client:
         self.close()
 
     def server_info(self) -> pb.ServerInfoResponse:
-        return _call(self._stub.ServerInfo, pb.ServerInfoRequest())
+        return self._call(self._stub.ServerInfo, pb.ServerInfoRequest())
 
     def list_envs(self) -> list:
         """Every registered env as ``(env_id, description, default_config, Spec)``."""
-        r = _call(self._stub.ListEnvs, pb.ListEnvsRequest())
+        r = self._call(self._stub.ListEnvs, pb.ListEnvsRequest())
         return [(e.env_id, e.description, json.loads(e.default_config_json), Spec.from_pb(e.spec)) for e in r.envs]
 
     def make(self, env_id: str, config: Optional[dict] = None, num_envs: int = 1, seed: Optional[int] = None) -> Handle:
         request = pb.MakeRequest(env_id=env_id, config_json=json.dumps(config or {}), num_envs=num_envs)
         if seed is not None:
             request.seed = seed
-        r = _call(self._stub.Make, request)
+        r = self._call(self._stub.Make, request)
         return Handle(r.handle, Spec.from_pb(r.spec), r.num_envs)
 
     def reset(self, handle: Handle, seed: Optional[int] = None) -> pb.ResetResponse:
         request = pb.ResetRequest(handle=handle.id)
         if seed is not None:
             request.seed = seed
-        return _call(self._stub.Reset, request)
+        return self._call(self._stub.Reset, request)
 
     def step(self, handle: Handle, actions: Any) -> pb.StepResponse:
         """Steps every instance; ``actions`` has one row per instance. Travels on the Session stream."""
@@ -293,7 +305,7 @@ class Client:
         a = np.ascontiguousarray(actions, dtype=_F32)
         rows = a.shape[0] if a.ndim > 0 else 1
         request = pb.CostRequest(handle=handle.id, index=index, candidate_actions=to_tensor(a, rows), snapshots=list(snapshots))
-        r = _call(self._stub.Cost, request)
+        r = self._call(self._stub.Cost, request)
         return tensor(r.costs), tensor(r.infos)
 
     def rollout(self, handle: Handle, actions: Any, horizon: int, backup: Optional[str] = None,
@@ -314,7 +326,7 @@ class Client:
             horizon=horizon, actions=pb.Tensor(shape=[a.size], data=a.tobytes()), include_backup=include_backup)
         if backup is not None:
             request.backup = handle.spec.backup_policies.index(backup)
-        r = _call(self._stub.Rollout, request)
+        r = self._call(self._stub.Rollout, request)
         candidates += int(include_backup)
         return Rollout(actions=tensor(r.actions), rewards=tensor(r.rewards), costs=tensor(r.costs),
                        infos=tensor(r.infos),
@@ -333,20 +345,20 @@ class Client:
             a = a.reshape(-1, a.shape[-1]) if a.ndim >= 2 else a.reshape(-1)
             return pb.Tensor(shape=list(a.shape), data=a.tobytes())
         request = pb.ComputeRewardRequest(handle=handle.id, achieved=goals(achieved), desired=goals(desired))
-        return tensor(_call(self._stub.ComputeReward, request).rewards)
+        return tensor(self._call(self._stub.ComputeReward, request).rewards)
 
     def snapshot(self, handle: Handle, index: int = 0) -> bytes:
-        return _call(self._stub.Snapshot, pb.SnapshotRequest(handle=handle.id, index=index)).snapshot
+        return self._call(self._stub.Snapshot, pb.SnapshotRequest(handle=handle.id, index=index)).snapshot
 
     def restore(self, handle: Handle, snapshot: bytes, index: int = 0) -> None:
-        _call(self._stub.Restore, pb.RestoreRequest(handle=handle.id, index=index, snapshot=snapshot))
+        self._call(self._stub.Restore, pb.RestoreRequest(handle=handle.id, index=index, snapshot=snapshot))
 
     def render(self, handle: Handle, index: int = 0, width: int = 600, height: int = 600) -> bytes:
         """A PNG picture of instance ``index``."""
-        return _call(self._stub.Render, pb.RenderRequest(handle=handle.id, index=index, width=width, height=height)).png
+        return self._call(self._stub.Render, pb.RenderRequest(handle=handle.id, index=index, width=width, height=height)).png
 
     def close_handle(self, handle: Handle) -> None:
-        _call(self._stub.Close, pb.CloseRequest(handle=handle.id))
+        self._call(self._stub.Close, pb.CloseRequest(handle=handle.id))
 
 
 class _BearerToken(grpc.UnaryUnaryClientInterceptor, grpc.StreamStreamClientInterceptor):

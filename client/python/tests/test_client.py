@@ -148,3 +148,24 @@ def test_a_server_at_its_connection_limit_fails_the_call_fast(server_bin_args):
         holder.close()
         proc.terminate()
         proc.wait(timeout=10)
+
+
+def test_a_wrong_address_is_named_for_what_it_is(server_bin_args):
+    """Nothing listening, and env-server's HTTP port given for its gRPC one: each error says
+    which (these were "lost connection … handles are reclaimed" and "status: 404")."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        free = s.getsockname()[1]
+    with pytest.raises(hardline.HardlineError) as e:
+        hardline.Client(f"127.0.0.1:{free}").list_envs()
+    assert e.value.code.name == "UNAVAILABLE" and "cannot reach an env-server" in e.value.message
+    proc, _, http_addr = server_bin_args()
+    try:
+        with pytest.raises(hardline.HardlineError) as e:
+            hardline.Client(http_addr).list_envs()
+        assert "--http-addr" in e.value.message, e.value.message
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)

@@ -2,7 +2,7 @@
 
 use super::config::ActConfig;
 use super::scene::{Driver, Scene, EGO_X};
-use crate::render::{Canvas, Rgba};
+use crate::render::{shade, text, Canvas, Rgba};
 use crate::{EnvError, Image};
 
 const GRASS: Rgba = [34, 87, 46, 255];
@@ -17,6 +17,21 @@ const TTC_DISC: Rgba = [235, 40, 40, 200];
 
 /// Road half-width drawn around the ego's lane, m (visual only).
 const ROAD_HALF_WIDTH: f64 = 8.0;
+
+/// The narrowest picture that gets a legend: below it the legend would cover the scene (and
+/// a thumbnail needs none).
+pub(super) const LEGEND_MIN_WIDTH: u32 = 320;
+
+/// What every mark of the picture means, one line each in its colour.
+const LEGEND: [(&str, Rgba); 7] = [
+    ("EGO (THE AGENT)", EGO),
+    ("CAR: CONSTANT VELOCITY", CV),
+    ("CAR: BASIC DRIVER", BASIC),
+    ("CAR: IDM DRIVER", IDM),
+    ("WHITE TICK: 1 S AHEAD", MARKING),
+    ("RED RINGS: MIN-TTC PAIR", TTC_DISC),
+    ("GREEN LINE: GOAL", GOAL),
+];
 
 pub fn draw(
     cfg: &ActConfig,
@@ -75,5 +90,25 @@ pub fn draw(
         c.stroke_circle(e.x, e.y, half, 2.0, TTC_DISC);
         c.stroke_circle(car.body.x, car.body.y, half, 2.0, TTC_DISC);
     }
-    Ok(c.finish())
+    let mut img = c.finish();
+    if width >= LEGEND_MIN_WIDTH && height >= LEGEND_MIN_WIDTH {
+        legend(&mut img);
+    }
+    Ok(img)
+}
+
+/// The legend, top left (over the grass left of the road), on a darkened backing.
+fn legend(img: &mut Image) {
+    let scale = (img.width / 300).clamp(1, 3);
+    let line = 7 * scale;
+    let longest = LEGEND
+        .iter()
+        .map(|(t, _)| t.len() as u32)
+        .max()
+        .unwrap_or(0);
+    let (w, h) = (longest * 4 * scale + 6, LEGEND.len() as u32 * line + 4);
+    shade(img, (2, 2), (2 + w, 2 + h));
+    for (k, (label, color)) in LEGEND.iter().enumerate() {
+        text(img, 5, 5 + k as u32 * line, scale, label, *color);
+    }
 }

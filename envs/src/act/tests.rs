@@ -569,6 +569,36 @@ fn render_draws_the_ego_and_the_critical_cars_ttc_discs() {
     assert!(red > 50, "TTC discs drawn ({red} red pixels)");
     assert!(e.render(0, 10).is_err());
     assert!(img.to_png().starts_with(b"\x89PNG"));
+    // Under LEGEND_MIN_WIDTH there is no legend: its top left is plain grass.
+    assert!(240 < render::LEGEND_MIN_WIDTH);
+    assert_eq!(img.pixel(8, 8), img.pixel(30, 100), "no legend at 240 px");
+}
+
+/// A picture of 600 px says what its marks mean: the legend's top left holds text in the
+/// ego's colour on a darkened backing, and the scene below it is unchanged.
+#[test]
+fn a_large_render_has_a_legend_in_the_marks_colours() {
+    let mut e = env(json!({}));
+    let mut b = Buffers::new(&e);
+    e.reset(Some(1), b.out()).unwrap();
+    let img = e.render(600, 600).unwrap();
+    let in_box = |color: [u8; 4]| {
+        (0..40)
+            .flat_map(|y| (0..200).map(move |x| (x, y)))
+            .filter(|&(x, y)| img.pixel(x, y) == color)
+            .count()
+    };
+    assert!(in_box(render::EGO) > 20, "the ego's line of the legend");
+    let grass_shaded = img.pixel(3, 3);
+    assert!(
+        grass_shaded[1] < 87 && grass_shaded[1] > 30,
+        "{grass_shaded:?}: darkened grass"
+    );
+    assert_eq!(
+        img.pixel(285, 590)[..3],
+        [70, 70, 74],
+        "the road below the legend untouched"
+    );
 }
 
 /// Byte offset of the ego's four floats in a snapshot: header (magic, version, id, config

@@ -1,7 +1,7 @@
 //! Top-down picture of a DVML scene with a side inset of the mast.
 
 use super::{world, DvmlEnv, Layout};
-use crate::render::{Canvas, Rgba};
+use crate::render::{text, Canvas, Rgba};
 use crate::{EnvError, Image};
 
 const FLOOR: Rgba = [228, 228, 222, 255];
@@ -199,7 +199,7 @@ fn inset(
     avoid: [(f64, f64); 2],
     img: &mut Image,
 ) -> Result<(), EnvError> {
-    let h = (img.height as f64 * 0.42).round() as u32;
+    let h = (img.height as f64 * 0.34).round() as u32;
     let w = ((h as f64 * 0.7).round() as u32).min((img.width as f64 * 0.3).round() as u32);
     if w < 40 || h < 60 {
         return Ok(()); // too small a picture for an inset
@@ -207,7 +207,8 @@ fn inset(
     let p = &env.params;
     let m = &env.state.machine;
     let top = p.basket_z + 0.8;
-    let scale = (h / 70).clamp(1, 3);
+    // The longest label (17 characters of 4 font pixels) fits the inset's width.
+    let scale = (h / 70).min(w.saturating_sub(6) / (4 * 17)).clamp(1, 3);
     let line = 7 * scale;
     // Room above the mast for three lines of labels.
     let band = ((3 * line + 4) as f64 / h as f64).min(0.5);
@@ -241,7 +242,7 @@ fn inset(
         3,
         3,
         scale,
-        &format!("MAST X{}", factor as u32),
+        &format!("SWAY DRAWN {}X", factor as u32),
         INK,
     );
     text(
@@ -249,16 +250,16 @@ fn inset(
         3,
         3 + line,
         scale,
-        &format!("PSI {:.1} MM", 1000.0 * m.psi()),
+        &format!("VIBRATION {:.1} MM", 1000.0 * m.psi()),
         INK,
     );
-    text(&mut small, 3, 3 + 2 * line, scale, "FWD", FORE_AFT);
+    text(&mut small, 3, 3 + 2 * line, scale, "FORE-AFT", FORE_AFT);
     text(
         &mut small,
-        3 + 4 * 4 * scale,
+        3 + 9 * 4 * scale,
         3 + 2 * line,
         scale,
-        "LAT",
+        "LATERAL",
         LATERAL,
     );
     // Paste it, framed, into the first corner clear of the machine and the goal.
@@ -287,58 +288,4 @@ fn inset(
         }
     }
     Ok(())
-}
-
-/// A 3×5 pixel font for the labels: each glyph is five rows of three bits, top row first.
-fn glyph(ch: char) -> [u8; 5] {
-    match ch {
-        '0' => [7, 5, 5, 5, 7],
-        '1' => [2, 6, 2, 2, 7],
-        '2' => [7, 1, 7, 4, 7],
-        '3' => [7, 1, 7, 1, 7],
-        '4' => [5, 5, 7, 1, 1],
-        '5' => [7, 4, 7, 1, 7],
-        '6' => [7, 4, 7, 5, 7],
-        '7' => [7, 1, 2, 2, 2],
-        '8' => [7, 5, 7, 5, 7],
-        '9' => [7, 5, 7, 1, 7],
-        '.' => [0, 0, 0, 0, 2],
-        '-' => [0, 0, 7, 0, 0],
-        'A' => [2, 5, 7, 5, 5],
-        'D' => [6, 5, 5, 5, 6],
-        'F' => [7, 4, 6, 4, 4],
-        'I' => [7, 2, 2, 2, 7],
-        'L' => [4, 4, 4, 4, 7],
-        'M' => [5, 7, 7, 5, 5],
-        'P' => [6, 5, 6, 4, 4],
-        'S' => [7, 4, 7, 1, 7],
-        'T' => [7, 2, 2, 2, 2],
-        'W' => [5, 5, 7, 7, 5],
-        'X' => [5, 5, 2, 5, 5],
-        _ => [0; 5],
-    }
-}
-
-/// Writes `s` at pixel (x, y), each font pixel a `scale` × `scale` block.
-fn text(img: &mut Image, x: u32, y: u32, scale: u32, s: &str, color: Rgba) {
-    for (k, ch) in s.chars().enumerate() {
-        let rows = glyph(ch);
-        for (ry, bits) in rows.iter().enumerate() {
-            for rx in 0..3 {
-                if bits & (4 >> rx) == 0 {
-                    continue;
-                }
-                for dy in 0..scale {
-                    for dx in 0..scale {
-                        let px = x + (k as u32 * 4 + rx) * scale + dx;
-                        let py = y + ry as u32 * scale + dy;
-                        if px < img.width && py < img.height {
-                            let i = 4 * (py * img.width + px) as usize;
-                            img.rgba[i..i + 4].copy_from_slice(&color);
-                        }
-                    }
-                }
-            }
-        }
-    }
 }
