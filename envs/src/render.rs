@@ -326,6 +326,101 @@ fn clip_segment(
         .then_some((c, d))
 }
 
+/// A 3×5 pixel font for picture labels: each glyph is five rows of three bits, top row first.
+/// Upper case; a character it lacks draws as a blank.
+fn glyph(ch: char) -> [u8; 5] {
+    match ch.to_ascii_uppercase() {
+        '0' => [7, 5, 5, 5, 7],
+        '1' => [2, 6, 2, 2, 7],
+        '2' => [7, 1, 7, 4, 7],
+        '3' => [7, 1, 7, 1, 7],
+        '4' => [5, 5, 7, 1, 1],
+        '5' => [7, 4, 7, 1, 7],
+        '6' => [7, 4, 7, 5, 7],
+        '7' => [7, 1, 2, 2, 2],
+        '8' => [7, 5, 7, 5, 7],
+        '9' => [7, 5, 7, 1, 7],
+        '.' => [0, 0, 0, 0, 2],
+        ',' => [0, 0, 0, 2, 4],
+        ':' => [0, 2, 0, 2, 0],
+        '-' => [0, 0, 7, 0, 0],
+        '+' => [0, 2, 7, 2, 0],
+        '=' => [0, 7, 0, 7, 0],
+        '/' => [1, 1, 2, 4, 4],
+        '(' => [2, 4, 4, 4, 2],
+        ')' => [2, 1, 1, 1, 2],
+        '<' => [1, 2, 4, 2, 1],
+        '>' => [4, 2, 1, 2, 4],
+        '%' => [5, 1, 2, 4, 5],
+        'A' => [2, 5, 7, 5, 5],
+        'B' => [6, 5, 6, 5, 6],
+        'C' => [3, 4, 4, 4, 3],
+        'D' => [6, 5, 5, 5, 6],
+        'E' => [7, 4, 6, 4, 7],
+        'F' => [7, 4, 6, 4, 4],
+        'G' => [3, 4, 5, 5, 3],
+        'H' => [5, 5, 7, 5, 5],
+        'I' => [7, 2, 2, 2, 7],
+        'J' => [1, 1, 1, 5, 2],
+        'K' => [5, 5, 6, 5, 5],
+        'L' => [4, 4, 4, 4, 7],
+        'M' => [5, 7, 7, 5, 5],
+        'N' => [6, 5, 5, 5, 5],
+        'O' => [2, 5, 5, 5, 2],
+        'P' => [6, 5, 6, 4, 4],
+        'Q' => [2, 5, 5, 6, 3],
+        'R' => [6, 5, 6, 5, 5],
+        'S' => [3, 4, 2, 1, 6],
+        'T' => [7, 2, 2, 2, 2],
+        'U' => [5, 5, 5, 5, 7],
+        'V' => [5, 5, 5, 5, 2],
+        'W' => [5, 5, 7, 7, 5],
+        'X' => [5, 5, 2, 5, 5],
+        'Y' => [5, 5, 2, 2, 2],
+        'Z' => [7, 1, 2, 4, 7],
+        _ => [0; 5],
+    }
+}
+
+/// Writes `s` at pixel (x, y) of `img` in the 3×5 font, each font pixel a `scale` × `scale`
+/// block (a character is 4 × `scale` wide with its gap, 6 × `scale` tall with the line's);
+/// what falls outside the picture is clipped.
+pub(crate) fn text(img: &mut Image, x: u32, y: u32, scale: u32, s: &str, color: Rgba) {
+    for (k, ch) in s.chars().enumerate() {
+        let rows = glyph(ch);
+        for (ry, bits) in rows.iter().enumerate() {
+            for rx in 0..3 {
+                if bits & (4 >> rx) == 0 {
+                    continue;
+                }
+                for dy in 0..scale {
+                    for dx in 0..scale {
+                        let px = x + (k as u32 * 4 + rx) * scale + dx;
+                        let py = y + ry as u32 * scale + dy;
+                        if px < img.width && py < img.height {
+                            let i = 4 * (py * img.width + px) as usize;
+                            img.rgba[i..i + 4].copy_from_slice(&color);
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Darkens the pixel rectangle [x0, x1) × [y0, y1) of `img` (clipped) by half: a legend's
+/// backing, through which the scene still shows.
+pub(crate) fn shade(img: &mut Image, (x0, y0): (u32, u32), (x1, y1): (u32, u32)) {
+    for y in y0..y1.min(img.height) {
+        for x in x0..x1.min(img.width) {
+            let i = 4 * (y * img.width + x) as usize;
+            for c in &mut img.rgba[i..i + 3] {
+                *c /= 2;
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -434,100 +529,5 @@ mod tests {
     fn refuses_empty_or_huge_images() {
         assert!(Canvas::new(0, 10, (0.0, 0.0, 1.0, 1.0), [0; 4]).is_err());
         assert!(Canvas::new(10, MAX_RENDER_SIDE + 1, (0.0, 0.0, 1.0, 1.0), [0; 4]).is_err());
-    }
-}
-
-/// A 3×5 pixel font for picture labels: each glyph is five rows of three bits, top row first.
-/// Upper case; a character it lacks draws as a blank.
-fn glyph(ch: char) -> [u8; 5] {
-    match ch.to_ascii_uppercase() {
-        '0' => [7, 5, 5, 5, 7],
-        '1' => [2, 6, 2, 2, 7],
-        '2' => [7, 1, 7, 4, 7],
-        '3' => [7, 1, 7, 1, 7],
-        '4' => [5, 5, 7, 1, 1],
-        '5' => [7, 4, 7, 1, 7],
-        '6' => [7, 4, 7, 5, 7],
-        '7' => [7, 1, 2, 2, 2],
-        '8' => [7, 5, 7, 5, 7],
-        '9' => [7, 5, 7, 1, 7],
-        '.' => [0, 0, 0, 0, 2],
-        ',' => [0, 0, 0, 2, 4],
-        ':' => [0, 2, 0, 2, 0],
-        '-' => [0, 0, 7, 0, 0],
-        '+' => [0, 2, 7, 2, 0],
-        '=' => [0, 7, 0, 7, 0],
-        '/' => [1, 1, 2, 4, 4],
-        '(' => [2, 4, 4, 4, 2],
-        ')' => [2, 1, 1, 1, 2],
-        '<' => [1, 2, 4, 2, 1],
-        '>' => [4, 2, 1, 2, 4],
-        '%' => [5, 1, 2, 4, 5],
-        'A' => [2, 5, 7, 5, 5],
-        'B' => [6, 5, 6, 5, 6],
-        'C' => [3, 4, 4, 4, 3],
-        'D' => [6, 5, 5, 5, 6],
-        'E' => [7, 4, 6, 4, 7],
-        'F' => [7, 4, 6, 4, 4],
-        'G' => [3, 4, 5, 5, 3],
-        'H' => [5, 5, 7, 5, 5],
-        'I' => [7, 2, 2, 2, 7],
-        'J' => [1, 1, 1, 5, 2],
-        'K' => [5, 5, 6, 5, 5],
-        'L' => [4, 4, 4, 4, 7],
-        'M' => [5, 7, 7, 5, 5],
-        'N' => [6, 5, 5, 5, 5],
-        'O' => [2, 5, 5, 5, 2],
-        'P' => [6, 5, 6, 4, 4],
-        'Q' => [2, 5, 5, 6, 3],
-        'R' => [6, 5, 6, 5, 5],
-        'S' => [3, 4, 2, 1, 6],
-        'T' => [7, 2, 2, 2, 2],
-        'U' => [5, 5, 5, 5, 7],
-        'V' => [5, 5, 5, 5, 2],
-        'W' => [5, 5, 7, 7, 5],
-        'X' => [5, 5, 2, 5, 5],
-        'Y' => [5, 5, 2, 2, 2],
-        'Z' => [7, 1, 2, 4, 7],
-        _ => [0; 5],
-    }
-}
-
-/// Writes `s` at pixel (x, y) of `img` in the 3×5 font, each font pixel a `scale` × `scale`
-/// block (a character is 4 × `scale` wide with its gap, 6 × `scale` tall with the line's);
-/// what falls outside the picture is clipped.
-pub(crate) fn text(img: &mut Image, x: u32, y: u32, scale: u32, s: &str, color: Rgba) {
-    for (k, ch) in s.chars().enumerate() {
-        let rows = glyph(ch);
-        for (ry, bits) in rows.iter().enumerate() {
-            for rx in 0..3 {
-                if bits & (4 >> rx) == 0 {
-                    continue;
-                }
-                for dy in 0..scale {
-                    for dx in 0..scale {
-                        let px = x + (k as u32 * 4 + rx) * scale + dx;
-                        let py = y + ry as u32 * scale + dy;
-                        if px < img.width && py < img.height {
-                            let i = 4 * (py * img.width + px) as usize;
-                            img.rgba[i..i + 4].copy_from_slice(&color);
-                        }
-                    }
-                }
-            }
-        }
-    }
-}
-
-/// Darkens the pixel rectangle [x0, x1) × [y0, y1) of `img` (clipped) by half: a legend's
-/// backing, through which the scene still shows.
-pub(crate) fn shade(img: &mut Image, (x0, y0): (u32, u32), (x1, y1): (u32, u32)) {
-    for y in y0..y1.min(img.height) {
-        for x in x0..x1.min(img.width) {
-            let i = 4 * (y * img.width + x) as usize;
-            for c in &mut img.rgba[i..i + 3] {
-                *c /= 2;
-            }
-        }
     }
 }

@@ -570,7 +570,7 @@ fn render_draws_the_ego_and_the_critical_cars_ttc_discs() {
     assert!(e.render(0, 10).is_err());
     assert!(img.to_png().starts_with(b"\x89PNG"));
     // Under LEGEND_MIN_WIDTH there is no legend: its top left is plain grass.
-    assert!(240 < render::LEGEND_MIN_WIDTH);
+    const { assert!(240 < render::LEGEND_MIN_WIDTH) };
     assert_eq!(img.pixel(8, 8), img.pixel(30, 100), "no legend at 240 px");
 }
 
