@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from types import ModuleType
-from typing import Any, Optional, Sequence
+from typing import Any, Optional, Sequence, Union
 
 import grpc
 import numpy as np
@@ -177,7 +177,7 @@ class LocalBackend:
     def close(self) -> None:
         self._closed = True
 
-    def _call(self, method, *args: Any) -> Any:
+    def _call(self, method: Any, *args: Any) -> Any:
         if self._closed:
             raise HardlineError(grpc.StatusCode.FAILED_PRECONDITION, "the env is closed")
         try:
@@ -190,7 +190,8 @@ _NO_INDICES: np.ndarray = np.zeros(0, dtype=np.intp)
 
 
 def backend(env_id: str, num_envs: int, server: Optional[str], config: Optional[dict], seed: Optional[int],
-            token: Optional[str] = None, client: Optional[Client] = None):
+            token: Optional[str] = None,
+            client: Optional[Client] = None) -> Union[LocalBackend, RemoteBackend]:
     """In process when neither ``server`` nor ``client`` is given, else on that server."""
     if server is None and client is None:
         if token is not None:

@@ -157,13 +157,13 @@ class _Session:
     path (``step``) goes here. One call at a time (the lock), as the server answers in order.
     """
 
-    def __init__(self, stub):
+    def __init__(self, stub: rpc.EnvServiceStub) -> None:
         self._requests: queue.SimpleQueue = queue.SimpleQueue()
         self._responses = stub.Session(iter(self._requests.get, _END))
         self._next_id = 0
         self._lock = threading.Lock()
 
-    def call(self, **call):
+    def call(self, **call: Any) -> Any:
         with self._lock:
             request_id = self._next_id
             self._next_id += 1
@@ -181,7 +181,7 @@ class _Session:
             raise HardlineError(_CODES.get(r.error.code, grpc.StatusCode.UNKNOWN), r.error.message)
         return getattr(r, which)
 
-    def close(self):
+    def close(self) -> None:
         self._requests.put(_END)
 
 
@@ -249,7 +249,7 @@ class Client:
             self._session.close()
         self._channel.close()
 
-    def _call(self, method, request):
+    def _call(self, method: Any, request: Any) -> Any:
         try:
             reply = method(request)
         except grpc.RpcError as e:  # grpc.Call carries code() and details()
@@ -262,10 +262,10 @@ class Client:
             self._session = _Session(self._stub)
         return self._session
 
-    def __enter__(self):
+    def __enter__(self) -> Client:
         return self
 
-    def __exit__(self, *exc):
+    def __exit__(self, *exc: object) -> None:
         self.close()
 
     def server_info(self) -> pb.ServerInfoResponse:
@@ -365,14 +365,14 @@ class _BearerToken(grpc.UnaryUnaryClientInterceptor, grpc.StreamStreamClientInte
     def __init__(self, token: str):
         self._metadata = (("authorization", f"Bearer {token}"),)
 
-    def _with_token(self, details):
+    def _with_token(self, details: Any) -> Any:
         metadata = tuple(details.metadata or ()) + self._metadata
         return _Details(details.method, details.timeout, metadata, details.credentials, details.wait_for_ready, details.compression)
 
-    def intercept_unary_unary(self, continuation, client_call_details, request):
+    def intercept_unary_unary(self, continuation: Any, client_call_details: Any, request: Any) -> Any:
         return continuation(self._with_token(client_call_details), request)
 
-    def intercept_stream_stream(self, continuation, client_call_details, request_iterator):
+    def intercept_stream_stream(self, continuation: Any, client_call_details: Any, request_iterator: Any) -> Any:
         return continuation(self._with_token(client_call_details), request_iterator)
 
 

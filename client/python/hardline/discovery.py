@@ -59,7 +59,7 @@ def parse_dns(target: str) -> Optional[tuple]:
     return host, int(port)
 
 
-def resolve(targets, resolver: Resolver = system_resolver) -> List[str]:
+def resolve(targets: Sequence[str], resolver: Resolver = system_resolver) -> List[str]:
     """The servers ``targets`` (one target or a list) stand for: each ``dns:`` target becomes
     ``ip:port`` for every address of its name (sorted, without repeats; IPv6 in brackets), any
     other target stays as written. A name without addresses raises ``ConnectionError``."""

@@ -18,8 +18,8 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
-from hardline.backend import backend
-from hardline.client import Client, Space
+from hardline.backend import LocalBackend, RemoteBackend, backend
+from hardline.client import Client, Handle, Space
 
 
 def to_gym_space(s: Space) -> gymnasium.Space:
@@ -30,7 +30,7 @@ def to_gym_space(s: Space) -> gymnasium.Space:
     return spaces.Dict({name: to_gym_space(part) for name, part in s.parts})
 
 
-def _unflatten(space: Space, row: np.ndarray):
+def _unflatten(space: Space, row: np.ndarray) -> Any:
     """A flat observation row as the space's element (a dict of arrays for Dict spaces)."""
     if space.kind != "dict":
         return row.reshape(space.shape)
@@ -40,6 +40,12 @@ def _unflatten(space: Space, row: np.ndarray):
         out[name] = row[start : start + size].reshape(part.shape)
         start += size
     return out
+
+
+def _remote(b: LocalBackend | RemoteBackend) -> RemoteBackend:
+    if not isinstance(b, RemoteBackend):
+        raise AttributeError("this env runs in process: it has no server handle or client (make it with server=)")
+    return b
 
 
 def _flat_actions(space: Space, actions: Any, rows: int) -> np.ndarray:
@@ -68,18 +74,18 @@ class HardlineEnv(gymnasium.Env):
         self._cost_keys = [f"cost_{name}" for name in spec.cost_channels]
 
     @property
-    def handle(self):
+    def handle(self) -> Handle:
         """The server handle (an env on a server only)."""
-        return self.backend.handle
+        return _remote(self.backend).handle
 
     @property
     def client(self) -> Client:
         """The server's client (an env on a server only)."""
-        return self.backend.client
+        return _remote(self.backend).client
 
     # -- Gymnasium API -------------------------------------------------------------------------
 
-    def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
+    def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None) -> tuple[Any, dict]:
         super().reset(seed=seed)
         if seed is None and self._pending is not None:
             # The server reset this instance in the step that ended the episode (same-step
@@ -91,7 +97,7 @@ class HardlineEnv(gymnasium.Env):
         self._pending = None
         return self._obs(obs[0]), self._info(infos[0], None)
 
-    def step(self, action):
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict]:
         r = self.backend.step(_flat_actions(self.spec_.action_space, action, 1))
         costs = r.costs[0]
         terminated, truncated = bool(r.terminated[0]), bool(r.truncated[0])
@@ -103,25 +109,25 @@ class HardlineEnv(gymnasium.Env):
             obs, info = self._obs(r.obs[0]), self._info(r.infos[0], costs)
         return obs, float(r.rewards[0]), terminated, truncated, info
 
-    def render(self):
+    def render(self) -> Optional[np.ndarray]:  # type: ignore[override]
         if self.render_mode != "rgb_array":
             return None
         return self.backend.render(0)
 
-    def close(self):
+    def close(self) -> None:
         if not self._closed:
             self._closed = True
             self.backend.close()
 
     # -- for safety layers --------------------------------------------------------------------
 
-    def cost(self, actions) -> tuple:
+    def cost(self, actions: Any) -> tuple:
         """``(costs, infos)`` that each candidate action would incur now; nothing changes."""
         a = np.asarray(actions, dtype=np.float32).reshape(-1, self.spec_.action_dim)
         costs, infos = self.backend.cost(a)
         return costs, [self._info(row, None) for row in infos]
 
-    def compute_reward(self, achieved_goal, desired_goal, info=None) -> np.ndarray:
+    def compute_reward(self, achieved_goal: Any, desired_goal: Any, info: Any = None) -> np.ndarray:
         """Gymnasium-Robotics' ``GoalEnv.compute_reward``, which HER (SB3's
         ``HerReplayBuffer``) relabels with: the reward of each achieved goal against its desired
         goal, ``[..., goal_dim]`` arrays in, ``[...]`` rewards out; ``info`` is unused (the
@@ -141,10 +147,10 @@ class HardlineEnv(gymnasium.Env):
 
     # -- helpers ------------------------------------------------------------------------------
 
-    def _obs(self, row):
+    def _obs(self, row: np.ndarray) -> Any:
         return _unflatten(self.spec_.observation_space, row)
 
-    def _info(self, row, costs) -> dict:
+    def _info(self, row: np.ndarray, costs: Optional[np.ndarray]) -> dict:
         info = dict(zip(self.spec_.info_keys, row.tolist()))
         if costs is not None:
             values = costs.tolist()
@@ -169,7 +175,7 @@ class SafeEnv(gymnasium.Wrapper):
         super().__init__(env)
         self._key = "cost" if channel is None else f"cost_{channel}"
 
-    def step(self, action):
+    def step(self, action: Any) -> tuple:  # type: ignore[override]
         obs, reward, terminated, truncated, info = self.env.step(action)
         return obs, reward, info[self._key], terminated, truncated, info
 
@@ -204,16 +210,16 @@ class HardlineVectorEnv(gymnasium.vector.VectorEnv):
         self._all.flags.writeable = False
 
     @property
-    def handle(self):
+    def handle(self) -> Handle:
         """The server handle (an env on a server only)."""
-        return self.backend.handle
+        return _remote(self.backend).handle
 
     @property
     def client(self) -> Client:
         """The server's client (an env on a server only)."""
-        return self.backend.client
+        return _remote(self.backend).client
 
-    def reset(self, *, seed=None, options=None):
+    def reset(self, *, seed: Any = None, options: Optional[dict] = None) -> tuple[Any, dict]:
         if isinstance(seed, (list, tuple)):
             if list(seed) != [seed[0] + i for i in range(self.num_envs)]:
                 raise ValueError("hardline seeds instance i with seed + i: pass an int, or [s, s+1, ...]")
@@ -223,7 +229,7 @@ class HardlineVectorEnv(gymnasium.vector.VectorEnv):
         obs, infos = self.backend.reset(seed)
         return self._obs(obs), self._infos(infos, None)
 
-    def step(self, actions):
+    def step(self, actions: Any) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, dict]:
         r = self.backend.step(_flat_actions(self.spec_.action_space, actions, self.num_envs))
         infos = self._infos(r.infos, r.costs)
         final = r.final_indices
@@ -243,20 +249,20 @@ class HardlineVectorEnv(gymnasium.vector.VectorEnv):
             for k, (key, mask_key) in enumerate(self._info_names):
                 final_info[key], final_info[mask_key] = table[k], mask
             infos.update({"final_obs": final_obs, "_final_obs": mask, "final_info": final_info, "_final_info": mask})
-        rewards = r.rewards.astype(np.float64)
+        rewards: np.ndarray = r.rewards.astype(np.float64)
         return self._obs(r.obs), rewards, r.terminated, r.truncated, infos
 
-    def render(self):
+    def render(self) -> Optional[tuple]:  # type: ignore[override]
         if self.render_mode != "rgb_array":
             return None
         return tuple(self.backend.render(i) for i in range(self.num_envs))
 
-    def close_extras(self, **kwargs):
+    def close_extras(self, **kwargs: Any) -> None:
         if not self._closed:
             self._closed = True
             self.backend.close()
 
-    def _obs(self, rows: np.ndarray):
+    def _obs(self, rows: np.ndarray) -> Any:
         space = self.spec_.observation_space
         if space.kind != "dict":
             return rows.reshape((self.num_envs, *space.shape))
