@@ -663,20 +663,8 @@ impl VecEnv for FailoverVecEnv {
     /// Actions are checked against the spec before any part moves (a refusal changes nothing).
     fn step(&mut self, actions: &[f32], out: &mut Batch) -> Result<(), EnvError> {
         self.check(out)?;
+        hardline_envs::check_actions(&self.spec, self.num_envs, actions)?;
         let a = self.spec.action_dim();
-        if actions.len() != a * self.num_envs {
-            return Err(EnvError::InvalidAction(format!(
-                "expected {} values, got {}",
-                a * self.num_envs,
-                actions.len()
-            )));
-        }
-        for (i, row) in actions.chunks_exact(a).enumerate() {
-            self.spec
-                .action_space
-                .check_action(row)
-                .map_err(|e| EnvError::InvalidAction(format!("instance {i}: {e}")))?;
-        }
         // The parts on live servers step at once, one thread each: a step is a round trip to
         // its server, and the round trips overlap instead of adding up. What they answered is
         // then taken in order, one part at a time, with the failovers.

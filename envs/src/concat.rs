@@ -91,20 +91,8 @@ impl VecEnv for ConcatVecEnv {
     /// the earlier parts stepped: check actions against the spec first, as the trainer does.
     fn step(&mut self, actions: &[f32], out: &mut Batch) -> Result<(), EnvError> {
         self.check(out)?;
+        crate::check_actions(&self.spec, self.num_envs, actions)?;
         let a = self.spec.action_dim();
-        if actions.len() != a * self.num_envs {
-            return Err(EnvError::InvalidAction(format!(
-                "expected {} values, got {}",
-                a * self.num_envs,
-                actions.len()
-            )));
-        }
-        for (i, row) in actions.chunks_exact(a).enumerate() {
-            self.spec
-                .action_space
-                .check_action(row)
-                .map_err(|e| EnvError::InvalidAction(format!("instance {i}: {e}")))?;
-        }
         let mut at = 0;
         for (p, b) in self.parts.iter_mut().zip(&mut self.batches) {
             let n = p.num_envs();

@@ -45,4 +45,4 @@ pub use render::Image;
 pub use rollout::{check_plan, rollout_by_restore, RolloutOutcome, RolloutPlan, MAX_ROLLOUT_STEPS};
 pub use snapshot::{SnapshotReader, SnapshotWriter};
 pub use space::{BoxSpace, Space};
-pub use vec_env::{instance_seed, Batch, LocalVecEnv, VecEnv};
+pub use vec_env::{check_actions, instance_seed, Batch, LocalVecEnv, VecEnv};

@@ -6,6 +6,26 @@ pub fn instance_seed(seed: u64, index: usize) -> u64 {
     seed.wrapping_add(index as u64)
 }
 
+/// Refuses a batch of actions that is not `num_envs` rows of `spec`'s action space, naming the
+/// first bad instance: what a VecEnv made of parts checks before any part moves, so that a
+/// refusal changes nothing.
+pub fn check_actions(spec: &EnvSpec, num_envs: usize, actions: &[f32]) -> Result<(), EnvError> {
+    let a = spec.action_dim();
+    if actions.len() != a * num_envs {
+        return Err(EnvError::InvalidAction(format!(
+            "expected {} values, got {}",
+            a * num_envs,
+            actions.len()
+        )));
+    }
+    for (i, row) in actions.chunks_exact(a.max(1)).enumerate() {
+        spec.action_space
+            .check_action(row)
+            .map_err(|e| EnvError::InvalidAction(format!("instance {i}: {e}")))?;
+    }
+    Ok(())
+}
+
 /// Caller-owned results of one batched reset or step, as a struct of arrays.
 ///
 /// Row `i` of each array belongs to instance `i`. Same-step autoreset, as in Gymnasium ≥ 1.0:
