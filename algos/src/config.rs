@@ -613,6 +613,11 @@ pub struct DqnConfig {
     /// network's greedy action, y = r + γ·Q_targ(s', argmax_a Q(s', a)). `false` is SB3's and
     /// Mnih et al.'s max_a Q_targ(s', a).
     pub double: bool,
+    /// n-step returns (Sutton & Barto §7.1; Rainbow's multi-step targets, Hessel et al. 2018,
+    /// n = 3; Tianshou's `estimation_step`): a sampled transition sums up to `n_step` rewards
+    /// of its episode, Σ γ^j r_{t+j}, and bootstraps with γ^m from s_{t+m} (`replay::NStep`).
+    /// 1 (default) is SB3's one-step target. Valid: 1..=64; 1 with `[her]`.
+    pub n_step: usize,
 }
 
 impl Default for DqnConfig {
@@ -634,6 +639,7 @@ impl Default for DqnConfig {
             max_grad_norm: 10.0,
             hidden: vec![64, 64],
             double: true,
+            n_step: 1,
         }
     }
 }
@@ -781,6 +787,17 @@ impl Config {
         anyhow::ensure!(
             !d.hidden.is_empty() && d.hidden.iter().all(|&h| h >= 1),
             "dqn.hidden needs at least one layer, each ≥ 1 wide"
+        );
+        anyhow::ensure!(
+            (1..=crate::replay::NStep::MAX).contains(&d.n_step),
+            "dqn.n_step must be in 1..={}, got {}",
+            crate::replay::NStep::MAX,
+            d.n_step
+        );
+        anyhow::ensure!(
+            d.n_step == 1 || self.her.strategy == crate::replay::HerStrategy::None,
+            "dqn.n_step > 1 cannot be combined with [her]: a relabelled reward is one step's, \
+             not a window's"
         );
         anyhow::ensure!(
             d.steps_per_epoch >= 1

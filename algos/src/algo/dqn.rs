@@ -247,9 +247,18 @@ impl Dqn {
                 self.targets.push(row[argmax(row)]);
             }
         }
-        let gamma = self.cfg.gamma as f32;
-        for ((y, r), done) in self.targets.iter_mut().zip(&mb.rewards).zip(&mb.terminated) {
-            *y = r + gamma * (1.0 - done) * *y;
+        // y = Σ_{j<m} γ^j·r_{t+j} + γ^m·(1 − done)·Q(s_{t+m}); the rewards come summed over
+        // each row's window of m = mb.steps steps (1 without n-step returns, where this is
+        // SB3's r + γ·(1 − done)·Q, to the bit).
+        for (((y, r), done), &m) in self
+            .targets
+            .iter_mut()
+            .zip(&mb.rewards)
+            .zip(&mb.terminated)
+            .zip(&mb.steps)
+        {
+            let weight = self.cfg.gamma.powi(m as i32) as f32 * (1.0 - done);
+            *y = r + weight * *y;
         }
         let q = self.dense.forward(&self.online.data, &mb.obs, b, tape_q);
         self.d_out.clear();
@@ -287,7 +296,7 @@ impl Algorithm for Dqn {
             gradient_steps: self.cfg.gradient_steps,
             reward_scale: 1.0,
             returns: NStep {
-                n: 1,
+                n: self.cfg.n_step,
                 gamma: self.cfg.gamma,
                 cost_gamma: self.cfg.gamma,
             },
@@ -436,6 +445,86 @@ mod tests {
             );
         }
         assert_ne!(dqn.online.data, theta, "Adam moved the parameters");
+    }
+
+    /// `dqn.n_step = 3`: the step's gradient is that of the Huber loss against the window
+    /// targets, Σ_{j<m} γ^j·r + γ^m·(1 − done)·Q_targ(s_{t+m}, a*), by central differences; the
+    /// windows stop at the episode's end.
+    #[test]
+    fn n_step_targets_sum_their_window_and_bootstrap_with_gamma_to_the_m() {
+        let (mut cfg, spec) = cartpole();
+        cfg.dqn.batch_size = 8;
+        cfg.dqn.max_grad_norm = 1e9;
+        cfg.dqn.n_step = 3;
+        cfg.validate().unwrap();
+        let mut dqn = Dqn::new(&cfg, &spec).unwrap();
+        let mut buf = ReplayBuffer::for_spec(16, &spec);
+        let Collection::Replay { returns, .. } = dqn.collection() else {
+            panic!("DQN collects a replay");
+        };
+        assert_eq!(returns.n, 3);
+        buf.returns = returns;
+        let mut batch = hardline_envs::Batch::new(&spec, 1);
+        for t in 0..10 {
+            let x = t as f32 * 0.05;
+            batch.obs = vec![x + 0.05, -x, 0.3 * x, 0.1];
+            batch.rewards = vec![1.0 + 0.1 * t as f32];
+            // An episode of 6 steps that terminates, then one running.
+            batch.terminated = vec![t == 5];
+            batch.has_final = vec![t == 5];
+            batch.final_obs = batch.obs.clone();
+            buf.push_step(&[x, -x, 0.3 * x, 0.0], &[(t % 2) as f32], &batch);
+        }
+        let loss_at = |dqn: &mut Dqn, theta: &[f32], seed: u64| {
+            let mut mb = Minibatch::default();
+            buf.sample(8, &mut ChaCha8Rng::seed_from_u64(seed), &mut mb);
+            assert!(mb.steps.contains(&3) && mb.steps.iter().any(|&m| m < 3));
+            let mut tape = Tape::default();
+            let qt: Vec<f32> = dqn
+                .dense
+                .forward(&dqn.target.data, &mb.next_obs, 8, &mut tape)
+                .to_vec();
+            let qn: Vec<f32> = dqn
+                .dense
+                .forward(theta, &mb.next_obs, 8, &mut tape)
+                .to_vec();
+            let q: Vec<f32> = dqn.dense.forward(theta, &mb.obs, 8, &mut tape).to_vec();
+            let bootstrap = mb.bootstrap(0.99);
+            let mut loss = 0.0f64;
+            for row in 0..8 {
+                let a_star = argmax(&qn[row * 2..row * 2 + 2]);
+                let y = mb.rewards[row] + bootstrap[row] * qt[row * 2 + a_star];
+                let a = mb.actions[row] as usize;
+                loss += huber(q[row * 2 + a] - y).0 as f64 / 8.0;
+            }
+            loss
+        };
+        let theta = dqn.online.data.clone();
+        let probe = [0usize, 5, 11, theta.len() - 1];
+        let numeric: Vec<f64> = probe
+            .iter()
+            .map(|&i| {
+                let (mut up, mut down) = (theta.clone(), theta.clone());
+                up[i] += 1e-3;
+                down[i] -= 1e-3;
+                (loss_at(&mut dqn, &up, 9) - loss_at(&mut dqn, &down, 9)) / 2e-3
+            })
+            .collect();
+        dqn.step(&mut Sampler::Plain(&buf), &mut ChaCha8Rng::seed_from_u64(9))
+            .unwrap();
+        for (k, &i) in probe.iter().enumerate() {
+            let g = dqn.online.grad[i] as f64;
+            assert!(
+                (g - numeric[k]).abs() < 2e-3 + 0.02 * numeric[k].abs(),
+                "parameter {i}: analytic {g}, numeric {}",
+                numeric[k]
+            );
+        }
+        // Refused where a window's reward cannot be relabelled.
+        let mut with_her = cfg.clone();
+        with_her.her.strategy = crate::replay::HerStrategy::Future;
+        let e = with_her.validate().unwrap_err().to_string();
+        assert!(e.contains("dqn.n_step"), "{e}");
     }
 
     #[test]
