@@ -101,11 +101,14 @@ impl std::fmt::Display for FailoverEvent {
 }
 
 /// Whether `e` says the server is gone (as opposed to refusing this request): a transport
-/// failure, a deadline, a drain, or a handle the server no longer knows (it restarted).
+/// failure, this client's own deadline passing (tonic says CANCELLED, "Timeout expired"), a
+/// drain, or a handle the server no longer knows (it restarted). A DEADLINE_EXCEEDED the
+/// server sends is not a loss: the server is there, and it said the call overran its
+/// `--call-timeout-ms`; that error reaches the caller.
 pub fn is_server_loss(e: &EnvError) -> bool {
     match e {
         EnvError::Remote { code, message } => match code.as_str() {
-            "Unavailable" | "DeadlineExceeded" | "Cancelled" | "Unknown" => true,
+            "Unavailable" | "Cancelled" | "Unknown" => true,
             "NotFound" => message.starts_with("no handle"),
             _ => false,
         },
@@ -811,5 +814,42 @@ impl QueryVecEnv for FailoverVecEnv {
         out: &mut RolloutOutcome,
     ) -> Result<(), EnvError> {
         self.any_part(|env| env.rollout_at(snapshot, plan, out))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn remote(code: &str, message: &str) -> EnvError {
+        EnvError::Remote {
+            code: code.into(),
+            message: message.into(),
+        }
+    }
+
+    #[test]
+    fn a_loss_is_a_gone_server_not_a_refusal() {
+        for lost in [
+            remote("Unavailable", "Connection refused"),
+            remote("Cancelled", "Timeout expired"),
+            remote("Unknown", "transport error"),
+            remote(
+                "NotFound",
+                "no handle `ab`: never made, closed, reclaimed after idling",
+            ),
+        ] {
+            assert!(is_server_loss(&lost), "{lost}");
+        }
+        for refused in [
+            // The server is there: it says the call overran its own deadline.
+            remote("DeadlineExceeded", "the call overran the server's 30000 ms"),
+            remote("InvalidArgument", "bad action"),
+            remote("NotFound", "unknown env id `x`"),
+            remote("ResourceExhausted", "limit"),
+            EnvError::InvalidAction("NaN".into()),
+        ] {
+            assert!(!is_server_loss(&refused), "{refused}");
+        }
     }
 }

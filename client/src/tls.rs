@@ -97,8 +97,8 @@ pub struct ConnectOptions {
     /// TLS settings; an `https://` endpoint without them trusts the platform's roots.
     pub tls: Option<ClientTls>,
     /// Each call's deadline, and the connection's: a call not answered in time fails with
-    /// DEADLINE_EXCEEDED (or CANCELLED, tonic's word for its own timer), which is how a server
-    /// cut off by the network — no reset, no GOAWAY — is noticed. `None`: no deadline.
+    /// CANCELLED ("Timeout expired", tonic's own timer), which is how a server cut off by the
+    /// network — no reset, no GOAWAY — is noticed. `None`: no deadline.
     pub timeout: Option<std::time::Duration>,
 }
 
