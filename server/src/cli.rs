@@ -70,6 +70,13 @@ struct Args {
     /// is left is cut short (and logged) and the process exits 0.
     #[arg(long, default_value_t = DEFAULT_SHUTDOWN_GRACE.as_millis() as u64)]
     shutdown_grace_ms: u64,
+    /// After SIGINT/SIGTERM, keep serving the handles that exist for this long, milliseconds
+    /// (0..=600000), while refusing new ones (Make answers UNAVAILABLE) and reporting health
+    /// NOT_SERVING, before the GOAWAY and the grace period: a readiness probe then sees the
+    /// pod drain and its Service stops sending it clients. Keep it plus the grace inside the
+    /// pod's terminationGracePeriodSeconds.
+    #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u64).range(0..=600_000))]
+    drain_delay_ms: u64,
     /// Token file (`<token> <tenant>` per line); with it every call needs a bearer token, and
     /// so do `/metrics` and gRPC reflection unless `--public-introspection`.
     #[arg(long)]
@@ -198,6 +205,7 @@ async fn run_async(args: Args) -> anyhow::Result<()> {
             keepalive_timeout: Duration::from_millis(args.grpc_keepalive_timeout_ms),
         },
         shutdown_grace: Duration::from_millis(args.shutdown_grace_ms),
+        drain_delay: Duration::from_millis(args.drain_delay_ms),
         public_introspection: args.public_introspection,
         tls,
         runs: args

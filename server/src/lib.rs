@@ -42,6 +42,10 @@ pub struct ServerConfig {
     pub connections: ConnLimits,
     /// How long in-flight calls may run on after the shutdown signal before they are cut short.
     pub shutdown_grace: Duration,
+    /// After the shutdown signal, how long the server keeps its listeners and connections
+    /// while draining (Make refused, health NOT_SERVING) before it tells them GOAWAY: time for
+    /// a readiness probe to see NOT_SERVING and the Service's endpoints to drop the pod.
+    pub drain_delay: Duration,
     /// With auth on, `/metrics` and gRPC reflection still answer without a token. (Health
     /// checks always do.)
     pub public_introspection: bool,
@@ -61,6 +65,7 @@ impl ServerConfig {
             auth,
             connections: ConnLimits::default(),
             shutdown_grace: DEFAULT_SHUTDOWN_GRACE,
+            drain_delay: Duration::ZERO,
             public_introspection: false,
             tls: None,
             runs: None,
@@ -155,11 +160,12 @@ pub async fn serve(
         .await;
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
     let draining_hub = hub.clone();
+    let drain_delay = config.drain_delay;
     tokio::spawn(async move {
         shutdown.await;
         // Drain: no new handle (Make answers UNAVAILABLE), the health service says
-        // NOT_SERVING (a readiness probe takes the pod out of its Service), then every
-        // connection is told GOAWAY and in-flight calls get the grace period.
+        // NOT_SERVING (a readiness probe takes the pod out of its Service); after the drain
+        // delay every connection is told GOAWAY and in-flight calls get the grace period.
         draining_hub.drain();
         health_reporter
             .set_not_serving::<EnvServiceServer<grpc::GrpcService>>()
@@ -167,6 +173,13 @@ pub async fn serve(
         health_reporter
             .set_service_status("", tonic_health::ServingStatus::NotServing)
             .await;
+        if !drain_delay.is_zero() {
+            tracing::info!(
+                drain_delay_ms = drain_delay.as_millis() as u64,
+                "draining: refusing new handles, health NOT_SERVING"
+            );
+            tokio::time::sleep(drain_delay).await;
+        }
         let _ = stop_tx.send(true);
     });
 

@@ -605,3 +605,64 @@ fn a_server_down_at_the_start_is_left_out_of_the_spread() {
         "{e}"
     );
 }
+
+/// `--drain-delay-ms`: after SIGTERM the server keeps serving the handles that exist, reports
+/// NOT_SERVING (overall and for the env service) and refuses new handles with UNAVAILABLE,
+/// then exits 0 once the delay and its grace are over.
+#[test]
+fn a_drain_delay_reports_not_serving_refuses_make_and_keeps_serving_handles() {
+    const HEALTH: &str = env!("CARGO_BIN_EXE_hardline-test-health");
+    let health = |url: &str| {
+        let out = Command::new(HEALTH)
+            .arg(url)
+            .output()
+            .expect("run env-health");
+        (
+            out.status.code().expect("an exit code"),
+            String::from_utf8_lossy(&out.stdout).into_owned(),
+        )
+    };
+    let mut server = ServerProcess::start(
+        Path::new(SERVER),
+        &["--drain-delay-ms", "3000", "--shutdown-grace-ms", "500"],
+    )
+    .expect("start env-server");
+    let url = server.grpc_url();
+    assert_eq!(health(&url).0, 0, "serving before the signal");
+    let mut client = BlockingClient::connect(&url).unwrap();
+    let handle = client
+        .make("hazard-point-v0", &json!({}), 2, Some(1))
+        .unwrap();
+    client.reset(&handle.id, Some(1)).unwrap();
+    let signalled = Instant::now();
+    assert!(Command::new("kill")
+        .args(["-TERM", &server.pid().to_string()])
+        .status()
+        .unwrap()
+        .success());
+    std::thread::sleep(Duration::from_millis(300));
+    let (code, said) = health(&url);
+    assert!(
+        code == 1 && said.contains("NOT_SERVING"),
+        "while draining: {said}"
+    );
+    let e = BlockingClient::connect(&url)
+        .unwrap()
+        .make("hazard-point-v0", &json!({}), 1, None)
+        .unwrap_err();
+    assert_eq!(e.code, tonic::Code::Unavailable, "{e}");
+    assert!(e.message.contains("draining"), "{e}");
+    for _ in 0..5 {
+        client.step(&handle.id, &[0.0; 4], 2).unwrap();
+    }
+    assert!(
+        signalled.elapsed() < Duration::from_millis(2500),
+        "all of it inside the delay"
+    );
+    let status = server
+        .terminate(Duration::from_secs(10))
+        .unwrap()
+        .expect("exits after the delay and the grace");
+    assert!(status.success(), "{status:?}");
+    assert!(signalled.elapsed() >= Duration::from_millis(3000));
+}

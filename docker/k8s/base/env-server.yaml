@@ -25,7 +25,8 @@ spec:
         app.kubernetes.io/part-of: hardline
     spec:
       automountServiceAccountToken: false
-      # SIGTERM drains: GOAWAY to every client, in-flight calls get --shutdown-grace-ms.
+      # SIGTERM drains: NOT_SERVING and no new handles for --drain-delay-ms (readiness drops the
+      # pod from the Service), then GOAWAY to every client; in-flight calls get --shutdown-grace-ms.
       terminationGracePeriodSeconds: 30
       securityContext:
         runAsNonRoot: true
@@ -41,6 +42,7 @@ spec:
             - --grpc-addr=0.0.0.0:50051
             - --http-addr=0.0.0.0:8080
             - --auth-tokens=/etc/hardline/auth/tokens
+            - --drain-delay-ms=5000
             - --shutdown-grace-ms=20000
             - --max-instances=4096
           ports:
