@@ -537,7 +537,7 @@ impl FailoverVecEnv {
     fn checkpoint(&mut self) -> Result<(), EnvError> {
         let mut p = 0;
         while p < self.parts.len() {
-            if self.lost_servers.contains(&self.parts[p].server.endpoint) {
+            if self.on_lost_server(p) {
                 self.fail_over(p, lost_earlier(), false)?;
                 continue;
             }
@@ -554,6 +554,12 @@ impl FailoverVecEnv {
         }
         self.steps_since_checkpoint = 0;
         Ok(())
+    }
+
+    /// Whether part `p` sits on a server this env has already lost (it fails over without a
+    /// call).
+    fn on_lost_server(&self, p: usize) -> bool {
+        self.lost_servers.contains(&self.parts[p].server.endpoint)
     }
 
     fn check(&self, out: &Batch) -> Result<(), EnvError> {
@@ -641,7 +647,7 @@ impl VecEnv for FailoverVecEnv {
         self.seed = seed;
         let mut p = 0;
         while p < self.parts.len() {
-            if self.lost_servers.contains(&self.parts[p].server.endpoint) {
+            if self.on_lost_server(p) {
                 self.fail_over(p, lost_earlier(), true)?;
                 continue;
             }
@@ -676,14 +682,11 @@ impl VecEnv for FailoverVecEnv {
             part.stepped = None;
         }
         let lost_servers = &self.lost_servers;
-        let mut stepping: Vec<&mut Part> = self
-            .parts
-            .iter_mut()
-            .filter(|p| p.lost_rows.is_none() && !lost_servers.contains(&p.server.endpoint))
-            .collect();
-        if stepping.len() > 1 {
+        let steps_now =
+            |p: &Part| p.lost_rows.is_none() && !lost_servers.contains(&p.server.endpoint);
+        if self.parts.iter().filter(|p| steps_now(p)).count() > 1 {
             std::thread::scope(|scope| {
-                for part in stepping.drain(..) {
+                for part in self.parts.iter_mut().filter(|p| steps_now(p)) {
                     scope.spawn(move || {
                         let rows = part.rows();
                         let answer = part
@@ -698,7 +701,7 @@ impl VecEnv for FailoverVecEnv {
         while p < self.parts.len() {
             if self.parts[p].lost_rows.is_none()
                 && self.parts[p].stepped.is_none()
-                && self.lost_servers.contains(&self.parts[p].server.endpoint)
+                && self.on_lost_server(p)
             {
                 self.fail_over(p, lost_earlier(), false)?;
                 continue;
@@ -744,7 +747,7 @@ impl QueryVecEnv for FailoverVecEnv {
         let mut all = Vec::with_capacity(self.num_envs);
         let mut p = 0;
         while p < self.parts.len() {
-            if self.lost_servers.contains(&self.parts[p].server.endpoint) {
+            if self.on_lost_server(p) {
                 self.fail_over(p, lost_earlier(), false)?;
                 continue;
             }
@@ -787,7 +790,7 @@ impl QueryVecEnv for FailoverVecEnv {
         hardline_envs::check_each(self.num_envs, plans.len(), outs.len())?;
         let mut p = 0;
         while p < self.parts.len() {
-            if self.lost_servers.contains(&self.parts[p].server.endpoint) {
+            if self.on_lost_server(p) {
                 self.fail_over(p, lost_earlier(), false)?;
                 continue;
             }

@@ -59,3 +59,19 @@ impl Server {
 pub fn action(t: usize, i: usize) -> f32 {
     (((t * 7 + i * 13) % 17) as f32 / 4.0) - 2.0
 }
+
+/// The server's live instances, the `hardline_live_instances` gauge of `/metrics` at `http`.
+pub fn live_instances(http: SocketAddr) -> u64 {
+    let body = HttpClient::connect(http)
+        .expect("connect http")
+        .request("GET", "/metrics", b"")
+        .expect("GET /metrics")
+        .body;
+    String::from_utf8_lossy(&body)
+        .lines()
+        .find_map(|l| l.strip_prefix("hardline_live_instances "))
+        .expect("hardline_live_instances in /metrics")
+        .trim()
+        .parse()
+        .expect("a count")
+}

@@ -10,10 +10,10 @@ use std::process::Command;
 use std::time::Duration;
 
 use hardline_client::discovery::{resolve_servers, SystemResolver};
-use hardline_client::http::HttpClient;
 use hardline_client::{BlockingClient, ConnectOptions, RemoteVecEnv};
 use hardline_envs::{Batch, ConcatVecEnv, QueryVecEnv, Registry, VecEnv};
 use hardline_server::ServerProcess;
+use hardline_tests::live_instances;
 use serde_json::json;
 
 const SERVER: &str = env!("CARGO_BIN_EXE_hardline-test-server");
@@ -21,21 +21,6 @@ const HEALTH: &str = env!("CARGO_BIN_EXE_hardline-test-health");
 
 fn start_on(ip: IpAddr, port: u16) -> ServerProcess {
     ServerProcess::start_on(Path::new(SERVER), ip, port, &[]).expect("start env-server")
-}
-
-fn live_instances(server: &ServerProcess) -> u64 {
-    let body = HttpClient::connect(server.http)
-        .expect("connect http")
-        .request("GET", "/metrics", b"")
-        .expect("GET /metrics")
-        .body;
-    String::from_utf8_lossy(&body)
-        .lines()
-        .find_map(|l| l.strip_prefix("hardline_live_instances "))
-        .expect("hardline_live_instances in /metrics")
-        .trim()
-        .parse()
-        .expect("a count")
 }
 
 /// `steps` steps of a deterministic action sequence from a reset seeded 7; every observation
@@ -79,7 +64,7 @@ fn one_name_spreads_instances_over_every_server_behind_it() {
     assert_eq!(parts.len(), 2);
     assert_eq!(parts[0].handle().num_envs, 3);
     assert_eq!(parts[1].handle().num_envs, 2);
-    assert_eq!((live_instances(&a), live_instances(&b)), (3, 2));
+    assert_eq!((live_instances(a.http), live_instances(b.http)), (3, 2));
 
     // The five instances across both servers are the five of one in-process VecEnv.
     let mut remote = ConcatVecEnv::new(
@@ -94,7 +79,7 @@ fn one_name_spreads_instances_over_every_server_behind_it() {
         .unwrap();
     assert_eq!(trajectory(&mut remote, 60), trajectory(&mut local, 60));
     drop(remote);
-    assert_eq!((live_instances(&a), live_instances(&b)), (0, 0));
+    assert_eq!((live_instances(a.http), live_instances(b.http)), (0, 0));
 
     // A name with an address where nothing serves fails, naming the address and the name.
     let with_dead_pod = |_: &str, _: u16| {
@@ -153,7 +138,7 @@ fn localhost_resolves_through_the_system_resolver_to_every_server() {
     .unwrap();
     assert_eq!(parts.len(), running.len());
     for server in &running {
-        assert_eq!(live_instances(server), 2, "{}", server.grpc);
+        assert_eq!(live_instances(server.http), 2, "{}", server.grpc);
     }
     // One client given the name connects to the first address that answers.
     let mut client = BlockingClient::connect(&target).unwrap();

@@ -15,10 +15,10 @@ use hardline_algos::config::OnPolicyConfig;
 use hardline_algos::train::Trainer;
 use hardline_algos::{Config, Constraint};
 use hardline_client::discovery::SystemResolver;
-use hardline_client::http::HttpClient;
 use hardline_client::{BlockingClient, ConnectOptions, FailoverOptions, FailoverVecEnv};
 use hardline_envs::{Batch, EnvError, QueryVecEnv, Registry, VecEnv};
 use hardline_server::ServerProcess;
+use hardline_tests::live_instances;
 use serde_json::json;
 
 const SERVER: &str = env!("CARGO_BIN_EXE_hardline-test-server");
@@ -53,21 +53,6 @@ fn failover_env(
         options,
     )
     .expect("make the spread")
-}
-
-fn live_instances(http: std::net::SocketAddr) -> u64 {
-    let body = HttpClient::connect(http)
-        .expect("connect http")
-        .request("GET", "/metrics", b"")
-        .expect("GET /metrics")
-        .body;
-    String::from_utf8_lossy(&body)
-        .lines()
-        .find_map(|l| l.strip_prefix("hardline_live_instances "))
-        .expect("hardline_live_instances in /metrics")
-        .trim()
-        .parse()
-        .expect("a count")
 }
 
 /// A deterministic action of instance `i` at step `t` (hazard-point's 2-d box).
@@ -640,8 +625,13 @@ fn a_drain_delay_reports_not_serving_refuses_make_and_keeps_serving_handles() {
         .status()
         .unwrap()
         .success());
-    std::thread::sleep(Duration::from_millis(300));
-    let (code, said) = health(&url);
+    // The signal is handled asynchronously: ask until the answer changes (well inside the delay).
+    let (code, said) = loop {
+        let (code, said) = health(&url);
+        if code != 0 || signalled.elapsed() > Duration::from_millis(2000) {
+            break (code, said);
+        }
+    };
     assert!(
         code == 1 && said.contains("NOT_SERVING"),
         "while draining: {said}"

@@ -1,7 +1,7 @@
 //! Every kind of bad request gets its status code and changes nothing.
 
 use hardline_client::BlockingClient;
-use hardline_tests::Server;
+use hardline_tests::{live_instances, Server};
 use serde_json::json;
 use tonic::Code;
 
@@ -378,18 +378,6 @@ fn health_and_reflection_answer_beside_the_service() {
     });
 }
 
-/// `hardline_live_instances` from `/metrics`.
-fn live_instances(server: &Server) -> u64 {
-    let r = server.http().request("GET", "/metrics", b"").unwrap();
-    let text = String::from_utf8(r.body.to_vec()).unwrap();
-    text.lines()
-        .find_map(|l| l.strip_prefix("hardline_live_instances "))
-        .expect("the gauge is exported")
-        .trim()
-        .parse()
-        .unwrap()
-}
-
 #[test]
 fn make_over_the_instance_memory_limit_is_refused_and_changes_nothing() {
     // 1 MiB: the default ACT config (2 cars) fits; 1,000 cars do not.
@@ -406,7 +394,7 @@ fn make_over_the_instance_memory_limit_is_refused_and_changes_nothing() {
     assert_eq!(info["limits"]["max_instance_bytes"], 1 << 20);
     assert_eq!(info["limits"]["call_timeout_ms"], 30_000);
     let a = c.make(ACT, &json!({}), 3, None).unwrap();
-    let before = live_instances(&server);
+    let before = live_instances(server.http);
     assert_eq!(before, 3);
     let e = c
         .make(ACT, &json!({"n_objects": 1000}), 4, None)
@@ -416,7 +404,7 @@ fn make_over_the_instance_memory_limit_is_refused_and_changes_nothing() {
         e.message.contains("--max-instance-bytes") && e.message.contains("1048576"),
         "the refusal names the flag and the limit: {e}"
     );
-    assert_eq!(live_instances(&server), before, "nothing was kept");
+    assert_eq!(live_instances(server.http), before, "nothing was kept");
     // HTTP says the same, as 413 with the gRPC code.
     let r = server
         .http()
@@ -429,14 +417,14 @@ fn make_over_the_instance_memory_limit_is_refused_and_changes_nothing() {
         )
         .unwrap();
     assert_eq!(r.json()["code"].as_str(), Some("RESOURCE_EXHAUSTED"));
-    assert_eq!(live_instances(&server), before);
+    assert_eq!(live_instances(server.http), before);
     // The server goes on: a good Make works and the first handle still steps.
     let b = c.make(ACT, &json!({"n_objects": 10}), 2, None).unwrap();
-    assert_eq!(live_instances(&server), before + 2);
+    assert_eq!(live_instances(server.http), before + 2);
     c.reset(&a.id, Some(1)).unwrap();
     c.step(&a.id, &[0.0; 3], 3).unwrap();
     c.close(&b.id).unwrap();
-    assert_eq!(live_instances(&server), before);
+    assert_eq!(live_instances(server.http), before);
 }
 
 #[test]
