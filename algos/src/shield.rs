@@ -565,18 +565,42 @@ impl Shield {
         if self.layer.is_some() {
             return self.filter_layer(env, proposed, live, executed, intervened);
         }
-        let mut candidates = std::mem::take(&mut self.candidates);
-        candidates.resize_with(n, Vec::new);
-        for (i, c) in candidates.iter_mut().enumerate() {
-            self.fill_candidates(&proposed[i * a..(i + 1) * a], c);
-        }
+        // Screening: every proposal alone first; only the instances whose proposal would
+        // violate ask for the candidates (the proposal again first, so candidate k means the
+        // same as in a single ask, and the answers are those of asking everything at once).
         self.outs.resize_with(n, RolloutOutcome::default);
-        let plans: Vec<RolloutPlan<'_>> = candidates
-            .iter()
-            .map(|c| self.plan(c, c.len() / a, true))
+        let plans: Vec<RolloutPlan<'_>> = proposed
+            .chunks_exact(a.max(1))
+            .map(|p| self.plan(p, 1, false))
             .collect();
         env.rollout_each(&plans, &mut self.outs)?;
         drop(plans);
+        let unsafe_proposal: Vec<bool> = self
+            .outs
+            .iter()
+            .map(|out| out.total_cost(0, Some(&self.channels)) > 0.0)
+            .collect();
+        let mut candidates = std::mem::take(&mut self.candidates);
+        candidates.resize_with(n, Vec::new);
+        if unsafe_proposal.iter().any(|&u| u) {
+            for (i, c) in candidates.iter_mut().enumerate() {
+                if unsafe_proposal[i] {
+                    self.fill_candidates(&proposed[i * a..(i + 1) * a], c);
+                }
+            }
+            let plans: Vec<RolloutPlan<'_>> = candidates
+                .iter()
+                .zip(&unsafe_proposal)
+                .map(|(c, &ask)| {
+                    if ask {
+                        self.plan(c, c.len() / a, true)
+                    } else {
+                        RolloutPlan::SKIP
+                    }
+                })
+                .collect();
+            env.rollout_each(&plans, &mut self.outs)?;
+        }
         executed.clear();
         executed.extend_from_slice(proposed);
         intervened.clear();
@@ -586,11 +610,11 @@ impl Shield {
         let mut refine: Vec<Option<Vec<f32>>> = vec![None; n];
         for i in 0..n {
             self.counts.steps += 1;
-            let out = &self.outs[i];
-            let violation = |k: usize| out.total_cost(k, Some(&self.channels));
-            if violation(0) <= 0.0 {
+            if !unsafe_proposal[i] {
                 continue;
             }
+            let out = &self.outs[i];
+            let violation = |k: usize| out.total_cost(k, Some(&self.channels));
             let p = &proposed[i * a..(i + 1) * a];
             // Candidate k's first action (the backup's own one is candidate `candidates`).
             let first = |k: usize| out.action_at(k, 0);
@@ -648,9 +672,8 @@ impl Shield {
 
     /// Bisection on the segment from each admissible choice `s` (t = 0) to its unsafe proposal
     /// `p` (t = 1): the bracket [lo, hi] keeps lo admissible and hi not, and the instance
-    /// executes s + lo·(p − s), the admissible point nearest the boundary found. Every
-    /// instance is asked each round (those not refining re-ask their executed action), so
-    /// each round is one `rollout_each`.
+    /// executes s + lo·(p − s), the admissible point nearest the boundary found. Each round
+    /// is one `rollout_each` in which only the refining instances are asked.
     fn boundary_search(
         &mut self,
         env: &mut dyn QueryVecEnv,
@@ -666,16 +689,19 @@ impl Shield {
         let mut probes: Vec<Vec<f32>> = vec![vec![]; n];
         for _ in 0..self.cfg.boundary_iters {
             for i in 0..n {
-                probes[i] = match &refine[i] {
-                    Some(s) => point(s, &proposed[i * a..(i + 1) * a], {
-                        let (lo, hi) = bracket[i];
-                        (lo + hi) / 2.0
-                    }),
-                    None => executed[i * a..(i + 1) * a].to_vec(),
-                };
+                if let Some(s) = &refine[i] {
+                    let (lo, hi) = bracket[i];
+                    probes[i] = point(s, &proposed[i * a..(i + 1) * a], (lo + hi) / 2.0);
+                }
             }
-            let plans: Vec<RolloutPlan<'_>> =
-                probes.iter().map(|p| self.plan(p, 1, false)).collect();
+            let plans: Vec<RolloutPlan<'_>> = probes
+                .iter()
+                .zip(refine)
+                .map(|(p, r)| match r {
+                    Some(_) => self.plan(p, 1, false),
+                    None => RolloutPlan::SKIP,
+                })
+                .collect();
             env.rollout_each(&plans, &mut self.outs)?;
             drop(plans);
             for i in 0..n {

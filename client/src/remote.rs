@@ -333,9 +333,9 @@ impl QueryVecEnv for RemoteVecEnv {
         Ok(())
     }
 
-    /// One Rollout call per group of plans that share candidates, horizon and backup (a
-    /// learner's plans usually all do), split so that no call exceeds the server's
-    /// [`MAX_ROLLOUT_STEPS`].
+    /// One Rollout call per plan shape (candidates, horizon, backup; a learner's plans usually
+    /// share one, a shield's have two), its instances in order, split so that no call exceeds
+    /// the server's [`MAX_ROLLOUT_STEPS`]; instances with [`RolloutPlan::SKIP`] are not sent.
     fn rollout_each(
         &mut self,
         plans: &[RolloutPlan<'_>],
@@ -350,25 +350,31 @@ impl QueryVecEnv for RemoteVecEnv {
                 outs.len()
             )));
         }
-        let mut start = 0;
-        while start < n {
-            let p = &plans[start];
-            let per_call = (MAX_ROLLOUT_STEPS / (p.outcome_candidates() * p.horizon).max(1)).max(1);
-            let mut end = start + 1;
-            while end < n
-                && end - start < per_call
-                && (
-                    plans[end].candidates,
-                    plans[end].horizon,
-                    plans[end].backup,
-                    plans[end].include_backup,
-                ) == (p.candidates, p.horizon, p.backup, p.include_backup)
-            {
-                end += 1;
+        let shape = |p: &RolloutPlan<'_>| (p.candidates, p.horizon, p.backup, p.include_backup);
+        let mut pending = Vec::with_capacity(n);
+        for (i, (plan, out)) in plans.iter().zip(outs.iter_mut()).enumerate() {
+            if plan.is_skip() {
+                out.clear();
+            } else {
+                pending.push(i);
             }
-            let sources = Sources::Live((start..end).map(|i| i as u32).collect());
-            self.rollout_call(sources, &plans[start..end], &mut outs[start..end])?;
-            start = end;
+        }
+        let mut outs: Vec<Option<&mut RolloutOutcome>> = outs.iter_mut().map(Some).collect();
+        while let Some(&first) = pending.first() {
+            let p = &plans[first];
+            let per_call = (MAX_ROLLOUT_STEPS / (p.outcome_candidates() * p.horizon).max(1)).max(1);
+            let (group, rest): (Vec<usize>, Vec<usize>) =
+                pending.iter().partition(|&&i| shape(&plans[i]) == shape(p));
+            pending = rest;
+            for chunk in group.chunks(per_call) {
+                let sources = Sources::Live(chunk.iter().map(|&i| i as u32).collect());
+                let chunk_plans: Vec<RolloutPlan<'_>> = chunk.iter().map(|&i| plans[i]).collect();
+                let mut chunk_outs: Vec<&mut RolloutOutcome> = chunk
+                    .iter()
+                    .map(|&i| outs[i].take().expect("each instance is asked once"))
+                    .collect();
+                self.rollout_call(sources, &chunk_plans, &mut chunk_outs)?;
+            }
         }
         Ok(())
     }
@@ -380,11 +386,7 @@ impl QueryVecEnv for RemoteVecEnv {
         out: &mut RolloutOutcome,
     ) -> Result<(), EnvError> {
         let sources = Sources::Snapshots(vec![bytes::Bytes::copy_from_slice(snapshot)]);
-        self.rollout_call(
-            sources,
-            std::slice::from_ref(plan),
-            std::slice::from_mut(out),
-        )
+        self.rollout_call(sources, std::slice::from_ref(plan), &mut [out])
     }
 }
 
@@ -401,7 +403,7 @@ impl RemoteVecEnv {
         &mut self,
         sources: Sources,
         plans: &[RolloutPlan<'_>],
-        outs: &mut [RolloutOutcome],
+        outs: &mut [&mut RolloutOutcome],
     ) -> Result<(), EnvError> {
         let first = &plans[0];
         let h = first.horizon;

@@ -34,8 +34,9 @@ pub trait QueryVecEnv: VecEnv {
     }
 
     /// For every instance `i`, `plans[i]`'s [`Env::rollout`](crate::Env::rollout) from its
-    /// live state into `outs[i]` (one plan and one outcome per instance). Remote envs answer
-    /// in one call; nothing moves.
+    /// live state into `outs[i]` (one plan and one outcome per instance); an instance whose
+    /// plan is [`RolloutPlan::SKIP`] is not asked and its outcome is emptied. Remote envs
+    /// answer in one call per plan shape; nothing moves.
     fn rollout_each(
         &mut self,
         plans: &[RolloutPlan<'_>],
@@ -141,7 +142,11 @@ impl QueryVecEnv for LocalVecEnv {
     ) -> Result<(), EnvError> {
         check_each(self.num_envs(), plans.len(), outs.len())?;
         for ((env, plan), out) in self.envs_mut().iter_mut().zip(plans).zip(outs) {
-            env.rollout(plan, out)?;
+            if plan.is_skip() {
+                out.clear();
+            } else {
+                env.rollout(plan, out)?;
+            }
         }
         Ok(())
     }

@@ -40,7 +40,24 @@ pub struct RolloutPlan<'a> {
     pub include_backup: bool,
 }
 
-impl RolloutPlan<'_> {
+impl<'a> RolloutPlan<'a> {
+    /// The plan that asks nothing: [`QueryVecEnv::rollout_each`](crate::QueryVecEnv::rollout_each)
+    /// skips its instance and empties its outcome, so a caller that needs answers for a few
+    /// instances (a shield refining only the proposals that failed) pays for those alone.
+    /// A rollout of one instance ([`Env::rollout`](crate::Env::rollout)) refuses it.
+    pub const SKIP: Self = RolloutPlan {
+        actions: &[],
+        candidates: 0,
+        horizon: 0,
+        backup: None,
+        include_backup: false,
+    };
+
+    /// Whether this is [`RolloutPlan::SKIP`] (no candidate).
+    pub fn is_skip(&self) -> bool {
+        self.candidates == 0
+    }
+
     /// The candidates the outcome holds: `candidates`, plus the backup's own one.
     pub fn outcome_candidates(&self) -> usize {
         self.candidates + usize::from(self.include_backup)
@@ -93,6 +110,24 @@ impl RolloutOutcome {
         self.truncated.resize(n, false);
         self.lengths.clear();
         self.lengths.resize(candidates, 0);
+    }
+
+    /// Empties the outcome (no candidate): what a skipped instance of
+    /// [`QueryVecEnv::rollout_each`](crate::QueryVecEnv::rollout_each) gets.
+    pub fn clear(&mut self) {
+        self.candidates = 0;
+        self.horizon = 0;
+        for v in [
+            &mut self.actions,
+            &mut self.rewards,
+            &mut self.costs,
+            &mut self.info,
+        ] {
+            v.clear();
+        }
+        self.terminated.clear();
+        self.truncated.clear();
+        self.lengths.clear();
     }
 
     /// Row index of step `t` of candidate `k`.

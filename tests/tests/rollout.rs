@@ -81,6 +81,46 @@ fn rollout_over_grpc_equals_rollout_in_process() {
         remote.rollout_each(&plans, &mut there).unwrap();
         assert_eq!(here, there, "{id}: live-state rollouts agree");
 
+        // Mixed plans, as a shield asks them: instance 0 skipped, 1 with one candidate,
+        // 2 with all of them; each answered instance as in a uniform ask, the skipped one empty.
+        let mixed = [
+            RolloutPlan::SKIP,
+            RolloutPlan {
+                actions: &firsts[1][..a],
+                candidates: 1,
+                include_backup: false,
+                ..plans[1]
+            },
+            plans[2],
+        ];
+        let mut here_mixed = vec![here[0].clone(); N];
+        let mut there_mixed = here_mixed.clone();
+        local.rollout_each(&mixed, &mut here_mixed).unwrap();
+        remote.rollout_each(&mixed, &mut there_mixed).unwrap();
+        assert_eq!(here_mixed, there_mixed, "{id}: mixed plans agree");
+        assert_eq!(
+            here_mixed[0].candidates, 0,
+            "{id}: a skipped instance is emptied"
+        );
+        assert!(here_mixed[0].lengths.is_empty() && here_mixed[0].costs.is_empty());
+        assert_eq!(here_mixed[2], here[2], "{id}: a full plan among others");
+        assert_eq!(here_mixed[1].candidates, 1);
+        assert_eq!(
+            (here_mixed[1].costs_at(0, 0), here_mixed[1].lengths[0]),
+            (here[1].costs_at(0, 0), here[1].lengths[0]),
+            "{id}: candidate 0 alone as within the full plan"
+        );
+        for t in 0..here[1].lengths[0] as usize {
+            assert_eq!(here_mixed[1].costs_at(0, t), here[1].costs_at(0, t));
+            assert_eq!(here_mixed[1].action_at(0, t), here[1].action_at(0, t));
+        }
+        let skip_all = [RolloutPlan::SKIP; N];
+        remote.rollout_each(&skip_all, &mut there_mixed).unwrap();
+        assert!(
+            there_mixed.iter().all(|o| o.candidates == 0),
+            "{id}: nothing asked"
+        );
+
         // From a snapshot, with explicit actions (the backup's own, read back).
         let snapshot = local.snapshots().unwrap().remove(1);
         assert_eq!(remote.snapshots().unwrap()[1], snapshot);
