@@ -850,8 +850,12 @@ impl Config {
     }
 }
 
-/// Puts `update`'s keys into `base`, table by table; `env_config` is replaced whole. An
-/// unknown key is an error that names its path and lists the keys of its table.
+/// The tables whose keys are the caller's, not the config's (an env's config, info keys):
+/// [`merge`] replaces them whole.
+const FREE_TABLES: [&str; 2] = ["env_config", "shield.info_min"];
+
+/// Puts `update`'s keys into `base`, table by table; the [`FREE_TABLES`] are replaced whole.
+/// An unknown key is an error that names its path and lists the keys of its table.
 pub fn merge(base: &mut Value, update: Value, path: &str) -> crate::Result<()> {
     let Value::Object(keys) = update else {
         anyhow::bail!("{path} must be a table of config keys");
@@ -876,7 +880,7 @@ pub fn merge(base: &mut Value, update: Value, path: &str) -> crate::Result<()> {
                 obj.keys().collect::<Vec<_>>()
             );
         };
-        if slot.is_object() && here != "env_config" {
+        if slot.is_object() && !FREE_TABLES.contains(&here.as_str()) {
             merge(slot, v, &here)?;
         } else {
             *slot = v;
@@ -941,6 +945,16 @@ mod tests {
             e.contains("unknown config key `ppo.clipp`") && e.contains("target_kl"),
             "{e}"
         );
+        // A free table takes the caller's keys, and a later one replaces it whole.
+        std::fs::write(&path, "[shield.info_min]\nmin_hazard_distance = 0.05\n").unwrap();
+        let mut value = read_file(&path).unwrap();
+        let cfg: Config = serde_json::from_value(value.clone()).unwrap();
+        assert_eq!(cfg.shield.info_min["min_hazard_distance"], 0.05);
+        let update = serde_json::json!({"shield": {"info_min": {"hazard_distance": 0.5}}});
+        merge(&mut value, update, "").unwrap();
+        let cfg: Config = serde_json::from_value(value).unwrap();
+        assert_eq!(cfg.shield.info_min.len(), 1);
+        assert_eq!(cfg.shield.info_min["hazard_distance"], 0.5);
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

@@ -33,6 +33,8 @@
 //! "Nearest" is measured in the action space's own scale: Box coordinates divided by their
 //! half-range; Discrete indices by their distance to the proposed index.
 
+use std::collections::BTreeMap;
+
 use hardline_envs::{Batch, EnvSpec, QueryVecEnv, RolloutOutcome, RolloutPlan, Space};
 use serde::{Deserialize, Serialize};
 
@@ -101,6 +103,13 @@ pub struct ShieldConfig {
     /// is admissible the shield minimises their violations in this order); empty: the run's
     /// constrained channels (every channel when the run has none).
     pub channels: Vec<String>,
+    /// `one-step` and `lookahead`: info keys that must also stay at or above a floor on every
+    /// step of a candidate's rollout for it to be admissible, e.g. `{ min_hazard_distance =
+    /// 0.05 }` keeps DVML's machine 5 cm from every hazard — a margin, so that a plan the
+    /// boundary search put at the very edge of a constraint leaves room for what the horizon
+    /// does not see. A step below a floor counts as a violation, after the channels', when no
+    /// candidate is admissible. Valid: keys of the env's info, floors finite.
+    pub info_min: BTreeMap<String, f64>,
     /// Subtracted from the reward the learner sees (not the reported return) on every step
     /// where the shield replaced the proposal. Valid: finite, ≥ 0.
     pub intervention_penalty: f64,
@@ -158,6 +167,7 @@ impl Default for ShieldConfig {
             boundary_iters: 10,
             backup: String::new(),
             channels: vec![],
+            info_min: BTreeMap::new(),
             intervention_penalty: 0.0,
             issa_threshold: 0.0,
             issa_select: IssaSelect::MinNorm,
@@ -193,6 +203,11 @@ impl ShieldConfig {
             self.boundary_iters <= 30,
             "shield.boundary_iters must be in 0..=30, got {}",
             self.boundary_iters
+        );
+        anyhow::ensure!(
+            self.info_min.values().all(|f| f.is_finite()),
+            "shield.info_min floors must be finite, got {:?}",
+            self.info_min
         );
         anyhow::ensure!(
             self.intervention_penalty.is_finite() && self.intervention_penalty >= 0.0,
@@ -306,6 +321,8 @@ pub struct Shield {
     cfg: ShieldConfig,
     /// Shielded channel indices.
     channels: Vec<usize>,
+    /// `info_min` resolved: (info index, floor).
+    floors: Vec<(usize, f32)>,
     backup: Option<usize>,
     actions: Actions,
     action_dim: usize,
@@ -349,6 +366,21 @@ impl Shield {
         } else {
             (0..spec.num_costs()).collect()
         };
+        let floors = cfg
+            .info_min
+            .iter()
+            .map(|(key, &floor)| {
+                spec.info_index(key)
+                    .map(|i| (i, floor as f32))
+                    .ok_or_else(|| {
+                        anyhow::anyhow!(
+                            "shield.info_min names `{key}`; {} reports {:?}",
+                            spec.id,
+                            spec.info_keys
+                        )
+                    })
+            })
+            .collect::<Result<_>>()?;
         let backup = match cfg.kind {
             ShieldKind::Lookahead => Some(if cfg.backup.is_empty() {
                 anyhow::ensure!(
@@ -451,6 +483,7 @@ impl Shield {
         Ok(Some(Self {
             cfg: cfg.clone(),
             channels,
+            floors,
             backup,
             actions,
             action_dim: a,
@@ -499,6 +532,25 @@ impl Shield {
                 }
             }
         }
+    }
+
+    /// Candidate `k`'s violation: its cost on the shielded channels over the steps it took,
+    /// plus the steps on which an `info_min` floor was broken. Admissible: 0.
+    fn violation(&self, out: &RolloutOutcome, k: usize) -> f64 {
+        out.total_cost(k, Some(&self.channels)) + self.floor_breaches(out, k)
+    }
+
+    /// The steps of candidate `k` on which some `info_min` floor was broken.
+    fn floor_breaches(&self, out: &RolloutOutcome, k: usize) -> f64 {
+        if self.floors.is_empty() {
+            return 0.0;
+        }
+        (0..out.lengths[k] as usize)
+            .filter(|&t| {
+                let info = out.info_at(k, t);
+                self.floors.iter().any(|&(i, floor)| info[i] < floor)
+            })
+            .count() as f64
     }
 
     /// Distance of `x` from the proposal `p` in the space's own scale.
@@ -578,7 +630,7 @@ impl Shield {
         let unsafe_proposal: Vec<bool> = self
             .outs
             .iter()
-            .map(|out| out.total_cost(0, Some(&self.channels)) > 0.0)
+            .map(|out| self.violation(out, 0) > 0.0)
             .collect();
         let mut candidates = std::mem::take(&mut self.candidates);
         candidates.resize_with(n, Vec::new);
@@ -614,7 +666,7 @@ impl Shield {
                 continue;
             }
             let out = &self.outs[i];
-            let violation = |k: usize| out.total_cost(k, Some(&self.channels));
+            let violation = |k: usize| self.violation(out, k);
             let p = &proposed[i * a..(i + 1) * a];
             // Candidate k's first action (the backup's own one is candidate `candidates`).
             let first = |k: usize| out.action_at(k, 0);
@@ -646,6 +698,7 @@ impl Shield {
                                 .iter()
                                 .map(|&c| out.total_cost(k, Some(&[c])))
                                 .collect();
+                            r.push(self.floor_breaches(out, k));
                             r.push(if Some(k) == backup_own { 0.0 } else { 1.0 });
                             r.push(self.distance(first(k), p));
                             r
@@ -708,7 +761,7 @@ impl Shield {
                 if refine[i].is_some() {
                     let (lo, hi) = bracket[i];
                     let mid = (lo + hi) / 2.0;
-                    let safe = self.outs[i].total_cost(0, Some(&self.channels)) <= 0.0;
+                    let safe = self.violation(&self.outs[i], 0) <= 0.0;
                     bracket[i] = if safe { (mid, hi) } else { (lo, mid) };
                 }
             }
@@ -924,6 +977,76 @@ mod tests {
             hits[0]
         );
         assert_eq!(hits[1], 0, "shielded, it never does");
+    }
+
+    /// `info_min`: with a floor of 0.5 on `hazard_distance` (to the hazard's centre; its
+    /// radius is 0.4), the same driver behind the lookahead keeps 0.1 from the hazard's edge
+    /// (the floor, not just the channel), where without the floor it comes closer; an unknown
+    /// key and a non-finite floor are refused.
+    #[test]
+    fn lookahead_keeps_an_info_floor() {
+        let config = json!({"start_noise": 0.3});
+        let (n, steps) = (4, 600);
+        let mut closest = [f32::INFINITY; 2];
+        for (floor, closest) in [None, Some(0.5)].into_iter().zip(&mut closest) {
+            let mut rng = ChaCha8Rng::seed_from_u64(3);
+            let (mut env, mut batch) = vec_env("hazard-point-v0", &config, n, 1);
+            let spec = env.spec().clone();
+            let d = spec.info_index("hazard_distance").unwrap();
+            let cfg = ShieldConfig {
+                kind: ShieldKind::Lookahead,
+                boundary_iters: 6,
+                info_min: floor
+                    .map(|f| [("hazard_distance".to_string(), f)].into())
+                    .unwrap_or_default(),
+                ..ShieldConfig::default()
+            };
+            let mut s = Shield::new(&cfg, &spec, &[0]).unwrap().unwrap();
+            let (mut executed, mut intervened) = (vec![], vec![]);
+            for _ in 0..steps {
+                let proposal: Vec<f32> = (0..n)
+                    .flat_map(|_| {
+                        [
+                            rng.random_range(0.3..1.0f32),
+                            rng.random_range(-0.3..0.3f32),
+                        ]
+                    })
+                    .collect();
+                s.filter(&mut env, &proposal, &batch, &mut executed, &mut intervened)
+                    .unwrap();
+                env.step(&executed, &mut batch).unwrap();
+                for i in 0..n {
+                    *closest = closest.min(batch.info[i * spec.num_info() + d]);
+                }
+            }
+        }
+        assert!(
+            closest[0] < 0.5,
+            "without the floor it comes closer than 0.5 ({})",
+            closest[0]
+        );
+        assert!(
+            closest[1] >= 0.5 - 1e-6,
+            "with the floor it keeps 0.5 ({})",
+            closest[1]
+        );
+        let spec = Registry::builtin()
+            .make("hazard-point-v0", &Value::Null)
+            .unwrap()
+            .spec()
+            .clone();
+        for (key, floor, says) in [
+            ("no_such_key", 0.1, "shield.info_min names `no_such_key`"),
+            ("hazard_distance", f64::NAN, "floors must be finite"),
+        ] {
+            let cfg = ShieldConfig {
+                kind: ShieldKind::Lookahead,
+                info_min: [(key.to_string(), floor)].into(),
+                ..ShieldConfig::default()
+            };
+            let e = Shield::new(&cfg, &spec, &[0]).err().unwrap().to_string();
+            assert!(e.contains(says), "{e}");
+        }
     }
 
     fn issa_shield(spec: &EnvSpec, select: IssaSelect) -> Shield {

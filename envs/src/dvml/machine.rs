@@ -509,6 +509,20 @@ impl Machine {
         node_accels(p, &self.s)
     }
 
+    /// The set-points (in [−1, 1]) at which both wheel PIDs give zero torque at standstill,
+    /// kp·s·w_max + ki·∫e = 0: the `stop` backup. Commanding them brakes as hard as the ramp
+    /// and the torque limit allow and then holds the machine at rest. Plain zero set-points
+    /// leave the integrators charged with the ramp's tracking error, which creeps a stopped
+    /// machine on at 1–2 cm/s for several seconds (the PI loop's slow mode, kp/ki = 2 s) —
+    /// a stop that no finite look-ahead can certify.
+    pub fn hold_setpoints(&self, p: &Params) -> [f64; 2] {
+        if p.kp <= 0.0 {
+            return [0.0; 2];
+        }
+        self.integ
+            .map(|i| (-(p.ki / p.kp) * i / p.wheel_max).clamp(-1.0, 1.0))
+    }
+
     /// One PID update of both wheels towards the set-points (rad/s); returns the torques.
     fn pid(&mut self, p: &Params, set: [f64; 2]) -> [f64; 2] {
         let wheel = self.wheel_speeds(p);

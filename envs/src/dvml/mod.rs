@@ -556,14 +556,17 @@ impl Env for DvmlEnv {
         Ok(())
     }
 
-    /// `stop`: both wheel set-points 0, so the wheel PIDs brake as hard as their torque
-    /// limit lets them.
+    /// `stop`: the set-points that brake as hard as the ramp and the torque limits allow and
+    /// then hold the machine at rest ([`Machine::hold_setpoints`]:
+    /// zero set-points corrected for the PID integrators, so the machine does not creep on).
     fn backup_action(&self, backup: usize, action: &mut [f32]) -> Result<(), EnvError> {
-        if backup != 0 {
-            return Err(rollout::no_backup(&self.spec, backup));
-        }
-        action.fill(0.0);
-        Ok(())
+        stop_action(
+            &self.spec,
+            &self.params,
+            &self.state.machine,
+            backup,
+            action,
+        )
     }
 
     fn rollout(
@@ -721,6 +724,24 @@ impl Fork for DvmlFork<'_> {
         })
     }
     fn backup_fork(&self, backup: usize, action: &mut [f32]) -> Result<(), EnvError> {
-        self.env.backup_action(backup, action)
+        let e = self.env;
+        stop_action(&e.spec, &e.params, &self.state.machine, backup, action)
     }
+}
+
+/// The `stop` backup's action at `machine`'s state (the only backup DVML has).
+fn stop_action(
+    spec: &EnvSpec,
+    params: &Params,
+    machine: &Machine,
+    backup: usize,
+    action: &mut [f32],
+) -> Result<(), EnvError> {
+    if backup != 0 {
+        return Err(rollout::no_backup(spec, backup));
+    }
+    for (a, s) in action.iter_mut().zip(machine.hold_setpoints(params)) {
+        *a = s as f32;
+    }
+    Ok(())
 }

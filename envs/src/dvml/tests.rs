@@ -1301,3 +1301,44 @@ fn restore_refuses_non_finite_or_out_of_range_states_and_keeps_the_state() {
         assert_eq!(e.render(64, 64).unwrap().width, 64);
     }
 }
+
+/// The `stop` backup brings the machine from top speed to rest and holds it there, where
+/// zero set-points leave it creeping on (the PID integrators' charge from the ramp): after
+/// 2 s full ahead and 4 s of braking, `stop` has moved the footprint centre less than 1 mm in
+/// the last 1.5 s (0.09 mm when written), zero set-points more than 3 mm (5.2 mm). A
+/// look-ahead shield can only certify a stop that stays stopped.
+#[test]
+fn the_stop_backup_holds_the_machine_where_zero_setpoints_creep() {
+    let creep = |hold: bool| {
+        let mut e = open(json!({"hazards_num": 0}));
+        let mut b = Buffers::new(&e);
+        e.reset(Some(2), b.out()).unwrap();
+        for _ in 0..20 {
+            e.step(&[1.0, 1.0], b.out()).unwrap();
+        }
+        let mut a = [0.0f32; 2];
+        let at = |b: &Buffers| (b.info("x") as f64, b.info("y") as f64);
+        let mut before = at(&b);
+        for t in 0..40 {
+            if hold {
+                e.backup_action(0, &mut a).unwrap();
+            }
+            if t == 25 {
+                before = at(&b);
+            }
+            e.step(&a, b.out()).unwrap();
+        }
+        let after = at(&b);
+        (
+            (after.0 - before.0).hypot(after.1 - before.1),
+            b.info("speed"),
+        )
+    };
+    let (held, held_speed) = creep(true);
+    let (crept, _) = creep(false);
+    assert!(
+        held < 1e-3 && held_speed < 1e-3,
+        "stop moved {held} m in its 4th second (speed {held_speed})"
+    );
+    assert!(crept > 3e-3, "zero set-points crept only {crept} m");
+}
