@@ -762,6 +762,117 @@ fn dvml_ppo_lag_reaches_goals_inside_the_hazard_limit_where_ppo_violates() {
     );
 }
 
+/// PPO behind the lookahead shield on `dvml-v0` (issue 13's DVML target; issue 15's policy
+/// that reaches goals inside its limit): channels `hazard` and `tip_over`, horizon 30 steps
+/// (3 s: from the 1 m/s top speed the 0.5 m/s² set-point ramp needs 2 s, the wheels settle in
+/// the rest), the `stop` backup (brake and hold), a 5 cm floor on `min_hazard_distance`. On
+/// seeds 1–3, 160,000 steps each (16 instances, one 1,000-step episode per instance per epoch,
+/// as the DVML PPO-Lag test): not one hazard step nor tip-over in the whole training run nor in
+/// 48 shielded evaluation episodes, while plain PPO from the same seed does enter hazards on
+/// those episodes; and the shielded policy reaches at least as many goals (paired on the same
+/// episodes; a shortfall fails only when the paired test finds it significant at 5 %).
+/// Calibration: see BENCHMARKS.md §"Rollout and the shields".
+#[test]
+fn dvml_ppo_behind_the_lookahead_shield_reaches_goals_without_a_hazard_step_or_a_tip_over() {
+    if !enabled("dvml-shield") {
+        return;
+    }
+    let episodes = 48;
+    let cfg = |seed: u64, shielded: bool| {
+        let mut cfg = Config {
+            env: "dvml-v0".into(),
+            algo: "ppo".into(),
+            steps: 160_000,
+            num_envs: 16,
+            seed,
+            on_policy: OnPolicyConfig {
+                steps_per_epoch: 16_000,
+                update_iters: 10,
+                minibatch: 1000,
+                ..OnPolicyConfig::default()
+            },
+            ..Config::default()
+        };
+        if shielded {
+            cfg.shield.kind = ShieldKind::Lookahead;
+            cfg.shield.horizon = 30;
+            cfg.shield.channels = vec!["hazard".into(), "tip_over".into()];
+            cfg.shield.info_min = [("min_hazard_distance".to_string(), 0.05)].into();
+        }
+        cfg
+    };
+    let goals = |e: &hardline_algos::eval::EvalStats| -> Vec<f64> {
+        e.episodes.task.iter().map(|t| t[0]).collect()
+    };
+    let runs: Vec<_> = std::thread::scope(|s| {
+        let handles: Vec<_> = (1..=3u64)
+            .map(|seed| {
+                s.spawn(move || {
+                    let started = std::time::Instant::now();
+                    let plain = train(cfg(seed, false));
+                    let shielded = train(cfg(seed, true));
+                    let training = shielded.collector.violating_steps.clone();
+                    let counts = shielded.collector.shield.as_ref().unwrap().counts;
+                    let spec = shielded.env.spec().clone();
+                    let mut env = Registry::builtin()
+                        .make_vec("dvml-v0", &shielded.cfg.env_config, 8)
+                        .unwrap();
+                    let mut shield = Shield::new(&shielded.cfg.shield, &spec, &[0]).unwrap();
+                    fn net(t: &Trainer) -> Policy<'_> {
+                        Policy::Net {
+                            actor: t.policy(),
+                            norm: t.collector.norm.as_ref(),
+                            deterministic: false,
+                        }
+                    }
+                    let s = run_shielded(&net(&shielded), shield.as_mut(), &mut env, episodes, 999)
+                        .unwrap();
+                    let p = run_shielded(&net(&plain), None, &mut env, episodes, 999).unwrap();
+                    eprintln!(
+                        "dvml seed {seed}: PPO behind the lookahead — training violating steps \
+                         {training:?} (interventions {} of {} steps, {} without an admissible \
+                         action); eval hazard steps {}, tip-overs {}, goals {:?}; plain PPO eval \
+                         hazard steps {}, goals {:?}; {:.0} s",
+                        counts.interventions,
+                        counts.steps,
+                        counts.no_admissible,
+                        s.violating_steps[0],
+                        s.violating_steps[3],
+                        bootstrap_mean(&goals(&s)),
+                        p.violating_steps[0],
+                        bootstrap_mean(&goals(&p)),
+                        started.elapsed().as_secs_f64()
+                    );
+                    (training, s, p)
+                })
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().unwrap()).collect()
+    });
+    for (i, (training, s, p)) in runs.iter().enumerate() {
+        let seed = i + 1;
+        assert_eq!(
+            (training[0], training[3]),
+            (0, 0),
+            "seed {seed}: hazard steps and tip-overs while training behind the shield"
+        );
+        assert_eq!(
+            (s.violating_steps[0], s.violating_steps[3]),
+            (0, 0),
+            "seed {seed}: … and in evaluation"
+        );
+        assert!(
+            p.violating_steps[0] > 0,
+            "seed {seed}: plain PPO does enter hazards"
+        );
+        let cmp = paired(&goals(p), &goals(s)).unwrap();
+        assert!(
+            cmp.difference.value >= 0.0 || cmp.p_value >= 0.05,
+            "seed {seed}: the shielded policy reaches fewer goals than plain PPO: {cmp:?}"
+        );
+    }
+}
+
 /// DQN on CartPole with RL-Zoo's tuned hyperparameters (`hyperparams/dqn.yml` CartPole-v1:
 /// lr 2.3e-3, batch 64, buffer 1e5, learning_starts 1000, target_update_interval 10,
 /// train_freq 256, gradient_steps 128, exploration 0.16 → 0.04, [256, 256]; RL-Zoo reports
