@@ -568,16 +568,33 @@ fn run_config(dir: &std::path::Path) -> anyhow::Result<Config> {
     .with_context(|| format!("parsing {path:?}"))
 }
 
+/// A trained run as its checkpoint holds it.
+struct LoadedRun {
+    cfg: Config,
+    algo: Box<dyn hardline_algos::Algorithm>,
+    norm: Option<hardline_algos::normalize::RunningNorm>,
+    /// The checkpoint's tensors that are not the algorithm's (the normaliser, a safety
+    /// layer's models).
+    extra: hardline_algos::nets::Extra,
+}
+
+impl LoadedRun {
+    fn policy(&self, deterministic: bool) -> Policy<'_> {
+        Policy::Net {
+            actor: self.algo.policy(),
+            norm: self.norm.as_ref(),
+            deterministic,
+        }
+    }
+}
+
 /// A run's algorithm, built as it was trained, with `checkpoint` (default: its latest) loaded
 /// into it, and its observation normaliser.
 fn load_run(
     dir: &std::path::Path,
     checkpoint: Option<&std::path::Path>,
     spec: &hardline_envs::EnvSpec,
-) -> anyhow::Result<(
-    Box<dyn hardline_algos::Algorithm>,
-    Option<hardline_algos::normalize::RunningNorm>,
-)> {
+) -> anyhow::Result<LoadedRun> {
     let cfg = run_config(dir)?;
     let constraints = if hardline_algos::algo::entry(&cfg.algo)?.constrained {
         Constraints::resolve(&cfg.constraints, spec)?
@@ -589,7 +606,42 @@ fn load_run(
         .map(|p| p.to_path_buf())
         .unwrap_or_else(|| dir.join("checkpoint.safetensors"));
     let extra = load_params(algo.params(), &path).with_context(|| format!("loading {path:?}"))?;
-    Ok((algo, norm_from(&extra)?))
+    Ok(LoadedRun {
+        norm: norm_from(&extra)?,
+        cfg,
+        algo,
+        extra,
+    })
+}
+
+/// The shield `cfg` asks for, ready to evaluate `run` behind: a `safety-layer` takes the run's
+/// fitted models from its checkpoint (a run trained before checkpoints held them: fitted
+/// afresh from `seed`, said on stderr). Without a run every channel is shielded.
+fn eval_shield(
+    cfg: &Config,
+    run: Option<&LoadedRun>,
+    env: &mut dyn QueryVecEnv,
+    seed: u64,
+) -> anyhow::Result<Option<Shield>> {
+    let spec = env.spec().clone();
+    let constrained: Vec<usize> = match run {
+        Some(_) => Constraints::resolve(&cfg.constraints, &spec)
+            .map(|c| c.iter().map(|c| c.index).collect())
+            .unwrap_or_default(),
+        None => (0..spec.num_costs()).collect(),
+    };
+    let mut shield = Shield::new(&cfg.shield, &spec, &constrained)?;
+    if let Some(s) = &mut shield {
+        // Each evaluation round resets the env, so fitting a layer here changes nothing.
+        let source = s.prepare(run.map(|r| &r.extra), env, seed)?;
+        if source == hardline_algos::shield::LayerSource::Fitted && run.is_some() {
+            eprintln!(
+                "the run's checkpoint holds no safety layer: fitted a new one (seed {seed}), \
+                 not the one it was trained behind"
+            );
+        }
+    }
+    Ok(shield)
 }
 
 fn compare(args: CompareArgs) -> anyhow::Result<()> {
@@ -625,32 +677,49 @@ fn compare(args: CompareArgs) -> anyhow::Result<()> {
     if args.brake {
         named.push(("brake".into(), Policy::Brake));
     }
-    for (dir, (algo, norm)) in args.runs.iter().zip(&nets) {
-        named.push((
-            dir.display().to_string(),
-            Policy::Net {
-                actor: algo.policy(),
-                norm: norm.as_ref(),
-                deterministic: args.deterministic,
-            },
-        ));
+    for (dir, run) in args.runs.iter().zip(&nets) {
+        named.push((dir.display().to_string(), run.policy(args.deterministic)));
     }
-    let mut all = vec![];
-    for (name, policy) in &named {
-        eprintln!("evaluating {name} on {} episodes", args.episodes);
-        all.push(hardline_algos::eval::run(
+    // Each run behind the shield it was trained behind (train with the shield you deploy);
+    // the braking baseline without one.
+    let runs: Vec<Option<&LoadedRun>> = (0..usize::from(args.brake))
+        .map(|_| None)
+        .chain(nets.iter().map(Some))
+        .collect();
+    let (mut all, mut shields) = (vec![], vec![]);
+    for ((name, policy), run) in named.iter().zip(&runs) {
+        let mut shield = match run {
+            Some(r) => eval_shield(&r.cfg, Some(r), env.as_mut(), args.seed)?,
+            None => None,
+        };
+        eprintln!(
+            "evaluating {name} on {} episodes{}",
+            args.episodes,
+            match &shield {
+                Some(s) => format!(
+                    " behind its {} shield",
+                    serde_json::to_value(s.config().kind)?
+                ),
+                None => String::new(),
+            }
+        );
+        all.push(hardline_algos::eval::run_shielded(
             policy,
+            shield.as_mut(),
             env.as_mut(),
             args.episodes,
             args.seed,
         )?);
+        shields.push(shield.map(|s| s.config().kind));
     }
     let reports: Vec<_> = named
         .iter()
         .zip(&all)
-        .map(|((name, _), s)| {
+        .zip(&shields)
+        .map(|(((name, _), s), kind)| {
             let mut r = s.report(&spec);
             r["policy"] = name.clone().into();
+            r["shield"] = serde_json::to_value(kind.unwrap_or_default()).unwrap_or_default();
             r
         })
         .collect();
@@ -713,11 +782,7 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
         loaded = Some(load_run(dir, args.checkpoint.as_deref(), &spec)?);
     }
     let policy = match &loaded {
-        Some((algo, norm)) => Policy::Net {
-            actor: algo.policy(),
-            norm: norm.as_ref(),
-            deterministic: args.deterministic,
-        },
+        Some(run) => run.policy(args.deterministic),
         None => Policy::Brake,
     };
     if let Some(kind) = args.shield {
@@ -736,11 +801,7 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
             .unwrap_or_default(),
         None => (0..spec.num_costs()).collect(),
     };
-    let mut shield = Shield::new(&cfg.shield, &spec, &constrained)?;
-    if let Some(s) = &mut shield {
-        // The safety layer fits its models first (each evaluation round resets the env).
-        s.pretrain(env.as_mut(), args.seed)?;
-    }
+    let mut shield = eval_shield(&cfg, loaded.as_ref(), env.as_mut(), args.seed)?;
     let stats = hardline_algos::eval::run_traced(
         &policy,
         shield.as_mut(),

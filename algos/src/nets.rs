@@ -442,6 +442,10 @@ impl ActorCritic {
 }
 
 /// Writes every parameter of `params`, plus `extra` tensors, to a safetensors file.
+/// Named tensors of a checkpoint that are not an algorithm's parameters (the normaliser, a
+/// safety layer's models), as [`load_params`] returns them.
+pub type Extra = BTreeMap<String, Tensor>;
+
 pub fn save_params(params: &Params, path: &Path, extra: &BTreeMap<String, Tensor>) -> Result<()> {
     let mut all: BTreeMap<String, Tensor> = params
         .iter()

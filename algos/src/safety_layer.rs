@@ -17,6 +17,9 @@
 //! The published model has no a-independent term, but φ's −k·ḋ part changes by k·ḋ(s) even at
 //! a = 0, which it cannot represent; `safety_layer_drift = false` is the paper's model.
 
+use std::collections::BTreeMap;
+
+use candle_core::Tensor;
 use candle_nn::ParamsAdamW;
 use hardline_envs::{Batch, EnvSpec, QueryVecEnv, Space};
 use rand::seq::SliceRandom;
@@ -25,9 +28,12 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use crate::fastnet::{Adam, Dense, FlatParams, Tape};
-use crate::nets::{Mlp, Params};
+use crate::nets::{Mlp, Params, DEVICE};
 use crate::shield::ShieldConfig;
 use crate::Result;
+
+/// The checkpoint tensors' name prefix (`safety_layer.mean`, `safety_layer.<signal>`, …).
+pub const LAYER_PREFIX: &str = "safety_layer.";
 
 /// How well one signal's model fits, measured once after pretraining.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -132,6 +138,60 @@ impl SafetyLayer {
 
     pub fn trained(&self) -> bool {
         self.trained
+    }
+
+    /// The fitted layer as named tensors for a checkpoint ([`Trainer::save`](crate::Trainer::save)):
+    /// each signal's flat parameters and the input standardisation; empty before
+    /// [`SafetyLayer::pretrain`].
+    pub fn tensors(&self) -> Result<BTreeMap<String, Tensor>> {
+        let mut m = BTreeMap::new();
+        if !self.trained {
+            return Ok(m);
+        }
+        let t = |v: &[f32]| Tensor::new(v, &DEVICE);
+        m.insert(format!("{LAYER_PREFIX}mean"), t(&self.mean)?);
+        m.insert(format!("{LAYER_PREFIX}inv_std"), t(&self.inv_std)?);
+        for (i, model) in self.models.iter().enumerate() {
+            m.insert(format!("{LAYER_PREFIX}{}", self.names[i]), t(&model.p)?);
+        }
+        Ok(m)
+    }
+
+    /// Takes the layer [`SafetyLayer::tensors`] saved, so that an evaluation runs behind the
+    /// models the policy was trained behind instead of fitting new ones. `Ok(false)`: the
+    /// checkpoint holds no layer. A layer of other signals or sizes is refused.
+    pub fn load(&mut self, saved: &BTreeMap<String, Tensor>) -> Result<bool> {
+        let Some(mean) = saved.get(&format!("{LAYER_PREFIX}mean")) else {
+            return Ok(false);
+        };
+        let get = |name: &str, len: usize| -> Result<Vec<f32>> {
+            let key = format!("{LAYER_PREFIX}{name}");
+            let v: Vec<f32> = saved
+                .get(&key)
+                .ok_or_else(|| anyhow::anyhow!("the checkpoint's safety layer lacks `{key}`"))?
+                .to_vec1()?;
+            anyhow::ensure!(
+                v.len() == len,
+                "the checkpoint's `{key}` holds {} values, this layer {len} (other \
+                 shield.safety_layer_* settings?)",
+                v.len()
+            );
+            Ok(v)
+        };
+        anyhow::ensure!(
+            mean.dims1()? == self.obs_dim,
+            "the checkpoint's safety layer standardises {} observations, this env has {}",
+            mean.dims1()?,
+            self.obs_dim
+        );
+        let (o, names) = (self.obs_dim, self.names.clone());
+        self.mean = get("mean", o)?;
+        self.inv_std = get("inv_std", o)?;
+        for (model, name) in self.models.iter_mut().zip(&names) {
+            model.p = get(name, model.p.len())?;
+        }
+        self.trained = true;
+        Ok(true)
     }
 
     /// Steps `env` with uniformly random actions for `cfg.safety_layer_steps` instance-steps

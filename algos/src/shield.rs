@@ -316,6 +316,17 @@ impl ShieldCounts {
     }
 }
 
+/// Where [`Shield::prepare`] got the safety layer's models.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LayerSource {
+    /// Not a `safety-layer` shield.
+    None,
+    /// The run's checkpoint: the models it was trained behind.
+    Checkpoint,
+    /// Fitted afresh (the checkpoint had none).
+    Fitted,
+}
+
 /// A shield for one env spec; see the module doc.
 pub struct Shield {
     cfg: ShieldConfig,
@@ -783,6 +794,36 @@ impl Shield {
             Some(layer) => Ok(layer.pretrain(&self.cfg, env, seed)?.to_vec()),
             None => Ok(vec![]),
         }
+    }
+
+    /// `safety-layer`: the fitted models as checkpoint tensors (empty for every other shield
+    /// and before pretraining).
+    pub fn tensors(&self) -> Result<crate::nets::Extra> {
+        match &self.layer {
+            Some(layer) => layer.tensors(),
+            None => Ok(BTreeMap::new()),
+        }
+    }
+
+    /// Prepares the shield for an evaluation of a run whose checkpoint tensors are `saved`:
+    /// `safety-layer` takes the run's fitted models when the checkpoint has them and fits new
+    /// ones on `env` from `seed` otherwise (returning which); the other shields need nothing.
+    pub fn prepare(
+        &mut self,
+        saved: Option<&crate::nets::Extra>,
+        env: &mut dyn QueryVecEnv,
+        seed: u64,
+    ) -> Result<LayerSource> {
+        let Some(layer) = &mut self.layer else {
+            return Ok(LayerSource::None);
+        };
+        if let Some(saved) = saved {
+            if layer.load(saved)? {
+                return Ok(LayerSource::Checkpoint);
+            }
+        }
+        self.pretrain(env, seed)?;
+        Ok(LayerSource::Fitted)
     }
 
     /// `safety-layer`: the models, for inspection (predictions, fit).
@@ -1371,6 +1412,79 @@ mod tests {
             safety_layer_hidden: vec![32, 32],
             ..ShieldConfig::default()
         }
+    }
+
+    /// A run's checkpoint holds its safety layer: an evaluation's shield prepared from it
+    /// takes the models the policy was trained behind (the same tensors, so the same
+    /// corrections) instead of fitting new ones from its own seed; a checkpoint without a layer
+    /// makes it fit one; a layer of other sizes is refused.
+    #[test]
+    fn a_checkpoint_carries_the_safety_layer_into_evaluation() {
+        let mut cfg = crate::Config {
+            env: "hazard-point-v0".into(),
+            algo: "ppo".into(),
+            steps: 512,
+            num_envs: 2,
+            seed: 4,
+            ..crate::Config::default()
+        };
+        cfg.on_policy.steps_per_epoch = 256;
+        cfg.shield = ShieldConfig {
+            safety_layer_steps: 500,
+            safety_layer_epochs: 2,
+            ..layer_cfg()
+        };
+        let env = Registry::builtin()
+            .make_vec(&cfg.env, &Value::Null, 2)
+            .unwrap();
+        let mut t = crate::Trainer::new(cfg.clone(), Box::new(env)).unwrap();
+        t.train(None, |_| {}).unwrap();
+        let dir = std::env::temp_dir().join(format!("hardline-layer-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("checkpoint.safetensors");
+        t.save(&path).unwrap();
+        let trained = t.collector.shield.as_ref().unwrap().tensors().unwrap();
+        assert!(
+            trained.len() >= 3,
+            "{:?}",
+            trained.keys().collect::<Vec<_>>()
+        );
+        let saved = candle_core::safetensors::load(&path, &crate::nets::DEVICE).unwrap();
+        let saved: crate::nets::Extra = saved.into_iter().collect();
+
+        let (mut env, _) = vec_env(&cfg.env, &Value::Null, 2, 0);
+        let spec = env.spec().clone();
+        let mut s = Shield::new(&cfg.shield, &spec, &[0]).unwrap().unwrap();
+        assert_eq!(
+            s.prepare(Some(&saved), &mut env, 999).unwrap(),
+            LayerSource::Checkpoint
+        );
+        let as_vecs = |m: &crate::nets::Extra| -> Vec<(String, Vec<f32>)> {
+            m.iter()
+                .map(|(k, v)| (k.clone(), v.to_vec1::<f32>().unwrap()))
+                .collect()
+        };
+        assert_eq!(as_vecs(&s.tensors().unwrap()), as_vecs(&trained));
+
+        let mut fresh = Shield::new(&cfg.shield, &spec, &[0]).unwrap().unwrap();
+        let empty = crate::nets::Extra::new();
+        assert_eq!(
+            fresh.prepare(Some(&empty), &mut env, 999).unwrap(),
+            LayerSource::Fitted
+        );
+        assert_ne!(as_vecs(&fresh.tensors().unwrap()), as_vecs(&trained));
+
+        let wider = ShieldConfig {
+            safety_layer_hidden: vec![16, 16],
+            ..cfg.shield.clone()
+        };
+        let mut other = Shield::new(&wider, &spec, &[0]).unwrap().unwrap();
+        let e = other
+            .prepare(Some(&saved), &mut env, 999)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("other shield.safety_layer_* settings"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     /// Starts spread over ±1 m, so that random-action transitions reach the hazard.

@@ -561,13 +561,13 @@ impl Trainer {
         crate::plot::learning_curves(path, &title, metrics, &curves)
     }
 
-    /// Saves the networks and the observation normaliser.
+    /// Saves the networks, the observation normaliser and a `safety-layer` shield's models.
     pub fn save(&self, path: &Path) -> Result<()> {
-        save_params(
-            self.algo.params(),
-            path,
-            &norm_tensors(self.collector.norm.as_ref())?,
-        )
+        let mut extra = norm_tensors(self.collector.norm.as_ref())?;
+        if let Some(shield) = &self.collector.shield {
+            extra.extend(shield.tensors()?);
+        }
+        save_params(self.algo.params(), path, &extra)
     }
 }
 
