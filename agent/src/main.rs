@@ -253,7 +253,8 @@ struct EvalArgs {
     #[arg(long)]
     shield_horizon: Option<usize>,
     /// The channels the shield keeps at zero, by name (default: the run's constrained
-    /// channels; every channel without a run).
+    /// channels; every channel without a run); without a shield, the channels `--certify`
+    /// classifies.
     #[arg(long, value_delimiter = ',')]
     shield_channels: Vec<String>,
     /// Classify every violation on the constrained channels as avoidable (an action sequence
@@ -824,8 +825,27 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
         }
     }
     if args.certify {
+        // The shield's channels; without a shield `--shield-channels` when given (so a
+        // shielded and an unshielded evaluation classify the same violations), else the run's
+        // constrained channels, else every channel.
+        let named = args
+            .shield_channels
+            .iter()
+            .map(|name| {
+                spec.cost_channels
+                    .iter()
+                    .position(|c| c == name)
+                    .with_context(|| {
+                        format!(
+                            "--shield-channels names `{name}`; {} has {:?}",
+                            spec.id, spec.cost_channels
+                        )
+                    })
+            })
+            .collect::<anyhow::Result<Vec<usize>>>()?;
         let channels = match &shield {
             Some(s) => s.channels().to_vec(),
+            None if !named.is_empty() => named,
             None if !constrained.is_empty() => constrained.clone(),
             None => (0..spec.num_costs()).collect(),
         };
