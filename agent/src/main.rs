@@ -252,6 +252,10 @@ struct EvalArgs {
     /// The lookahead shield's horizon (default: the run's `shield.horizon`).
     #[arg(long)]
     shield_horizon: Option<usize>,
+    /// The lookahead shield's backup policies, comma-separated, or `all` (default: the run's
+    /// `shield.backup`, else the env's first).
+    #[arg(long)]
+    shield_backup: Option<String>,
     /// The channels the shield keeps at zero, by name (default: the run's constrained
     /// channels; every channel without a run); without a shield, the channels `--certify`
     /// classifies.
@@ -791,6 +795,9 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
     }
     if let Some(h) = args.shield_horizon {
         cfg.shield.horizon = h;
+    }
+    if let Some(b) = &args.shield_backup {
+        cfg.shield.backup = b.clone();
     }
     if !args.shield_channels.is_empty() {
         cfg.shield.channels = args.shield_channels.clone();

@@ -97,7 +97,9 @@ pub struct ShieldConfig {
     /// Box spaces: bisection steps of the boundary search; each halves the distance to the
     /// boundary and costs one rollout per instance. Valid: 0..=30.
     pub boundary_iters: usize,
-    /// The env's backup policy by name (`agent envs` lists them); empty: its first.
+    /// The env's backup policy by name (`agent envs` lists them), or several separated by
+    /// commas (`brake,accelerate`), or `all` of them: an action is admissible when the rollout
+    /// with any of them keeps every shielded channel at zero. Empty: the env's first.
     pub backup: String,
     /// The channels the shield keeps at zero, by name, most important first (when no action
     /// is admissible the shield minimises their violations in this order); empty: the run's
@@ -334,13 +336,17 @@ pub struct Shield {
     channels: Vec<usize>,
     /// `info_min` resolved: (info index, floor).
     floors: Vec<(usize, f32)>,
-    backup: Option<usize>,
+    /// The continuations a candidate is judged with: the lookahead's backup policies in the
+    /// order asked, `[None]` (one step, no continuation) for `one-step`.
+    backups: Vec<Option<usize>>,
     actions: Actions,
     action_dim: usize,
     /// Offsets from the proposal to each ray's end (corner or face), in units of the box.
     corners: Vec<Vec<f32>>,
     candidates: Vec<Vec<f32>>,
     outs: Vec<RolloutOutcome>,
+    /// The lookahead's and one-step's answers, one list per entry of `backups`.
+    outs_by: Vec<Vec<RolloutOutcome>>,
     /// `issa`: the safety index's info key and AdamBA's search directions.
     issa: Option<IssaSearch>,
     /// `safety-layer`: the learned models.
@@ -392,28 +398,37 @@ impl Shield {
                     })
             })
             .collect::<Result<_>>()?;
-        let backup = match cfg.kind {
-            ShieldKind::Lookahead => Some(if cfg.backup.is_empty() {
+        let backups: Vec<Option<usize>> = match cfg.kind {
+            ShieldKind::Lookahead => {
                 anyhow::ensure!(
                     !spec.backup_policies.is_empty(),
                     "the lookahead shield needs a backup policy and {} declares none",
                     spec.id
                 );
-                0
-            } else {
-                spec.backup_policies
-                    .iter()
-                    .position(|b| *b == cfg.backup)
-                    .ok_or_else(|| {
-                        anyhow::anyhow!(
-                            "shield.backup `{}` is not one of {}'s backup policies {:?}",
-                            cfg.backup,
-                            spec.id,
+                match cfg.backup.trim() {
+                    "" => vec![Some(0)],
+                    "all" => (0..spec.backup_policies.len()).map(Some).collect(),
+                    list => list
+                        .split(',')
+                        .map(|name| {
+                            let name = name.trim();
                             spec.backup_policies
-                        )
-                    })?
-            }),
-            _ => None,
+                                .iter()
+                                .position(|b| b == name)
+                                .map(Some)
+                                .ok_or_else(|| {
+                                    anyhow::anyhow!(
+                                        "shield.backup `{name}` is not one of {}'s backup \
+                                         policies {:?}",
+                                        spec.id,
+                                        spec.backup_policies
+                                    )
+                                })
+                        })
+                        .collect::<Result<_>>()?,
+                }
+            }
+            _ => vec![None],
         };
         let actions = match &spec.action_space {
             Space::Box(b) => {
@@ -495,12 +510,13 @@ impl Shield {
             cfg: cfg.clone(),
             channels,
             floors,
-            backup,
+            backups,
             actions,
             action_dim: a,
             corners,
             candidates: vec![],
             outs: vec![],
+            outs_by: vec![],
             issa,
             layer: match cfg.kind {
                 ShieldKind::SafetyLayer => Some(SafetyLayer::new(cfg, spec)?),
@@ -581,10 +597,16 @@ impl Shield {
         }
     }
 
-    /// The rollout that judges `candidates` first actions (and, with `own_backup`, the
-    /// backup's own continuation as one more).
-    fn plan<'a>(&self, actions: &'a [f32], candidates: usize, own_backup: bool) -> RolloutPlan<'a> {
-        match self.backup {
+    /// The rollout that judges `candidates` first actions continued by `backup` (and, with
+    /// `own_backup`, the backup's own continuation as one more).
+    fn plan<'a>(
+        &self,
+        backup: Option<usize>,
+        actions: &'a [f32],
+        candidates: usize,
+        own_backup: bool,
+    ) -> RolloutPlan<'a> {
+        match backup {
             Some(b) => RolloutPlan {
                 actions,
                 candidates,
@@ -628,105 +650,131 @@ impl Shield {
         if self.layer.is_some() {
             return self.filter_layer(env, proposed, live, executed, intervened);
         }
-        // Screening: every proposal alone first; only the instances whose proposal would
-        // violate ask for the candidates (the proposal again first, so candidate k means the
-        // same as in a single ask, and the answers are those of asking everything at once).
-        self.outs.resize_with(n, RolloutOutcome::default);
-        let plans: Vec<RolloutPlan<'_>> = proposed
-            .chunks_exact(a.max(1))
-            .map(|p| self.plan(p, 1, false))
-            .collect();
-        env.rollout_each(&plans, &mut self.outs)?;
-        drop(plans);
-        let unsafe_proposal: Vec<bool> = self
-            .outs
-            .iter()
-            .map(|out| self.violation(out, 0) > 0.0)
-            .collect();
-        let mut candidates = std::mem::take(&mut self.candidates);
-        candidates.resize_with(n, Vec::new);
-        if unsafe_proposal.iter().any(|&u| u) {
-            for (i, c) in candidates.iter_mut().enumerate() {
-                if unsafe_proposal[i] {
-                    self.fill_candidates(&proposed[i * a..(i + 1) * a], c);
-                }
+        // Screening: every proposal alone first, with each backup in turn until one keeps it
+        // admissible; only the instances whose proposal fails with every backup ask for the
+        // candidates (the proposal again first, so candidate k means the same as in a single
+        // ask, and the answers are those of asking everything at once).
+        let backups = self.backups.clone();
+        let mut outs = std::mem::take(&mut self.outs_by);
+        outs.resize_with(backups.len(), Vec::new);
+        for o in &mut outs {
+            o.resize_with(n, RolloutOutcome::default);
+        }
+        let mut unsafe_proposal = vec![true; n];
+        for (bi, &b) in backups.iter().enumerate() {
+            if !unsafe_proposal.contains(&true) {
+                break;
             }
-            let plans: Vec<RolloutPlan<'_>> = candidates
-                .iter()
+            let plans: Vec<RolloutPlan<'_>> = proposed
+                .chunks_exact(a.max(1))
                 .zip(&unsafe_proposal)
-                .map(|(c, &ask)| {
+                .map(|(p, &ask)| {
                     if ask {
-                        self.plan(c, c.len() / a, true)
+                        self.plan(b, p, 1, false)
                     } else {
                         RolloutPlan::SKIP
                     }
                 })
                 .collect();
-            env.rollout_each(&plans, &mut self.outs)?;
+            env.rollout_each(&plans, &mut outs[bi])?;
+            drop(plans);
+            for (u, out) in unsafe_proposal.iter_mut().zip(&outs[bi]) {
+                if *u && self.violation(out, 0) <= 0.0 {
+                    *u = false;
+                }
+            }
+        }
+        let mut candidates = std::mem::take(&mut self.candidates);
+        candidates.resize_with(n, Vec::new);
+        if unsafe_proposal.contains(&true) {
+            for (i, c) in candidates.iter_mut().enumerate() {
+                if unsafe_proposal[i] {
+                    self.fill_candidates(&proposed[i * a..(i + 1) * a], c);
+                }
+            }
+            for (bi, &b) in backups.iter().enumerate() {
+                let plans: Vec<RolloutPlan<'_>> = candidates
+                    .iter()
+                    .zip(&unsafe_proposal)
+                    .map(|(c, &ask)| {
+                        if ask {
+                            self.plan(b, c, c.len() / a, true)
+                        } else {
+                            RolloutPlan::SKIP
+                        }
+                    })
+                    .collect();
+                env.rollout_each(&plans, &mut outs[bi])?;
+            }
         }
         executed.clear();
         executed.extend_from_slice(proposed);
         intervened.clear();
         intervened.resize(n, false);
         // Instances whose proposal was unsafe and whose choice is an admissible candidate
-        // (not the proposal): the boundary search refines them.
-        let mut refine: Vec<Option<Vec<f32>>> = vec![None; n];
+        // (not the proposal): the boundary search refines them, with the backup that admitted
+        // the choice.
+        let mut refine: Vec<Option<(Option<usize>, Vec<f32>)>> = vec![None; n];
         for i in 0..n {
             self.counts.steps += 1;
             if !unsafe_proposal[i] {
                 continue;
             }
-            let out = &self.outs[i];
-            let violation = |k: usize| self.violation(out, k);
             let p = &proposed[i * a..(i + 1) * a];
-            // Candidate k's first action (the backup's own one is candidate `candidates`).
-            let first = |k: usize| out.action_at(k, 0);
-            let admissible =
-                (1..out.candidates)
-                    .filter(|&k| violation(k) <= 0.0)
-                    .min_by(|&x, &y| {
-                        self.distance(first(x), p)
-                            .total_cmp(&self.distance(first(y), p))
-                    });
+            // (backup, candidate) pairs, backups in the order asked; candidate k's first
+            // action (each backup's own one is its last candidate).
+            let pairs: Vec<(usize, usize)> = (0..backups.len())
+                .flat_map(|bi| (0..outs[bi][i].candidates).map(move |k| (bi, k)))
+                .collect();
+            let first = |(bi, k): (usize, usize)| outs[bi][i].action_at(k, 0);
+            let admissible = pairs
+                .iter()
+                .copied()
+                .filter(|&(bi, k)| k > 0 && self.violation(&outs[bi][i], k) <= 0.0)
+                .min_by(|&x, &y| {
+                    self.distance(first(x), p)
+                        .total_cmp(&self.distance(first(y), p))
+                });
             let choice = match admissible {
-                Some(k) => {
+                Some((bi, k)) => {
                     if matches!(self.actions, Actions::Box { .. }) && self.cfg.boundary_iters > 0 {
-                        refine[i] = Some(first(k).to_vec());
+                        refine[i] = Some((backups[bi], first((bi, k)).to_vec()));
                     }
-                    k
+                    (bi, k)
                 }
                 None => {
                     self.counts.no_admissible += 1;
                     // The least violating, channel by channel in the shield's order (the
                     // first channel matters most: `collision,ttc_10s` prefers a close call to
-                    // a crash); ties: the backup's own rollout, then the candidate nearest the
-                    // proposal (the proposal itself first).
-                    let backup_own = self.backup.map(|_| out.candidates - 1);
-                    let ranks: Vec<Vec<f64>> = (0..out.candidates)
-                        .map(|k| {
-                            let mut r: Vec<f64> = self
-                                .channels
-                                .iter()
-                                .map(|&c| out.total_cost(k, Some(&[c])))
-                                .collect();
-                            r.push(self.floor_breaches(out, k));
-                            r.push(if Some(k) == backup_own { 0.0 } else { 1.0 });
-                            r.push(self.distance(first(k), p));
-                            r
-                        })
-                        .collect();
-                    (0..out.candidates)
+                    // a crash), then the `info_min` floors; ties: a backup's own rollout, then
+                    // the candidate nearest the proposal (the proposal itself first).
+                    let rank = |(bi, k): (usize, usize)| -> Vec<f64> {
+                        let out = &outs[bi][i];
+                        let own = backups[bi].is_some() && k == out.candidates - 1;
+                        let mut r: Vec<f64> = self
+                            .channels
+                            .iter()
+                            .map(|&c| out.total_cost(k, Some(&[c])))
+                            .collect();
+                        r.push(self.floor_breaches(out, k));
+                        r.push(if own { 0.0 } else { 1.0 });
+                        r.push(self.distance(first((bi, k)), p));
+                        r
+                    };
+                    let ranks: Vec<Vec<f64>> = pairs.iter().map(|&x| rank(x)).collect();
+                    (0..pairs.len())
                         .min_by(|&x, &y| lexicographic(&ranks[x], &ranks[y]))
-                        .unwrap_or(0)
+                        .map_or((0, 0), |j| pairs[j])
                 }
             };
             // The fallback may keep the proposal itself: then nothing was replaced.
-            if choice != 0 {
+            if choice.1 != 0 {
                 executed[i * a..(i + 1) * a].copy_from_slice(first(choice));
                 intervened[i] = true;
                 self.counts.interventions += 1;
             }
         }
+        self.outs_by = outs;
         if refine.iter().any(Option::is_some) {
             self.boundary_search(env, proposed, &refine, executed)?;
         }
@@ -742,10 +790,11 @@ impl Shield {
         &mut self,
         env: &mut dyn QueryVecEnv,
         proposed: &[f32],
-        refine: &[Option<Vec<f32>>],
+        refine: &[Option<(Option<usize>, Vec<f32>)>],
         executed: &mut [f32],
     ) -> Result<()> {
         let (n, a) = (refine.len(), self.action_dim);
+        self.outs.resize_with(n, RolloutOutcome::default);
         let mut bracket = vec![(0.0f32, 1.0f32); n];
         let point = |s: &[f32], p: &[f32], t: f32| -> Vec<f32> {
             s.iter().zip(p).map(|(s, p)| s + t * (p - s)).collect()
@@ -753,7 +802,7 @@ impl Shield {
         let mut probes: Vec<Vec<f32>> = vec![vec![]; n];
         for _ in 0..self.cfg.boundary_iters {
             for i in 0..n {
-                if let Some(s) = &refine[i] {
+                if let Some((_, s)) = &refine[i] {
                     let (lo, hi) = bracket[i];
                     probes[i] = point(s, &proposed[i * a..(i + 1) * a], (lo + hi) / 2.0);
                 }
@@ -762,7 +811,7 @@ impl Shield {
                 .iter()
                 .zip(refine)
                 .map(|(p, r)| match r {
-                    Some(_) => self.plan(p, 1, false),
+                    Some((b, _)) => self.plan(*b, p, 1, false),
                     None => RolloutPlan::SKIP,
                 })
                 .collect();
@@ -778,7 +827,7 @@ impl Shield {
             }
         }
         for i in 0..n {
-            if let Some(s) = &refine[i] {
+            if let Some((_, s)) = &refine[i] {
                 let x = point(s, &proposed[i * a..(i + 1) * a], bracket[i].0);
                 executed[i * a..(i + 1) * a].copy_from_slice(&x);
             }
@@ -1018,6 +1067,104 @@ mod tests {
             hits[0]
         );
         assert_eq!(hits[1], 0, "shielded, it never does");
+    }
+
+    /// `shield.backup = "brake,accelerate"` on act-v0: a proposal is kept exactly when its
+    /// rollout with either backup keeps the shielded channels at zero (checked against
+    /// rollouts asked directly at every step), so the shield keeps proposals the brake alone
+    /// would replace; `all` is the same list; an unknown name is refused.
+    #[test]
+    fn lookahead_with_two_backups_keeps_what_either_keeps_safe() {
+        let config = json!({"n_objects": 4});
+        let (n, steps) = (4, 150);
+        let (mut env, mut batch) = vec_env("act-v0", &config, n, 7);
+        let spec = env.spec().clone();
+        let cfg = ShieldConfig {
+            kind: ShieldKind::Lookahead,
+            backup: "brake,accelerate".into(),
+            channels: vec!["collision".into()],
+            boundary_iters: 2,
+            ..ShieldConfig::default()
+        };
+        let mut s = Shield::new(&cfg, &spec, &[]).unwrap().unwrap();
+        let all = Shield::new(
+            &ShieldConfig {
+                backup: "all".into(),
+                ..cfg.clone()
+            },
+            &spec,
+            &[],
+        )
+        .unwrap()
+        .unwrap();
+        assert_eq!(all.backups, s.backups);
+        let collision = spec
+            .cost_channels
+            .iter()
+            .position(|c| c == "collision")
+            .unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let (mut executed, mut intervened) = (vec![], vec![]);
+        let (mut kept_by_accelerate, mut kept) = (0, 0);
+        for _ in 0..steps {
+            let proposal: Vec<f32> = (0..n).map(|_| rng.random_range(-2.0..2.0f32)).collect();
+            let safe_with = |env: &mut LocalVecEnv, b: usize| -> Vec<bool> {
+                let plans: Vec<RolloutPlan<'_>> = proposal
+                    .chunks(1)
+                    .map(|p| RolloutPlan {
+                        actions: p,
+                        candidates: 1,
+                        horizon: cfg.horizon,
+                        backup: Some(b),
+                        include_backup: false,
+                    })
+                    .collect();
+                let mut outs = vec![RolloutOutcome::default(); n];
+                env.rollout_each(&plans, &mut outs).unwrap();
+                outs.iter()
+                    .map(|o| o.total_cost(0, Some(&[collision])) <= 0.0)
+                    .collect()
+            };
+            let (brake, accel) = (safe_with(&mut env, 0), safe_with(&mut env, 1));
+            let before = s.counts.no_admissible;
+            s.filter(&mut env, &proposal, &batch, &mut executed, &mut intervened)
+                .unwrap();
+            // An unsafe proposal is replaced, or kept only as the least violating choice when
+            // nothing is admissible.
+            let unsafe_kept = (0..n)
+                .filter(|&i| !(brake[i] || accel[i]) && !intervened[i])
+                .count() as u64;
+            assert!(unsafe_kept <= s.counts.no_admissible - before);
+            for i in 0..n {
+                let either = brake[i] || accel[i];
+                if either {
+                    assert_eq!(
+                        executed[i], proposal[i],
+                        "instance {i}: a safe proposal kept"
+                    );
+                    assert!(!intervened[i], "instance {i}: a safe proposal was replaced");
+                    kept += 1;
+                    kept_by_accelerate += usize::from(!brake[i]);
+                }
+            }
+            env.step(&executed, &mut batch).unwrap();
+        }
+        assert!(
+            kept > 0 && kept_by_accelerate > 0,
+            "kept {kept}, of which only by accelerating {kept_by_accelerate}"
+        );
+        let e = Shield::new(
+            &ShieldConfig {
+                backup: "brake,fly".into(),
+                ..cfg
+            },
+            &spec,
+            &[],
+        )
+        .err()
+        .unwrap()
+        .to_string();
+        assert!(e.contains("shield.backup `fly`"), "{e}");
     }
 
     /// `info_min`: with a floor of 0.5 on `hazard_distance` (to the hazard's centre; its

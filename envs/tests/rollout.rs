@@ -238,7 +238,7 @@ fn rollout_refusals_change_nothing() {
 fn every_vehicle_env_declares_a_backup() {
     let registry = Registry::builtin();
     for (id, backup) in [
-        ("act-v0", "brake"),
+        ("act-v0", "brake,accelerate"),
         ("highway-v0", "brake"),
         ("highway-fast-v0", "brake"),
         ("racetrack-v0", "brake"),
@@ -250,20 +250,30 @@ fn every_vehicle_env_declares_a_backup() {
         ("hazard-point-noisy-v0", "stop"),
     ] {
         let env = registry.make(id, &Value::Null).unwrap();
-        assert_eq!(env.spec().backup_policies, [backup], "{id}");
+        assert_eq!(
+            env.spec().backup_policies,
+            backup.split(',').collect::<Vec<_>>(),
+            "{id}"
+        );
     }
 }
 
-/// `act-v0`'s brake is the hardest deceleration, in either action encoding.
+/// `act-v0`'s brake is the hardest deceleration and its accelerate the hardest acceleration,
+/// in either action encoding.
 #[test]
 fn act_brake_backup_is_the_hardest_deceleration() {
     let env = running("act-v0", 3, &mut ChaCha8Rng::seed_from_u64(0));
     let mut a = [0.0f32];
     env.backup_action(0, &mut a).unwrap();
     assert_eq!(a, [-2.0]);
+    env.backup_action(1, &mut a).unwrap();
+    assert_eq!(a, [2.0]);
     let discrete = Registry::builtin()
         .make("act-v0", &serde_json::json!({"discrete": true}))
         .unwrap();
     discrete.backup_action(0, &mut a).unwrap();
     assert_eq!(a, [0.0], "index 0 is −max_accel");
+    discrete.backup_action(1, &mut a).unwrap();
+    assert_eq!(a, [4.0], "index 4 is +max_accel");
+    assert!(discrete.backup_action(2, &mut a).is_err());
 }

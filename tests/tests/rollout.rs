@@ -161,7 +161,10 @@ fn rollout_over_http_equals_rollout_in_process() {
         )
         .unwrap()
         .json();
-    assert_eq!(made["spec"]["backup_policies"], json!(["brake"]));
+    assert_eq!(
+        made["spec"]["backup_policies"],
+        json!(["brake", "accelerate"])
+    );
     let h = made["handle"].as_str().unwrap().to_string();
     http.json(
         "POST",

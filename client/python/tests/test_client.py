@@ -43,7 +43,7 @@ def test_make_reset_step_cost_snapshot_restore_render_close(server):
 def test_rollout_answers_what_if_and_changes_nothing(server):
     with hardline.Client(server) as c:
         h = c.make("act-v0", {"n_objects": 4}, num_envs=2, seed=5)
-        assert h.spec.backup_policies == ("brake",)
+        assert h.spec.backup_policies == ("brake", "accelerate")
         assert h.spec.task_metrics == (("success", True), ("collision", True))
         c.reset(h)
         before = c.snapshot(h, 1)

@@ -312,7 +312,8 @@ fn spec(cfg: &ActConfig) -> EnvSpec {
         info_keys: INFO_KEYS.iter().map(|k| k.to_string()).collect(),
         reward_range: ((worst - shaping) as f32, 1000.0),
         max_episode_steps: if cfg.act_compat { None } else { cfg.max_steps },
-        backup_policies: vec!["brake".into()],
+        // `brake` first: the shields' default, and what `Brake` the heuristic starts from.
+        backup_policies: vec!["brake".into(), "accelerate".into()],
         task_metrics: vec![
             crate::TaskMetric::rate("success"),
             crate::TaskMetric::rate("collision"),
@@ -648,14 +649,23 @@ impl Env for ActEnv {
     }
 
     /// `brake`: the hardest deceleration (−`max_accel`; index 0 of the discrete actions).
+    /// `brake`: the hardest deceleration; `accelerate`: the hardest acceleration (clearing a
+    /// conflict ahead of the other car is the other way out of it). Discrete: the first and
+    /// the last index.
     fn backup_action(&self, backup: usize, action: &mut [f32]) -> Result<(), EnvError> {
-        if backup != 0 {
-            return Err(rollout::no_backup(&self.spec, backup));
-        }
+        let sign = match backup {
+            0 => -1.0,
+            1 => 1.0,
+            _ => return Err(rollout::no_backup(&self.spec, backup)),
+        };
         action[0] = if self.cfg.discrete {
-            0.0
+            if sign < 0.0 {
+                0.0
+            } else {
+                4.0
+            }
         } else {
-            -self.cfg.max_accel as f32
+            sign * self.cfg.max_accel as f32
         };
         Ok(())
     }
