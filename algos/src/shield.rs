@@ -1132,7 +1132,7 @@ mod tests {
             // An unsafe proposal is replaced, or kept only as the least violating choice when
             // nothing is admissible.
             let unsafe_kept = (0..n)
-                .filter(|&i| !(brake[i] || accel[i]) && !intervened[i])
+                .filter(|&i| !(brake[i] || accel[i] || intervened[i]))
                 .count() as u64;
             assert!(unsafe_kept <= s.counts.no_admissible - before);
             for i in 0..n {
