@@ -852,7 +852,7 @@ impl Config {
 
 /// The tables whose keys are the caller's, not the config's (an env's config, info keys):
 /// [`merge`] replaces them whole.
-const FREE_TABLES: [&str; 2] = ["env_config", "shield.info_min"];
+pub const FREE_TABLES: [&str; 2] = ["env_config", "shield.info_min"];
 
 /// Puts `update`'s keys into `base`, table by table; the [`FREE_TABLES`] are replaced whole.
 /// An unknown key is an error that names its path and lists the keys of its table.
