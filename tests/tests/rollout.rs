@@ -266,7 +266,7 @@ fn bad_rollouts_are_refused_with_their_codes_and_change_nothing() {
         ("no candidates", request(vec![], 0, 1, None, 0)),
         ("no horizon", request(vec![], 1, 0, None, 1)),
         ("index out of range", request(vec![2], 1, 1, None, 1)),
-        ("unknown backup", request(vec![], 1, 4, Some(1), 1)),
+        ("unknown backup", request(vec![], 1, 4, Some(2), 1)),
         ("too few actions", request(vec![0, 1], 2, 3, None, 6)),
         (
             "too many steps",
