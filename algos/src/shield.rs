@@ -1027,6 +1027,19 @@ mod tests {
         assert_eq!(s.counts.interventions, 1);
     }
 
+    /// The hazard robot's test driver: mostly forward (toward the hazard between start and
+    /// goal), some turning, for `n` instances.
+    fn forward_driver(rng: &mut ChaCha8Rng, n: usize) -> Vec<f32> {
+        (0..n)
+            .flat_map(|_| {
+                [
+                    rng.random_range(0.3..1.0f32),
+                    rng.random_range(-0.3..0.3f32),
+                ]
+            })
+            .collect()
+    }
+
     /// A random policy behind the lookahead shield never enters the hazard, over thousands of
     /// steps and many episodes; unshielded, the same policy does.
     #[test]
@@ -1041,15 +1054,7 @@ mod tests {
             let mut s = shielded.then(|| shield(ShieldKind::Lookahead, &spec, 6));
             let (mut executed, mut intervened) = (vec![], vec![]);
             for _ in 0..steps {
-                // Mostly forward (toward the hazard between start and goal), some turning.
-                let proposal: Vec<f32> = (0..n)
-                    .flat_map(|_| {
-                        [
-                            rng.random_range(0.3..1.0f32),
-                            rng.random_range(-0.3..0.3f32),
-                        ]
-                    })
-                    .collect();
+                let proposal = forward_driver(&mut rng, n);
                 match &mut s {
                     Some(s) => {
                         s.filter(&mut env, &proposal, &batch, &mut executed, &mut intervened)
@@ -1192,14 +1197,7 @@ mod tests {
             let mut s = Shield::new(&cfg, &spec, &[0]).unwrap().unwrap();
             let (mut executed, mut intervened) = (vec![], vec![]);
             for _ in 0..steps {
-                let proposal: Vec<f32> = (0..n)
-                    .flat_map(|_| {
-                        [
-                            rng.random_range(0.3..1.0f32),
-                            rng.random_range(-0.3..0.3f32),
-                        ]
-                    })
-                    .collect();
+                let proposal = forward_driver(&mut rng, n);
                 s.filter(&mut env, &proposal, &batch, &mut executed, &mut intervened)
                     .unwrap();
                 env.step(&executed, &mut batch).unwrap();
