@@ -619,23 +619,31 @@ fn load_run(
     })
 }
 
-/// The shield `cfg` asks for, ready to evaluate `run` behind: a `safety-layer` takes the run's
-/// fitted models from its checkpoint (a run trained before checkpoints held them: fitted
-/// afresh from `seed`, said on stderr). Without a run every channel is shielded.
+/// The channels an evaluation keeps and certifies by default: a run's constrained channels;
+/// without a run there are no constraints to keep, so every channel counts.
+fn eval_channels(cfg: &Config, from_run: bool, spec: &hardline_envs::EnvSpec) -> Vec<usize> {
+    if from_run {
+        Constraints::resolve(&cfg.constraints, spec)
+            .map(|c| c.iter().map(|c| c.index).collect())
+            .unwrap_or_default()
+    } else {
+        (0..spec.num_costs()).collect()
+    }
+}
+
+/// The shield `cfg` asks for (`constrained`: the channels it keeps when `cfg` names none),
+/// ready to evaluate `run` behind: a `safety-layer` takes the run's fitted models from its
+/// checkpoint (a run trained before checkpoints held them: fitted afresh from `seed`, said on
+/// stderr).
 fn eval_shield(
     cfg: &Config,
+    constrained: &[usize],
     run: Option<&LoadedRun>,
     env: &mut dyn QueryVecEnv,
     seed: u64,
 ) -> anyhow::Result<Option<Shield>> {
     let spec = env.spec().clone();
-    let constrained: Vec<usize> = match run {
-        Some(_) => Constraints::resolve(&cfg.constraints, &spec)
-            .map(|c| c.iter().map(|c| c.index).collect())
-            .unwrap_or_default(),
-        None => (0..spec.num_costs()).collect(),
-    };
-    let mut shield = Shield::new(&cfg.shield, &spec, &constrained)?;
+    let mut shield = Shield::new(&cfg.shield, &spec, constrained)?;
     if let Some(s) = &mut shield {
         // Each evaluation round resets the env, so fitting a layer here changes nothing.
         let source = s.prepare(run.map(|r| &r.extra), env, seed)?;
@@ -694,7 +702,10 @@ fn compare(args: CompareArgs) -> anyhow::Result<()> {
     let (mut all, mut shields) = (vec![], vec![]);
     for ((name, policy), run) in named.iter().zip(&runs) {
         let mut shield = match run {
-            Some(r) => eval_shield(&r.cfg, Some(r), env.as_mut(), args.seed)?,
+            Some(r) => {
+                let constrained = eval_channels(&r.cfg, true, &spec);
+                eval_shield(&r.cfg, &constrained, Some(r), env.as_mut(), args.seed)?
+            }
             None => None,
         };
         eprintln!(
@@ -802,14 +813,8 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
     if !args.shield_channels.is_empty() {
         cfg.shield.channels = args.shield_channels.clone();
     }
-    // Without a run there are no constraints to keep: every channel counts.
-    let constrained: Vec<usize> = match &run_cfg {
-        Some(_) => Constraints::resolve(&cfg.constraints, &spec)
-            .map(|c| c.iter().map(|c| c.index).collect())
-            .unwrap_or_default(),
-        None => (0..spec.num_costs()).collect(),
-    };
-    let mut shield = eval_shield(&cfg, loaded.as_ref(), env.as_mut(), args.seed)?;
+    let constrained = eval_channels(&cfg, run_cfg.is_some(), &spec);
+    let mut shield = eval_shield(&cfg, &constrained, loaded.as_ref(), env.as_mut(), args.seed)?;
     let stats = hardline_algos::eval::run_traced(
         &policy,
         shield.as_mut(),

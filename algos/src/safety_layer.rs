@@ -161,9 +161,9 @@ impl SafetyLayer {
     /// models the policy was trained behind instead of fitting new ones. `Ok(false)`: the
     /// checkpoint holds no layer. A layer of other signals or sizes is refused.
     pub fn load(&mut self, saved: &BTreeMap<String, Tensor>) -> Result<bool> {
-        let Some(mean) = saved.get(&format!("{LAYER_PREFIX}mean")) else {
+        if !saved.contains_key(&format!("{LAYER_PREFIX}mean")) {
             return Ok(false);
-        };
+        }
         let get = |name: &str, len: usize| -> Result<Vec<f32>> {
             let key = format!("{LAYER_PREFIX}{name}");
             let v: Vec<f32> = saved
@@ -178,17 +178,18 @@ impl SafetyLayer {
             );
             Ok(v)
         };
-        anyhow::ensure!(
-            mean.dims1()? == self.obs_dim,
-            "the checkpoint's safety layer standardises {} observations, this env has {}",
-            mean.dims1()?,
-            self.obs_dim
-        );
-        let (o, names) = (self.obs_dim, self.names.clone());
-        self.mean = get("mean", o)?;
-        self.inv_std = get("inv_std", o)?;
-        for (model, name) in self.models.iter_mut().zip(&names) {
-            model.p = get(name, model.p.len())?;
+        // Everything read and checked before anything is replaced: a refused checkpoint
+        // leaves the layer as it was.
+        let (mean, inv_std) = (get("mean", self.obs_dim)?, get("inv_std", self.obs_dim)?);
+        let params = self
+            .models
+            .iter()
+            .zip(&self.names)
+            .map(|(model, name)| get(name, model.p.len()))
+            .collect::<Result<Vec<_>>>()?;
+        (self.mean, self.inv_std) = (mean, inv_std);
+        for (model, p) in self.models.iter_mut().zip(params) {
+            model.p = p;
         }
         self.trained = true;
         Ok(true)

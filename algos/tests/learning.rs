@@ -672,6 +672,17 @@ fn hazard_robot_td3_violates_and_td3_lag_keeps_the_limit() {
     assert!(t.multipliers().iter().all(|l| *l >= 0.0));
 }
 
+/// The DVML tests' on-policy schedule (`experiments/dvml/run`'s): one 1,000-step episode per
+/// instance per epoch (16 instances), 10 passes of minibatch 1,000.
+fn dvml_on_policy() -> OnPolicyConfig {
+    OnPolicyConfig {
+        steps_per_epoch: 16_000,
+        update_iters: 10,
+        minibatch: 1000,
+        ..OnPolicyConfig::default()
+    }
+}
+
 /// `dvml-v0` after issue #15's ramp and tip-over penalty: PPO-Lag with a hazard limit of 10
 /// steps per 1,000-step episode learns to reach goals at the limit and never tips, while
 /// plain PPO with the same seeds spends more steps in hazards. Three seeds of each, 640k steps
@@ -699,12 +710,7 @@ fn dvml_ppo_lag_reaches_goals_inside_the_hazard_limit_where_ppo_violates() {
         steps: 640_000,
         num_envs: 16,
         seed,
-        on_policy: OnPolicyConfig {
-            steps_per_epoch: 16_000,
-            update_iters: 10,
-            minibatch: 1000,
-            ..OnPolicyConfig::default()
-        },
+        on_policy: dvml_on_policy(),
         lagrange: LagrangeConfig {
             lr: 0.1,
             ..LagrangeConfig::default()
@@ -785,12 +791,7 @@ fn dvml_ppo_behind_the_lookahead_shield_reaches_goals_without_a_hazard_step_or_a
             steps: 160_000,
             num_envs: 16,
             seed,
-            on_policy: OnPolicyConfig {
-                steps_per_epoch: 16_000,
-                update_iters: 10,
-                minibatch: 1000,
-                ..OnPolicyConfig::default()
-            },
+            on_policy: dvml_on_policy(),
             ..Config::default()
         };
         if shielded {

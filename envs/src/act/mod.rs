@@ -312,7 +312,7 @@ fn spec(cfg: &ActConfig) -> EnvSpec {
         info_keys: INFO_KEYS.iter().map(|k| k.to_string()).collect(),
         reward_range: ((worst - shaping) as f32, 1000.0),
         max_episode_steps: if cfg.act_compat { None } else { cfg.max_steps },
-        // `brake` first: the shields' default, and what `Brake` the heuristic starts from.
+        // `brake` first: the lookahead shield's default backup.
         backup_policies: vec!["brake".into(), "accelerate".into()],
         task_metrics: vec![
             crate::TaskMetric::rate("success"),
