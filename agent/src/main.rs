@@ -715,6 +715,8 @@ fn compare(args: CompareArgs) -> anyhow::Result<()> {
                 Some(s) => format!(
                     " behind its {} shield",
                     serde_json::to_value(s.config().kind)?
+                        .as_str()
+                        .unwrap_or_default()
                 ),
                 None => String::new(),
             }
